@@ -1,0 +1,1 @@
+"""SUMO highway traffic recording into NGSIM-style tensors (the first stage of the pipeline)."""

@@ -1,0 +1,138 @@
+"""From raw flow recordings to the NGSIM-style ``traj`` / ``tracks`` tables and the train/val/test split."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from datagen.dataset import SplitData, Tracks
+from datagen.grid import GridSpec, social_grid
+from datagen.labels import LabelSpec, lateral_labels, longitudinal_labels
+from datagen.recorder import FlowRecording
+from datagen.road import LEFT, Road
+
+
+@dataclass(frozen=True)
+class SampleSpec:
+    """Which anchor rows become samples (conf/record.yaml ``samples``)."""
+
+    history_frames: int = 30  # t_h: 3 s of history before the anchor frame (SPEC, Dataset)
+    min_future_frames: int = 1
+    anchor_stride: int = 10
+    split: tuple[float, float, float] = (0.7, 0.1, 0.2)
+
+
+@dataclass
+class FlowTables:
+    """All anchor rows and tracks of one flow (dataset ``ds_id``), before the split."""
+
+    ds_id: int
+    traj: np.ndarray
+    tracks: dict[tuple[int, int], np.ndarray]
+    n_vehicles: int
+    dropped_vehicles: int
+
+
+def flow_tables(
+    rec: FlowRecording, ds_id: int, road: Road, grid: GridSpec, labels: LabelSpec, samples: SampleSpec
+) -> FlowTables:
+    """Tracks, maneuver labels, anchor rows and their social grids of one recorded flow."""
+    lane = road.lane_of(rec.lat)
+    # Track boundaries (rows are sorted by vehicle, then frame).
+    change = np.flatnonzero(np.diff(rec.veh)) + 1
+    starts = np.concatenate([[0], change])
+    ends = np.concatenate([change, [len(rec.veh)]])
+    lat_lab = np.empty(len(rec.veh), dtype=np.int64)
+    lon_lab = np.empty(len(rec.veh), dtype=np.int64)
+    idx_in_track = np.empty(len(rec.veh), dtype=np.int64)
+    track_len = np.empty(len(rec.veh), dtype=np.int64)
+    valid = np.ones(len(rec.veh), dtype=bool)
+    tracks: dict[tuple[int, int], np.ndarray] = {}
+    dropped = 0
+    for s, e in zip(starts, ends):
+        fr = rec.frame[s:e]
+        if np.any(np.diff(fr) != 1):  # a gap (teleport): the track is not usable as a trajectory
+            valid[s:e] = False
+            dropped += 1
+            continue
+        lat_lab[s:e] = lateral_labels(lane[s:e], labels, left_step=LEFT)
+        lon_lab[s:e] = longitudinal_labels(rec.lon[s:e], labels)
+        idx_in_track[s:e] = np.arange(e - s)
+        track_len[s:e] = e - s
+        tracks[(ds_id, int(rec.veh[s]))] = np.vstack([fr.astype(np.float64), rec.lat[s:e], rec.lon[s:e]])
+    anchor = (
+        valid
+        & (rec.lon >= road.warmup)
+        & (rec.frame % samples.anchor_stride == 0)
+        & (idx_in_track >= samples.history_frames)
+        & (idx_in_track <= track_len - 1 - samples.min_future_frames)
+    )
+    # Social grids, frame by frame, among every usable vehicle present in the frame.
+    order = np.lexsort((rec.veh, rec.frame))
+    order = order[valid[order]]
+    fr_sorted = rec.frame[order]
+    bounds = np.flatnonzero(np.diff(fr_sorted)) + 1
+    f_starts = np.concatenate([[0], bounds])
+    f_ends = np.concatenate([bounds, [len(order)]])
+    rows = []
+    for s, e in zip(f_starts, f_ends):
+        if fr_sorted[s] % samples.anchor_stride:
+            continue
+        members = order[s:e]
+        targets = np.flatnonzero(anchor[members])
+        if len(targets) == 0:
+            continue
+        g = social_grid(lane[members], rec.lon[members], rec.veh[members], grid, targets)
+        t = members[targets]
+        meta = np.column_stack(
+            [
+                np.full(len(t), ds_id),
+                rec.veh[t],
+                rec.frame[t],
+                rec.lat[t],
+                rec.lon[t],
+                lane[t],
+                lat_lab[t],
+                lon_lab[t],
+            ]
+        ).astype(np.float64)
+        rows.append(np.hstack([meta, g.astype(np.float64)]))
+    traj = np.vstack(rows) if rows else np.zeros((0, 8 + grid.size))
+    traj = traj[np.lexsort((traj[:, 2], traj[:, 1]))]
+    return FlowTables(ds_id, traj, tracks, n_vehicles=len(starts), dropped_vehicles=dropped)
+
+
+def split_vehicles(veh_ids: np.ndarray, fractions: tuple[float, float, float], seed: int) -> dict[str, np.ndarray]:
+    """Disjoint train/val/test sets of vehicle ids (a seeded permutation cut 70/10/20)."""
+    ids = np.sort(np.unique(veh_ids))
+    perm = np.random.default_rng(seed).permutation(ids)
+    n_train = int(round(fractions[0] * len(ids)))
+    n_val = int(round(fractions[1] * len(ids)))
+    return {
+        "train": np.sort(perm[:n_train]),
+        "val": np.sort(perm[n_train : n_train + n_val]),
+        "test": np.sort(perm[n_train + n_val :]),
+    }
+
+
+def split_tables(flows: list[FlowTables], samples: SampleSpec, seed: int) -> dict[str, SplitData]:
+    """Split every flow by vehicle and gather each split's rows and the tracks they need: the targets'
+    own and every neighbour its grids name, whatever split that neighbour's own rows are in."""
+    out = {}
+    parts: dict[str, list[tuple[np.ndarray, dict]]] = {"train": [], "val": [], "test": []}
+    for ft in flows:
+        vehicles = np.array([veh for (_, veh) in ft.tracks], dtype=np.int64)
+        sets = split_vehicles(vehicles, samples.split, seed * 1000 + ft.ds_id)
+        for name, ids in sets.items():
+            rows = ft.traj[np.isin(ft.traj[:, 1].astype(np.int64), ids)]
+            needed = np.union1d(rows[:, 1], rows[:, 8:].ravel()).astype(np.int64)
+            needed = needed[needed > 0]
+            parts[name].append((rows, {(ft.ds_id, int(v)): ft.tracks[(ft.ds_id, int(v))] for v in needed}))
+    for name, items in parts.items():
+        traj = np.vstack([r for r, _ in items]) if items else np.zeros((0, 8))
+        tracks: dict = {}
+        for _, t in items:
+            tracks.update(t)
+        out[name] = SplitData(traj, Tracks.from_dict(tracks))
+    return out

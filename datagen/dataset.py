@@ -1,0 +1,204 @@
+"""NGSIM-style dataset tables (the layout of Deo & Trivedi's CS-LSTM preprocessing) and their files.
+
+``traj``: one row per (vehicle, anchor frame), float64 columns
+``[dsId, vehId, frame, localX, localY, laneId, lat, lon, grid_0 .. grid_{3G-1}]`` with localX the
+lateral and localY the longitudinal position (NGSIM's naming), lat/lon the maneuver classes
+(:mod:`datagen.labels`) and the grid the neighbour ids (:mod:`datagen.grid`).
+
+``tracks[dsId][vehId]``: ``[frame; localX; localY]`` (3 x n) over the vehicle's recorded life. Held
+flat in :class:`Tracks` (all tracks concatenated, with an index), which is also the fast on-disk
+layout (``format=npz``: ``TrainSet.npz`` ...); ``format=mat`` writes the reference layout
+(``TrainSet.mat`` with ``traj`` and the cell array ``tracks`` of shape (n_datasets, max_vehId)).
+Both files are written byte-deterministically.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+TRAJ_COLUMNS = ("dsId", "vehId", "frame", "localX", "localY", "laneId", "lat", "lon")
+N_TRAJ_META = len(TRAJ_COLUMNS)
+SPLITS = {"train": "TrainSet", "val": "ValSet", "test": "TestSet"}
+FORMATS = ("npz", "mat")
+META_FILE = "meta.json"
+_ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
+_MAT_HEADER = b"MATLAB 5.0 MAT-file, written by datagen (lanechange-mpc)"
+
+
+class DatasetError(ValueError):
+    """A dataset file is missing, corrupt or does not match what was asked for (one-line message)."""
+
+
+@dataclass
+class Tracks:
+    """All tracks of a split, concatenated: track ``i`` is ``data[:, start[i]:start[i] + length[i]]``."""
+
+    keys: np.ndarray  # (M, 2) int64 (dsId, vehId), sorted lexicographically
+    start: np.ndarray  # (M,) int64
+    length: np.ndarray  # (M,) int64
+    data: np.ndarray  # (3, total) float64 rows frame, localX, localY
+
+    @classmethod
+    def from_dict(cls, tracks: dict[tuple[int, int], np.ndarray]) -> "Tracks":
+        keys = sorted(tracks)
+        arrays = [np.asarray(tracks[k], dtype=np.float64).reshape(3, -1) for k in keys]
+        length = np.array([a.shape[1] for a in arrays], dtype=np.int64)
+        start = np.concatenate([[0], np.cumsum(length)[:-1]]).astype(np.int64)
+        data = np.concatenate(arrays, axis=1) if arrays else np.zeros((3, 0))
+        return cls(np.array(keys, dtype=np.int64).reshape(-1, 2), start, length, data)
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+    def find(self, ds: np.ndarray, veh: np.ndarray) -> np.ndarray:
+        """Row of each (ds, veh) pair in ``keys``, -1 where there is no such track (vectorised)."""
+        ds = np.asarray(ds, dtype=np.int64)
+        veh = np.asarray(veh, dtype=np.int64)
+        if len(self.keys) == 0:
+            return np.full(ds.shape, -1, dtype=np.int64)
+        code = self.keys[:, 0] * (1 << 32) + self.keys[:, 1]
+        q = ds * (1 << 32) + veh
+        i = np.clip(np.searchsorted(code, q), 0, len(code) - 1)
+        return np.where(code[i] == q, i, -1)
+
+    def get(self, ds: int, veh: int) -> np.ndarray | None:
+        i = int(self.find(np.array([ds]), np.array([veh]))[0])
+        if i < 0:
+            return None
+        return self.data[:, self.start[i] : self.start[i] + self.length[i]]
+
+    def to_cell(self) -> np.ndarray:
+        """The reference layout: object array (n_datasets, max_vehId) of 3 x n arrays (empty if none)."""
+        n_ds = int(self.keys[:, 0].max()) if len(self) else 0
+        n_veh = int(self.keys[:, 1].max()) if len(self) else 0
+        cell = np.empty((n_ds, n_veh), dtype=object)
+        for i in range(n_ds):
+            for j in range(n_veh):
+                cell[i, j] = np.zeros((0, 0))
+        for (ds, veh), s, n in zip(self.keys, self.start, self.length):
+            cell[ds - 1, veh - 1] = self.data[:, s : s + n]
+        return cell
+
+    @classmethod
+    def from_cell(cls, cell: np.ndarray) -> "Tracks":
+        tracks = {}
+        cell = np.atleast_2d(cell)
+        for i in range(cell.shape[0]):
+            for j in range(cell.shape[1]):
+                a = np.asarray(cell[i, j], dtype=np.float64)
+                if a.size:
+                    tracks[(i + 1, j + 1)] = a.reshape(3, -1)
+        return cls.from_dict(tracks)
+
+
+@dataclass
+class SplitData:
+    """One split (train, val or test): its anchor rows and every track they need."""
+
+    traj: np.ndarray
+    tracks: Tracks
+
+    @property
+    def grid_size(self) -> int:
+        return self.traj.shape[1] - N_TRAJ_META
+
+
+def split_path(root: str | os.PathLike, split: str, fmt: str) -> Path:
+    if split not in SPLITS:
+        raise DatasetError(f"unknown split '{split}': use one of {sorted(SPLITS)}")
+    return Path(root) / f"{SPLITS[split]}.{fmt}"
+
+
+# ---------------------------------------------------------------------------------------- writing
+def _write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """An uncompressed .npz (``np.load`` reads it) with fixed timestamps, so it is byte-deterministic."""
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
+        for name, arr in arrays.items():
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=_ZIP_EPOCH)
+            info.external_attr = 0o644 << 16
+            buf = io.BytesIO()
+            np.lib.format.write_array(buf, np.ascontiguousarray(arr), allow_pickle=False)
+            zf.writestr(info, buf.getvalue())
+
+
+def _write_mat(path: Path, split: SplitData) -> None:
+    from scipy.io import savemat
+
+    savemat(path, {"traj": split.traj, "tracks": split.tracks.to_cell()}, do_compression=False)
+    # scipy stamps the creation time into the 116-byte header text; fix it for determinism.
+    with open(path, "r+b") as f:
+        f.write(_MAT_HEADER.ljust(116, b" "))
+
+
+def write_split(path: Path, split: SplitData, fmt: str) -> None:
+    if fmt == "npz":
+        t = split.tracks
+        _write_npz(
+            path,
+            {
+                "traj": split.traj,
+                "tracks_keys": t.keys,
+                "tracks_start": t.start,
+                "tracks_length": t.length,
+                "tracks_data": t.data,
+            },
+        )
+    elif fmt == "mat":
+        _write_mat(path, split)
+    else:
+        raise DatasetError(f"unknown format '{fmt}': use one of {list(FORMATS)}")
+
+
+def meta_bytes(meta: dict) -> bytes:
+    return (json.dumps(meta, indent=2, sort_keys=True) + "\n").encode()
+
+
+# ---------------------------------------------------------------------------------------- reading
+def detect_format(root: str | os.PathLike) -> str:
+    for fmt in FORMATS:
+        if split_path(root, "train", fmt).exists():
+            return fmt
+    raise DatasetError(f"no dataset in '{root}': expected TrainSet.npz or TrainSet.mat (run datagen/record.py)")
+
+
+def load_split(root: str | os.PathLike, split: str, fmt: str | None = None) -> SplitData:
+    """Read one split written by the recorder (either format) or by the reference NGSIM preprocessing."""
+    fmt = fmt or detect_format(root)
+    path = split_path(root, split, fmt)
+    if not path.exists():
+        raise DatasetError(f"missing dataset file '{path}' (run datagen/record.py or point data.root at it)")
+    try:
+        if fmt == "npz":
+            with np.load(path, allow_pickle=False) as z:
+                traj = z["traj"]
+                tracks = Tracks(z["tracks_keys"], z["tracks_start"], z["tracks_length"], z["tracks_data"])
+        else:
+            from scipy.io import loadmat
+
+            m = loadmat(path)
+            traj = np.asarray(m["traj"], dtype=np.float64)
+            tracks = Tracks.from_cell(m["tracks"])
+    except DatasetError:
+        raise
+    except Exception as exc:  # corrupt zip / mat / missing key
+        raise DatasetError(f"corrupt dataset file '{path}': {type(exc).__name__}: {exc}") from None
+    if traj.ndim != 2 or traj.shape[1] <= N_TRAJ_META:
+        raise DatasetError(f"corrupt dataset file '{path}': traj has shape {traj.shape}, expected (N, 8 + grid)")
+    return SplitData(np.asarray(traj, dtype=np.float64), tracks)
+
+
+def load_meta(root: str | os.PathLike) -> dict | None:
+    path = Path(root) / META_FILE
+    if not path.exists():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise DatasetError(f"corrupt '{path}': {exc}") from None

@@ -1,0 +1,323 @@
+"""The recorder's job: validate the config, simulate the flows, build the tables, write them atomically."""
+
+from __future__ import annotations
+
+import hashlib
+import multiprocessing as mp
+import os
+import shutil
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+from datagen.build import FlowTables, SampleSpec, flow_tables, split_tables
+from datagen.dataset import FORMATS, META_FILE, SPLITS, SplitData, meta_bytes, split_path, write_split
+from datagen.grid import GridSpec
+from datagen.labels import LabelSpec
+from datagen.recorder import record_flow
+from datagen.road import Road
+from datagen.traffic import Flow, Perturbations, SumoOptions, sumo_version
+
+RUNTIME_KEYS = ("out_dir", "gui", "workers", "progress")
+"""Config keys that do not change the data (left out of meta.json, so output stays byte-identical)."""
+
+
+class ConfigError(ValueError):
+    """Bad recorder input, reported as one line before SUMO starts."""
+
+
+@dataclass(frozen=True)
+class RecordJob:
+    road: Road
+    grid: GridSpec
+    labels: LabelSpec
+    samples: SampleSpec
+    sumo: SumoOptions
+    perturbations: Perturbations
+    flows: tuple[Flow, ...]
+    duration: float
+    warmup_time: float
+    seed: int
+    out_dir: Path
+    fmt: str
+    gui: bool
+    workers: int
+    progress: bool
+
+
+def parse_job(cfg: DictConfig) -> RecordJob:
+    """Check every input before anything runs; raise ConfigError with one line on the first problem."""
+    try:
+        duration = float(cfg.duration)
+    except (TypeError, ValueError):
+        raise ConfigError(f"duration must be a number of seconds, got '{cfg.duration}'") from None
+    if not duration > 0:
+        raise ConfigError(f"duration must be positive, got {cfg.duration}: e.g. duration=1000")
+    if cfg.warmup_time < 0:
+        raise ConfigError(f"warmup_time must be >= 0, got {cfg.warmup_time}")
+    names = list(cfg.flows) if not isinstance(cfg.flows, str) else [cfg.flows]
+    known = sorted(cfg.flow_defs)
+    if not names:
+        raise ConfigError(f"flows is empty: choose from {known}, e.g. flows=[light,dense]")
+    for n in names:
+        if n not in cfg.flow_defs:
+            raise ConfigError(f"unknown flow '{n}': choose from {known} (conf/flow/*.yaml)")
+    if len(set(names)) != len(names):
+        raise ConfigError(f"flows lists a flow twice: {names}")
+    if cfg.format not in FORMATS:
+        raise ConfigError(f"unknown format '{cfg.format}': use one of {list(FORMATS)}")
+    out_dir = Path(str(cfg.out_dir))
+    _check_out_dir(out_dir)
+    try:
+        road = instantiate(cfg.road)
+        grid = instantiate(cfg.grid)
+        samples = instantiate(cfg.samples, split=tuple(cfg.samples.split))
+        flows = tuple(Flow.from_config(n, cfg.flow_defs[n]) for n in names)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    if abs(sum(samples.split) - 1.0) > 1e-9 or min(samples.split) < 0:
+        raise ConfigError(f"samples.split must be three non-negative fractions summing to 1, got {list(samples.split)}")
+    if samples.anchor_stride < 1:
+        raise ConfigError(f"samples.anchor_stride must be >= 1, got {samples.anchor_stride}")
+    return RecordJob(
+        road=road,
+        grid=grid,
+        labels=instantiate(cfg.labels),
+        samples=samples,
+        sumo=instantiate(cfg.sumo, extra_args=tuple(cfg.sumo.extra_args)),
+        perturbations=perturbations(cfg.perturbations),
+        flows=flows,
+        duration=duration,
+        warmup_time=float(cfg.warmup_time),
+        seed=int(cfg.seed),
+        out_dir=out_dir,
+        fmt=str(cfg.format),
+        gui=bool(cfg.gui),
+        workers=max(1, int(cfg.workers)),
+        progress=bool(cfg.progress),
+    )
+
+
+def perturbations(cfg) -> Perturbations:
+    p = Perturbations(float(cfg.rate_per_hour), tuple(cfg.speed_factor), tuple(cfg.duration_s))
+    if p.rate_per_hour < 0 or not 0 < p.speed_factor[0] <= p.speed_factor[1] or not 0 < p.duration_s[0] <= p.duration_s[1]:
+        raise ConfigError(f"perturbations: need rate_per_hour >= 0 and increasing positive ranges, got {p}")
+    return p
+
+
+def _check_out_dir(out_dir: Path) -> None:
+    if out_dir.exists():
+        if not out_dir.is_dir():
+            raise ConfigError(f"out_dir '{out_dir}' exists and is not a directory: choose another out_dir=")
+        if any(out_dir.iterdir()) and not (out_dir / META_FILE).exists():
+            raise ConfigError(
+                f"out_dir '{out_dir}' is not empty and holds no dataset (no {META_FILE}): "
+                "refusing to replace it, choose another out_dir="
+            )
+        parent = out_dir.resolve().parent
+    else:
+        parent = out_dir.resolve().parent
+        while not parent.exists():
+            parent = parent.parent
+    if not os.access(parent, os.W_OK | os.X_OK) or (out_dir.exists() and not os.access(out_dir, os.W_OK)):
+        raise ConfigError(f"out_dir '{out_dir}' is not writable: choose another out_dir=")
+
+
+# ------------------------------------------------------------------------------------- the work
+def _simulate(args) -> tuple[FlowTables, dict]:
+    job, i, queue = args
+    flow = job.flows[i]
+    tick = (lambda: queue.put(i)) if queue is not None else None
+    t0 = time.perf_counter()
+    rec = record_flow(
+        flow,
+        job.road,
+        seed=job.seed + i,
+        duration=job.duration,
+        warmup_time=job.warmup_time,
+        min_lon=job.road.warmup - job.grid.half_range,
+        opts=job.sumo,
+        perturbations=job.perturbations,
+        gui=job.gui,
+        on_second=tick,
+    )
+    t1 = time.perf_counter()
+    tables = flow_tables(rec, i + 1, job.road, job.grid, job.labels, job.samples)
+    stats = {
+        "vehicles": int(len(np.unique(rec.veh))),
+        "vtypes": _vtype_counts([rec.vtypes[v - 1] for v in np.unique(rec.veh)]),
+        "rows": int(len(tables.traj)),
+        "dropped_vehicles": tables.dropped_vehicles,
+        "sim_s": t1 - t0,
+        "build_s": time.perf_counter() - t1,
+    }
+    return tables, stats
+
+
+def _vtype_counts(vtypes: list[str]) -> dict[str, int]:
+    names, counts = np.unique(np.array(vtypes, dtype=str), return_counts=True)
+    return {str(n): int(c) for n, c in zip(names, counts)}
+
+
+def simulate_flows(job: RecordJob) -> tuple[list[FlowTables], list[dict]]:
+    """Run every flow (in ``job.workers`` processes), one progress bar per flow in simulated seconds."""
+    from tqdm import tqdm
+
+    total = int(round(job.warmup_time + job.duration))
+    n = len(job.flows)
+    bars = [
+        tqdm(total=total, desc=f"{f.name:>7}", unit="s", position=i, leave=True, disable=not job.progress)
+        for i, f in enumerate(job.flows)
+    ]
+    try:
+        if job.workers == 1 or n == 1 or job.gui:
+            results = []
+            for i in range(n):
+                results.append(_simulate_inline(job, i, bars[i]))
+        else:
+            ctx = mp.get_context("spawn")
+            with ctx.Manager() as manager:
+                queue = manager.Queue()
+                with ProcessPoolExecutor(max_workers=min(job.workers, n), mp_context=ctx) as pool:
+                    futures = [pool.submit(_simulate, (job, i, queue)) for i in range(n)]
+                    while not all(f.done() for f in futures):
+                        _drain(queue, bars, timeout=0.2)
+                    _drain(queue, bars, timeout=0)
+                    results = [f.result() for f in futures]
+    finally:
+        for b in bars:
+            b.close()
+    return [r[0] for r in results], [r[1] for r in results]
+
+
+def _simulate_inline(job: RecordJob, i: int, bar) -> tuple[FlowTables, dict]:
+    class _Q:
+        def put(self, _):
+            bar.update(1)
+
+    return _simulate((job, i, _Q()))
+
+
+def _drain(queue, bars, timeout: float) -> None:
+    import queue as q
+
+    try:
+        while True:
+            i = queue.get(timeout=timeout) if timeout else queue.get_nowait()
+            bars[i].update(1)
+    except q.Empty:
+        pass
+
+
+def class_counts(traj: np.ndarray) -> dict:
+    lat = {name: int(np.sum(traj[:, 6] == k)) for k, name in ((1, "keep"), (2, "left"), (3, "right"))}
+    lon = {name: int(np.sum(traj[:, 7] == k)) for k, name in ((1, "normal"), (2, "braking"))}
+    return {"lat": lat, "lon": lon}
+
+
+def build_meta(job: RecordJob, cfg: DictConfig, splits: dict[str, SplitData], stats: list[dict], digests: dict) -> dict:
+    config = OmegaConf.to_container(cfg, resolve=True)
+    for k in RUNTIME_KEYS:
+        config.pop(k, None)
+    return {
+        "format": job.fmt,
+        "files": {s: split_path(".", s, job.fmt).name for s in SPLITS},
+        "sha256": digests,
+        "digest": hashlib.sha256("".join(digests[s] for s in sorted(digests)).encode()).hexdigest(),
+        "seed": job.seed,
+        "sumo_version": sumo_version(),
+        "units": {"length": "m", "time": "s", "speed": "m/s"},
+        "frame_rate_hz": round(1.0 / job.sumo.step_length, 6),
+        "coordinates": {
+            "localX": "lateral position y (m), left positive; lane centers "
+            + ", ".join(f"{job.road.lane_center(i):.2f}" for i in range(job.road.n_lanes)),
+            "localY": "longitudinal position x of the front bumper (m)",
+            "laneId": "SUMO lane index, 0 = rightmost, grows to the left",
+        },
+        "traj_columns": ["dsId", "vehId", "frame", "localX", "localY", "laneId", "lat", "lon"]
+        + [f"grid_{k}" for k in range(job.grid.size)],
+        "grid": asdict(job.grid),
+        "perturbations": asdict(job.perturbations),
+        "labels": asdict(job.labels),
+        "samples": {**asdict(job.samples), "split": list(job.samples.split)},
+        "road": asdict(job.road),
+        "datasets": [
+            {"dsId": i + 1, "flow": f.name, **{k: v for k, v in st.items() if not k.endswith("_s")}}
+            for i, (f, st) in enumerate(zip(job.flows, stats))
+        ],
+        "counts": {
+            s: {"rows": int(len(d.traj)), "vehicles": int(len(np.unique(d.traj[:, :2], axis=0))) if len(d.traj) else 0,
+                "tracks": len(d.tracks), "maneuvers": class_counts(d.traj)}
+            for s, d in splits.items()
+        },
+        "config": config,
+    }
+
+
+def write_dataset(job: RecordJob, cfg: DictConfig, splits: dict[str, SplitData], stats: list[dict]) -> dict:
+    """Write every file into a staging folder beside ``out_dir``, then swap it in: an interrupted run leaves
+    the older dataset whole, and never a half-written set."""
+    out_dir = job.out_dir
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.partial-", dir=out_dir.parent))
+    try:
+        digests = {}
+        for name, data in splits.items():
+            path = split_path(stage, name, job.fmt)
+            write_split(path, data, job.fmt)
+            digests[name] = _sha256(path)
+        meta = build_meta(job, cfg, splits, stats, digests)
+        (stage / META_FILE).write_bytes(meta_bytes(meta))
+        os.chmod(stage, 0o755)
+        old = None
+        if out_dir.exists():
+            old = out_dir.parent / f".{out_dir.name}.old-{os.getpid()}"
+            os.replace(out_dir, old)
+        os.replace(stage, out_dir)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+    return meta
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def summary(meta: dict, out_dir: Path, wall_s: float) -> str:
+    lines = [f"recorded {len(meta['datasets'])} flow(s) into {out_dir}/ ({meta['format']}) in {wall_s:.1f} s"]
+    lines.append(f"  {'dsId':>4} {'flow':>7} {'vehicles':>9} {'rows':>8}")
+    for d in meta["datasets"]:
+        lines.append(f"  {d['dsId']:>4} {d['flow']:>7} {d['vehicles']:>9} {d['rows']:>8}")
+    lines.append(f"  {'split':>12} {'rows':>8} {'vehicles':>9} {'keep':>7} {'left':>6} {'right':>6} {'normal':>7} {'brake':>6}")
+    for s, c in meta["counts"].items():
+        m = c["maneuvers"]
+        lines.append(
+            f"  {s:>12} {c['rows']:>8} {c['vehicles']:>9} {m['lat']['keep']:>7} {m['lat']['left']:>6} "
+            f"{m['lat']['right']:>6} {m['lon']['normal']:>7} {m['lon']['braking']:>6}"
+        )
+    lines.append(f"  digest {meta['digest'][:16]}  SUMO {meta['sumo_version']}")
+    return "\n".join(lines)
+
+
+def record(cfg: DictConfig) -> dict:
+    """The whole job; returns meta.json's content."""
+    job = parse_job(cfg)
+    t0 = time.perf_counter()
+    tables, stats = simulate_flows(job)
+    splits = split_tables(tables, job.samples, job.seed)
+    meta = write_dataset(job, cfg, splits, stats)
+    print(summary(meta, job.out_dir, time.perf_counter() - t0))
+    return meta

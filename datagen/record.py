@@ -1,0 +1,24 @@
+"""python datagen/record.py [duration=1000] [flows=[light,dense]] [seed=42] [out_dir=data/sumo] [format=npz|mat]
+
+Simulate the highway flows in SUMO and record them as NGSIM-style tensors (see datagen/pipeline.py).
+"""
+
+import sys
+
+import hydra
+from omegaconf import DictConfig
+
+from datagen.dataset import DatasetError
+from datagen.pipeline import ConfigError, record
+
+
+@hydra.main(config_path="../conf", config_name="record", version_base=None)
+def main(cfg: DictConfig) -> None:
+    try:
+        record(cfg)
+    except (ConfigError, DatasetError, RuntimeError, FileNotFoundError) as exc:
+        sys.exit(f"error: {exc}")
+
+
+if __name__ == "__main__":
+    main()

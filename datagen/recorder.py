@@ -1,0 +1,128 @@
+"""Simulate one traffic flow in SUMO (libsumo, subscriptions) and record every vehicle's positions."""
+
+from __future__ import annotations
+
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from itertools import chain
+from operator import itemgetter
+
+import numpy as np
+import pandas as pd
+
+from datagen.road import Road
+from datagen.traffic import DEFAULT_LENGTH, Flow, Perturbations, SumoOptions, build_network, routes_xml, start_sumo, sumo_command
+
+
+@dataclass
+class FlowRecording:
+    """Raw per-frame samples of one flow, sorted by (vehicle, frame); vehicle ids are 1..n."""
+
+    name: str
+    frame: np.ndarray  # (K,) int64, frame number (step index since the simulation's start)
+    veh: np.ndarray  # (K,) int64
+    lat: np.ndarray  # (K,) lateral position y (m)
+    lon: np.ndarray  # (K,) longitudinal position x of the front bumper (m)
+    sumo_ids: list[str]  # sumo_ids[i - 1] is vehicle i
+    vtypes: list[str]  # vtype of vehicle i at index i - 1
+    lengths: np.ndarray  # (n,) vehicle lengths (m)
+
+
+def _step_flow(api, n_steps: int, first_frame: int, steps_per_second: int, second_hook, record: bool):
+    """Step SUMO ``n_steps`` times, calling ``second_hook(ids)`` once a simulated second; with ``record``,
+    return the per-step subscription dicts (vehicle -> {VAR_POSITION: (x, y)}) from ``first_frame`` on."""
+    from libsumo import constants as tc
+
+    frames = []
+    if record:
+        api.simulation.subscribe([tc.VAR_DEPARTED_VEHICLES_IDS])
+    for k in range(n_steps):
+        api.simulationStep()
+        second = (k + 1) % steps_per_second == 0
+        if record:
+            for vid in api.simulation.getSubscriptionResults()[tc.VAR_DEPARTED_VEHICLES_IDS]:
+                api.vehicle.subscribe(vid, [tc.VAR_POSITION])
+            if k >= first_frame:
+                frames.append(api.vehicle.getAllSubscriptionResults())
+        if second:
+            second_hook(frames[-1].keys() if record and k >= first_frame else api.vehicle.getIDList())
+    return frames
+
+
+def _flatten(frames: list[dict], first_frame: int):
+    """Frame numbers, SUMO ids and positions of every (step, vehicle) sample, in C-level loops."""
+    from libsumo import constants as tc
+
+    counts = np.fromiter((len(f) for f in frames), dtype=np.int64, count=len(frames))
+    frame = np.repeat(np.arange(first_frame + 1, first_frame + 1 + len(frames), dtype=np.int64), counts)
+    ids = list(chain.from_iterable(frames))
+    get_pos = itemgetter(tc.VAR_POSITION)
+    pos = np.array(list(map(get_pos, chain.from_iterable(f.values() for f in frames))), dtype=np.float64)
+    return frame, ids, pos.reshape(-1, 2)
+
+
+def record_flow(
+    flow: Flow,
+    road: Road,
+    seed: int,
+    duration: float,
+    warmup_time: float,
+    min_lon: float,
+    opts: SumoOptions,
+    perturbations: Perturbations = Perturbations(),
+    gui: bool = False,
+    on_second=None,
+    plain: bool = False,
+) -> FlowRecording | None:
+    """Simulate ``warmup_time + duration`` seconds of ``flow``; record the last ``duration`` seconds of
+    every vehicle at ``lon >= min_lon``. ``plain=True`` only steps SUMO (the benchmark's baseline)."""
+    dt = opts.step_length
+    first_frame = int(round(warmup_time / dt))
+    n_steps = first_frame + int(round(duration / dt))
+    with tempfile.TemporaryDirectory(prefix="lanechange-sumo-") as tmp:
+        tmp = Path(tmp)
+        net = build_network(road, tmp)
+        routes = tmp / "flows.rou.xml"
+        routes.write_text(routes_xml([flow], begin=0.0, end=n_steps * dt))
+        api = start_sumo(sumo_command(net, routes, seed, n_steps * dt + dt, opts, gui), gui)
+        try:
+            rng = np.random.default_rng(seed)
+
+            def second_hook(ids):
+                perturbations.apply(api, ids, rng, road.speed_limit)
+                if on_second is not None:
+                    on_second()
+
+            frames = _step_flow(api, n_steps, first_frame, int(round(1 / dt)), second_hook, record=not plain)
+        finally:
+            api.close()
+    if plain:
+        return None
+    frame, ids, pos = _flatten(frames, first_frame)
+    codes, uniques = pd.factorize(pd.Series(ids, dtype=object), sort=False)  # 1..n in order of appearance
+    veh = codes.astype(np.int64) + 1
+    sumo_ids = [str(u) for u in uniques]
+    keep = pos[:, 0] >= min_lon
+    frame, veh, pos = frame[keep], veh[keep], pos[keep]
+    order = np.lexsort((frame, veh))
+    vtypes = [vtype_of(flow, s) for s in sumo_ids]
+    by_id = {vt.id: vt for vt in flow.vtypes}
+    lengths = np.array([float(by_id[t].attributes.get("length", DEFAULT_LENGTH)) for t in vtypes])
+    return FlowRecording(
+        name=flow.name,
+        frame=frame[order],
+        veh=veh[order],
+        lat=pos[order, 1],
+        lon=pos[order, 0],
+        sumo_ids=list(sumo_ids),
+        vtypes=vtypes,
+        lengths=lengths,
+    )
+
+
+def vtype_of(flow: Flow, sumo_id: str) -> str:
+    """The flow's vehicle type of a vehicle, from its SUMO id ``<flow>_<vtype>_flow.<n>``."""
+    stem = sumo_id.rsplit(".", 1)[0]
+    return stem[len(flow.name) + 1 : -len("_flow")]

@@ -1,0 +1,207 @@
+"""The highway scenario in SUMO's own files: the network (netconvert) and the traffic flows (routes).
+
+Surrounding vehicles (paper, Simulation): IDM car following, LC2013 lane changing with the tendency to
+keep right cancelled (``lcKeepRight=0``) and overtaking allowed on every lane (``lcOvertakeRight=1``).
+Heterogeneous desired speeds come from each vehicle type's ``speedFactor`` distribution.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+from dataclasses import dataclass, field
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+
+from datagen.road import Road
+
+EDGE_ID = "highway"
+ROUTE_ID = "highway_route"
+DEFAULT_LENGTH = 5.0
+"""SUMO's default passenger-car length (m); the paper's b."""
+
+
+def sumo_home() -> str:
+    """SUMO's home from the eclipse-sumo wheel (``SUMO_HOME`` is set from it if unset)."""
+    import sumo
+
+    os.environ.setdefault("SUMO_HOME", sumo.SUMO_HOME)
+    return sumo.SUMO_HOME
+
+
+def sumo_binary(name: str) -> str:
+    """Path of a SUMO executable (``sumo``, ``sumo-gui``, ``netconvert``) of the installed wheel."""
+    path = Path(sumo_home()) / "bin" / name
+    if not path.exists():
+        raise FileNotFoundError(f"SUMO's '{name}' not found under {path.parent}: reinstall eclipse-sumo")
+    return str(path)
+
+
+def sumo_version() -> str:
+    out = subprocess.run([sumo_binary("sumo"), "--version"], capture_output=True, text=True, check=True)
+    return out.stdout.splitlines()[0].strip()
+
+
+@dataclass(frozen=True)
+class VehicleType:
+    """A SUMO ``vType`` and its share of a flow; ``attributes`` go into the XML as they are."""
+
+    id: str
+    probability: float
+    attributes: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Flow:
+    """One traffic flow (conf/flow/*.yaml): Poisson arrivals of ``vehs_per_hour`` over all lanes."""
+
+    name: str
+    vehs_per_hour: float
+    vtypes: tuple[VehicleType, ...]
+    depart_speed: str = "desired"
+    depart_lane: str = "random"
+
+    @classmethod
+    def from_config(cls, name: str, cfg) -> "Flow":
+        vtypes = tuple(
+            VehicleType(str(k), float(v["probability"]), dict(v.get("attributes", {})))
+            for k, v in cfg["vtypes"].items()
+        )
+        if cfg["vehs_per_hour"] <= 0 or not vtypes or any(t.probability <= 0 for t in vtypes):
+            raise ValueError(f"flow '{name}': need vehs_per_hour > 0 and vtypes with probability > 0")
+        return cls(
+            name=name,
+            vehs_per_hour=float(cfg["vehs_per_hour"]),
+            vtypes=vtypes,
+            depart_speed=str(cfg.get("depart_speed", "desired")),
+            depart_lane=str(cfg.get("depart_lane", "random")),
+        )
+
+
+def network_xml(road: Road) -> tuple[str, str]:
+    """Plain node and edge XML of the straight highway (lanes spread to the right of y = 0)."""
+    nodes = (
+        "<nodes>\n"
+        f'  <node id="start" x="0.00" y="0.00"/>\n'
+        f'  <node id="end" x="{road.length:.2f}" y="0.00"/>\n'
+        "</nodes>\n"
+    )
+    edges = (
+        "<edges>\n"
+        f'  <edge id="{EDGE_ID}" from="start" to="end" numLanes="{road.n_lanes}" '
+        f'speed="{road.speed_limit:.2f}" width="{road.lane_width:.2f}" spreadType="right"/>\n'
+        "</edges>\n"
+    )
+    return nodes, edges
+
+
+def build_network(road: Road, workdir: Path) -> Path:
+    """Run SUMO's netconvert on the plain XML; returns the ``.net.xml`` path."""
+    workdir.mkdir(parents=True, exist_ok=True)
+    nodes, edges = network_xml(road)
+    (workdir / "highway.nod.xml").write_text(nodes)
+    (workdir / "highway.edg.xml").write_text(edges)
+    net = workdir / "highway.net.xml"
+    cmd = [
+        sumo_binary("netconvert"),
+        "--node-files", str(workdir / "highway.nod.xml"),
+        "--edge-files", str(workdir / "highway.edg.xml"),
+        "--output-file", str(net),
+        "--no-turnarounds", "true",
+        "--no-warnings", "true",
+    ]
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode != 0:
+        raise RuntimeError(f"netconvert failed: {res.stderr.strip().splitlines()[-1:]}")
+    return net
+
+
+def routes_xml(flows: list[Flow], begin: float, end: float, extra_vtypes: str = "") -> str:
+    """Routes file: every flow's vTypes and one Poisson flow per vehicle type."""
+    lines = ["<routes>"]
+    for flow in flows:
+        for vt in flow.vtypes:
+            attrs = " ".join(f"{k}={quoteattr(str(v))}" for k, v in vt.attributes.items())
+            lines.append(f'  <vType id="{flow.name}_{vt.id}" {attrs}/>')
+    if extra_vtypes:
+        lines.append(extra_vtypes)
+    lines.append(f'  <route id="{ROUTE_ID}" edges="{EDGE_ID}"/>')
+    for flow in flows:
+        total = sum(vt.probability for vt in flow.vtypes)
+        for vt in flow.vtypes:
+            rate = flow.vehs_per_hour / 3600.0 * vt.probability / total  # vehicles per second
+            lines.append(
+                f'  <flow id="{flow.name}_{vt.id}_flow" type="{flow.name}_{vt.id}" route="{ROUTE_ID}" '
+                f'begin="{begin:.1f}" end="{end:.1f}" period="exp({rate:.6f})" '
+                f'departLane="{flow.depart_lane}" departSpeed="{flow.depart_speed}" departPos="base"/>'
+            )
+    lines.append("</routes>\n")
+    return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class SumoOptions:
+    """SUMO run options (conf/record.yaml ``sumo``)."""
+
+    step_length: float = 0.1
+    lanechange_duration: float = 3.0
+    extra_args: tuple[str, ...] = ()
+
+
+def sumo_command(net: Path, routes: Path, seed: int, end: float, opts: SumoOptions, gui: bool = False) -> list[str]:
+    return [
+        sumo_binary("sumo-gui" if gui else "sumo"),
+        "--net-file", str(net),
+        "--route-files", str(routes),
+        "--step-length", f"{opts.step_length}",
+        "--seed", str(int(seed)),
+        "--begin", "0",
+        "--end", f"{end:.1f}",
+        "--lanechange.duration", f"{opts.lanechange_duration}",
+        "--no-step-log", "true",
+        "--no-warnings", "true",
+        "--duration-log.disable", "true",
+        *opts.extra_args,
+    ]
+
+
+def start_sumo(cmd: list[str], gui: bool = False):
+    """Start SUMO in-process through libsumo (or sumo-gui through TraCI when ``gui``); returns the API module."""
+    sumo_home()
+    if gui:
+        if not os.environ.get("DISPLAY"):
+            raise RuntimeError("gui=true needs a display (DISPLAY is not set): run without gui=true")
+        import traci as api
+    else:
+        import libsumo as api
+    api.start(cmd)
+    return api
+
+
+@dataclass(frozen=True)
+class Perturbations:
+    """Random slow-downs of surrounding vehicles (project's choice, conf ``perturbations``).
+
+    IDM traffic without disturbances flows so smoothly that no vehicle ever brakes by the labels' 20 %
+    and constant velocity predicts it perfectly. Each second every vehicle starts, with probability
+    ``rate_per_hour / 3600``, a slow-down to ``U(speed_factor) x speed_limit`` over ``U(duration_s)``
+    seconds (TraCI ``slowDown``), after which its car-following model takes over again; the vehicles
+    behind it react through IDM. Drawn from a seeded generator, so runs are reproducible.
+    """
+
+    rate_per_hour: float = 0.0
+    speed_factor: tuple[float, float] = (0.5, 0.8)
+    duration_s: tuple[float, float] = (3.0, 6.0)
+
+    def apply(self, api, vehicle_ids, rng, speed_limit: float) -> int:
+        """Start this second's slow-downs among ``vehicle_ids``; returns how many started."""
+        if self.rate_per_hour <= 0 or not vehicle_ids:
+            return 0
+        ids = sorted(vehicle_ids)
+        hit = np.flatnonzero(rng.random(len(ids)) < self.rate_per_hour / 3600.0)
+        for i in hit:
+            speed = rng.uniform(*self.speed_factor) * speed_limit
+            api.vehicle.slowDown(ids[i], speed, rng.uniform(*self.duration_s))
+        return len(hit)

@@ -1,0 +1,84 @@
+import numpy as np
+import pytest
+from scipy.io import loadmat
+
+from datagen.build import split_tables, split_vehicles, SampleSpec, FlowTables
+from datagen.dataset import DatasetError, SplitData, Tracks, load_split, split_path, write_split
+
+
+def _tiny_split(grid_cells=3):
+    tracks = {
+        (1, 1): np.vstack([np.arange(10, 20), np.full(10, -4.8), np.arange(10) * 2.5]),
+        (1, 3): np.vstack([np.arange(12, 30), np.full(18, -1.6), 5 + np.arange(18) * 2.4]),
+        (2, 2): np.vstack([np.arange(0, 5), np.full(5, -8.0), np.arange(5) * 1.0]),
+    }
+    traj = np.zeros((2, 8 + 3 * grid_cells))
+    traj[0, :8] = [1, 1, 15, -4.8, 12.5, 1, 1, 1]
+    traj[0, 8 + 1] = 3
+    traj[1, :8] = [2, 2, 3, -8.0, 3.0, 0, 2, 2]
+    return SplitData(traj, Tracks.from_dict(tracks))
+
+
+@pytest.mark.parametrize("fmt", ["npz", "mat"])
+def test_round_trip_and_byte_determinism(tmp_path, fmt):
+    split = _tiny_split()
+    a, b = tmp_path / f"a.{fmt}", tmp_path / f"b.{fmt}"
+    write_split(a, split, fmt)
+    write_split(b, split, fmt)
+    assert a.read_bytes() == b.read_bytes()
+    (tmp_path / "r").mkdir()
+    write_split(split_path(tmp_path / "r", "train", fmt), split, fmt)
+    back = load_split(tmp_path / "r", "train")
+    np.testing.assert_array_equal(back.traj, split.traj)
+    np.testing.assert_array_equal(back.tracks.keys, split.tracks.keys)
+    np.testing.assert_array_equal(back.tracks.data, split.tracks.data)
+    np.testing.assert_array_equal(back.tracks.get(1, 3), split.tracks.get(1, 3))
+
+
+def test_mat_layout_is_the_reference_one(tmp_path):
+    split = _tiny_split()
+    write_split(tmp_path / "TrainSet.mat", split, "mat")
+    m = loadmat(tmp_path / "TrainSet.mat")
+    assert m["traj"].shape == split.traj.shape
+    assert m["tracks"].shape == (2, 3)  # (n_datasets, max vehId)
+    np.testing.assert_array_equal(m["tracks"][0, 2], split.tracks.get(1, 3))
+    assert m["tracks"][0, 1].size == 0  # (1, 2) does not exist
+
+
+def test_tracks_find_is_vectorised_and_reports_missing():
+    t = _tiny_split().tracks
+    np.testing.assert_array_equal(t.find(np.array([1, 2, 1, 3]), np.array([3, 2, 2, 1])), [1, 2, -1, -1])
+
+
+def test_missing_and_corrupt_files_give_one_line_errors(tmp_path):
+    with pytest.raises(DatasetError, match="no dataset"):
+        load_split(tmp_path, "train")
+    (tmp_path / "TrainSet.npz").write_bytes(b"not a zip")
+    with pytest.raises(DatasetError, match="corrupt dataset file") as exc:
+        load_split(tmp_path, "train")
+    assert "\n" not in str(exc.value)
+
+
+def test_split_is_disjoint_and_keeps_cross_split_neighbours():
+    rng = np.random.default_rng(0)
+    sets = split_vehicles(np.arange(1, 101), (0.7, 0.1, 0.2), seed=3)
+    assert [len(sets[s]) for s in ("train", "val", "test")] == [70, 10, 20]
+    assert not set(sets["train"]) & set(sets["val"]) and not set(sets["train"]) & set(sets["test"])
+    assert not set(sets["val"]) & set(sets["test"])
+    # Every vehicle's row names its neighbour id+1 (wrapping): neighbours cross the split boundary.
+    n, g = 100, 3
+    tracks = {(1, v): np.vstack([np.arange(100), np.zeros(100), np.arange(100.0)]) for v in range(1, n + 1)}
+    traj = np.zeros((n, 8 + 3 * g))
+    traj[:, 0], traj[:, 1], traj[:, 2] = 1, np.arange(1, n + 1), 50
+    traj[:, 8 + 4] = np.arange(1, n + 1) % n + 1
+    ft = FlowTables(1, traj, tracks, n_vehicles=n, dropped_vehicles=0)
+    splits = split_tables([ft], SampleSpec(), seed=3)
+    seen = set()
+    for name, data in splits.items():
+        own = set(data.traj[:, 1].astype(int))
+        assert not own & seen
+        seen |= own
+        for nbr in data.traj[:, 8 + 4].astype(int):
+            assert data.tracks.get(1, nbr) is not None  # the neighbour's track is there, whatever its split
+        assert rng is not None
+    assert len(seen) == n
