@@ -132,6 +132,8 @@ def routes_xml(flows: list[Flow], begin: float, end: float, extra_vtypes: str = 
         total = sum(vt.probability for vt in flow.vtypes)
         for vt in flow.vtypes:
             rate = flow.vehs_per_hour / 3600.0 * vt.probability / total  # vehicles per second
+            if rate <= 0:  # an empty scenario (tests place their own vehicles)
+                continue
             lines.append(
                 f'  <flow id="{flow.name}_{vt.id}_flow" type="{flow.name}_{vt.id}" route="{ROUTE_ID}" '
                 f'begin="{begin:.1f}" end="{end:.1f}" period="exp({rate:.6f})" '

@@ -1,0 +1,34 @@
+# Lane-change NMPC on the dynamic bicycle model (paper, Lane-change Control: Table III, Constraints; SPEC "Control").
+# y_min / y_max come from the road (conf/road: y_min = -9.6 m, y_max = 0 m, paper Constraints).
+_target_: controller.control.ControlParams
+_convert_: all
+T: 50                # steps, project's choice: the decision's horizon (Table I)
+T_s: 0.1             # s, as the decision's time step
+v_ref: 27.0          # m/s, Table I reference speed
+lambda_v: 1.0        # Table III
+lambda_y: 100.0      # Table III
+lambda_delta: 1.0e5  # Table III
+lambda_ddelta: 1.0e4 # Table III
+lambda_a: 1.0        # Table III
+lambda_da: 50.0      # Table III
+lambda_l: 500.0      # Table III
+d_safe: 15.0         # m, paper: d_safe = 3b (leader distance penalty)
+v_min: 20.0          # m/s, Constraints (softened)
+v_max: 30.0          # m/s, Constraints (softened)
+delta_min_deg: -5.0  # deg, Constraints
+delta_max_deg: 5.0   # deg, Constraints
+a_min: -4.5          # m/s^2, Constraints
+a_max: 2.6           # m/s^2, Constraints
+w_v_soft: 100.0      # project's choice: linear weight of the speed-bound slack per m/s; below lambda_l so a slow leader's gap beats v_min
+solver: fatrop       # project's choice: fatrop (structure-exploiting IP) or ipopt
+max_iter: 50         # project's choice
+tol: 1.0e-6          # project's choice
+codegen: true        # project's choice: compile the NLP to C once (cached), uncompiled when no compiler
+codegen_flags: ["-O1"]          # project's choice
+cache_dir: ~/.cache/lanechange-mpc  # project's choice
+compiler: gcc                   # project's choice
+fallback_k_y: 0.05   # rad/m, project's choice: keep-lane fallback law delta = k_y (y_c - y) - k_phi phi
+fallback_k_phi: 1.0  # project's choice
+fallback_brake: 2.0  # m/s^2, project's choice: fallback a = max(a_min, -fallback_brake)
+solver_options: {}   # project's choice: extra solver plugin options
+retry_solver: ipopt  # project's choice: cold second try when the first solver fails (null: none)

@@ -1,0 +1,593 @@
+"""Lane-change decision: one point-mass MPC per candidate lane and Algorithm 1 (paper, Lane-change Decision).
+
+Model (paper, eqs. s(k+1) .. j(k+1), Table I): ``x = [s, v, a, j]``, ``u = a``::
+
+    s(k+1) = s(k) + v(k) T_s,   v(k+1) = v(k) + a(k) T_s,   a(k+1) = u(k),   j(k+1) = (a(k+1) - a(k)) / T_s
+
+Lane cost (paper, eq. "cost function in MLACC"; SPEC "Decision": averaged over the T + 1 steps
+l = 0..T when ``average_over_horizon``)::
+
+    J = sum_l |v - v_ref| / v_ref + lambda_j |j| + lambda_1 m1 + lambda_2 m2
+    m1 = max(0, (ds_d - ds) / ds_ref),        ds_d = d0 + t_h v
+    m2 = max(0, (ds_df - ds_f) / ds_ref),     ds_df = d0 + t_h v_f,   m2 = 0 in the current lane
+
+with bumper-to-bumper gaps ``ds = leader_pos - leader_length - s`` and ``ds_f = s - b - follower_pos``
+(SPEC "Coordinates"; every position is a front bumper's).
+
+Exact LP. ``|.|`` and ``max(0, .)`` are replaced by slack variables ``e >= +-(.)``, ``m >= (.)``,
+``m >= 0`` that the minimisation pushes onto the kinks, so the optimum of the LP *is* the optimum of
+the paper's piecewise-linear cost (no smoothing). The LP is sparse (states and slacks per step) and its
+matrix, cost vector and sparsity depend only on the parameters (condensed on the inputs; one LP per
+lane shape: with/without leader, with/without follower): it is built once, and each call only sets
+bounds (the current state, the predicted leader/follower positions). Solved by HiGHS: by default through
+its own Python API ``highspy``, one persistent instance per lane slot and shape whose dual simplex
+restarts from the previous call's optimal basis (closed loop: nearly the same LP, 0.1 s later; about
+6 iterations instead of about 240 cold); else (config ``lp_solver``, or ``highspy`` missing) cold through
+``casadi.conic``. Either way the optimum of the same LP.
+
+Hard constraints (paper, Constraints): ``ds > 2b`` (``ds_min``) against the leader and, in a target lane,
+``ds_f > 2b`` against the follower, imposed on the steps ``k >= 3`` up to T. ``s(1)`` and ``s(2)`` follow
+from the current state alone (the input u(0) reaches the position first at k = 3), so the current gap
+and the next two cannot be changed by the decision; they still enter the cost. ``a`` in
+``[a_min, a_max]`` on every planned step. A lane whose constraints cannot be met gets ``J = +inf``.
+The follower in the current lane is ignored entirely (cost and constraint: paper, "When ego vehicle
+stays in its current lane, the following vehicle should be ignored").
+
+Lane selection (paper, Optimal Lane Selection, Algorithm 1): a change is *considered* only when the
+current leader's gap is below ``ds_ref``; then, if ``J_c > J_th``, the neighbour lanes that exist on the
+road and whose leader and follower are both farther than ``d_safe = 3b`` now are evaluated and
+compared with the factor ``(1 + k_p)``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+import scipy.sparse as sp
+
+try:  # HiGHS's own Python API: persistent instance, bound updates, warm-started simplex
+    import highspy
+except ImportError:  # pragma: no cover - optional dependency, casadi.conic is the fallback
+    highspy = None
+
+from datagen.road import LEFT, Road
+
+log = logging.getLogger(__name__)
+
+RIGHT = -LEFT
+KEEP = 0
+
+@dataclass(frozen=True)
+class DecisionParams:
+    """Decision MPC parameters (conf/controller/decision.yaml; paper Table I, Constraints, Algorithm 1)."""
+
+    v_ref: float = 27.0        # m/s, Table I
+    t_h: float = 1.5           # s, Table I
+    d0: float = 5.0            # m, Table I
+    lambda_j: float = 0.1      # Table I
+    lambda_1: float = 1.0      # Table I
+    lambda_2: float = 0.2      # Table I
+    ds_ref: float = 50.0       # m, Table I / cost function
+    J_th: float = 0.3          # Table I
+    k_p: float = 0.1           # Table I
+    T: int = 50                # steps, Table I
+    T_s: float = 0.1           # s, Modelling
+    b: float = 5.0             # m, ego length (Constraints)
+    ds_min: float = 10.0       # m, Constraints: ds > 2b, ds_f > 2b
+    d_safe: float = 15.0       # m, Optimal Lane Selection: d_safe = 3b
+    a_min: float = -4.5        # m/s^2, Constraints
+    a_max: float = 2.6         # m/s^2, Constraints
+    average_over_horizon: bool = True   # SPEC: divide the sums by T + 1 so that J_th = 0.3 applies
+    evaluate_all_lanes: bool = False    # project's choice: also solve neighbours Algorithm 1 does not need
+    lp_solver: str = "highspy"          # project's choice: "highspy" or a casadi.conic plugin ("highs")
+    lp_fallback_solver: str = "highs"   # project's choice: casadi.conic plugin if highspy is missing
+    lp_warm_start: bool = True          # project's choice: highspy keeps each lane slot's basis
+    lp_solver_options: dict = field(default_factory=lambda: {
+        "highs": {"simplex_strategy": 4, "presolve": "off", "threads": 1},
+        "highspy": {"simplex_strategy": 1, "presolve": "off"}})  # project's choice
+    feasibility_tol: float = 1e-6       # project's choice: slack on the recomputed constraints in checks
+
+    def __post_init__(self) -> None:
+        if self.T < 3 or self.T_s <= 0 or self.v_ref <= 0 or self.ds_ref <= 0:
+            raise ValueError(f"decision: need T >= 3, T_s > 0, v_ref > 0, ds_ref > 0, got {self}")
+        if not self.a_min < 0 < self.a_max:
+            raise ValueError(f"decision: need a_min < 0 < a_max, got {self.a_min}, {self.a_max}")
+
+    @property
+    def weight(self) -> float:
+        """Per-step weight of the sums: 1 / (T + 1) when averaging, else 1."""
+        return 1.0 / (self.T + 1) if self.average_over_horizon else 1.0
+
+    @property
+    def first_constrained_step(self) -> int:
+        """First step whose position the input can change (u(0) -> a(1) -> v(2) -> s(3))."""
+        return 3
+
+
+@dataclass
+class LaneScene:
+    """One candidate lane as the decision sees it (positions are front bumpers, along +x, metres).
+
+    ``leader_pos`` / ``follower_pos`` are predicted positions over the horizon, shape ``(T + 1,)``,
+    index 0 = now, ``T_s`` apart (produced by a predictor elsewhere); ``None`` = no such vehicle.
+    ``follower_speed`` (``(T + 1,)``) feeds ``ds_d,f = d0 + t_h v_f``; when missing it is taken from the
+    finite differences of ``follower_pos``.
+    """
+
+    lane: int
+    leader_pos: np.ndarray | None = None
+    leader_length: float = 5.0
+    follower_pos: np.ndarray | None = None
+    follower_speed: np.ndarray | None = None
+    follower_length: float = 5.0
+
+
+@dataclass
+class EgoLongState:
+    """Ego point-mass state ``x = [s, v, a, j]`` (paper eq. x; s = front-bumper position)."""
+
+    s: float
+    v: float
+    a: float = 0.0
+    j: float = 0.0
+
+    def to_array(self) -> np.ndarray:
+        return np.array([self.s, self.v, self.a, self.j], dtype=float)
+
+
+@dataclass
+class LanePlan:
+    """Result of one lane's MPC: ``cost`` J (inf if infeasible), ``u_d`` = u(0), and the plan.
+
+    ``trajectory`` is ``(T + 1, 4)`` of ``[s, v, a, j]`` (row 0 = the current state), absolute s.
+    """
+
+    lane: int
+    cost: float
+    u_d: float
+    feasible: bool
+    status: str
+    trajectory: np.ndarray | None = None
+
+
+@dataclass
+class Decision:
+    """Output of :meth:`LaneChangeDecision.decide`.
+
+    ``l_sw``: 0 keep, +1 left, -1 right (Algorithm 1); ``u_d``: desired acceleration u(0) of the chosen
+    lane's plan; ``costs``: J per l_sw in {-1, 0, +1}, inf where infeasible / absent / not evaluated;
+    ``considered``: the current leader is within ds_ref; ``fallback``: no finite plan for the kept lane
+    (or a solver error), ``u_d`` is then the safe ``a_min`` brake.
+    """
+
+    l_sw: int
+    u_d: float
+    costs: dict[int, float]
+    considered: bool
+    fallback: bool
+    solve_ms: float
+    plans: dict[int, LanePlan] = field(default_factory=dict)
+
+
+# ----------------------------------------------------------------------------- pure maths
+
+def leader_gap(s: np.ndarray | float, leader_pos: np.ndarray | float, leader_length: float) -> np.ndarray:
+    """Bumper-to-bumper gap to the leader, ``ds = leader_pos - leader_length - s``."""
+    return np.asarray(leader_pos, dtype=float) - leader_length - np.asarray(s, dtype=float)
+
+
+def follower_gap(s: np.ndarray | float, follower_pos: np.ndarray | float, b: float) -> np.ndarray:
+    """Bumper-to-bumper gap to the follower, ``ds_f = s - b - follower_pos``."""
+    return np.asarray(s, dtype=float) - b - np.asarray(follower_pos, dtype=float)
+
+
+def desired_gap(v: np.ndarray | float, params: DecisionParams) -> np.ndarray:
+    """``ds_d = d0 + t_h v`` (and ``ds_d,f`` with the follower's speed)."""
+    return params.d0 + params.t_h * np.asarray(v, dtype=float)
+
+
+def point_mass_rollout(x0: np.ndarray, u: np.ndarray, T_s: float) -> np.ndarray:
+    """Roll the paper's ``x(k+1) = A x(k) + B u(k)`` from ``x0 = [s, v, a, j]``; returns ``(len(u)+1, 4)``."""
+    out = np.empty((len(u) + 1, 4))
+    out[0] = x0
+    for k, uk in enumerate(u):
+        s, v, a, _ = out[k]
+        out[k + 1] = (s + v * T_s, v + a * T_s, uk, (uk - a) / T_s)
+    return out
+
+
+def follower_speed_of(scene: LaneScene, T_s: float) -> np.ndarray | None:
+    """The follower's speed over the horizon: given, or the finite differences of its positions."""
+    if scene.follower_pos is None:
+        return None
+    if scene.follower_speed is not None:
+        return np.asarray(scene.follower_speed, dtype=float)
+    f = np.asarray(scene.follower_pos, dtype=float)
+    return np.gradient(f, T_s) if f.size > 1 else np.zeros_like(f)
+
+
+def lane_cost(trajectory: np.ndarray, scene: LaneScene, params: DecisionParams, current: bool) -> float:
+    """The paper's lane cost J of a given ``[s, v, a, j]`` trajectory ``(T + 1, 4)`` (numpy, no LP)."""
+    s, v, _, j = trajectory.T
+    terms = np.abs(v - params.v_ref) / params.v_ref + params.lambda_j * np.abs(j)
+    if scene.leader_pos is not None:
+        ds = leader_gap(s, scene.leader_pos, scene.leader_length)
+        terms = terms + params.lambda_1 * np.maximum(0.0, (desired_gap(v, params) - ds) / params.ds_ref)
+    if not current and scene.follower_pos is not None:
+        ds_f = follower_gap(s, scene.follower_pos, params.b)
+        v_f = follower_speed_of(scene, params.T_s)
+        terms = terms + params.lambda_2 * np.maximum(0.0, (desired_gap(v_f, params) - ds_f) / params.ds_ref)
+    return float(params.weight * terms.sum())
+
+
+def lane_constraints_met(trajectory: np.ndarray, scene: LaneScene, params: DecisionParams,
+                         current: bool) -> bool:
+    """Whether a trajectory satisfies the hard constraints the LP imposes (for checks and tests)."""
+    k0 = params.first_constrained_step
+    s, _, a, _ = trajectory.T
+    tol = params.feasibility_tol
+    ok = bool(np.all(a[1:] >= params.a_min - tol) and np.all(a[1:] <= params.a_max + tol))
+    if scene.leader_pos is not None:
+        ok &= bool(np.all(leader_gap(s, scene.leader_pos, scene.leader_length)[k0:] >= params.ds_min - tol))
+    if not current and scene.follower_pos is not None:
+        ok &= bool(np.all(follower_gap(s, scene.follower_pos, params.b)[k0:] >= params.ds_min - tol))
+    return ok
+
+
+def select_lane(J_c: float, J_r: float, J_l: float, params: DecisionParams) -> int:
+    """Algorithm 1's comparison: ``l_sw`` from the three lane costs (inf = unavailable)."""
+    if J_c <= params.J_th:
+        return KEEP
+    if (1 + params.k_p) * J_r < J_c and J_r <= J_l:
+        return RIGHT
+    if (1 + params.k_p) * J_l < J_c and J_l < J_r:
+        return LEFT
+    return KEEP
+
+
+# ----------------------------------------------------------------------------- the LP
+
+HIGHSPY = "highspy"
+
+
+def resolve_lp_solver(name: str, fallback: str) -> str:
+    """The LP backend to use: ``name``, or ``fallback`` (a casadi.conic plugin) when ``name`` is
+    ``"highspy"`` and the ``highspy`` package is not installed."""
+    if name == HIGHSPY and highspy is None:
+        log.warning("decision: highspy is not installed; falling back to casadi.conic '%s'", fallback)
+        return fallback
+    return name
+
+
+@dataclass
+class _LPResult:
+    """One LP solve: ``ok`` = proven optimal, ``z`` the primal solution, ``objective`` = c^T z."""
+
+    ok: bool
+    status: str
+    z: np.ndarray | None
+    objective: float
+    iterations: int
+
+
+class _CasadiLP:
+    """The LP ``min c^T z, lba <= A z <= uba, lbx <= z <= ubx`` through ``casadi.conic`` (any plugin).
+
+    ``options``: nested plugin options under the plugin's name (e.g. ``{"highs": {...}}``), the other
+    keys are casadi.conic options. Every call is a cold solve (the plugins keep no basis).
+    """
+
+    def __init__(self, name: str, plugin: str, A: sp.csc_matrix, c: np.ndarray, lbx: np.ndarray,
+                 ubx: np.ndarray, options: dict) -> None:
+        opts: dict = {"error_on_fail": False}
+        user = dict(options)
+        if plugin == "highs":
+            opts["highs"] = {"output_flag": False, **user.pop("highs", {})}
+        opts.update(user)
+        n = A.shape[1]
+        self.A = ca.DM(ca.Sparsity(A.shape[0], n, A.indptr.tolist(), A.indices.tolist()), A.data.tolist())
+        self.c, self.lbx, self.ubx = ca.DM(c), ca.DM(lbx), ca.DM(ubx)
+        self.solver = ca.conic(name, plugin, {"a": self.A.sparsity(), "h": ca.Sparsity(n, n)}, opts)
+
+    def solve(self, lba: np.ndarray, uba: np.ndarray) -> _LPResult:
+        sol = self.solver(g=self.c, a=self.A, lba=lba, uba=uba, lbx=self.lbx, ubx=self.ubx)
+        stats = self.solver.stats()
+        z = np.asarray(sol["x"]).reshape(-1)
+        iters = stats.get("simplex_iteration_count", stats.get("iter_count", 0))
+        return _LPResult(bool(stats.get("success", False)), str(stats.get("return_status", "unknown")),
+                         z, float(sol["cost"]), int(iters or 0))
+
+
+class _HighspyLP:
+    """The same LP held in one persistent ``highspy.Highs`` instance; a call changes only the row bounds.
+
+    With ``warm_start`` the instance keeps the previous call's optimal basis: the matrix and the cost are
+    unchanged, so that basis stays *dual* feasible after the bound change and the dual simplex restarts
+    from it (the standard warm start for MPC re-solves, here the same lane 0.1 s later). After a failed
+    solve (infeasible lane, error) the basis is dropped and the next call starts cold.
+    """
+
+    def __init__(self, A: sp.csc_matrix, c: np.ndarray, lbx: np.ndarray, ubx: np.ndarray,
+                 options: dict, warm_start: bool) -> None:
+        assert highspy is not None
+        self.h = highspy.Highs()
+        self.h.setOptionValue("output_flag", False)
+        for key, value in options.items():
+            if self.h.setOptionValue(key, value) != highspy.HighsStatus.kOk:
+                raise ValueError(f"decision: bad highspy option {key}={value!r}")
+        lp = highspy.HighsLp()
+        lp.num_col_, lp.num_row_ = A.shape[1], A.shape[0]
+        lp.col_cost_ = np.asarray(c, dtype=float)
+        lp.col_lower_, lp.col_upper_ = np.asarray(lbx, dtype=float), np.asarray(ubx, dtype=float)
+        lp.row_lower_ = np.full(A.shape[0], -highspy.kHighsInf)
+        lp.row_upper_ = np.full(A.shape[0], highspy.kHighsInf)
+        lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+        lp.a_matrix_.start_ = A.indptr.astype(np.int32)
+        lp.a_matrix_.index_ = A.indices.astype(np.int32)
+        lp.a_matrix_.value_ = A.data.astype(float)
+        lp.a_matrix_.num_col_, lp.a_matrix_.num_row_ = A.shape[1], A.shape[0]
+        if self.h.passModel(lp) != highspy.HighsStatus.kOk:
+            raise RuntimeError("decision: highspy rejected the LP")
+        self.rows = np.arange(A.shape[0], dtype=np.int32)
+        self.warm_start = warm_start
+
+    def solve(self, lba: np.ndarray, uba: np.ndarray) -> _LPResult:
+        h = self.h
+        if not self.warm_start:
+            h.clearSolver()
+        h.changeRowsBounds(len(self.rows), self.rows, lba, uba)
+        run_status = h.run()
+        status = h.getModelStatus()
+        info = h.getInfo()
+        ok = run_status != highspy.HighsStatus.kError and status == highspy.HighsModelStatus.kOptimal
+        if not ok:
+            h.clearSolver()
+            return _LPResult(False, h.modelStatusToString(status), None, math.inf,
+                             int(info.simplex_iteration_count))
+        z = np.asarray(h.getSolution().col_value)
+        return _LPResult(True, h.modelStatusToString(status), z, float(info.objective_function_value),
+                         int(info.simplex_iteration_count))
+
+
+class LaneLP:
+    """The per-lane decision LP, condensed on the inputs and built once per lane shape.
+
+    Variables ``z = [a(1..T), e_v(1..T), e_j(1..T), m1(1..T)?, m2(1..T)?]`` (m1 only with a leader, m2
+    only with a follower in a target lane). With s0 = 0, ``v = c_v + M_v a`` and ``s = c_s + M_s a``
+    (the paper's A, B rolled out). Rows (all ``>=`` or ``<=`` a number)::
+
+        e_v >= +-(v - v_ref) / v_ref          e_j >= +-(a_k - a_{k-1}) / T_s
+        ds_ref m1 >= d0 + t_h v - ds          ds_ref m2 >= d0 + t_h v_f - ds_f
+        ds >= ds_min,  ds_f >= ds_min         (k >= first_constrained_step)
+        a_min <= a <= a_max,  e, m >= 0
+
+    The matrix and cost are fixed per shape; a call only sets the row bounds. Solved by
+    :class:`_HighspyLP` (warm-started HiGHS dual simplex, one per lane slot and shape) or
+    :class:`_CasadiLP` (``casadi.conic``, cold), per ``lp_solver`` (:func:`resolve_lp_solver`).
+    """
+
+    def __init__(self, params: DecisionParams) -> None:
+        self.p = params
+        T, Ts = params.T, params.T_s
+        # v_k = v0 + Ts a0 + Ts sum_{i=1}^{k-1} a_i ;  s_k = s_{k-1} + Ts v_{k-1}
+        self.Mv = np.tril(np.full((T, T), Ts), k=-1)
+        self.Ms = np.zeros((T, T))
+        for k in range(1, T):
+            self.Ms[k] = self.Ms[k - 1] + Ts * self.Mv[k - 1]
+        # constant parts as linear maps of (v0, a0)
+        k = np.arange(1, T + 1)
+        self._cv_v0, self._cv_a0 = np.ones(T), np.full(T, Ts)
+        self._cs_v0 = Ts * k
+        self._cs_a0 = Ts * Ts * (k - 1)
+        self.D = (np.eye(T) - np.eye(T, k=-1)) / Ts
+        self.backend = resolve_lp_solver(params.lp_solver, params.lp_fallback_solver)
+        self._structures: dict[tuple[bool, bool], tuple[sp.csc_matrix, np.ndarray]] = {}
+        self._solvers: dict[tuple, _CasadiLP | _HighspyLP] = {}
+        self.n_solves = 0
+        self.n_iterations = 0
+
+    def structure(self, leader: bool, follower: bool) -> tuple[sp.csc_matrix, np.ndarray]:
+        """The fixed matrix ``A`` (CSC) and cost vector ``c`` of one lane shape (built once)."""
+        key = (leader, follower)
+        if key in self._structures:
+            return self._structures[key]
+        p, T = self.p, self.p.T
+        k0 = p.first_constrained_step
+        nb = 3 + leader + follower
+        n = nb * T
+        I = np.eye(T)
+
+        def row(blocks: dict[int, np.ndarray], nrows: int = T) -> np.ndarray:
+            r = np.zeros((nrows, n))
+            for b_idx, blk in blocks.items():
+                r[:, b_idx * T:(b_idx + 1) * T] = blk
+            return r
+
+        rows = [row({0: -self.Mv / p.v_ref, 1: I}), row({0: self.Mv / p.v_ref, 1: I}),
+                row({0: -self.D, 2: I}), row({0: self.D, 2: I})]
+        ib = 3
+        if leader:
+            rows.append(row({0: -(p.t_h * self.Mv + self.Ms), ib: p.ds_ref * I}))
+            ib += 1
+        if follower:
+            rows.append(row({0: self.Ms, ib: p.ds_ref * I}))
+        if leader:
+            rows.append(row({0: self.Ms[k0 - 1:]}, T - k0 + 1))
+        if follower:
+            rows.append(row({0: self.Ms[k0 - 1:]}, T - k0 + 1))
+        A = sp.csc_matrix(np.vstack(rows))
+        A.eliminate_zeros()
+        A.sort_indices()
+        w = p.weight
+        c = np.concatenate([np.zeros(T), np.full(T, w), np.full(T, w * p.lambda_j)]
+                           + ([np.full(T, w * p.lambda_1)] if leader else [])
+                           + ([np.full(T, w * p.lambda_2)] if follower else []))
+        self._structures[key] = (A, c)
+        return A, c
+
+    def _solver(self, scene: LaneScene, current: bool, leader: bool, follower: bool) -> _CasadiLP | _HighspyLP:
+        """One solver per lane shape and, for highspy, per lane slot (lane, current): that slot's previous
+        solve is the closest LP to warm-start from (closed loop: the same lane, 0.1 s later)."""
+        slot = (scene.lane, current) if self.backend == HIGHSPY else ()
+        key = (*slot, leader, follower)
+        if key not in self._solvers:
+            A, c = self.structure(leader, follower)
+            p, T = self.p, self.p.T
+            nb = 3 + leader + follower
+            lbx = np.concatenate([np.full(T, p.a_min), np.zeros((nb - 1) * T)])
+            ubx = np.concatenate([np.full(T, p.a_max), np.full((nb - 1) * T, np.inf)])
+            if self.backend == HIGHSPY:
+                self._solvers[key] = _HighspyLP(A, c, lbx, ubx, dict(p.lp_solver_options.get(HIGHSPY, {})),
+                                                p.lp_warm_start)
+            else:
+                options = {k: v for k, v in p.lp_solver_options.items() if k != HIGHSPY}
+                self._solvers[key] = _CasadiLP(f"decision_lp_{int(leader)}{int(follower)}", self.backend,
+                                               A, c, lbx, ubx, options)
+        return self._solvers[key]
+
+    def row_bounds(self, ego: EgoLongState, scene: LaneScene, leader: bool,
+                   follower: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Row bounds ``lba <= A z <= uba`` of one call, and the free responses ``c_v``, ``c_s`` (s0 = 0)."""
+        p, T = self.p, self.p.T
+        k0 = p.first_constrained_step
+        cv = ego.v * self._cv_v0 + ego.a * self._cv_a0
+        cs = ego.v * self._cs_v0 + ego.a * self._cs_a0
+        e1 = np.zeros(T)
+        e1[0] = ego.a / p.T_s
+        lba = [cv / p.v_ref - 1.0, 1.0 - cv / p.v_ref, -e1, e1]
+        uba = [np.full(T, np.inf)] * 4
+        gap_lb: list[np.ndarray] = []
+        gap_ub: list[np.ndarray] = []
+        if leader:
+            lead = _horizon(scene.leader_pos, T) - ego.s - scene.leader_length  # rear bumper
+            lba.append(p.d0 - lead[1:] + p.t_h * cv + cs)
+            uba.append(np.full(T, np.inf))
+            gap_lb.append(np.full(T - k0 + 1, -np.inf))
+            gap_ub.append(lead[k0:] - p.ds_min - cs[k0 - 1:])
+        if follower:
+            fol = _horizon(scene.follower_pos, T) - ego.s
+            v_f = _horizon(follower_speed_of(scene, p.T_s), T)
+            lba.append(p.d0 + p.t_h * v_f[1:] + p.b + fol[1:] - cs)
+            uba.append(np.full(T, np.inf))
+            gap_lb.append(fol[k0:] + p.b + p.ds_min - cs[k0 - 1:])
+            gap_ub.append(np.full(T - k0 + 1, np.inf))
+        return np.concatenate(lba + gap_lb), np.concatenate(uba + gap_ub), cv, cs
+
+    def solve(self, ego: EgoLongState, scene: LaneScene, current: bool) -> LanePlan:
+        """Minimise the lane cost (relative coordinates, s0 = 0); J includes the fixed l = 0 term."""
+        p, T = self.p, self.p.T
+        leader = scene.leader_pos is not None
+        follower = (not current) and scene.follower_pos is not None
+        solver = self._solver(scene, current, leader, follower)
+        lba, uba, cv, cs = self.row_bounds(ego, scene, leader, follower)
+        res = solver.solve(lba, uba)
+        self.n_solves += 1
+        self.n_iterations += res.iterations
+        if not res.ok or res.z is None or not np.all(np.isfinite(res.z)):
+            return LanePlan(scene.lane, math.inf, math.nan, False, res.status)
+        a = res.z[:T]
+        traj = np.empty((T + 1, 4))
+        traj[0] = (ego.s, ego.v, ego.a, ego.j)
+        traj[1:, 0] = ego.s + cs + self.Ms @ a
+        traj[1:, 1] = cv + self.Mv @ a
+        traj[1:, 2] = a
+        traj[1:, 3] = np.diff(traj[:, 2]) / p.T_s
+        cost = res.objective + self._initial_cost(ego, scene, current)
+        return LanePlan(scene.lane, cost, float(a[0]), True, res.status, traj)
+
+    def _initial_cost(self, ego: EgoLongState, scene: LaneScene, current: bool) -> float:
+        """The l = 0 term of the sum (fixed by the current state, outside the LP)."""
+        x0 = ego.to_array()[None, :]
+        v_f = follower_speed_of(scene, self.p.T_s)
+        sub = LaneScene(
+            lane=scene.lane,
+            leader_pos=None if scene.leader_pos is None else np.asarray(scene.leader_pos, float)[:1],
+            leader_length=scene.leader_length,
+            follower_pos=None if scene.follower_pos is None else np.asarray(scene.follower_pos, float)[:1],
+            follower_speed=None if v_f is None else v_f[:1],
+            follower_length=scene.follower_length,
+        )
+        return lane_cost(x0, sub, self.p, current)
+
+
+def _horizon(a: np.ndarray, T: int) -> np.ndarray:
+    a = np.asarray(a, dtype=float).reshape(-1)
+    if a.size < T + 1:
+        raise ValueError(f"decision: predictions need T + 1 = {T + 1} samples, got {a.size}")
+    return a[: T + 1]
+
+
+# ----------------------------------------------------------------------------- Algorithm 1
+
+class LaneChangeDecision:
+    """Algorithm 1 over the per-lane LPs. ``decide`` never raises on solver trouble; see :class:`Decision`."""
+
+    def __init__(self, params: DecisionParams, road: Road) -> None:
+        self.params = params
+        self.road = road
+        self.lp = LaneLP(params)
+        self.n_fallbacks = 0
+
+    def admissible(self, ego: EgoLongState, scene: LaneScene | None) -> bool:
+        """Target-lane safety condition: its leader and follower both farther than d_safe now."""
+        if scene is None:
+            return True
+        if scene.leader_pos is not None:
+            if leader_gap(ego.s, np.asarray(scene.leader_pos)[0], scene.leader_length) <= self.params.d_safe:
+                return False
+        if scene.follower_pos is not None:
+            if follower_gap(ego.s, np.asarray(scene.follower_pos)[0], self.params.b) <= self.params.d_safe:
+                return False
+        return True
+
+    def considered(self, ego: EgoLongState, scene: LaneScene) -> bool:
+        """A change is considered only when the current leader is closer than ds_ref."""
+        if scene.leader_pos is None:
+            return False
+        return bool(leader_gap(ego.s, np.asarray(scene.leader_pos)[0], scene.leader_length) < self.params.ds_ref)
+
+    def _plan(self, ego: EgoLongState, scene: LaneScene, current: bool) -> LanePlan:
+        try:
+            return self.lp.solve(ego, scene, current)
+        except Exception as exc:  # never raise out of the decision
+            log.warning("decision LP for lane %d failed: %s", scene.lane, exc)
+            return LanePlan(scene.lane, math.inf, math.nan, False, f"error: {exc}")
+
+    def decide(self, ego: EgoLongState, current_lane: int,
+               scenes: dict[int, LaneScene]) -> Decision:
+        """Algorithm 1. ``scenes`` maps lane index -> :class:`LaneScene` (a lane without vehicles may be
+        missing: it is then free). Returns a :class:`Decision`."""
+        t0 = time.perf_counter()
+        p = self.params
+        plans: dict[int, LanePlan] = {}
+        cur = scenes.get(current_lane) or LaneScene(lane=current_lane)
+        plans[KEEP] = self._plan(ego, cur, current=True)
+        considered = self.considered(ego, cur)
+        need_neighbours = considered and plans[KEEP].cost > p.J_th
+        if need_neighbours or p.evaluate_all_lanes:
+            for l_sw in (RIGHT, LEFT):
+                lane = current_lane + l_sw
+                if not self.road.has_lane(lane):
+                    continue
+                scene = scenes.get(lane) or LaneScene(lane=lane)
+                if not self.admissible(ego, scene):
+                    continue
+                plans[l_sw] = self._plan(ego, scene, current=False)
+        costs = {l: (plans[l].cost if l in plans else math.inf) for l in (RIGHT, KEEP, LEFT)}
+        l_sw = select_lane(costs[KEEP], costs[RIGHT], costs[LEFT], p) if need_neighbours else KEEP
+        chosen = plans.get(l_sw)
+        fallback = chosen is None or not chosen.feasible or not math.isfinite(chosen.u_d)
+        if fallback:
+            self.n_fallbacks += 1
+            l_sw, u_d = KEEP, p.a_min
+            log.info("decision fallback: no finite plan (statuses %s); keep lane, brake",
+                     {k: v.status for k, v in plans.items()})
+        else:
+            u_d = float(np.clip(chosen.u_d, p.a_min, p.a_max))
+        return Decision(l_sw=l_sw, u_d=u_d, costs=costs, considered=considered, fallback=fallback,
+                        solve_ms=(time.perf_counter() - t0) * 1e3, plans=plans)

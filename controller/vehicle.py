@@ -1,0 +1,177 @@
+"""Dynamic bicycle model of the ego vehicle (paper, Dynamic Bicycle Model, eq. X' = f(X, U), Table II).
+
+State ``X = [x, y, phi, u, v, omega]`` with ``u`` the longitudinal and ``v`` the lateral speed (the
+paper's equations; its prose swaps the two names, SPEC "Vehicle"). Input ``U = [a, delta]``. With the
+small-angle simplification ``cos delta = 1, sin delta = 0``::
+
+    x'     = u cos phi - v sin phi
+    y'     = v cos phi + u sin phi
+    phi'   = omega
+    u'     = a + v omega
+    v'     = -u omega + (F_Y1 + F_Y2) / m
+    omega' = (l_f F_Y1 - l_r F_Y2) / I_z
+    F_Y1 = k_f ((v + l_f omega) / u - delta),   F_Y2 = k_r (v - l_r omega) / u
+
+The paper's cornering stiffnesses are negative (``k_f = k_r = -1e5 N/rad``): with its slip-angle sign
+a positive steer ``delta`` gives a positive (leftward) front force, so ``delta > 0`` turns left.
+
+Two implementations of the same ``f``: :func:`casadi_dynamics` / :func:`casadi_rk4` (symbolic, for the
+NMPC) and :func:`rk4_step` (plain floats, for the closed-loop plant). Both guard the division by ``u``
+with ``max(u, u_eps)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import astuple, dataclass
+
+import casadi as ca
+import numpy as np
+
+N_STATE = 6
+N_INPUT = 2
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Ego vehicle parameters (conf/controller/vehicle.yaml; paper Table II and Lane-change Decision)."""
+
+    m: float = 1470.0          # kg, Table II
+    k_f: float = -100000.0     # N/rad, Table II (front axle equivalent sideslip stiffness)
+    k_r: float = -100000.0     # N/rad, Table II (rear)
+    l_f: float = 1.085         # m, Table II (C.m. to front axle)
+    l_r: float = 2.503         # m, Table II (C.m. to rear axle)
+    I_z: float = 2400.0        # kg m^2, Table II
+    b: float = 5.0             # m, ego body length (paper, Lane-change Decision, Constraints)
+    u_eps: float = 1.0         # m/s, project's choice: the tyre model divides by max(u, u_eps)
+    rk4_substeps: int = 2      # project's choice: RK4 sub-steps per plant step in rk4_step
+
+    def __post_init__(self) -> None:
+        if self.m <= 0 or self.I_z <= 0 or self.l_f <= 0 or self.l_r <= 0 or self.b <= 0:
+            raise ValueError(f"vehicle: m, I_z, l_f, l_r, b must be positive, got {self}")
+        if self.u_eps <= 0 or self.rk4_substeps < 1:
+            raise ValueError(f"vehicle: need u_eps > 0 and rk4_substeps >= 1, got {self}")
+
+    @property
+    def wheelbase(self) -> float:
+        """L = l_f + l_r."""
+        return self.l_f + self.l_r
+
+    @property
+    def understeer_gradient(self) -> float:
+        """Linear bicycle understeer gradient K [rad / (m/s^2)].
+
+        With positive cornering stiffnesses ``C_f = -k_f``, ``C_r = -k_r`` (the paper's are negative),
+        ``K = m / L * (l_r / C_f - l_f / C_r)`` and the steady-state yaw-rate gain is
+        ``omega / delta = u / (L + K u^2)``.
+        """
+        c_f, c_r = -self.k_f, -self.k_r
+        return self.m / self.wheelbase * (self.l_r / c_f - self.l_f / c_r)
+
+    def yaw_rate_gain(self, u: float) -> float:
+        """Steady-state ``omega / delta`` of the linear bicycle at longitudinal speed ``u``."""
+        return u / (self.wheelbase + self.understeer_gradient * u * u)
+
+
+@dataclass
+class VehicleState:
+    """Bicycle state ``X = [x, y, phi, u, v, omega]`` in SI units.
+
+    ``x`` is used as the ego's front-bumper longitudinal position (SPEC "Coordinates": a vehicle's
+    position is its front bumper's); for highway yaw angles the front bumper and the C.m. differ by a
+    constant offset that the dynamics do not see, so gaps stay bumper to bumper.
+    """
+
+    x: float = 0.0
+    y: float = 0.0
+    phi: float = 0.0
+    u: float = 0.0
+    v: float = 0.0
+    omega: float = 0.0
+
+    def to_array(self) -> np.ndarray:
+        return np.array(astuple(self), dtype=float)
+
+    @classmethod
+    def from_array(cls, X: np.ndarray | list[float]) -> "VehicleState":
+        X = np.asarray(X, dtype=float).reshape(-1)
+        if X.size != N_STATE:
+            raise ValueError(f"VehicleState needs {N_STATE} values, got {X.size}")
+        return cls(*(float(v) for v in X))
+
+
+def casadi_dynamics(params: VehicleParams) -> ca.Function:
+    """``f(X, U) -> X'`` as a CasADi SX function (paper, eq. of the dynamic bicycle model)."""
+    X = ca.SX.sym("X", N_STATE)
+    U = ca.SX.sym("U", N_INPUT)
+    _, _, phi, u, v, omega = ca.vertsplit(X)
+    a, delta = U[0], U[1]
+    us = ca.fmax(u, params.u_eps)
+    f_y1 = params.k_f * ((v + params.l_f * omega) / us - delta)
+    f_y2 = params.k_r * (v - params.l_r * omega) / us
+    xdot = ca.vertcat(
+        u * ca.cos(phi) - v * ca.sin(phi),
+        v * ca.cos(phi) + u * ca.sin(phi),
+        omega,
+        a + v * omega,
+        -u * omega + (f_y1 + f_y2) / params.m,
+        (params.l_f * f_y1 - params.l_r * f_y2) / params.I_z,
+    )
+    return ca.Function("bicycle_f", [X, U], [xdot], ["X", "U"], ["Xdot"])
+
+
+def casadi_rk4(params: VehicleParams, dt: float, n_sub: int = 1) -> ca.Function:
+    """One RK4 step of length ``dt`` (``n_sub`` sub-steps) as a CasADi SX function ``F(X, U) -> X+``."""
+    f = casadi_dynamics(params)
+    X = ca.SX.sym("X", N_STATE)
+    U = ca.SX.sym("U", N_INPUT)
+    h = dt / n_sub
+    Xk = X
+    for _ in range(n_sub):
+        k1 = f(Xk, U)
+        k2 = f(Xk + h / 2 * k1, U)
+        k3 = f(Xk + h / 2 * k2, U)
+        k4 = f(Xk + h * k3, U)
+        Xk = Xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function("bicycle_rk4", [X, U], [Xk], ["X", "U"], ["Xnext"])
+
+
+def _f(p: VehicleParams, X: tuple[float, ...], a: float, delta: float) -> tuple[float, ...]:
+    _, _, phi, u, v, omega = X
+    us = u if u > p.u_eps else p.u_eps
+    f_y1 = p.k_f * ((v + p.l_f * omega) / us - delta)
+    f_y2 = p.k_r * (v - p.l_r * omega) / us
+    c, s = math.cos(phi), math.sin(phi)
+    return (
+        u * c - v * s,
+        v * c + u * s,
+        omega,
+        a + v * omega,
+        -u * omega + (f_y1 + f_y2) / p.m,
+        (p.l_f * f_y1 - p.l_r * f_y2) / p.I_z,
+    )
+
+
+def dynamics(params: VehicleParams, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+    """Numeric ``f(X, U)`` (same equations as :func:`casadi_dynamics`)."""
+    return np.array(_f(params, tuple(float(v) for v in X), float(U[0]), float(U[1])))
+
+
+def rk4_step(params: VehicleParams, X: np.ndarray, U: np.ndarray, dt: float,
+             n_sub: int | None = None) -> np.ndarray:
+    """Advance the plant by ``dt`` with classic RK4 (``params.rk4_substeps`` sub-steps by default).
+
+    Plain-float arithmetic (no numpy per stage): about 10 us per step. Returns the new state array.
+    """
+    n = params.rk4_substeps if n_sub is None else n_sub
+    h = dt / n
+    a, delta = float(U[0]), float(U[1])
+    x = tuple(float(v) for v in X)
+    for _ in range(n):
+        k1 = _f(params, x, a, delta)
+        k2 = _f(params, tuple(xi + h / 2 * ki for xi, ki in zip(x, k1)), a, delta)
+        k3 = _f(params, tuple(xi + h / 2 * ki for xi, ki in zip(x, k2)), a, delta)
+        k4 = _f(params, tuple(xi + h * ki for xi, ki in zip(x, k3)), a, delta)
+        x = tuple(xi + h / 6 * (q1 + 2 * q2 + 2 * q3 + q4)
+                  for xi, q1, q2, q3, q4 in zip(x, k1, k2, k3, k4))
+    return np.array(x)

@@ -1,0 +1,246 @@
+"""Benchmark of the decision LP and the control NMPC (not a pytest test: run ``python tests/bench/bench_mpc.py``).
+
+Recorded-like scenarios: randomised leaders/followers in three lanes for the decision (every lane
+solved, ``evaluate_all_lanes``), as closed-loop-like sequences (the headline ``decision_ms_*``: the
+scenes move on 0.1 s per call, so warm starts are realistic) and as independent draws
+(``decision_iid_*``); the previous cold casadi.conic HiGHS solver runs side by side on the same inputs
+(``*_casadi_highs_*``); and a closed-loop lane-change sequence on the RK4 plant for the control
+(so its warm starts are realistic). Also times a plain CasADi Opti + IPOPT transcription of the control
+problem for a few solves. The LAST line printed is one JSON object.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import sys
+import time
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT))
+
+from controller.control import ControlParams, LaneChangeController  # noqa: E402
+from controller.decision import EgoLongState, LaneChangeDecision, LaneScene  # noqa: E402
+from controller.vehicle import VehicleParams, casadi_rk4, rk4_step  # noqa: E402
+from datagen.road import Road  # noqa: E402
+
+
+def load(name: str):
+    return instantiate(OmegaConf.load(ROOT / "conf" / "controller" / f"{name}.yaml"))
+
+
+def random_scenes(rng: np.random.Generator, T: int, T_s: float, s0: float) -> dict[int, LaneScene]:
+    t = np.arange(T + 1) * T_s
+    scenes = {}
+    for lane in range(3):
+        gap_l = rng.uniform(12.0, 49.0) if lane == 1 else rng.uniform(16.0, 90.0)
+        v_l = rng.uniform(18.0, 30.0)
+        sc = LaneScene(lane, leader_pos=s0 + gap_l + 5.0 + v_l * t + 0.5 * rng.uniform(-0.5, 0.5) * t ** 2)
+        if rng.random() < 0.8:
+            gap_f, v_f = rng.uniform(16.0, 60.0), rng.uniform(18.0, 30.0)
+            sc.follower_pos = s0 - 5.0 - gap_f + v_f * t
+            sc.follower_speed = np.full(T + 1, v_f)
+        scenes[lane] = sc
+    return scenes
+
+
+class DecisionSequence:
+    """Closed-loop-like decision inputs: every ``reset`` calls a fresh :func:`random_scenes`, in between
+    the scenes move on by ``T_s`` (each prediction shifted by one step, extrapolated at its end and
+    revised by a small random acceleration, as a re-run predictor would) and the ego follows the
+    decision's ``u_d`` on the paper's point mass."""
+
+    def __init__(self, rng: np.random.Generator, T: int, T_s: float, reset: int = 40,
+                 revision_std: float = 0.05) -> None:
+        self.rng, self.T, self.T_s, self.reset, self.revision_std = rng, T, T_s, reset, revision_std
+        self.t = np.arange(T + 1) * T_s
+        self.k = 0
+        self.ego = EgoLongState(s=1000.0, v=25.0)
+        self.scenes: dict[int, LaneScene] = {}
+
+    def _shift(self, x: np.ndarray) -> np.ndarray:
+        end = x[-1] + (x[-1] - x[-2])
+        return np.append(x[1:], end) + 0.5 * self.rng.normal(0.0, self.revision_std) * self.t ** 2
+
+    def next(self, u_d: float) -> tuple[EgoLongState, dict[int, LaneScene]]:
+        rng, Ts = self.rng, self.T_s
+        if self.k % self.reset == 0:
+            self.ego = EgoLongState(s=1000.0, v=rng.uniform(20.0, 30.0), a=rng.uniform(-1, 1), j=0.0)
+            self.scenes = random_scenes(rng, self.T, Ts, self.ego.s)
+        else:
+            e = self.ego
+            self.ego = EgoLongState(s=e.s + e.v * Ts, v=e.v + e.a * Ts, a=u_d, j=(u_d - e.a) / Ts)
+            for sc in self.scenes.values():
+                sc.leader_pos = self._shift(sc.leader_pos)
+                if sc.follower_pos is not None:
+                    sc.follower_pos = self._shift(sc.follower_pos)
+                    sc.follower_speed = np.gradient(sc.follower_pos, Ts)
+        self.k += 1
+        return self.ego, {lane: dataclasses.replace(sc) for lane, sc in self.scenes.items()}
+
+
+def bench_decision(n: int, rng: np.random.Generator, closed_loop: bool) -> dict:
+    """Decision timings on ``n`` calls (after 5 warm-up calls), all deciders on the same inputs.
+
+    ``dec``: every lane solved (``evaluate_all_lanes``, the headline figure); ``lazy``: Algorithm 1's
+    lanes only; ``ref``: every lane solved by the previous solver, cold casadi.conic HiGHS, for comparison.
+    ``closed_loop``: :class:`DecisionSequence` inputs (warm starts as in the closed loop), else
+    independent :func:`random_scenes` per call (warm starts from an unrelated LP).
+    """
+    params = dataclasses.replace(load("decision"), evaluate_all_lanes=True)
+    dec = LaneChangeDecision(params, Road())
+    lazy = LaneChangeDecision(load("decision"), Road())
+    ref = LaneChangeDecision(dataclasses.replace(params, lp_solver="highs"), Road())
+    seq = DecisionSequence(rng, params.T, params.T_s)
+    times, times_lazy, times_ref, n_lanes = [], [], [], []
+    u_d, max_cost_diff = 0.0, 0.0
+    for i in range(n + 5):
+        if closed_loop:
+            ego, scenes = seq.next(u_d)
+        else:
+            ego = EgoLongState(s=1000.0, v=rng.uniform(20.0, 30.0), a=rng.uniform(-1, 1), j=0.0)
+            scenes = random_scenes(rng, params.T, params.T_s, ego.s)
+        d = dec.decide(ego, 1, scenes)
+        dl = lazy.decide(ego, 1, scenes)
+        dr = ref.decide(ego, 1, scenes)
+        u_d = d.u_d
+        for l_sw, c in d.costs.items():
+            if math.isfinite(c) or math.isfinite(dr.costs[l_sw]):
+                max_cost_diff = max(max_cost_diff, abs(c - dr.costs[l_sw]))
+        if i >= 5:
+            times.append(d.solve_ms)
+            times_lazy.append(dl.solve_ms)
+            times_ref.append(dr.solve_ms)
+            n_lanes.append(len(d.plans))
+    tag = "" if closed_loop else "_iid"
+    out = {f"decision{tag}_ms_median": float(np.median(times)),
+           f"decision{tag}_ms_p99": float(np.percentile(times, 99)),
+           f"decision{tag}_lanes_solved_mean": float(np.mean(n_lanes)),
+           f"decision{tag}_algorithm1_ms_median": float(np.median(times_lazy)),
+           f"decision{tag}_algorithm1_ms_p99": float(np.percentile(times_lazy, 99)),
+           f"decision{tag}_lp_iterations_mean": dec.lp.n_iterations / max(dec.lp.n_solves, 1),
+           f"decision{tag}_casadi_highs_ms_median": float(np.median(times_ref)),
+           f"decision{tag}_casadi_highs_ms_p99": float(np.percentile(times_ref, 99)),
+           f"decision{tag}_casadi_highs_lp_iterations_mean": ref.lp.n_iterations / max(ref.lp.n_solves, 1),
+           f"decision{tag}_max_cost_diff_vs_casadi": max_cost_diff,
+           f"decision{tag}_fallbacks": dec.n_fallbacks, f"decision{tag}_n_solves": len(times)}
+    if closed_loop:
+        out["decision_solver"] = dec.lp.backend
+    return out
+
+
+def closed_loop_inputs(n: int, T: int, T_s: float, rng: np.random.Generator):
+    """Yields (y_ref, leader_pos) for a lane-change sequence: a new target lane every 4 s."""
+    road = Road()
+    t = np.arange(T + 1) * T_s
+    lanes = [1, 2, 1, 0, 1]
+    lead_x, lead_v = 45.0, 24.0
+    for k in range(n):
+        lane = lanes[(k // 40) % len(lanes)]
+        if k % 40 == 0:
+            lead_x, lead_v = 25.0 * k * T_s + rng.uniform(25.0, 60.0), rng.uniform(19.0, 28.0)
+        lead_x += lead_v * T_s
+        yield float(road.lane_center(lane)), lead_x + 5.0 + lead_v * t
+
+
+def bench_control(n: int, rng: np.random.Generator) -> dict:
+    vp: VehicleParams = load("vehicle")
+    cp: ControlParams = load("control")
+    road = Road()
+    t0 = time.perf_counter()
+    ctrl = LaneChangeController(cp, vp, road)
+    build_s = time.perf_counter() - t0
+    X = np.array([0.0, road.lane_center(1), 0.0, 25.0, 0.0, 0.0])
+    U = np.zeros(2)
+    times, iters = [], []
+    for k, (y_ref, lead) in enumerate(closed_loop_inputs(n + 1, cp.T, cp.T_s, rng)):
+        lead = lead + 0.0
+        if lead[0] - 5.0 - X[0] < 20.0:  # keep the scenario physical: the leader moves away if overtaken
+            lead = lead + (25.0 - (lead[0] - 5.0 - X[0]))
+        r = ctrl.solve(X, y_ref, lead, 5.0, U)
+        U = np.array([r.a, r.delta])
+        X = rk4_step(vp, X, U, cp.T_s)
+        if k > 0:
+            times.append(r.solve_ms)
+            iters.append(r.iterations)
+    return {"control_ms_median": float(np.median(times)), "control_ms_p99": float(np.percentile(times, 99)),
+            "control_ms_max": float(np.max(times)), "control_iters_median": float(np.median(iters)),
+            "n_solves": len(times), "control_fallbacks": ctrl.n_fallbacks, "control_retries": ctrl.n_retries,
+            "solver": ctrl.solver_name, "control_build_s": build_s}
+
+
+def opti_ipopt_baseline(n: int, rng: np.random.Generator) -> dict:
+    """A plain Opti + IPOPT transcription of the same control problem (MX, no structure, no codegen)."""
+    vp: VehicleParams = load("vehicle")
+    p: ControlParams = load("control")
+    road = Road()
+    T = p.T
+    F = casadi_rk4(vp, p.T_s)
+    opti = ca.Opti()
+    X = opti.variable(6, T + 1)
+    U = opti.variable(2, T)
+    S = opti.variable(T)
+    Sig = opti.variable(T)
+    X0, Uprev, yref, lead = opti.parameter(6), opti.parameter(2), opti.parameter(), opti.parameter(T + 1)
+    J = 0
+    for k in range(T):
+        up = Uprev if k == 0 else U[:, k - 1]
+        J += (p.lambda_delta * U[1, k] ** 2 + p.lambda_a * U[0, k] ** 2 + p.lambda_ddelta * (U[1, k] - up[1]) ** 2
+              + p.lambda_da * (U[0, k] - up[0]) ** 2 + p.lambda_l * S[k] + p.w_v_soft * Sig[k]
+              + p.lambda_v * (X[3, k + 1] - p.v_ref) ** 2 + p.lambda_y * (X[1, k + 1] - yref) ** 2)
+        opti.subject_to(X[:, k + 1] == F(X[:, k], U[:, k]))
+        opti.subject_to(S[k] >= p.d_safe - (lead[k + 1] - X[0, k + 1]))
+        opti.subject_to(opti.bounded(p.v_min, X[3, k + 1] + Sig[k], ca.inf))
+        opti.subject_to(X[3, k + 1] - Sig[k] <= p.v_max)
+    opti.subject_to(X[:, 0] == X0)
+    opti.subject_to(opti.bounded(p.a_min, U[0, :], p.a_max))
+    opti.subject_to(opti.bounded(p.delta_min, U[1, :], p.delta_max))
+    opti.subject_to(opti.bounded(road.y_min, X[1, 1:], road.y_max))
+    opti.subject_to(S >= 0)
+    opti.subject_to(Sig >= 0)
+    opti.minimize(J)
+    opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "sb": "yes"})
+    x = np.array([0.0, road.lane_center(1), 0.0, 25.0, 0.0, 0.0])
+    u = np.zeros(2)
+    times = []
+    sol = None
+    opti.set_initial(X, np.vstack([x[0] + x[3] * p.T_s * np.arange(T + 1), np.full(T + 1, x[1]),
+                                   np.zeros(T + 1), np.full(T + 1, x[3]), np.zeros(T + 1), np.zeros(T + 1)]))
+    for k, (y_ref, lp) in enumerate(closed_loop_inputs(n + 1, T, p.T_s, rng)):
+        opti.set_value(X0, x)
+        opti.set_value(Uprev, u)
+        opti.set_value(yref, y_ref)
+        opti.set_value(lead, lp - 5.0)
+        if sol is not None:
+            opti.set_initial(sol.value_variables())
+        t0 = time.perf_counter()
+        sol = opti.solve_limited()
+        if k > 0:
+            times.append((time.perf_counter() - t0) * 1e3)
+        u = np.array([sol.value(U[0, 0]), sol.value(U[1, 0])])
+        x = rk4_step(vp, x, u, p.T_s)
+    return {"baseline_opti_ipopt_ms_median": float(np.median(times)), "baseline_n_solves": len(times)}
+
+
+def main() -> None:
+    logging.basicConfig(level=logging.WARNING)
+    rng = np.random.default_rng(0)
+    out = {}
+    out.update(bench_decision(250, rng, closed_loop=True))
+    out.update(bench_decision(250, np.random.default_rng(2), closed_loop=False))
+    out.update(bench_control(250, np.random.default_rng(1)))
+    out.update(opti_ipopt_baseline(8, np.random.default_rng(1)))
+    out["baseline_over_control_median"] = out["baseline_opti_ipopt_ms_median"] / out["control_ms_median"]
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()

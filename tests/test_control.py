@@ -1,0 +1,106 @@
+"""Lane-change NMPC (paper, Lane-change Control, Table III, Constraints), closed loop on the RK4 plant."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
+
+from controller.control import ControlParams, LaneChangeController
+from controller.vehicle import VehicleParams, rk4_step
+from datagen.road import Road
+
+ROAD = Road()
+
+
+@pytest.fixture(scope="module")
+def vp() -> VehicleParams:
+    return instantiate(OmegaConf.load("conf/controller/vehicle.yaml"))
+
+
+@pytest.fixture(scope="module")
+def cp() -> ControlParams:
+    # uncompiled here so the tests never wait for a C compile (the closed loop uses the cached .so)
+    return dataclasses.replace(instantiate(OmegaConf.load("conf/controller/control.yaml")), codegen=False)
+
+
+@pytest.fixture()
+def ctrl(cp, vp) -> LaneChangeController:
+    return LaneChangeController(cp, vp, ROAD)
+
+
+def run(ctrl, vp, X, y_ref, n, leader=None):
+    U = np.zeros(2)
+    log = []
+    for k in range(n):
+        lead = None if leader is None else leader(k)
+        r = ctrl.solve(X, y_ref, lead, 5.0, U)
+        U = np.array([r.a, r.delta])
+        log.append((X.copy(), U.copy(), r))
+        X = rk4_step(vp, X, U, ctrl.params.T_s)
+    return X, log
+
+
+def test_lane_change_settles(ctrl, vp, cp):
+    X0 = np.array([0.0, ROAD.lane_center(1), 0.0, 25.0, 0.0, 0.0])
+    y_ref = float(ROAD.lane_center(2))
+    _, log = run(ctrl, vp, X0, y_ref, 60)
+    ys = np.array([x[1] for x, _, _ in log])
+    err = np.abs(ys - y_ref)
+    inside = err < 0.2
+    first = int(np.argmax(inside))
+    assert inside[first:].all() and first * cp.T_s < 6.0
+    for x, u, r in log:
+        assert not r.fallback
+        assert cp.a_min - 1e-9 <= u[0] <= cp.a_max + 1e-9
+        assert cp.delta_min - 1e-9 <= u[1] <= cp.delta_max + 1e-9
+        assert ROAD.y_min <= x[1] <= ROAD.y_max
+        assert cp.v_min - 1e-6 <= x[3] <= cp.v_max + 1e-6
+        assert np.all(r.trajectory[:, 1] >= ROAD.y_min - 1e-6) and np.all(r.trajectory[:, 1] <= ROAD.y_max + 1e-6)
+    assert ctrl.n_fallbacks == 0
+
+
+def test_slower_leader_kept_beyond_d_safe(ctrl, vp, cp):
+    X0 = np.array([0.0, ROAD.lane_center(1), 0.0, 25.0, 0.0, 0.0])
+    t = np.arange(cp.T + 1) * cp.T_s
+    v_l, gap0 = 22.0, 40.0
+    leader = lambda k: 5.0 + gap0 + v_l * (k * cp.T_s + t)  # noqa: E731
+    _, log = run(ctrl, vp, X0, float(ROAD.lane_center(1)), 40, leader)
+    for _, _, r in log:
+        assert not r.fallback
+        assert r.leader_gap.min() >= cp.d_safe - 1e-3
+
+
+def test_slow_leader_below_v_min_stays_feasible(ctrl, vp, cp):
+    X0 = np.array([0.0, ROAD.lane_center(1), 0.0, 21.0, 0.0, 0.0])
+    t = np.arange(cp.T + 1) * cp.T_s
+    r = ctrl.solve(X0, float(ROAD.lane_center(1)), 5.0 + 20.0 + 15.0 * t, 5.0, (0.0, 0.0))
+    assert not r.fallback and math.isfinite(r.a)
+
+
+class _Broken:
+    def __init__(self, mode):
+        self.mode = mode
+
+    def __call__(self, **kw):
+        if self.mode == "raise":
+            raise RuntimeError("forced solver failure")
+        return {"x": np.full(kw["x0"].shape, np.nan), "lam_g": np.zeros(kw["lbg"].shape), "f": np.nan}
+
+    def stats(self):
+        return {"success": True, "return_status": "forced"}
+
+
+@pytest.mark.parametrize("mode", ["raise", "nan"])
+def test_fallback_on_solver_failure(ctrl, cp, mode):
+    ctrl.solver = _Broken(mode)
+    X = np.array([0.0, -4.5, 0.01, 25.0, 0.0, 0.0])
+    r = ctrl.solve(X, -1.6, None, 5.0, (0.0, 0.0))
+    assert r.fallback and ctrl.n_fallbacks == 1
+    assert math.isfinite(r.a) and math.isfinite(r.delta)
+    assert cp.a_min <= r.a <= 0.0 and cp.delta_min <= r.delta <= cp.delta_max
+    assert r.delta < 0  # steers back to the current lane's center (y = -4.8) and unwinds the yaw
+    r = ctrl.solve(X * np.nan, -1.6, None, 5.0, (0.0, 0.0))
+    assert r.fallback and ctrl.n_fallbacks == 2 and math.isfinite(r.a) and math.isfinite(r.delta)
