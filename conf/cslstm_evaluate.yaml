@@ -1,0 +1,22 @@
+# python cslstm/evaluate.py [checkpoint=checkpoints/cslstm.pt] [data=ngsim data.root=DIR] [split=test]
+# Test-set RMSE at 1..5 s and NLL of an exported CS-LSTM against frozen time (issue #3); writes
+# out_dir/metrics.json and the paper's Fig. 3 style plot. The checkpoint's sidecar defines t_h, t_f, d_s;
+# the dataset's grid, units and frame rate must match it.
+defaults:
+  - data: sumo
+  - predictor@frozen_time: frozen_time   # the baseline: the closed loop's frozen-time predictor, same function
+  - _self_
+  - override hydra/job_logging: stdout
+  - override hydra/hydra_logging: disabled
+
+checkpoint: checkpoints/cslstm.pt
+split: test
+horizons_s: [1, 2, 3, 4, 5]
+out_dir: results/cslstm
+n_plot: 4            # test cases in the Fig. 3 style plot (at the 50/80/95/99 % quantiles of frozen time's 5 s error)
+plot: true
+
+hydra:
+  output_subdir: null
+  run:
+    dir: .

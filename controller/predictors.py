@@ -1,0 +1,310 @@
+"""Trajectory predictors for the closed loop (paper, Future State Prediction): one interface, two models.
+
+``Predictor.predict(scene, targets) -> PredictionResult``: from the perceived state (:class:`PerceivedScene`:
+the last ``history`` frames plus the current one of every vehicle within the perception range, in the
+recorder's coordinates), the positions of the ``targets`` over the next ``horizon`` frames (0.1 s apart).
+
+- :class:`FrozenTimePredictor`: constant velocity (the paper's baseline). :func:`frozen_time` is the one
+  implementation; ``cslstm/evaluate.py`` scores the same function on the test split.
+- :class:`CSLSTMPredictor`: the TorchScript CS-LSTM that ``cslstm/train.py`` exports, fed exactly as in
+  training: the social grid from :func:`datagen.grid.social_grid` (as the recorder builds it), histories
+  down-sampled by the sidecar's ``d_s`` relative to each target, all targets in one batched call, the most
+  likely maneuver's mean (what the paper's MPC uses), linearly interpolated back to 0.1 s, units and the
+  lateral axis converted per the sidecar. A target without a complete history, or whose prediction is not
+  finite, gets frozen time instead and is counted in ``fallbacks``.
+
+Config: ``conf/predictor/{frozen_time,cslstm}.yaml`` (``_target_``: ``hydra.utils.instantiate``).
+"""
+
+from __future__ import annotations
+
+import os
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from datagen.grid import GridSpec, social_grid
+
+UNIT_TO_M = {"m": 1.0, "ft": 0.3048}
+
+
+@dataclass
+class PerceivedScene:
+    """What the ego perceives at one step (SUMO coordinates, metres).
+
+    ``ids (n,)`` vehicle ids > 0 (unique; include the ego itself: it is a neighbour of the vehicles
+    around it). ``lane (n,)`` lane index as the recorder computes it, ``datagen.road.Road.lane_of`` of
+    the current lateral position (0 = rightmost; :meth:`from_histories` does this). ``history (n, T, 2)``
+    ``[localX (lateral y, left positive), localY (longitudinal x, front bumper)]``, oldest first, the
+    last row is now, 0.1 s apart, NaN where the vehicle was not observed (``T = 31``: 30 frames + now).
+    ``lengths (n,)`` vehicle lengths in m (for gaps; the predictors do not use them), optional.
+    """
+
+    ids: np.ndarray
+    lane: np.ndarray
+    history: np.ndarray
+    lengths: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        self.ids = np.asarray(self.ids, dtype=np.int64).reshape(-1)
+        self.lane = np.asarray(self.lane, dtype=np.int64).reshape(-1)
+        self.history = np.asarray(self.history, dtype=np.float64)
+        n = len(self.ids)
+        if self.history.ndim != 3 or self.history.shape[0] != n or self.history.shape[2] != 2 or len(self.lane) != n:
+            raise ValueError(
+                f"PerceivedScene: need ids (n,), lane (n,), history (n, T, 2); got {self.ids.shape}, "
+                f"{self.lane.shape}, {self.history.shape}"
+            )
+        if n and (self.ids.min() <= 0 or len(np.unique(self.ids)) != n):
+            raise ValueError("PerceivedScene: ids must be unique and > 0")
+        if self.lengths is not None:
+            self.lengths = np.asarray(self.lengths, dtype=np.float64).reshape(-1)
+            if len(self.lengths) != n:
+                raise ValueError(f"PerceivedScene: lengths has {len(self.lengths)} entries for {n} vehicles")
+
+    @classmethod
+    def from_histories(cls, ids, history, road, lengths=None) -> "PerceivedScene":
+        """A scene whose lanes are ``road.lane_of(current lateral position)``, as the recorder's grids use."""
+        history = np.asarray(history, dtype=np.float64)
+        y = history[:, -1, 0]
+        lane = np.where(np.isfinite(y), road.lane_of(np.nan_to_num(y)), -1)
+        return cls(ids, np.atleast_1d(lane), history, lengths)
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    @classmethod
+    def from_split(cls, split, ds_id: int, frame: int, road, history: int = 30) -> "PerceivedScene":
+        """The scene a perception would see at ``frame`` of dataset ``ds_id`` of a recorded split
+        (``datagen.dataset.SplitData``): every track observed then, with frames ``frame - history .. frame``
+        (NaN where a track has none). For tests and benchmarks on recorded traffic."""
+        tr = split.tracks
+        ids, hists = [], []
+        for k in np.flatnonzero(tr.keys[:, 0] == ds_id):
+            data = tr.data[:, tr.start[k] : tr.start[k] + tr.length[k]]
+            f = data[0].astype(np.int64)
+            if not f[0] <= frame <= f[-1]:
+                continue
+            want = np.arange(frame - history, frame + 1)
+            have = np.isin(want, f)
+            h = np.full((history + 1, 2), np.nan)
+            h[have] = data[1:3, np.searchsorted(f, want[have])].T
+            ids.append(int(tr.keys[k, 1]))
+            hists.append(h)
+        return cls.from_histories(np.array(ids, dtype=np.int64), np.stack(hists).reshape(-1, history + 1, 2), road)
+
+    def rows(self, targets) -> np.ndarray:
+        """Row of each target id; ``ValueError`` for an id that is not in the scene or not observed now."""
+        targets = np.asarray(targets, dtype=np.int64).reshape(-1)
+        order = np.argsort(self.ids)
+        pos = np.clip(np.searchsorted(self.ids[order], targets), 0, max(len(self.ids) - 1, 0))
+        if len(self.ids) == 0 and len(targets):
+            raise ValueError(f"targets {targets.tolist()} are not in the (empty) scene")
+        rows = order[pos] if len(targets) else np.zeros(0, dtype=np.int64)
+        bad = targets[self.ids[rows] != targets] if len(targets) else targets
+        if len(bad):
+            raise ValueError(f"targets {bad.tolist()} are not in the scene")
+        unseen = targets[~np.all(np.isfinite(self.history[rows, -1]), axis=1)]
+        if len(unseen):
+            raise ValueError(f"targets {unseen.tolist()} are not observed now (NaN current position)")
+        return rows
+
+
+@dataclass
+class PredictionResult:
+    """``positions (k, horizon, 2)``: absolute ``[localX, localY]`` at now + 0.1 s .. now + horizon x 0.1 s
+    of the k targets (in the order asked); ``fallbacks``: how many of them got frozen time instead."""
+
+    positions: np.ndarray
+    fallbacks: int = 0
+    fallback_mask: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+
+
+def frozen_time(history: np.ndarray, horizon: int = 50, velocity_frames: int = 1) -> np.ndarray:
+    """Constant-velocity prediction (the paper's frozen time) of ``history (n, T, 2)`` (oldest first, last
+    = now, one frame apart): ``(n, horizon, 2)`` absolute positions at frames 1..horizon after now.
+
+    The velocity is ``(p_now - p_j) / (now - j)`` with ``j`` the latest observed frame at least
+    ``velocity_frames`` before now (0 velocity if there is none). A NaN current position gives NaN."""
+    h = np.asarray(history, dtype=np.float64)
+    n, t, _ = h.shape
+    k = max(1, int(velocity_frames))
+    now = h[:, -1]
+    v = np.zeros((n, 2))
+    if t > k:
+        fin = np.all(np.isfinite(h[:, : t - k]), axis=2)  # (n, t - k)
+        has = fin.any(axis=1)
+        j = (t - k - 1) - np.argmax(fin[:, ::-1], axis=1)
+        gap = (t - 1 - j).astype(np.float64)
+        ref = h[np.arange(n), j]
+        v = np.where(has[:, None], (now - ref) / gap[:, None], 0.0)
+    steps = np.arange(1, horizon + 1, dtype=np.float64)
+    return now[:, None, :] + steps[None, :, None] * v[:, None, :]
+
+
+class Predictor(ABC):
+    """Positions of the asked-for vehicles over the next ``horizon`` frames of ``dt`` seconds."""
+
+    name = "predictor"
+    horizon: int = 50
+    dt: float = 0.1
+
+    @abstractmethod
+    def predict(self, scene: PerceivedScene, targets: Sequence[int] | np.ndarray) -> PredictionResult: ...
+
+
+class FrozenTimePredictor(Predictor):
+    """Constant velocity (paper: "frozen time")."""
+
+    name = "frozen_time"
+
+    def __init__(self, horizon: int = 50, velocity_frames: int = 1, frame_rate_hz: float = 10.0) -> None:
+        self.horizon = int(horizon)
+        self.velocity_frames = int(velocity_frames)
+        self.dt = 1.0 / float(frame_rate_hz)
+
+    def predict(self, scene: PerceivedScene, targets) -> PredictionResult:
+        rows = scene.rows(targets)
+        pos = frozen_time(scene.history[rows], self.horizon, self.velocity_frames)
+        return PredictionResult(pos, 0, np.zeros(len(rows), dtype=bool))
+
+
+class CSLSTMPredictor(Predictor):
+    """CS-LSTM from an exported TorchScript file + sidecar (``cslstm/train.py``). Refuses, at construction,
+    a missing/corrupt checkpoint or a sidecar whose grid, frames or units do not match this predictor
+    (``cslstm.export.CheckpointError``, a ``ValueError`` naming the file).
+
+    ``grid``: the perception's social grid in the scene's units and lane-id convention
+    (conf/grid/sumo.yaml); ``history``/``horizon``: frames of input (+ now) / output; ``units``: the
+    scene's length unit; ``velocity_frames``: of the frozen-time fallback; ``num_threads``: torch's
+    intra-op threads for the call (null: leave torch's setting alone)."""
+
+    name = "cslstm"
+
+    def __init__(
+        self,
+        checkpoint: str | os.PathLike = "checkpoints/cslstm.pt",
+        grid: GridSpec | None = None,
+        history: int = 30,
+        horizon: int = 50,
+        frame_rate_hz: float = 10.0,
+        units: str = "m",
+        velocity_frames: int = 1,
+        num_threads: int | None = None,
+    ) -> None:
+        import torch
+
+        from cslstm.export import CheckpointError, load
+
+        self.grid = grid if grid is not None else GridSpec()
+        self.history = int(history)
+        self.horizon = int(horizon)
+        self.dt = 1.0 / float(frame_rate_hz)
+        self.velocity_frames = int(velocity_frames)
+        self.path = Path(checkpoint)
+        self.model, self.meta = load(self.path)
+        m = self.meta
+        where = f"checkpoint '{self.path}'"
+        model_units = m["units"].get("length")
+        if units not in UNIT_TO_M:
+            raise CheckpointError(f"predictor units '{units}' unknown (known: {sorted(UNIT_TO_M)})")
+        if model_units not in UNIT_TO_M:
+            raise CheckpointError(f"{where} works in unknown length units '{model_units}' (known: {sorted(UNIT_TO_M)})")
+        self.scale = UNIT_TO_M[units] / UNIT_TO_M[model_units]  # scene units -> model units
+        g = m["grid"]
+        cell_m = float(g["cell_length"]) * UNIT_TO_M[model_units]
+        want_m = float(self.grid.cell_length) * UNIT_TO_M[units]
+        if int(g["cells"]) != self.grid.cells or int(g["lanes"]) != self.grid.lanes or abs(cell_m - want_m) > 1e-6 * max(1.0, want_m):
+            raise CheckpointError(
+                f"{where} was trained on a {g['lanes']} x {g['cells']} grid of {g['cell_length']} {model_units}, "
+                f"the predictor's grid is {self.grid.lanes} x {self.grid.cells} of {self.grid.cell_length} {units}"
+            )
+        if int(m["t_h"]) != self.history:
+            raise CheckpointError(f"{where} takes t_h={m['t_h']} history frames, the predictor gives {self.history}")
+        if int(m["t_f"]) < self.horizon:
+            raise CheckpointError(f"{where} predicts t_f={m['t_f']} frames, the predictor needs {self.horizon}")
+        if abs(float(m["frame_rate_hz"]) - float(frame_rate_hz)) > 1e-6:
+            raise CheckpointError(f"{where} was trained at {m['frame_rate_hz']} Hz, the predictor runs at {frame_rate_hz} Hz")
+        self.d_s = int(m["d_s"])
+        # The model's lateral axis grows towards its lane-id "left" direction (SUMO +1: left positive;
+        # NGSIM -1: localX and lane ids grow to the right), the scene's likewise.
+        self.lat_sign = float(int(g.get("left_step", 1)) * self.grid.left_step)
+        self.hist_idx = np.arange(0, self.history + 1, self.d_s)
+        self.num_threads = num_threads
+        self._torch = torch
+        # Interpolation from the model's points (frames 0, d_s, 2 d_s, ...) to every frame 1..horizon.
+        k = np.arange(1, self.horizon + 1) / self.d_s
+        self._lo = np.floor(k).astype(np.int64)
+        self._hi = np.minimum(self._lo + 1, int(m["t_f"]) // self.d_s)
+        self._frac = (k - self._lo)[None, :, None]
+
+    # ------------------------------------------------------------------------------------ inputs
+    def inputs(self, scene: PerceivedScene, rows: np.ndarray):
+        """Model inputs for the targets at ``rows`` (all with a full history): ``hist (T', B, 2)``,
+        ``nbrs (T', N, 2)``, ``nbr_batch (N,)``, ``nbr_cell (N,)`` as float32/int64 torch tensors."""
+        torch = self._torch
+        h = scene.history[:, -(self.history + 1) :]
+        now_ok = np.all(np.isfinite(h[:, -1]), axis=1)
+        full = np.all(np.isfinite(h), axis=(1, 2))
+        present = np.flatnonzero(now_ok)
+        where = np.full(len(scene), -1, dtype=np.int64)
+        where[present] = np.arange(len(present))
+        grid = social_grid(scene.lane[present], h[present, -1, 1], scene.ids[present], self.grid, where[rows])
+        b, cell = np.nonzero(grid)
+        nid = grid[b, cell]
+        order = np.argsort(scene.ids)
+        nrow = order[np.searchsorted(scene.ids[order], nid)] if len(nid) else np.zeros(0, dtype=np.int64)
+        keep = full[nrow]  # a neighbour without a complete history is dropped, as in training
+        b, cell, nrow = b[keep], cell[keep], nrow[keep]
+        sub = h[:, self.hist_idx]  # (n, T', 2)
+        ref = h[rows, -1]  # (B, 2)
+        hist = (sub[rows] - ref[:, None, :]) * self.scale
+        nbrs = (sub[nrow] - ref[b][:, None, :]) * self.scale
+        hist[..., 0] *= self.lat_sign
+        nbrs[..., 0] *= self.lat_sign
+        f32 = np.float32
+        return (
+            torch.from_numpy(np.ascontiguousarray(hist.transpose(1, 0, 2), dtype=f32)),
+            torch.from_numpy(np.ascontiguousarray(nbrs.transpose(1, 0, 2), dtype=f32)),
+            torch.from_numpy(b.astype(np.int64)),
+            torch.from_numpy(cell.astype(np.int64)),
+        )
+
+    def predict(self, scene: PerceivedScene, targets) -> PredictionResult:
+        rows = scene.rows(targets)
+        if scene.history.shape[1] < self.history + 1:
+            raise ValueError(f"scene history has {scene.history.shape[1]} frames, the predictor needs {self.history + 1}")
+        out = frozen_time(scene.history[rows], self.horizon, self.velocity_frames)
+        h = scene.history[rows, -(self.history + 1) :]
+        usable = np.all(np.isfinite(h), axis=(1, 2))
+        fallback = ~usable
+        use = np.flatnonzero(usable)
+        if len(use):
+            rel = self.model_means(scene, rows[use])  # (B, T_f', 2) scene units, relative
+            pts = np.concatenate([np.zeros((len(use), 1, 2)), rel], axis=1)
+            interp = pts[:, self._lo] * (1.0 - self._frac) + pts[:, self._hi] * self._frac
+            pred = h[use, -1][:, None, :] + interp
+            ok = np.all(np.isfinite(pred), axis=(1, 2))
+            out[use[ok]] = pred[ok]
+            fallback[use[~ok]] = True
+        return PredictionResult(out, int(fallback.sum()), fallback)
+
+    def model_means(self, scene: PerceivedScene, rows: np.ndarray) -> np.ndarray:
+        """The most likely maneuver's mean future ``(B, T_f', 2)`` relative to each target, in scene units."""
+        torch = self._torch
+        hist, nbrs, nb, cell = self.inputs(scene, rows)
+        prev = torch.get_num_threads()
+        if self.num_threads:
+            torch.set_num_threads(int(self.num_threads))
+        try:
+            with torch.inference_mode():
+                fut, _, _ = self.model(hist, nbrs, nb, cell)
+        finally:
+            if self.num_threads:
+                torch.set_num_threads(prev)
+        mu = fut[:, :, 0:2].double().numpy().transpose(1, 0, 2) / self.scale
+        mu[..., 0] *= self.lat_sign
+        return mu

@@ -1,0 +1,139 @@
+"""python cslstm/evaluate.py [checkpoint=checkpoints/cslstm.pt] [data=ngsim data.root=DIR] [out_dir=results/cslstm]
+
+Test-split RMSE (m) at 1..5 s and NLL of an exported CS-LSTM (the most likely maneuver's mean, as the
+paper feeds the MPC, and the probability-weighted mean of the six modes) against frozen time (the same
+function as the closed loop's :class:`controller.predictors.FrozenTimePredictor`). Writes
+``out_dir/metrics.json``, prints the table and draws the paper's Fig. 3 style plot
+(``out_dir/fig3_longitudinal.png``: longitudinal position over the horizon, truth / frozen time / CS-LSTM).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+from pathlib import Path
+
+import hydra
+import numpy as np
+from omegaconf import DictConfig
+
+from cslstm.export import CheckpointError
+from datagen.dataset import DatasetError
+
+log = logging.getLogger("cslstm.evaluate")
+
+
+def run(cfg: DictConfig) -> dict:
+    from cslstm import export as ex
+    from cslstm import metrics
+    from cslstm.data import UNIT_TO_M, TrajectoryBatches, Windows, check_meta
+    from datagen.dataset import detect_format, load_split, split_path
+
+    model, side = ex.load(str(cfg.checkpoint))
+    root = str(cfg.data.root)
+    units = str(cfg.data.units)
+    if units not in UNIT_TO_M:
+        raise DatasetError(f"data.units '{units}' unknown: use one of {sorted(UNIT_TO_M)}")
+    ex.check_against(side, cfg.checkpoint, grid=cfg.data.grid, frame_rate_hz=float(cfg.data.frame_rate_hz), units=units)
+    meta = check_meta(root, cfg.data)
+    digest = (meta or {}).get("digest")
+    if digest and side.get("dataset", {}).get("digest") not in (None, digest):
+        log.info("note: %s was trained on dataset %s..., evaluating on %s...", cfg.checkpoint,
+                 str(side["dataset"]["digest"])[:12], digest[:12])
+    win = Windows(int(side["t_h"]), int(side["t_f"]), int(side["d_s"]))
+    fmt = cfg.data.get("format") or detect_format(root)
+    path = split_path(root, str(cfg.split), fmt)
+    ds = TrajectoryBatches(load_split(root, str(cfg.split), fmt), win, int(cfg.data.grid.cells), str(path))
+    if len(ds) == 0:
+        raise DatasetError(f"'{path}': no usable samples")
+    rate = float(side["frame_rate_hz"])
+    vf = int(cfg.frozen_time.velocity_frames)
+    res = metrics.evaluate_split(
+        model, ds, horizons_s=tuple(cfg.horizons_s), frame_rate_hz=rate, t_h=win.t_h, t_f=win.t_f, d_s=win.d_s,
+        length_to_m=UNIT_TO_M[units], velocity_frames=vf, batch_size=int(cfg.data.eval_batch_size),
+    )
+    res["checkpoint"] = str(cfg.checkpoint)
+    res["dataset"] = {"root": root, "split": str(cfg.split), "digest": digest}
+    out = Path(str(cfg.out_dir))
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "metrics.json").write_text(json.dumps(res, indent=2) + "\n")
+    print(metrics.table(res))
+    print(f"wrote {out / 'metrics.json'}")
+    if cfg.plot and int(cfg.n_plot) > 0:
+        fig = plot_cases(model, ds, win, rate, vf, int(cfg.n_plot), UNIT_TO_M[units], out / "fig3_longitudinal.png")
+        print(f"wrote {fig}")
+    return res
+
+
+def plot_cases(model, ds, win, rate: float, velocity_frames: int, n: int, to_m: float, path: Path) -> Path:
+    """Fig. 3 of the paper for ``n`` test cases with a full future, picked at quantiles of frozen time's
+    error at the horizon: longitudinal position (truth, frozen time, CS-LSTM) and the error of each."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import torch
+
+    from controller.predictors import frozen_time
+
+    full = np.flatnonzero(ds.index.last_col - ds.index.col >= win.t_f)
+    if len(full) == 0:
+        full = np.arange(len(ds))
+    hist, fut, _ = ds.full_rate(full, win.t_h, win.t_f)
+    ft = frozen_time(hist, win.t_f, velocity_frames)
+    err = np.linalg.norm(ft[:, -1] - fut[:, -1], axis=1)
+    order = np.argsort(err)
+    qs = [0.5, 0.8, 0.95, 0.99, 0.9, 0.7, 0.6, 0.3][:n]
+    pick = full[order[np.minimum((np.array(qs) * (len(order) - 1)).astype(int), len(order) - 1)]]
+    batch = ds[pick]
+    with torch.no_grad():
+        pred, _, _ = model(batch["hist"], batch["nbrs"], batch["nbr_batch"], batch["nbr_cell"])
+    hist, fut, _ = ds.full_rate(pick, win.t_h, win.t_f)
+    ft = frozen_time(hist, win.t_f, velocity_frames)
+    mu = pred[:, :, 1].numpy().T  # (k, T_f') longitudinal, relative
+    t_hist = np.arange(-win.t_h, 1) / rate
+    t_fut = np.arange(1, win.t_f + 1) / rate
+    t_pred = np.arange(win.d_s, win.t_f + 1, win.d_s) / rate
+    fig, axes = plt.subplots(2, len(pick), figsize=(4.2 * len(pick), 6.4), squeeze=False, sharex=True)
+    for i in range(len(pick)):
+        y0 = hist[i, -1, 1]
+        ax = axes[0, i]
+        ax.plot(t_hist, hist[i, :, 1] * to_m, color="0.5", label="history")
+        ax.plot(t_fut, fut[i, :, 1] * to_m, "k", label="truth")
+        ax.plot(t_fut, ft[i, :, 1] * to_m, "--", color="tab:orange", label="frozen time")
+        ax.plot(t_pred, (y0 + mu[i]) * to_m, color="tab:blue", label="CS-LSTM")
+        ax.set_title(f"case {int(pick[i])}: frozen time {err[order][int(qs[i] * (len(order) - 1))] * to_m:.2f} m at {win.t_f / rate:g} s")
+        ax.grid(alpha=0.3)
+        if i == 0:
+            ax.set_ylabel("longitudinal position (m)")
+            ax.legend(loc="upper left", fontsize=8)
+        ax = axes[1, i]
+        ax.axhline(0.0, color="k", lw=0.8)
+        ax.plot(t_fut, (ft[i, :, 1] - fut[i, :, 1]) * to_m, "--", color="tab:orange", label="frozen time")
+        truth_at = fut[i, win.d_s - 1 :: win.d_s, 1]
+        ax.plot(t_pred, (y0 + mu[i] - truth_at) * to_m, color="tab:blue", label="CS-LSTM")
+        ax.set_xlabel("time (s)")
+        ax.grid(alpha=0.3)
+        if i == 0:
+            ax.set_ylabel("longitudinal error (m)")
+            ax.legend(loc="lower left", fontsize=8)
+    fig.suptitle("Longitudinal position prediction (cf. paper Fig. 3)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+@hydra.main(config_path="../conf", config_name="cslstm_evaluate", version_base=None)
+def main(cfg: DictConfig) -> None:
+    try:
+        run(cfg)
+    except (DatasetError, CheckpointError) as exc:
+        sys.exit(f"error: {exc}")
+    except ValueError as exc:
+        sys.exit(f"error: {str(exc).splitlines()[0]}")
+
+
+if __name__ == "__main__":
+    main()

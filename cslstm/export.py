@@ -1,0 +1,155 @@
+"""The deployable model: a TorchScript file (``checkpoints/cslstm.pt``) plus a JSON sidecar beside it
+(``checkpoints/cslstm.json``) that says how to feed it.
+
+The TorchScript module is :class:`cslstm.model.CSLSTM` scripted:
+
+- ``forward(hist, nbrs, nbr_batch, nbr_cell) -> (fut (T_f', B, 5), lat_prob (B, 3), lon_prob (B, 2))``:
+  the most likely maneuver's bivariate Gaussian per future point (the MPC's input);
+- ``predict_modes(hist, nbrs, nbr_batch, nbr_cell) -> (modes (6, T_f', B, 5), lat_prob, lon_prob)``.
+
+``hist (T_h', B, 2)`` / ``nbrs (T_h', N, 2)``: float32 positions ``[localX, localY]`` in the sidecar's
+units, relative to each target's current position, frames ``t - t_h .. t`` every ``d_s``;
+``nbr_batch (N,)`` int64 target of each neighbour, ``nbr_cell (N,)`` int64 its flat grid cell
+(``datagen.grid.social_grid`` layout). Output future points are frames ``t + d_s .. t + t_f``.
+
+The sidecar records grid, t_h, t_f, d_s, frame rate, units, the lateral axis' direction, the
+normalisation, the model sizes, the dataset's meta.json digest and the test metrics.
+torch 2.13 marks ``torch.jit`` deprecated; it works, and the warning is kept out of users' faces here.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import tempfile
+import warnings
+from pathlib import Path
+
+import torch
+
+SIDECAR_FORMAT = "cslstm-torchscript/1"
+
+
+class CheckpointError(ValueError):
+    """A missing, corrupt or mismatching exported checkpoint (one line, names the file)."""
+
+
+@contextlib.contextmanager
+def quiet_jit():
+    """Silence torch.jit's deprecation notices (torch >= 2.10) around script/save/load."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", category=DeprecationWarning)
+        warnings.filterwarnings("ignore", category=FutureWarning)
+        warnings.filterwarnings("ignore", message=r".*torch\.jit.*")
+        yield
+
+
+def sidecar_path(path: str | os.PathLike) -> Path:
+    return Path(path).with_suffix(".json")
+
+
+def _atomic_write(path: Path, write) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it 0600; the export is meant to be shared
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def script(net: torch.nn.Module) -> torch.jit.ScriptModule:
+    net = net.eval()
+    with quiet_jit():
+        return torch.jit.script(net)
+
+
+def export(net: torch.nn.Module, path: str | os.PathLike, sidecar: dict) -> Path:
+    """Script ``net`` (a CSLSTM) and write it with its sidecar, each file atomically."""
+    path = Path(path)
+    scripted = script(net.cpu())
+    side = {"format": SIDECAR_FORMAT, **sidecar}
+
+    def save(tmp):
+        with quiet_jit():
+            torch.jit.save(scripted, tmp)
+
+    _atomic_write(path, save)
+    _atomic_write(sidecar_path(path), lambda tmp: Path(tmp).write_text(json.dumps(side, indent=2, sort_keys=True) + "\n"))
+    return path
+
+
+def read_sidecar(path: str | os.PathLike) -> dict:
+    side = sidecar_path(path)
+    if not side.exists():
+        raise CheckpointError(f"missing sidecar '{side}' beside checkpoint '{path}' (export with cslstm/train.py)")
+    try:
+        meta = json.loads(side.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise CheckpointError(f"corrupt sidecar '{side}': {exc}") from None
+    if not isinstance(meta, dict) or meta.get("format") != SIDECAR_FORMAT:
+        raise CheckpointError(f"sidecar '{side}' is not a {SIDECAR_FORMAT} sidecar (format {meta.get('format') if isinstance(meta, dict) else None!r})")
+    for key in ("grid", "t_h", "t_f", "d_s", "frame_rate_hz", "units", "model"):
+        if key not in meta:
+            raise CheckpointError(f"sidecar '{side}' lacks '{key}'")
+    return meta
+
+
+def load(path: str | os.PathLike) -> tuple[torch.jit.ScriptModule, dict]:
+    """The TorchScript model and its sidecar, checked against each other by one small forward pass.
+    Raises :class:`CheckpointError` (one line naming the file) on anything wrong."""
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"missing checkpoint '{path}' (train one with cslstm/train.py, or use the bundled checkpoints/cslstm.pt)")
+    meta = read_sidecar(path)
+    try:
+        with quiet_jit():
+            model = torch.jit.load(str(path), map_location="cpu")
+    except Exception as exc:  # zip / pickle / TorchScript errors
+        raise CheckpointError(f"corrupt checkpoint '{path}': {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from None
+    model.eval()
+    hist_len = int(meta["t_h"]) // int(meta["d_s"]) + 1
+    fut_len = int(meta["t_f"]) // int(meta["d_s"])
+    g = meta["grid"]
+    hist = torch.zeros(hist_len, 1, 2)
+    hist[:, 0, 1] = torch.linspace(-1.0, 0.0, hist_len)
+    nbrs = hist.clone()
+    try:
+        with torch.no_grad():
+            fut, lat, lon = model(hist, nbrs, torch.zeros(1, dtype=torch.long), torch.tensor([int(g["cells"]) * 3 // 2]))
+    except Exception as exc:
+        raise CheckpointError(
+            f"checkpoint '{path}' does not run with its sidecar's shapes (grid {g['cells']} cells, "
+            f"{hist_len} history points): {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+        ) from None
+    if tuple(fut.shape) != (fut_len, 1, 5) or lat.shape[1] != 3 or lon.shape[1] != 2:
+        raise CheckpointError(
+            f"checkpoint '{path}' outputs {tuple(fut.shape)} future points, its sidecar says {fut_len} (t_f / d_s)"
+        )
+    return model, meta
+
+
+def check_against(meta: dict, path: str | os.PathLike, *, grid: dict | None = None, t_h: int | None = None,
+                  t_f: int | None = None, d_s: int | None = None, frame_rate_hz: float | None = None,
+                  units: str | None = None) -> None:
+    """Raise :class:`CheckpointError` naming ``path`` if the sidecar differs from the given expectations."""
+    where = f"checkpoint '{path}'"
+    if grid is not None:
+        got = {k: meta["grid"].get(k) for k in ("cells", "cell_length", "lanes", "left_step")}
+        want = {k: grid[k] for k in got}
+        if any(got[k] is None or abs(float(got[k]) - float(want[k])) > 1e-9 for k in got):
+            raise CheckpointError(f"{where} was trained on grid {got}, the data config's grid is {want}")
+    for name, want in (("t_h", t_h), ("t_f", t_f), ("d_s", d_s)):
+        if want is not None and int(meta[name]) != int(want):
+            raise CheckpointError(f"{where} has {name}={meta[name]} frames, the data config has {name}={want}")
+    if frame_rate_hz is not None and abs(float(meta["frame_rate_hz"]) - float(frame_rate_hz)) > 1e-6:
+        raise CheckpointError(f"{where} was trained at {meta['frame_rate_hz']} Hz, the data is {frame_rate_hz} Hz")
+    if units is not None and meta["units"].get("length") != units:
+        raise CheckpointError(f"{where} works in '{meta['units'].get('length')}', the data is in '{units}'")

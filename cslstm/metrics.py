@@ -1,0 +1,159 @@
+"""Evaluation sums and metrics: one implementation for validation, train.py's test table and evaluate.py.
+
+``batch_sums`` runs the six maneuver modes of a model (the eager :class:`cslstm.model.CSLSTM` or its
+TorchScript export) on one batch and returns sums over the batch; ``finish`` turns accumulated sums into
+RMSE at the horizons (the most likely maneuver's mean, as the paper feeds the MPC, and the
+probability-weighted mean of the modes), the mixture NLL per horizon and the maneuver accuracies.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from cslstm.model import bivariate_nll, mixture_nll
+
+HORIZONS_S = (1, 2, 3, 4, 5)
+
+
+@torch.no_grad()
+def batch_sums(net, batch: dict) -> dict[str, torch.Tensor]:
+    modes, lat_p, lon_p = net.predict_modes(batch["hist"], batch["nbrs"], batch["nbr_batch"], batch["nbr_cell"])
+    fut, mask = batch["fut"], batch["fut_mask"]
+    n_lat = lat_p.shape[1]
+    lat_hat = lat_p.argmax(1)
+    lon_hat = lon_p.argmax(1)
+    m = lon_hat * n_lat + lat_hat
+    b = torch.arange(fut.shape[1], device=fut.device)
+    ml = modes[m, :, b].transpose(0, 1)  # (T, B, 5)
+    w = (lon_p.unsqueeze(2) * lat_p.unsqueeze(1)).reshape(lat_p.shape[0], -1)  # (B, 6)
+    weighted = (modes[..., 0:2] * w.t().unsqueeze(1).unsqueeze(3)).sum(0)  # (T, B, 2)
+    nll = mixture_nll(modes, lat_p, lon_p, fut)
+    nll_ml = bivariate_nll(ml, fut)
+    d = torch.float64
+    return {
+        "se_ml": (((ml[..., 0:2] - fut) ** 2).sum(-1) * mask).sum(1).to(d),
+        "se_weighted": (((weighted - fut) ** 2).sum(-1) * mask).sum(1).to(d),
+        "nll": (nll * mask).sum(1).to(d),
+        "nll_ml": (nll_ml * mask).sum(1).to(d),
+        "count": mask.sum(1).to(d),
+        "lat_correct": (lat_hat == batch["lat"]).sum().to(d).reshape(1),
+        "lon_correct": (lon_hat == batch["lon"]).sum().to(d).reshape(1),
+        "n": torch.tensor([fut.shape[1]], dtype=d, device=fut.device),
+    }
+
+
+def accumulate(total: dict | None, sums: dict) -> dict:
+    if total is None:
+        return {k: v.clone() for k, v in sums.items()}
+    for k, v in sums.items():
+        total[k] += v
+    return total
+
+
+def horizon_steps(horizons_s, frame_rate_hz: float, d_s: int, fut_len: int) -> list[int]:
+    """Index into the (down-sampled) future of each horizon; the horizon must fall on a sample."""
+    out = []
+    for h in horizons_s:
+        frames = h * frame_rate_hz
+        if abs(frames - round(frames)) > 1e-6 or round(frames) % d_s or round(frames) // d_s > fut_len:
+            raise ValueError(f"horizon {h} s ({frames} frames) is not a future sample with d_s={d_s}, t_f={fut_len * d_s}")
+        out.append(int(round(frames)) // d_s - 1)
+    return out
+
+
+def finish(total: dict, steps: list[int], length_to_m: float = 1.0) -> dict:
+    """Metrics from accumulated sums: RMSE in metres, NLL in nats with positions in metres."""
+    cnt = total["count"].clamp_min(1.0)
+
+    def at(v):
+        return [float(v[s]) for s in steps]
+
+    rmse_ml = torch.sqrt(total["se_ml"] / cnt) * length_to_m
+    rmse_w = torch.sqrt(total["se_weighted"] / cnt) * length_to_m
+    # A density per unit^2 -> per m^2: NLL_m = NLL_unit + 2 log(m per unit).
+    shift = 2.0 * math.log(length_to_m)
+    nll = total["nll"] / cnt + shift
+    nll_ml = total["nll_ml"] / cnt + shift
+    n = float(total["n"][0])
+    valid = total["count"] > 0
+    return {
+        "rmse_ml": at(rmse_ml),
+        "rmse_weighted": at(rmse_w),
+        "nll": at(nll),
+        "nll_ml": at(nll_ml),
+        "nll_mean": float((total["nll"].sum() / total["count"].sum().clamp_min(1.0)) + shift),
+        "rmse_mean": float(sum(at(rmse_ml)) / len(steps)),
+        "counts": [int(total["count"][s]) for s in steps],
+        "lat_acc": float(total["lat_correct"][0]) / max(n, 1.0),
+        "lon_acc": float(total["lon_correct"][0]) / max(n, 1.0),
+        "n_samples": int(n),
+        "any_valid": bool(valid.any()),
+    }
+
+
+def evaluate_loader(net, loader) -> dict:
+    total = None
+    for batch in loader:
+        total = accumulate(total, batch_sums(net, batch))
+    if total is None:
+        raise ValueError("no samples to evaluate")
+    return total
+
+
+def evaluate_split(model, ds, *, horizons_s=HORIZONS_S, frame_rate_hz: float = 10.0, t_h: int = 30, t_f: int = 50,
+                   d_s: int = 2, length_to_m: float = 1.0, velocity_frames: int = 1, batch_size: int = 512) -> dict:
+    """CS-LSTM (``model``: eager or TorchScript) against frozen time on every sample of ``ds``
+    (a :class:`cslstm.data.TrajectoryBatches`): the metrics.json layout of cslstm/evaluate.py."""
+    import numpy as np
+
+    from controller.predictors import frozen_time
+
+    steps = horizon_steps(horizons_s, frame_rate_hz, d_s, t_f // d_s)
+    frames = [int(round(h * frame_rate_hz)) for h in horizons_s]
+    total = None
+    ft_se = np.zeros(t_f)
+    ft_cnt = np.zeros(t_f)
+    for lo in range(0, len(ds), batch_size):
+        ids = np.arange(lo, min(lo + batch_size, len(ds)))
+        total = accumulate(total, batch_sums(model, ds[ids]))
+        hist, fut, mask = ds.full_rate(ids, t_h, t_f)
+        err = ((frozen_time(hist, t_f, velocity_frames) - fut) ** 2).sum(-1) * mask
+        ft_se += err.sum(0)
+        ft_cnt += mask.sum(0)
+    if total is None:
+        raise ValueError("no samples to evaluate")
+    m = finish(total, steps, length_to_m)
+    ft = [float(np.sqrt(ft_se[f - 1] / max(ft_cnt[f - 1], 1.0)) * length_to_m) for f in frames]
+    return {
+        "horizons_s": list(horizons_s),
+        "rmse_m": {"cslstm": m["rmse_ml"], "cslstm_weighted": m["rmse_weighted"], "frozen_time": ft},
+        "nll": {"cslstm": m["nll"], "cslstm_most_likely": m["nll_ml"], "units": "nats, positions in m"},
+        "maneuver_accuracy": {"lateral": m["lat_acc"], "longitudinal": m["lon_acc"]},
+        "n_samples": m["n_samples"],
+        "samples_per_horizon": m["counts"],
+    }
+
+
+def table(metrics: dict) -> str:
+    """The test table as markdown."""
+    r = metrics["rmse_m"]
+    lines = [
+        "| horizon | CS-LSTM RMSE (m) | CS-LSTM weighted (m) | frozen time RMSE (m) | CS-LSTM / frozen | CS-LSTM NLL |",
+        "|---:|---:|---:|---:|---:|---:|",
+    ]
+    for i, h in enumerate(metrics["horizons_s"]):
+        ratio = r["cslstm"][i] / r["frozen_time"][i] if r["frozen_time"][i] > 0 else float("nan")
+        lines.append(
+            f"| {h} s | {r['cslstm'][i]:.3f} | {r['cslstm_weighted'][i]:.3f} | {r['frozen_time'][i]:.3f} | "
+            f"{ratio:.2f} | {metrics['nll']['cslstm'][i]:.2f} |"
+        )
+    acc = metrics["maneuver_accuracy"]
+    lines.append("")
+    lines.append(
+        f"{metrics['n_samples']} test samples; maneuver accuracy lateral {acc['lateral']:.3f}, "
+        f"longitudinal {acc['longitudinal']:.3f}. CS-LSTM = the most likely maneuver's mean (what the MPC uses); "
+        "weighted = probability-weighted mean of the six modes; NLL of the six-mode mixture (nats, m)."
+    )
+    return "\n".join(lines)

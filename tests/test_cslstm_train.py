@@ -1,0 +1,276 @@
+"""CS-LSTM training: data pipeline, loss decreasing on a tiny recorded set, resume from ``last``, the NGSIM
+``.mat`` loader, NaN loss, and one-line errors on bad input."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import lightning.pytorch as L
+import numpy as np
+import pytest
+import torch
+from torch.nn import functional as F
+
+from conftest import ROOT, compose_config
+from cslstm import synthetic
+from cslstm.data import BatchSampler, TrajectoryBatches, Windows, load_batches
+from cslstm.export import CheckpointError
+from cslstm.model import CSLSTM, masked_mse
+from cslstm.module import NonFiniteLossError
+from cslstm.train import run
+from datagen.dataset import DatasetError, load_split
+
+TINY_MODEL = [
+    "model.input_embedding_size=8",
+    "model.encoder_size=16",
+    "model.decoder_size=16",
+    "model.soc_conv_depth=8",
+    "model.conv_3x1_depth=4",
+    "model.dyn_embedding_size=8",
+]
+
+
+def tiny_cfg(tmp: Path, root: Path, *extra: str):
+    return compose_config(
+        "train",
+        TINY_MODEL
+        + [
+            f"data.root={root}",
+            "data.batch_size=32",
+            "data.eval_batch_size=128",
+            f"ckpt_dir={tmp / 'ck'}",
+            f"log_dir={tmp / 'logs'}",
+            f"export_path={tmp / 'ck' / 'cslstm.pt'}",
+            "trainer.enable_progress_bar=false",
+            "trainer.num_sanity_val_steps=0",
+            "trainer.log_every_n_steps=1",
+            "trainer.limit_train_batches=4",
+            "trainer.limit_val_batches=2",
+            *extra,
+        ],
+    )
+
+
+@pytest.fixture(scope="module")
+def synth(tmp_path_factory) -> Path:
+    return synthetic.write_dataset(tmp_path_factory.mktemp("synth") / "sumo", "sumo")
+
+
+@pytest.fixture(scope="module")
+def synth_ngsim(tmp_path_factory) -> Path:
+    return synthetic.write_dataset(tmp_path_factory.mktemp("synth") / "ngsim", "ngsim")
+
+
+def test_batch_sampler_is_seeded_per_epoch_and_sharded():
+    s = BatchSampler(103, 10, shuffle=True, seed=3)
+    a = [b.copy() for b in s]
+    s.set_epoch(1)
+    b = [x.copy() for x in s]
+    s.set_epoch(0)
+    assert all(np.array_equal(x, y) for x, y in zip(a, list(s)))
+    assert not all(np.array_equal(x, y) for x, y in zip(a, b))
+    assert len(a) == 11 and sorted(np.concatenate(a).tolist()) == list(range(103))
+    assert len(BatchSampler(103, 10, shuffle=True, drop_last=True)) == 10
+
+
+def test_evaluation_batches_cover_every_sample_once_across_ranks(monkeypatch):
+    seen = []
+    for rank in range(3):
+        monkeypatch.setattr(BatchSampler, "_rank_world", staticmethod(lambda r=rank: (r, 3)))
+        s = BatchSampler(7, 4, shuffle=False)
+        mine = list(s)
+        assert len(mine) == len(s) >= 1
+        seen += np.concatenate(mine).tolist()
+    assert sorted(seen) == list(range(7))
+
+
+def test_batches_are_gathered_whole(synth):
+    ds = TrajectoryBatches(load_split(synth, "train"), Windows(30, 50, 2), 49)
+    ids = np.arange(0, 40, 3)
+    b = ds[ids]
+    assert b["hist"].shape == (16, len(ids), 2) and b["fut"].shape == (25, len(ids), 2)
+    assert b["nbrs"].shape[0] == 16 and b["nbrs"].shape[1] == len(b["nbr_batch"]) == len(b["nbr_cell"])
+    assert torch.all(b["hist"][-1] == 0)
+    # the same samples one by one
+    for k, i in enumerate(ids[:4]):
+        one = ds[np.array([i])]
+        torch.testing.assert_close(one["hist"][:, 0], b["hist"][:, k])
+        torch.testing.assert_close(one["nbrs"], b["nbrs"][:, b["nbr_batch"] == k])
+
+
+def test_loss_decreases_on_a_tiny_recorded_set(recorded_dataset):
+    cfg = compose_config("train", [f"data.root={recorded_dataset}"])
+    ds = load_batches(cfg.data, "train")
+    norm = ds.normalisation()
+    torch.manual_seed(0)
+    net = CSLSTM(cells=49, hist_len=16, fut_len=25, d_s=2, input_embedding_size=16, encoder_size=32, decoder_size=32,
+                 soc_conv_depth=16, conv_3x1_depth=8, dyn_embedding_size=16, input_scale=norm["input_scale"],
+                 output_scale=norm["output_scale_residual"], velocity_input=True, velocity_scale=norm["velocity_scale"])
+    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+    sampler = BatchSampler(len(ds), 64, shuffle=True, seed=0)
+    batches = [ds[i] for _, i in zip(range(6), sampler)]
+
+    def loss_on(b):
+        lat = F.one_hot(b["lat"], 3).float()
+        lon = F.one_hot(b["lon"], 2).float()
+        pred, _, _ = net.teacher_forced(b["hist"], b["nbrs"], b["nbr_batch"], b["nbr_cell"], lat, lon)
+        return masked_mse(pred, b["fut"], b["fut_mask"])
+
+    def mean_loss() -> float:
+        with torch.no_grad():
+            return float(np.mean([loss_on(b).item() for b in batches]))
+
+    before = mean_loss()
+    for step in range(60):
+        loss = loss_on(batches[step % len(batches)])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    after = mean_loss()
+    assert np.isfinite(before) and after < 0.7 * before, (before, after)
+
+
+class _Kill(L.Callback):
+    """Simulates a killed run: dies at the start of ``epoch`` (after that epoch's predecessor was saved)."""
+
+    def __init__(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def on_train_epoch_start(self, trainer, pl_module) -> None:
+        if trainer.current_epoch == self.epoch:
+            raise RuntimeError("killed")
+
+
+def _weights(path: Path) -> dict:
+    return torch.load(path, map_location="cpu", weights_only=False)["state_dict"]
+
+
+def test_resume_from_last_reaches_the_same_state(tmp_path, synth):
+    common = ["trainer.max_epochs=3", "pretrain_epochs=1", "export=false"]
+    run(tiny_cfg(tmp_path / "a", synth, *common))
+    with pytest.raises(RuntimeError, match="killed"):
+        run(tiny_cfg(tmp_path / "b", synth, *common), extra_callbacks=(_Kill(2),))
+    assert torch.load(tmp_path / "b" / "ck" / "last.ckpt", weights_only=False)["epoch"] == 1
+    run(tiny_cfg(tmp_path / "b", synth, *common, "ckpt_path=last"))
+    a, b = _weights(tmp_path / "a" / "ck" / "last.ckpt"), _weights(tmp_path / "b" / "ck" / "last.ckpt")
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=1e-7, msg=k)
+    ca = torch.load(tmp_path / "a" / "ck" / "last.ckpt", weights_only=False)
+    cb = torch.load(tmp_path / "b" / "ck" / "last.ckpt", weights_only=False)
+    assert ca["global_step"] == cb["global_step"] and ca["epoch"] == cb["epoch"] == 2
+
+
+def test_train_exports_a_sidecar_with_test_metrics(tmp_path, synth):
+    side = run(tiny_cfg(tmp_path, synth, "trainer.max_epochs=2", "pretrain_epochs=1"))
+    pt = tmp_path / "ck" / "cslstm.pt"
+    meta = json.loads(pt.with_suffix(".json").read_text())
+    assert meta == json.loads(json.dumps(side | {"format": meta["format"]}))
+    assert meta["grid"] == {"cells": 49, "cell_length": 4.5, "lanes": 3, "left_step": 1}
+    assert (meta["t_h"], meta["t_f"], meta["d_s"], meta["units"]["length"]) == (30, 50, 2, "m")
+    assert meta["dataset"]["digest"] == synthetic.read_meta(synth)["digest"]
+    t = meta["test_metrics"]
+    assert t["horizons_s"] == [1, 2, 3, 4, 5] and len(t["rmse_m"]["cslstm"]) == 5 and t["n_samples"] > 0
+    assert all(np.isfinite(t["rmse_m"]["frozen_time"]))
+    assert (tmp_path / "ck" / "best.ckpt").exists() and (tmp_path / "ck" / "last.ckpt").exists()
+    # the evaluation script on that export
+    from cslstm.evaluate import run as evaluate
+
+    res = evaluate(compose_config("cslstm_evaluate", [f"checkpoint={pt}", f"data.root={synth}", f"out_dir={tmp_path / 'ev'}", "n_plot=2"]))
+    assert json.loads((tmp_path / "ev" / "metrics.json").read_text())["rmse_m"] == res["rmse_m"]
+    assert res["rmse_m"]["cslstm"] == pytest.approx(t["rmse_m"]["cslstm"], rel=1e-4)
+    assert (tmp_path / "ev" / "fig3_longitudinal.png").exists()
+    # a checkpoint of another shape: the NGSIM grid's data config
+    with pytest.raises(CheckpointError, match="cslstm.pt' was trained on grid"):
+        evaluate(compose_config("cslstm_evaluate", [f"checkpoint={pt}", "data=ngsim", f"data.root={synth}"]))
+    # resuming with a model of another size
+    with pytest.raises(CheckpointError, match="last.ckpt' is of another shape"):
+        run(tiny_cfg(tmp_path, synth, "model.encoder_size=24", "ckpt_path=last"))
+
+
+def test_ngsim_mat_files_train(tmp_path, synth_ngsim):
+    # the reference's loss and input (the SUMO runs of this file use the project's defaults)
+    cfg = tiny_cfg(tmp_path, synth_ngsim, "data=ngsim", "trainer.max_epochs=1", "pretrain_epochs=0", "mean_loss=nll",
+                   "model.velocity_input=false")
+    assert cfg.data.grid.cells == 13 and cfg.data.units == "ft"
+    ds = load_batches(cfg.data, "train")
+    b = ds[np.arange(len(ds))]
+    # NGSIM: lane ids and localX grow to the right; the left lane (cells 0..12) holds smaller localX.
+    left = b["nbr_cell"] < 13
+    right = b["nbr_cell"] >= 26
+    assert left.any() and right.any()
+    assert torch.all(b["nbrs"][-1, left, 0] < 0) and torch.all(b["nbrs"][-1, right, 0] > 0)
+    side = run(cfg)
+    assert side["grid"]["cells"] == 13 and side["units"]["length"] == "ft" and side["dataset"]["digest"] is None
+    assert side["model"]["velocity_input"] is False and np.isfinite(side["test_metrics"]["rmse_m"]["cslstm"]).all()
+
+
+def test_recorder_mat_output_reads_with_the_same_loader(tmp_path):
+    root = synthetic.write_dataset(tmp_path / "mat", "sumo", fmt="mat")
+    cfg = compose_config("train", [f"data.root={root}"])
+    a = load_batches(cfg.data, "train")
+    npz = synthetic.write_dataset(tmp_path / "npz", "sumo")
+    b = load_batches(compose_config("train", [f"data.root={npz}"]).data, "train")
+    assert len(a) == len(b) and np.array_equal(a.index.nbr_cell, b.index.nbr_cell)
+
+
+class _Poison(L.Callback):
+    def __init__(self, step: int) -> None:
+        self.step = step
+
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx) -> None:
+        if trainer.global_step >= self.step:
+            batch["hist"].fill_(float("nan"))
+
+
+def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path, synth):
+    cfg = tiny_cfg(tmp_path, synth, "trainer.max_epochs=3", "pretrain_epochs=1")
+    with pytest.raises(NonFiniteLossError, match="non-finite training loss") as e:
+        run(cfg, extra_callbacks=(_Poison(6),))
+    assert "\n" not in str(e.value)
+    ck = torch.load(tmp_path / "ck" / "last.ckpt", weights_only=False)
+    assert ck["epoch"] == 0 and ck["global_step"] == 4
+    assert all(torch.isfinite(v).all() for v in ck["state_dict"].values())
+    assert not (tmp_path / "ck" / "cslstm.pt").exists()
+
+
+def test_bad_inputs_are_one_line_errors(tmp_path, synth, synth_ngsim):
+    with pytest.raises(DatasetError, match="no dataset in"):
+        run(tiny_cfg(tmp_path, tmp_path / "nothing"))
+    with pytest.raises(DatasetError, match=r"meta.json'.*grid"):
+        run(tiny_cfg(tmp_path, synth, "data.grid.cells=13"))
+    with pytest.raises(DatasetError, match=r"meta.json'.*frame rate 10.0 Hz"):
+        run(tiny_cfg(tmp_path, synth, "data.frame_rate_hz=25"))
+    with pytest.raises(DatasetError, match=r"TrainSet.mat'.*39 grid columns.*147"):
+        run(tiny_cfg(tmp_path, synth_ngsim, "data=sumo"))
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "TrainSet.npz").write_bytes(b"garbage")
+    with pytest.raises(DatasetError, match="corrupt dataset file .*TrainSet.npz"):
+        run(tiny_cfg(tmp_path, bad))
+    with pytest.raises(CheckpointError, match="no checkpoint"):
+        run(tiny_cfg(tmp_path / "fresh", synth, "ckpt_path=last"))
+    proc = subprocess.run([sys.executable, "cslstm/train.py", f"data.root={tmp_path / 'nothing'}"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0
+    assert proc.stderr.strip().splitlines() == [f"error: no dataset in '{tmp_path / 'nothing'}': expected TrainSet.npz or TrainSet.mat (run datagen/record.py)"]
+
+
+def test_ddp_on_two_cpu_processes_runs_from_the_command_line(tmp_path, synth):
+    """``trainer.accelerator=cpu trainer.devices=2 trainer.strategy=ddp``: Lightning's own DDP, the path to
+    many GPUs and nodes, through the real script (Lightning relaunches it per rank)."""
+
+
+    ov = [o for o in TINY_MODEL] + [
+        f"data.root={synth}", "data.batch_size=32", f"ckpt_dir={tmp_path / 'ck'}", f"log_dir={tmp_path / 'logs'}",
+        f"export_path={tmp_path / 'ck' / 'cslstm.pt'}", "trainer.enable_progress_bar=false", "trainer.max_epochs=2",
+        "pretrain_epochs=1", "trainer.limit_train_batches=3", "trainer.limit_val_batches=2",
+        "trainer.accelerator=cpu", "trainer.devices=2", "trainer.strategy=ddp",
+    ]
+    p = subprocess.run([sys.executable, "cslstm/train.py", *ov], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert "GLOBAL_RANK: 1" in p.stdout + p.stderr
+    side = json.loads((tmp_path / "ck" / "cslstm.json").read_text())
+    assert side["training"]["epochs"] == 2 and np.isfinite(side["test_metrics"]["rmse_m"]["cslstm"]).all()
