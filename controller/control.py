@@ -329,7 +329,7 @@ class LaneChangeController:
             sol, stats, status = self._call(self.solver, args)
             if not stats.get("success", False) and self.retry is not None:
                 self.n_retries += 1
-                log.info("control: %s returned %s, retrying with %s", self.params.solver, status,
+                log.debug("control: %s returned %s, retrying with %s", self.params.solver, status,
                          self.params.retry_solver)
                 args.update(x0=self._initial_guess(X0, U_prev), lam_g0=np.zeros(T * NG))
                 args["x0"][:NX] = x0_aug

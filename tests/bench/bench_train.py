@@ -101,7 +101,7 @@ def main() -> None:
         net = CSLSTM(cells=int(cfg.data.grid.cells), hist_len=ds.win.hist_len, fut_len=ds.win.fut_len, d_s=ds.win.d_s,
                      sigma_min=float(cfg.data.sigma_min), input_scale=norm["input_scale"],
                      output_scale=norm["output_scale_residual"], velocity_scale=norm["velocity_scale"], **{**model_kw, **kw})
-        return net, torch.optim.Adam(net.parameters(), lr=1e-4)
+        return net, torch.optim.Adam(net.parameters(), lr=1e-4, fused=True)  # as cslstm/module.py
 
     net, opt = make()  # the project's configuration (conf/model/cslstm.yaml, conf/train.yaml)
     ref_net, ref_opt = make(velocity_input=False)  # the reference's positions-only input

@@ -1,0 +1,98 @@
+# python controller/evaluate.py [suite=full] [checkpoint=...] [flows=[...]] [seeds=[...]] [duration=...]
+#                               [policies=[...]] [out_dir=...] [gui=true]
+# The paper's closed-loop experiment (issue #5): on identical traffic (same flow, same seed), the ego is
+# driven by SUMO's own driver (sumo), by MPC + frozen-time prediction and by MPC + CS-LSTM prediction.
+# Episodes are (flow, seed) pairs, run in parallel through Hydra's multirun (joblib launcher here; the
+# same config runs on the Ray or submitit launchers); every policy of an episode runs in the same job.
+defaults:
+  - road: highway
+  - grid: sumo
+  - flow@flow_defs.light: light
+  - flow@flow_defs.medium: medium
+  - flow@flow_defs.dense: dense
+  - flow@flow_defs.mixed: mixed
+  - controller/vehicle@vehicle
+  - controller/decision@decision
+  - controller/control@control
+  - predictor@predictors.frozen_time: frozen_time
+  - predictor@predictors.cslstm: cslstm
+  - suite: default
+  - _self_
+  - override hydra/launcher: local   # conf/hydra/launcher/local.yaml: joblib, 2 workers
+  - override hydra/job_logging: stdout
+  - override hydra/hydra_logging: disabled
+
+checkpoint: checkpoints/cslstm.pt   # TorchScript export of cslstm/train.py (+ its .json sidecar)
+policies: [sumo, frozen_time, cslstm]
+gui: false
+progress: true
+
+episode:            # set per job by the sweeper below (one job = one flow and seed, every policy)
+  flow: ${flows.0}
+  seed: ${seeds.0}
+
+sumo:
+  _target_: datagen.traffic.SumoOptions
+  step_length: 0.1          # s, T_s
+  lanechange_duration: 3.0  # s, as the recorder
+  extra_args: []
+perturbations:              # as the recorder (conf/record.yaml)
+  rate_per_hour: 20
+  speed_factor: [0.4, 0.8]
+  duration_s: [2.0, 5.0]
+
+ego:
+  _target_: controller.sumo_env.EgoParams
+  length: 5.0        # m, b (paper)
+  width: 1.8         # m
+  v_ref: ${decision.v_ref}
+  depart_x: 600.0    # m, after the road's 400 m warm-up section
+  depart_lane: 1
+  depart_speed: 25.0
+  sumo_attributes:   # the ego under the `sumo` policy: the surrounding cars' driver at the ego's desired speed
+    carFollowModel: IDM
+    laneChangeModel: LC2013
+    lcKeepRight: 0
+    lcOvertakeRight: 1
+    lcSpeedGain: 1.0
+    accel: 2.6
+    decel: 4.5
+    tau: 1.2
+    minGap: 2.5
+    maxSpeed: 30.0             # v_max (paper, Constraints)
+    speedFactor: 1.08          # v_ref / speed limit = 27 / 25
+    speedDev: 0.0              # exactly v_ref, no random spread
+
+evaluation:
+  road_margin_m: 600.0    # road length = ego.depart_x + v_max * duration + this
+  traffic_ahead_m: 300.0  # traffic runs (depart_x + (v_max - speed_limit) * duration + this) / speed_limit
+  warmup_margin_s: 30.0   #   + this before the ego enters, so there is traffic ahead of it all episode
+  traffic_tail_s: 120.0   # s of traffic demand after the episode's end
+
+perception:
+  _target_: controller.perception.PerceptionParams
+  perception_range: 110.0   # m, SPEC
+  history_frames: 30        # 3 s at 10 Hz
+  track_range: 160.0        # m
+
+loop:
+  _target_: controller.closed_loop.LoopParams
+  settle_tol_y: 0.2         # m, decisions are taken when driving straight in the target lane (paper)
+  min_gap: 10.0             # m, 2b
+  cut_in_window_s: 1.0
+  context_range: 160.0
+  default_width: 1.8
+
+hydra:
+  mode: MULTIRUN
+  output_subdir: null
+  sweep:
+    dir: ${out_dir}/.jobs
+    subdir: ${hydra.job.num}
+  sweeper:
+    params:
+      episode.flow: ${csv:${flows}}
+      episode.seed: ${csv:${seeds}}
+  callbacks:
+    report:
+      _target_: controller.experiment.ReportCallback

@@ -1,0 +1,8 @@
+# @package _global_
+# The default evaluation (the README's first command): all four flows, one seed, two minutes of ego
+# driving each; about five minutes on two cores.
+flows: [light, medium, dense, mixed]
+seeds: [1001]          # evaluation seeds, separate from the recording seeds (42 + i)
+duration: 120.0        # s of ego driving per episode
+out_dir: results/default
+figures_dir: null      # suite=full copies the README's table and plots to controller/figures

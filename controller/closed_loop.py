@@ -1,0 +1,265 @@
+"""One closed-loop episode: perceive -> predict -> decide (MPC, Algorithm 1) -> control (NMPC) -> plant
+-> move the ego in SUMO -> step SUMO, every 0.1 s (SPEC, Closed loop), or the ``sumo`` baseline where
+SUMO's own IDM + LC2013 drive the ego. Produces a per-step trace and the episode's summary metrics.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+import traceback
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from controller.control import LaneChangeController
+from controller.decision import EgoLongState, LaneChangeDecision, LaneScene
+from controller.perception import LaneNeighbours, Neighbour, Perception, PerceptionParams
+from controller.sumo_env import EGO_ID, EgoParams, SumoEpisode, rectangles_overlap
+from controller.vehicle import VehicleParams, rk4_step
+from datagen.road import LEFT, Road
+from datagen.traffic import Flow, Perturbations, SumoOptions
+
+log = logging.getLogger(__name__)
+
+SUMO_POLICY = "sumo"
+
+
+@dataclass(frozen=True)
+class LoopParams:
+    """conf/evaluate.yaml ``loop``."""
+
+    settle_tol_y: float = 0.2  # m: the ego "maintains a straight course" (paper) within this of y_ref
+    min_gap: float = 10.0  # m, 2b: gap violations are counted below this (paper, Constraints)
+    cut_in_window_s: float = 1.0  # s: a leader that entered the ego's lane this recently is a cut-in
+    context_range: float = 160.0  # m, SUMO context subscription around the ego
+    default_width: float = 1.8  # m
+
+
+@dataclass
+class EpisodeSpec:
+    flow: Flow
+    seed: int
+    duration: float  # s of ego driving
+    policy: str
+    warmup_time: float  # s of traffic before the ego enters
+    scripted: tuple = ()  # ScriptedVehicle's inserted with the ego (test scenarios)
+    traffic_tail_s: float = 120.0  # s of traffic demand after the episode's end (conf evaluation.traffic_tail_s)
+
+
+@dataclass
+class StepInfo:
+    l_sw: int = 0
+    costs: dict = field(default_factory=lambda: {-1: math.nan, 0: math.nan, 1: math.nan})
+    target_lane: int = -1
+    control_fallback: bool = False
+    decision_fallback: bool = False
+    prediction_fallbacks: int = 0
+    delta: float = math.nan
+
+
+class MPCDriver:
+    """The paper's controller: predictor + lane-change decision + lane-change NMPC + bicycle plant."""
+
+    def __init__(self, predictor, decision: LaneChangeDecision, controller: LaneChangeController,
+                 vehicle: VehicleParams, road: Road, ego: EgoParams, loop: LoopParams) -> None:
+        self.predictor, self.decision, self.controller = predictor, decision, controller
+        self.vehicle, self.road, self.ego, self.loop = vehicle, road, ego, loop
+        self.T = decision.params.T
+        self.dt = decision.params.T_s
+
+    def reset(self, X0: np.ndarray) -> None:
+        self.X = np.asarray(X0, dtype=float).copy()
+        self.u_prev = np.zeros(2)
+        self.a_prev2 = 0.0
+        self.target_lane = int(self.road.lane_of(self.X[1]))
+        self.controller.reset()
+
+    def _long(self, predictions: dict[int, np.ndarray], nb: Neighbour | None) -> np.ndarray | None:
+        if nb is None:
+            return None
+        traj = predictions[nb.vid]
+        return np.r_[nb.pos, traj[: self.T, 1]]
+
+    def step(self, perception: Perception, nbrs: LaneNeighbours) -> StepInfo:
+        info = StepInfo()
+        lane = int(self.road.lane_of(self.X[1]))
+        # 1. Predict the leaders (left, own, right) and the neighbour lanes' followers.
+        wanted = [nb for nb in nbrs.leaders.values() if nb is not None]
+        wanted += [nb for off, nb in nbrs.followers.items() if nb is not None and off != 0]
+        predictions: dict[int, np.ndarray] = {}
+        if wanted:
+            ids = sorted({nb.vid for nb in wanted})
+            scene = perception.scene()
+            result = self.predictor.predict(scene, np.array(ids))
+            info.prediction_fallbacks = int(result.fallbacks)
+            predictions = {v: result.positions[i] for i, v in enumerate(ids)}
+        # 2. Decide (Algorithm 1) only while driving straight in the target lane.
+        settled = abs(self.X[1] - float(self.road.lane_center(self.target_lane))) < self.loop.settle_tol_y
+        if settled:
+            scenes = {}
+            for off, ln in nbrs.lanes.items():
+                lead, foll = nbrs.leaders[off], nbrs.followers[off]
+                scenes[ln] = LaneScene(
+                    lane=ln,
+                    leader_pos=self._long(predictions, lead),
+                    leader_length=lead.length if lead else self.ego.length,
+                    follower_pos=self._long(predictions, foll) if off != 0 else None,
+                    follower_length=foll.length if foll else self.ego.length,
+                )
+            a_now = self.u_prev[0]
+            ego_long = EgoLongState(s=self.X[0], v=self.X[3], a=a_now, j=(a_now - self.a_prev2) / self.dt)
+            d = self.decision.decide(ego_long, lane, scenes)
+            info.l_sw, info.costs, info.decision_fallback = d.l_sw, d.costs, d.fallback
+            if d.l_sw != 0:
+                self.target_lane = lane + d.l_sw
+        info.target_lane = self.target_lane
+        # 3. Control towards the target lane's center, minding the nearer of the current and target leaders.
+        off_target = self.target_lane - lane
+        leaders = [nbrs.leaders.get(0)] + ([nbrs.leaders.get(off_target)] if off_target else [])
+        leaders = [nb for nb in leaders if nb is not None]
+        lead = min(leaders, key=lambda nb: nb.gap) if leaders else None
+        res = self.controller.solve(
+            self.X, float(self.road.lane_center(self.target_lane)),
+            leader_pos=self._long(predictions, lead), leader_length=lead.length if lead else self.ego.length,
+            u_prev=self.u_prev,
+        )
+        info.control_fallback = res.fallback
+        info.delta = res.delta
+        # 4. The plant.
+        U = np.array([res.a, res.delta])
+        self.X = rk4_step(self.vehicle, self.X, U, self.dt)
+        self.a_prev2 = self.u_prev[0]
+        self.u_prev = U
+        return info
+
+
+def _cut_in(prev_lanes: dict[int, int], leader: Neighbour | None, ego_lane: int, prev_ego_lane: int) -> bool:
+    """A leader that was in another lane a moment ago while the ego stayed in its lane cut in."""
+    if leader is None or ego_lane != prev_ego_lane:
+        return False
+    return prev_lanes.get(leader.vid, ego_lane) != ego_lane
+
+
+def run_episode(spec: EpisodeSpec, road: Road, opts: SumoOptions, perturbations: Perturbations,
+                ego: EgoParams, loop: LoopParams, perception_params: PerceptionParams,
+                make_driver=None, gui: bool = False, progress=None) -> tuple[dict, pd.DataFrame]:
+    """Run one policy on one flow and seed; returns (summary, per-step trace). ``make_driver()`` builds
+    the :class:`MPCDriver` (None for the ``sumo`` policy)."""
+    dt = opts.step_length
+    n_steps = int(round(spec.duration / dt))
+    env = SumoEpisode(road, spec.flow, spec.seed, opts, perturbations, ego,
+                      warmup_time=spec.warmup_time, end_time=spec.warmup_time + spec.duration + spec.traffic_tail_s,
+                      context_range=loop.context_range, default_width=loop.default_width, gui=gui)
+    rows = []
+    wall0 = time.perf_counter()
+    try:
+        env.warm_up()
+        env.add_scripted(spec.scripted)
+        env.insert_ego()
+        perception = Perception(perception_params, road, ego.length)
+        # The ego enters under SUMO's driving for every policy alike, until perception has full histories.
+        for k in range(-perception_params.history_frames - 1, 0):
+            obs, _ = env.surroundings()
+            truth = env.ego_truth()
+            perception.observe(k, EGO_ID, truth.lat, truth.lon, obs)
+            env.step()
+        truth = env.ego_truth()
+        driver = None if spec.policy == SUMO_POLICY else make_driver()
+        if driver is not None:
+            env.take_over_ego()
+            yaw = math.radians(90.0 - truth.angle_deg)
+            driver.reset(np.array([truth.lon, truth.lat, yaw, truth.speed, 0.0, 0.0]))
+        prev_lanes: dict[int, int] = {}
+        prev_ego_lane = int(road.lane_of(truth.lat))
+        cut_in_until = -1.0
+        in_collision = False
+        prev_accel = 0.0
+        for k in range(n_steps):
+            t_step = time.perf_counter()
+            obs, widths = env.surroundings()
+            truth = env.ego_truth()
+            if driver is not None:
+                x, y, yaw, speed = driver.X[0], driver.X[1], driver.X[2], driver.X[3]
+                accel = driver.u_prev[0]
+            else:
+                x, y, yaw, speed, accel = truth.lon, truth.lat, math.radians(90.0 - truth.angle_deg), truth.speed, truth.accel
+            perception.observe(k, EGO_ID, y, x, obs)
+            nbrs = perception.neighbours()
+            info = driver.step(perception, nbrs) if driver is not None else StepInfo()
+            step_ms = (time.perf_counter() - t_step) * 1e3
+            if driver is not None:
+                env.place_ego(driver.X[0], driver.X[1], driver.X[2], driver.X[3])
+            # Safety bookkeeping at this instant.
+            ego_lane = int(road.lane_of(y))
+            lead = nbrs.leaders.get(0)
+            t = k * dt
+            if _cut_in(prev_lanes, lead, ego_lane, prev_ego_lane):
+                cut_in_until = t + loop.cut_in_window_s
+            overlap = rectangles_overlap(x, y, ego.length, ego.width, obs.lon, obs.lat, obs.length, widths)
+            collision = bool(np.any(overlap))
+            closing = speed - lead.speed if lead is not None else 0.0
+            ttc = lead.gap / closing if lead is not None and closing > 1e-6 and lead.gap > 0 else math.inf
+            rows.append({
+                "t": t, "x": x, "y": y, "yaw": yaw, "speed": speed, "accel": accel,
+                "jerk": (accel - prev_accel) / dt if k else 0.0, "delta": info.delta,
+                "lane": ego_lane, "target_lane": info.target_lane if driver is not None else ego_lane,
+                "leader_id": lead.vid if lead else -1, "leader_gap": lead.gap if lead else math.inf,
+                "leader_speed": lead.speed if lead else math.nan, "ttc": ttc,
+                "cut_in": t <= cut_in_until, "collision": collision,
+                "l_sw": info.l_sw, "J_right": info.costs.get(-1, math.nan), "J_keep": info.costs.get(0, math.nan),
+                "J_left": info.costs.get(1, math.nan), "control_fallback": info.control_fallback,
+                "decision_fallback": info.decision_fallback, "prediction_fallbacks": info.prediction_fallbacks,
+                "step_ms": step_ms,
+            })
+            prev_accel = accel
+            prev_ego_lane = ego_lane
+            ids, lanes, *_ = perception.scene_members()
+            prev_lanes = dict(zip(ids, (int(l) for l in lanes)))
+            env.step()
+            if env.sumo_collision():
+                rows[-1]["collision"] = True
+            if not env.ego_alive():
+                raise RuntimeError(f"the ego left the simulation at t = {t:.1f} s (road too short?)")
+            if progress is not None:
+                progress()
+        wall = time.perf_counter() - wall0
+    finally:
+        env.close()
+    trace = pd.DataFrame(rows)
+    return summarize(trace, dt, loop, wall), trace
+
+
+def summarize(trace: pd.DataFrame, dt: float, loop: LoopParams, wall_s: float) -> dict:
+    """The episode's figures (issue #5's results.json keys)."""
+    n = len(trace)
+    duration = n * dt
+    distance = float(trace["x"].iloc[-1] - trace["x"].iloc[0]) if n else 0.0
+    lanes = trace["lane"].to_numpy()
+    col = trace["collision"].to_numpy(bool)
+    gap = trace["leader_gap"].to_numpy(float)
+    viol = gap < loop.min_gap
+    cut = trace["cut_in"].to_numpy(bool)
+    return {
+        "mean_speed_mps": distance / duration if duration else math.nan,
+        "distance_m": distance,
+        "lane_changes": int(np.count_nonzero(np.diff(lanes))),
+        "collisions": int(np.count_nonzero(col & ~np.r_[False, col[:-1]])),
+        "min_gap_m": float(np.min(gap)) if n else math.nan,
+        "min_ttc_s": float(trace["ttc"].min()) if n else math.nan,
+        "rms_jerk_mps3": float(np.sqrt(np.mean(trace["jerk"].to_numpy()[1:] ** 2))) if n > 1 else 0.0,
+        "gap_violation_s": float(np.count_nonzero(viol & ~cut) * dt),
+        "cut_in_gap_violation_s": float(np.count_nonzero(viol & cut) * dt),
+        "solver_fallbacks": int(trace["control_fallback"].sum() + trace["decision_fallback"].sum()),
+        "prediction_fallbacks": int(trace["prediction_fallbacks"].sum()),
+        "step_ms_median": float(trace["step_ms"].median()) if n else math.nan,
+        "step_ms_p99": float(trace["step_ms"].quantile(0.99)) if n else math.nan,
+        "realtime_factor": duration / wall_s if wall_s > 0 else math.nan,
+        "duration_s": duration,
+    }
+
+
+def failed_episode(exc: BaseException) -> dict:
+    return {"failed": True, "reason": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc(limit=5)}

@@ -1,0 +1,145 @@
+"""Aggregate finished episodes into ``results.json``, print the comparison table, draw the paper's plots."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+SUMMARY_KEYS = (
+    "mean_speed_mps", "distance_m", "lane_changes", "collisions", "min_gap_m", "min_ttc_s", "rms_jerk_mps3",
+    "gap_violation_s", "cut_in_gap_violation_s", "solver_fallbacks", "prediction_fallbacks",
+    "step_ms_median", "step_ms_p99", "realtime_factor",
+)
+
+
+def _load_episodes(out_dir: Path) -> list[dict]:
+    eps = []
+    for p in sorted((out_dir / "episodes").glob("*.json")):
+        try:
+            eps.append(json.loads(p.read_text()))
+        except json.JSONDecodeError:
+            continue
+    return eps
+
+
+def _load_traces(out_dir: Path) -> pd.DataFrame:
+    frames = []
+    for p in sorted((out_dir / "traces").glob("*.csv")):
+        df = pd.read_csv(p)
+        df.insert(0, "episode", p.stem)
+        frames.append(df)
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
+
+
+def _float(v) -> float:
+    return float(v) if not isinstance(v, str) else float(v.replace("inf", "inf"))
+
+
+def summarize_policy(episodes: list[dict], traces: pd.DataFrame, policy: str) -> dict | None:
+    """Pool one policy's finished episodes: totals for counts, minima for the safety margins,
+    distance over time for the speed, pooled per-step figures for jerk and latency."""
+    done = [e["policies"][policy] for e in episodes if policy in e["policies"] and not e["policies"][policy].get("failed")]
+    if not done:
+        return None
+    tr = traces[traces["policy"] == policy] if len(traces) else traces
+    duration = sum(_float(d["duration_s"]) for d in done)
+    distance = sum(_float(d["distance_m"]) for d in done)
+    out = {
+        "episodes": len(done),
+        "mean_speed_mps": distance / duration if duration else math.nan,
+        "distance_m": distance,
+        "lane_changes": int(sum(d["lane_changes"] for d in done)),
+        "collisions": int(sum(d["collisions"] for d in done)),
+        "min_gap_m": min(_float(d["min_gap_m"]) for d in done),
+        "min_ttc_s": min(_float(d["min_ttc_s"]) for d in done),
+        "gap_violation_s": float(sum(_float(d["gap_violation_s"]) for d in done)),
+        "cut_in_gap_violation_s": float(sum(_float(d["cut_in_gap_violation_s"]) for d in done)),
+        "solver_fallbacks": int(sum(d["solver_fallbacks"] for d in done)),
+        "prediction_fallbacks": int(sum(d["prediction_fallbacks"] for d in done)),
+        "realtime_factor": float(np.mean([_float(d["realtime_factor"]) for d in done])),
+    }
+    if len(tr):
+        jerk = tr.groupby("episode")["jerk"].apply(lambda s: s.iloc[1:]).to_numpy()
+        out["rms_jerk_mps3"] = float(np.sqrt(np.mean(jerk**2))) if len(jerk) else 0.0
+        out["step_ms_median"] = float(tr["step_ms"].median())
+        out["step_ms_p99"] = float(tr["step_ms"].quantile(0.99))
+    else:
+        out["rms_jerk_mps3"] = float(np.mean([_float(d["rms_jerk_mps3"]) for d in done]))
+        out["step_ms_median"] = float(np.median([_float(d["step_ms_median"]) for d in done]))
+        out["step_ms_p99"] = float(np.max([_float(d["step_ms_p99"]) for d in done]))
+    return out
+
+
+def comparison_table(summary: dict) -> str:
+    cols = [("mean_speed_mps", "speed m/s", "{:.2f}"), ("distance_m", "dist m", "{:.0f}"),
+            ("lane_changes", "LC", "{}"), ("collisions", "coll", "{}"), ("min_gap_m", "min gap m", "{:.1f}"),
+            ("min_ttc_s", "min TTC s", "{:.1f}"), ("rms_jerk_mps3", "jerk rms", "{:.2f}"),
+            ("gap_violation_s", "gap<2b s", "{:.1f}"), ("cut_in_gap_violation_s", "cut-in s", "{:.1f}"),
+            ("solver_fallbacks", "solver fb", "{}"), ("prediction_fallbacks", "pred fb", "{}"),
+            ("step_ms_median", "step ms", "{:.1f}"), ("step_ms_p99", "p99 ms", "{:.1f}"),
+            ("realtime_factor", "RT x", "{:.1f}")]
+    head = "| policy | episodes | " + " | ".join(c[1] for c in cols) + " |"
+    sep = "|" + "---|" * (len(cols) + 2)
+    lines = [head, sep]
+    for pol, s in summary.items():
+        if s is None:
+            lines.append(f"| {pol} | failed | " + " | ".join("-" for _ in cols) + " |")
+            continue
+        lines.append(f"| {pol} | {s['episodes']} | " + " | ".join(c[2].format(s[c[0]]) for c in cols) + " |")
+    return "\n".join(lines)
+
+
+def _atomic_json(path: Path, obj) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    with os.fdopen(fd, "w") as f:
+        json.dump(obj, f, indent=2, default=lambda o: str(o))
+        f.write("\n")
+    os.replace(tmp, path)
+
+
+def aggregate(out_dir: Path, policies: list[str], plots: bool = True, quiet: bool = False,
+              figures_dir: str | Path | None = None, road=None, ego_size: tuple[float, float] | None = None) -> dict:
+    """``road`` (datagen.road.Road) and ``ego_size`` (length, width) draw the plots (defaults: the
+    dataclasses' defaults)."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    episodes = _load_episodes(out_dir)
+    traces = _load_traces(out_dir)
+    summary = {p: summarize_policy(episodes, traces, p) for p in policies}
+    failed = [
+        {"flow": e["flow"], "seed": e["seed"], "policy": p, "reason": r["reason"]}
+        for e in episodes for p, r in e["policies"].items() if r.get("failed")
+    ]
+    results = {"summary": summary, "episodes": episodes, "failed": failed}
+    _atomic_json(out_dir / "results.json", results)
+    if len(traces):
+        traces.to_csv(out_dir / "traces.csv", index=False, float_format="%.6g")
+    if plots and len(traces):
+        from controller.plots import paper_figures, top_down
+
+        from controller.sumo_env import EgoParams
+
+        size = ego_size or (EgoParams.length, EgoParams.width)
+        figs = paper_figures(traces, out_dir, road)
+        td = top_down(traces, out_dir, road, size)
+        if figures_dir:  # the README's copies (suite=full)
+            import shutil
+
+            fdir = Path(figures_dir)
+            fdir.mkdir(parents=True, exist_ok=True)
+            for p in [*figs, td]:
+                if p is not None:
+                    shutil.copyfile(p, fdir / p.name)
+            (fdir / "comparison.md").write_text(comparison_table(summary) + "\n")
+    if not quiet:
+        print(f"{len(episodes)} episode(s) in {out_dir}/results.json")
+        print(comparison_table(summary))
+        for f in failed:
+            print(f"failed: {f['flow']} seed {f['seed']} {f['policy']}: {f['reason']}")
+    return results

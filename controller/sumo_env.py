@@ -1,0 +1,200 @@
+"""The closed loop's SUMO side: the recorder's highway and flows, with one ego vehicle in them.
+
+The ego is a real SUMO vehicle the others react to. Under an MPC policy SUMO's own driving of it is
+off (speed mode 0, lane-change mode 0) and it is placed each step from the bicycle-model plant with
+``moveToXY`` (``keepRoute=2``: free lateral placement) and ``setSpeed``; under the ``sumo`` policy SUMO's
+IDM + LC2013 drive it at the ego's desired speed. Collisions are detected by SUMO
+(``getCollidingVehiclesIDList``) and by an own rectangle-overlap check (SUMO only checks vehicles on
+the same lane, and a moved ego can straddle two).
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from controller.perception import Observation
+from datagen.road import Road
+from datagen.traffic import EDGE_ID, ROUTE_ID, Flow, Perturbations, SumoOptions, build_network, routes_xml, start_sumo, sumo_command
+
+EGO_ID = "ego"
+
+
+@dataclass(frozen=True)
+class EgoParams:
+    """The ego vehicle (conf/evaluate.yaml ``ego``)."""
+
+    length: float = 5.0  # m, b (paper, Table II set-up)
+    width: float = 1.8  # m
+    v_ref: float = 27.0  # m/s, desired speed (paper, Table I v_ref)
+    depart_x: float = 600.0  # m, where the ego enters (after the road's warm-up section)
+    depart_lane: int = 1  # the middle lane
+    depart_speed: float = 25.0  # m/s
+    sumo_attributes: tuple = ()  # vType attributes of the ego under the ``sumo`` policy (IDM, LC2013, ...)
+
+
+@dataclass(frozen=True)
+class ScriptedVehicle:
+    """A vehicle placed by a test scenario: constant desired speed, never changes lanes."""
+
+    id: str
+    depart_x: float
+    lane: int
+    speed: float
+    length: float = 5.0
+
+
+@dataclass
+class EgoTruth:
+    """The ego as SUMO sees it after a step."""
+
+    lat: float
+    lon: float
+    speed: float
+    accel: float
+    angle_deg: float
+
+
+class SumoEpisode:
+    """One flow with one ego, stepped by the closed loop."""
+
+    def __init__(
+        self,
+        road: Road,
+        flow: Flow,
+        seed: int,
+        opts: SumoOptions,
+        perturbations: Perturbations,
+        ego: EgoParams,
+        warmup_time: float,
+        end_time: float,
+        context_range: float,
+        default_width: float,
+        gui: bool = False,
+    ) -> None:
+        self.road, self.ego, self.opts = road, ego, opts
+        self.perturbations = perturbations
+        self.rng = np.random.default_rng(seed)
+        self.warmup_time = warmup_time
+        self.context_range = context_range
+        self.default_width = default_width
+        self._tmp = tempfile.TemporaryDirectory(prefix="lanechange-loop-")
+        tmp = Path(self._tmp.name)
+        net = build_network(road, tmp)
+        attrs = " ".join(f'{k}="{v}"' for k, v in dict(ego.sumo_attributes).items())
+        ego_vtype = f'  <vType id="ego" length="{ego.length}" width="{ego.width}" {attrs}/>'
+        routes = tmp / "flows.rou.xml"
+        routes.write_text(routes_xml([flow], begin=0.0, end=end_time, extra_vtypes=ego_vtype))
+        cmd = sumo_command(net, routes, seed, end_time + 10.0, opts, gui) + [
+            "--collision.action", "warn",
+            "--collision.mingap-factor", "0",
+            "--time-to-teleport", "-1",
+        ]
+        self.api = start_sumo(cmd, gui)
+        self.step_index = 0
+        self.steps_per_second = int(round(1.0 / opts.step_length))
+
+    # ------------------------------------------------------------------------------- stepping
+    def step(self) -> None:
+        self.api.simulationStep()
+        self.step_index += 1
+        if self.step_index % self.steps_per_second == 0:
+            ids = [v for v in self.api.vehicle.getIDList() if v != EGO_ID]
+            self.perturbations.apply(self.api, ids, self.rng, self.road.speed_limit)
+
+    def warm_up(self) -> None:
+        while self.step_index * self.opts.step_length < self.warmup_time - 1e-9:
+            self.step()
+
+    def insert_ego(self) -> None:
+        """Insert the ego, driven by SUMO (retrying each step until SUMO finds room), and subscribe to
+        its surroundings."""
+        from libsumo import constants as tc
+
+        api, e = self.api, self.ego
+        api.vehicle.add(
+            EGO_ID, ROUTE_ID, typeID="ego", depart="now", departPos=f"{e.depart_x:.2f}",
+            departLane=str(e.depart_lane), departSpeed=f"{e.depart_speed:.2f}",
+        )
+        for _ in range(600):
+            self.step()
+            if EGO_ID in api.vehicle.getIDList():
+                break
+        else:
+            raise RuntimeError("SUMO could not insert the ego within 60 s")
+        api.vehicle.subscribe(EGO_ID, [tc.VAR_POSITION, tc.VAR_SPEED, tc.VAR_ACCELERATION, tc.VAR_ANGLE])
+        api.vehicle.subscribeContext(
+            EGO_ID, tc.CMD_GET_VEHICLE_VARIABLE, self.context_range,
+            [tc.VAR_POSITION, tc.VAR_SPEED, tc.VAR_LENGTH, tc.VAR_WIDTH],
+        )
+
+    def add_scripted(self, vehicles) -> None:
+        """Insert scripted vehicles now (e.g. a slow truck ahead of the ego)."""
+        api = self.api
+        for v in vehicles:
+            vtype = f"scripted_{v.id}"
+            api.vehicletype.copy("DEFAULT_VEHTYPE", vtype)
+            api.vehicletype.setLength(vtype, v.length)
+            api.vehicletype.setMaxSpeed(vtype, v.speed)
+            api.vehicle.add(v.id, ROUTE_ID, typeID=vtype, depart="now", departPos=f"{v.depart_x:.2f}",
+                            departLane=str(v.lane), departSpeed=f"{v.speed:.2f}")
+            api.vehicle.setLaneChangeMode(v.id, 0)
+
+    def take_over_ego(self) -> None:
+        """Switch SUMO's own driving of the ego off: from now on it is placed by :meth:`place_ego`."""
+        self.api.vehicle.setSpeedMode(EGO_ID, 0)
+        self.api.vehicle.setLaneChangeMode(EGO_ID, 0)
+
+    def ego_truth(self) -> EgoTruth:
+        from libsumo import constants as tc
+
+        r = self.api.vehicle.getSubscriptionResults(EGO_ID)
+        x, y = r[tc.VAR_POSITION]
+        return EgoTruth(lat=y, lon=x, speed=r[tc.VAR_SPEED], accel=r[tc.VAR_ACCELERATION], angle_deg=r[tc.VAR_ANGLE])
+
+    def surroundings(self) -> tuple[Observation, np.ndarray]:
+        """The vehicles within ``context_range`` of the ego (ego excluded) and their widths."""
+        from libsumo import constants as tc
+
+        res = self.api.vehicle.getContextSubscriptionResults(EGO_ID) or {}
+        ids = [k for k in res if k != EGO_ID]
+        pos = np.array([res[k][tc.VAR_POSITION] for k in ids], dtype=float).reshape(-1, 2)
+        obs = Observation(
+            ids=ids,
+            lat=pos[:, 1],
+            lon=pos[:, 0],
+            speed=np.array([res[k][tc.VAR_SPEED] for k in ids], dtype=float),
+            length=np.array([res[k][tc.VAR_LENGTH] for k in ids], dtype=float),
+        )
+        width = np.array([res[k][tc.VAR_WIDTH] for k in ids], dtype=float)
+        return obs, width
+
+    def place_ego(self, lon: float, lat: float, yaw: float, speed: float) -> None:
+        """Move the ego to the plant's state for the next step (SUMO's angle: degrees clockwise from north)."""
+        angle = 90.0 - math.degrees(yaw)
+        self.api.vehicle.moveToXY(EGO_ID, EDGE_ID, -1, lon, lat, angle, keepRoute=2)
+        self.api.vehicle.setSpeed(EGO_ID, max(0.0, speed))
+
+    def sumo_collision(self) -> bool:
+        return EGO_ID in self.api.simulation.getCollidingVehiclesIDList()
+
+    def ego_alive(self) -> bool:
+        return EGO_ID in self.api.vehicle.getIDList()
+
+    def close(self) -> None:
+        try:
+            self.api.close()
+        finally:
+            self._tmp.cleanup()
+
+
+def rectangles_overlap(ego_lon: float, ego_lat: float, ego_length: float, ego_width: float,
+                       lon: np.ndarray, lat: np.ndarray, length: np.ndarray, width: np.ndarray) -> np.ndarray:
+    """Axis-aligned overlap of the ego's footprint with each other vehicle's (front-bumper positions)."""
+    lon_overlap = (lon > ego_lon - ego_length) & (lon - length < ego_lon)
+    lat_overlap = np.abs(lat - ego_lat) < (width + ego_width) / 2.0
+    return lon_overlap & lat_overlap

@@ -1,0 +1,110 @@
+"""Closed loop in real SUMO: a scripted overtaking, short episodes of every policy, bad input."""
+
+import json
+from pathlib import Path
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from controller.closed_loop import EpisodeSpec, run_episode
+from controller.experiment import ego_params, evaluation_road, make_driver_factory
+from controller.sumo_env import ScriptedVehicle
+from datagen.pipeline import perturbations
+from datagen.traffic import Flow, VehicleType
+from hydra.utils import instantiate
+
+from conftest import ROOT, compose_config
+
+CKPT = ROOT / "checkpoints" / "cslstm.pt"
+
+
+def _episode(cfg, policy, flow, duration, scripted=(), warmup=5.0):
+    road = evaluation_road(cfg)
+    ego = ego_params(cfg)
+    return run_episode(
+        EpisodeSpec(flow=flow, seed=7, duration=duration, policy=policy, warmup_time=warmup, scripted=scripted),
+        road, instantiate(cfg.sumo, extra_args=()), perturbations(cfg.perturbations), ego,
+        instantiate(cfg.loop), instantiate(cfg.perception),
+        make_driver=None if policy == "sumo" else make_driver_factory(cfg, policy, road),
+    )
+
+
+def test_ego_overtakes_a_slow_truck_on_the_free_left_lane():
+    cfg = compose_config("evaluate", ["duration=25", "ego.depart_lane=0", "perturbations.rate_per_hour=0"])
+    empty = Flow("empty", vehs_per_hour=0.0, vtypes=(VehicleType("car", 1.0, {"length": 5.0}),))
+    truck = ScriptedVehicle("truck", depart_x=cfg.ego.depart_x + 70.0, lane=0, speed=15.0, length=12.0)
+    summary, trace = _episode(cfg, "frozen_time", empty, 25.0, scripted=(truck,))
+    assert summary["collisions"] == 0
+    assert summary["lane_changes"] >= 1
+    assert trace["lane"].max() == 1  # it went left: lane 0 -> 1
+    assert (trace["l_sw"] == 1).any()
+    assert summary["min_gap_m"] > 10.0  # never closer than 2b to the truck
+    assert summary["mean_speed_mps"] > 20.0  # it did not just queue behind the 15 m/s truck
+
+
+@pytest.mark.parametrize("policy", ["sumo", "frozen_time", "cslstm"])
+def test_short_episode_of_each_policy_completes_safely(policy):
+    cfg = compose_config("evaluate", ["duration=20", f"checkpoint={CKPT}"])
+    flow = Flow.from_config("dense", cfg.flow_defs.dense)
+    summary, trace = _episode(cfg, policy, flow, 20.0, warmup=40.0)
+    assert len(trace) == 200 and summary["collisions"] == 0
+    assert 15.0 < summary["mean_speed_mps"] < 31.0
+    assert np.all(trace["y"].between(-9.6, 0.0))
+    if policy != "sumo":
+        assert summary["solver_fallbacks"] <= 3
+        assert summary["step_ms_median"] > 0
+
+
+def test_evaluate_cli_writes_results_traces_and_plots(tmp_path):
+    out = tmp_path / "ev"
+    res = subprocess.run(
+        [sys.executable, str(ROOT / "controller" / "evaluate.py"), "flows=[medium]", "duration=12",
+         f"checkpoint={CKPT}", f"out_dir={out}", "progress=false", "hydra.launcher.n_jobs=1"],
+        capture_output=True, text=True, cwd=ROOT,
+    )
+    assert res.returncode == 0, res.stderr[-2000:]
+    results = json.loads((out / "results.json").read_text())
+    assert set(results["summary"]) == {"sumo", "frozen_time", "cslstm"}
+    for pol, s in results["summary"].items():
+        assert s["episodes"] == 1 and s["collisions"] == 0, pol
+        for key in ("mean_speed_mps", "distance_m", "lane_changes", "min_gap_m", "min_ttc_s", "rms_jerk_mps3",
+                    "gap_violation_s", "solver_fallbacks", "prediction_fallbacks", "step_ms_median",
+                    "step_ms_p99", "realtime_factor"):
+            assert key in s
+    for png in ("fig4_lateral_position.png", "fig5_velocity.png", "fig6_acceleration.png", "fig7_leader_distance.png"):
+        assert (out / png).stat().st_size > 1000
+    assert (out / "traces.csv").exists()
+    assert "| cslstm |" in res.stdout
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("checkpoint=/nonexistent/cslstm.pt", "cslstm.pt"),
+        ("flows=[rush]", "unknown flow 'rush'"),
+        ("policies=[sumo,oracle]", "unknown policy 'oracle'"),
+    ],
+)
+def test_bad_input_refused_before_sumo_starts(tmp_path, override, message):
+    out = tmp_path / "never"
+    res = subprocess.run(
+        [sys.executable, str(ROOT / "controller" / "evaluate.py"), override, f"out_dir={out}", "progress=false"],
+        capture_output=True, text=True, cwd=ROOT,
+    )
+    assert res.returncode != 0
+    err = res.stderr.strip()
+    assert err.count("\n") == 0 and message in err, err
+    assert not (out / "episodes").exists()
+
+
+def test_corrupt_checkpoint_refused(tmp_path):
+    bad = tmp_path / "cslstm.pt"
+    bad.write_bytes(b"not a torchscript file")
+    bad.with_suffix(".json").write_text(Path(CKPT).with_suffix(".json").read_text())  # a valid sidecar beside it
+    res = subprocess.run(
+        [sys.executable, str(ROOT / "controller" / "evaluate.py"), f"checkpoint={bad}", f"out_dir={tmp_path / 'o'}"],
+        capture_output=True, text=True, cwd=ROOT,
+    )
+    assert res.returncode != 0 and f"corrupt checkpoint '{bad}'" in res.stderr and res.stderr.strip().count("\n") == 0
