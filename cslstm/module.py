@@ -160,7 +160,7 @@ class CSLSTMModule(L.LightningModule):
             print(msg, flush=True)
 
     def configure_optimizers(self):
-        opt = torch.optim.Adam(self.parameters(), lr=self.lr)
+        opt = torch.optim.Adam(self.parameters(), lr=self.lr, fused=True)  # one kernel for all parameters (CPU and GPU)
         if self.lr_final >= self.lr:
             return opt
         sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=self.max_epochs, eta_min=self.lr_final)
