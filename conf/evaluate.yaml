@@ -82,6 +82,7 @@ loop:
   cut_in_window_s: 1.0
   context_range: 160.0
   default_width: 1.8
+  score_horizons_frames: [10, 50]   # the predictor's error inside the loop, 1 s and 5 s ahead (results: prediction_rmse_*)
 
 hydra:
   mode: MULTIRUN

@@ -36,6 +36,7 @@ class LoopParams:
     cut_in_window_s: float = 1.0  # s: a leader that entered the ego's lane this recently is a cut-in
     context_range: float = 160.0  # m, SUMO context subscription around the ego
     default_width: float = 1.8  # m
+    score_horizons_frames: tuple = (10, 50)  # the predictor's in-loop error is scored 1 s and 5 s ahead
 
 
 @dataclass
@@ -64,8 +65,13 @@ class MPCDriver:
     """The paper's controller: predictor + lane-change decision + lane-change NMPC + bicycle plant."""
 
     def __init__(self, predictor, decision: LaneChangeDecision, controller: LaneChangeController,
-                 vehicle: VehicleParams, road: Road, ego: EgoParams, loop: LoopParams) -> None:
+                 vehicle: VehicleParams, road: Road, ego: EgoParams, loop: LoopParams, baseline=None) -> None:
+        """``baseline``: a second predictor run on the same targets for the record only (the loop scores
+        it beside ``predictor``: frozen time on the very same scenes); it does not drive."""
         self.predictor, self.decision, self.controller = predictor, decision, controller
+        self.baseline = baseline
+        self.last_predictions: dict[int, np.ndarray] = {}
+        self.last_baseline: dict[int, np.ndarray] = {}
         self.vehicle, self.road, self.ego, self.loop = vehicle, road, ego, loop
         self.T = decision.params.T
         self.dt = decision.params.T_s
@@ -90,12 +96,17 @@ class MPCDriver:
         wanted = [nb for nb in nbrs.leaders.values() if nb is not None]
         wanted += [nb for off, nb in nbrs.followers.items() if nb is not None and off != 0]
         predictions: dict[int, np.ndarray] = {}
+        self.last_predictions, self.last_baseline = predictions, {}
         if wanted:
             ids = sorted({nb.vid for nb in wanted})
             scene = perception.scene()
             result = self.predictor.predict(scene, np.array(ids))
             info.prediction_fallbacks = int(result.fallbacks)
             predictions = {v: result.positions[i] for i, v in enumerate(ids)}
+            self.last_predictions = predictions
+            if self.baseline is not None:
+                base = self.baseline.predict(scene, np.array(ids)).positions
+                self.last_baseline = {v: base[i] for i, v in enumerate(ids)}
         # 2. Decide (Algorithm 1) only while driving straight in the target lane.
         settled = abs(self.X[1] - float(self.road.lane_center(self.target_lane))) < self.loop.settle_tol_y
         if settled:
@@ -136,6 +147,37 @@ class MPCDriver:
         return info
 
 
+class PredictionScore:
+    """The predictor's accuracy inside the loop: every predicted target's position ``h`` frames ahead
+    against where perception sees it ``h`` frames later (targets that left the perception are skipped)."""
+
+    def __init__(self, horizons_frames: tuple[int, ...], dt: float) -> None:
+        self.horizons = tuple(int(h) for h in horizons_frames)
+        self.dt = dt
+        self.pending: dict[int, list] = {}
+        self.sq: dict[int, list[float]] = {h: [] for h in self.horizons}
+
+    def add(self, frame: int, predictions: dict[int, np.ndarray]) -> None:
+        for vid, traj in predictions.items():
+            for h in self.horizons:
+                if h <= len(traj):
+                    self.pending.setdefault(frame + h, []).append((vid, h, traj[h - 1]))
+
+    def resolve(self, frame: int, positions: dict[int, np.ndarray]) -> None:
+        for vid, h, p in self.pending.pop(frame, []):
+            if vid in positions:
+                self.sq[h].append(float(np.sum((p - positions[vid]) ** 2)))
+
+    def summary(self) -> dict:
+        out = {}
+        for h in self.horizons:
+            tag = f"{h * self.dt:g}s"
+            sq = self.sq[h]
+            out[f"prediction_rmse_{tag}_m"] = float(np.sqrt(np.mean(sq))) if sq else math.nan
+            out[f"prediction_samples_{tag}"] = len(sq)
+        return out
+
+
 def _cut_in(prev_lanes: dict[int, int], leader: Neighbour | None, ego_lane: int, prev_ego_lane: int) -> bool:
     """A leader that was in another lane a moment ago while the ego stayed in its lane cut in."""
     if leader is None or ego_lane != prev_ego_lane:
@@ -172,6 +214,8 @@ def run_episode(spec: EpisodeSpec, road: Road, opts: SumoOptions, perturbations:
             env.take_over_ego()
             yaw = math.radians(90.0 - truth.angle_deg)
             driver.reset(np.array([truth.lon, truth.lat, yaw, truth.speed, 0.0, 0.0]))
+        score = PredictionScore(loop.score_horizons_frames, dt)
+        baseline_score = PredictionScore(loop.score_horizons_frames, dt)
         prev_lanes: dict[int, int] = {}
         prev_ego_lane = int(road.lane_of(truth.lat))
         cut_in_until = -1.0
@@ -190,6 +234,12 @@ def run_episode(spec: EpisodeSpec, road: Road, opts: SumoOptions, perturbations:
             nbrs = perception.neighbours()
             info = driver.step(perception, nbrs) if driver is not None else StepInfo()
             step_ms = (time.perf_counter() - t_step) * 1e3
+            if driver is not None:  # scoring is bookkeeping, outside the timed step
+                seen = perception.current_positions()
+                score.resolve(k, seen)
+                score.add(k, driver.last_predictions)
+                baseline_score.resolve(k, seen)
+                baseline_score.add(k, driver.last_baseline)
             if driver is not None:
                 env.place_ego(driver.X[0], driver.X[1], driver.X[2], driver.X[3])
             # Safety bookkeeping at this instant.
@@ -229,7 +279,8 @@ def run_episode(spec: EpisodeSpec, road: Road, opts: SumoOptions, perturbations:
     finally:
         env.close()
     trace = pd.DataFrame(rows)
-    return summarize(trace, dt, loop, wall), trace
+    baseline = {k.replace("prediction_", "baseline_prediction_"): v for k, v in baseline_score.summary().items()}
+    return summarize(trace, dt, loop, wall) | score.summary() | baseline, trace
 
 
 def summarize(trace: pd.DataFrame, dt: float, loop: LoopParams, wall_s: float) -> dict:

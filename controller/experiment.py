@@ -98,6 +98,7 @@ def make_driver_factory(cfg: DictConfig, policy: str, road: Road):
             decision=LaneChangeDecision(instantiate(cfg.decision), road),
             controller=LaneChangeController(instantiate(cfg.control), vehicle, road),
             vehicle=vehicle, road=road, ego=ego_params(cfg, sumo_drives=False), loop=instantiate(cfg.loop),
+            baseline=instantiate(cfg.predictors.frozen_time),  # scored beside the policy's predictor, on the same scenes
         )
 
     return make

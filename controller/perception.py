@@ -109,6 +109,10 @@ class Perception:
             out[i, n - len(arr) :] = arr
         return out
 
+    def current_positions(self) -> dict[int, np.ndarray]:
+        """``{vid: [lateral, longitudinal]}`` of every tracked vehicle observed this frame."""
+        return {v: np.array(h[-1][1:]) for v, h in self._hist.items() if h and h[-1][0] == self.frame}
+
     def scene_members(self) -> tuple[list[int], np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Vehicles within the perception range (the ego first): ids, lanes, lat, lon, speed, length."""
         o = self._last

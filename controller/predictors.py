@@ -26,9 +26,9 @@ from typing import Sequence
 
 import numpy as np
 
+from datagen.dataset import UNIT_TO_M
 from datagen.grid import GridSpec, social_grid
 
-UNIT_TO_M = {"m": 1.0, "ft": 0.3048}
 
 
 @dataclass

@@ -64,6 +64,14 @@ def summarize_policy(episodes: list[dict], traces: pd.DataFrame, policy: str) ->
         "prediction_fallbacks": int(sum(d["prediction_fallbacks"] for d in done)),
         "realtime_factor": float(np.mean([_float(d["realtime_factor"]) for d in done])),
     }
+    rmse_keys = {k for d in done for k in d if k.startswith(("prediction_rmse_", "baseline_prediction_rmse_"))}
+    for key in sorted(rmse_keys):  # pooled over episodes
+        n_key = key.replace("prediction_rmse_", "prediction_samples_").removesuffix("_m")
+        n = np.array([d.get(n_key, 0) for d in done], dtype=float)
+        r = np.array([_float(d.get(key, "nan")) for d in done])
+        ok = n > 0
+        out[key] = float(np.sqrt(np.sum(r[ok] ** 2 * n[ok]) / np.sum(n[ok]))) if ok.any() else math.nan
+        out[n_key] = int(n.sum())
     if len(tr):
         jerk = tr.groupby("episode")["jerk"].apply(lambda s: s.iloc[1:]).to_numpy()
         out["rms_jerk_mps3"] = float(np.sqrt(np.mean(jerk**2))) if len(jerk) else 0.0
@@ -82,6 +90,8 @@ def comparison_table(summary: dict) -> str:
             ("min_ttc_s", "min TTC s", "{:.1f}"), ("rms_jerk_mps3", "jerk rms", "{:.2f}"),
             ("gap_violation_s", "gap<2b s", "{:.1f}"), ("cut_in_gap_violation_s", "cut-in s", "{:.1f}"),
             ("solver_fallbacks", "solver fb", "{}"), ("prediction_fallbacks", "pred fb", "{}"),
+            ("prediction_rmse_1s_m", "pred 1 s m", "{:.2f}"), ("baseline_prediction_rmse_1s_m", "FT 1 s m", "{:.2f}"),
+            ("prediction_rmse_5s_m", "pred 5 s m", "{:.2f}"), ("baseline_prediction_rmse_5s_m", "FT 5 s m", "{:.2f}"),
             ("step_ms_median", "step ms", "{:.1f}"), ("step_ms_p99", "p99 ms", "{:.1f}"),
             ("realtime_factor", "RT x", "{:.1f}")]
     head = "| policy | episodes | " + " | ".join(c[1] for c in cols) + " |"
@@ -91,7 +101,8 @@ def comparison_table(summary: dict) -> str:
         if s is None:
             lines.append(f"| {pol} | failed | " + " | ".join("-" for _ in cols) + " |")
             continue
-        lines.append(f"| {pol} | {s['episodes']} | " + " | ".join(c[2].format(s[c[0]]) for c in cols) + " |")
+        cells = [c[2].format(s[c[0]]) if c[0] in s and np.isfinite(_float(s[c[0]])) else "-" for c in cols]
+        lines.append(f"| {pol} | {s['episodes']} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 

@@ -16,13 +16,13 @@ from pathlib import Path
 import numpy as np
 
 from datagen.build import FlowTables, SampleSpec, flow_tables, split_tables
-from datagen.dataset import SplitData, meta_bytes, split_path, write_split
+from datagen.dataset import UNIT_TO_M, SplitData, meta_bytes, split_path, write_split
 from datagen.grid import GridSpec, social_grid
 from datagen.labels import LabelSpec, lateral_labels, longitudinal_labels
 from datagen.recorder import FlowRecording
 from datagen.road import Road
 
-FT = 0.3048
+FT = UNIT_TO_M["ft"]
 
 
 def _motion(n_per_lane: int, duration_s: float, seed: int, lane_width: float):

@@ -28,6 +28,8 @@ N_TRAJ_META = len(TRAJ_COLUMNS)
 SPLITS = {"train": "TrainSet", "val": "ValSet", "test": "TestSet"}
 FORMATS = ("npz", "mat")
 META_FILE = "meta.json"
+UNIT_TO_M = {"m": 1.0, "ft": 0.3048}
+"""Length units the pipeline knows (SUMO recordings: m; the NGSIM preprocessing: ft), metres per unit."""
 _ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
 _MAT_HEADER = b"MATLAB 5.0 MAT-file, written by datagen (lanechange-mpc)"
 

@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from controller.closed_loop import EpisodeSpec, run_episode
+from controller.closed_loop import EpisodeSpec, PredictionScore, run_episode
 from controller.experiment import ego_params, evaluation_road, make_driver_factory
 from controller.sumo_env import ScriptedVehicle
 from datagen.pipeline import perturbations
@@ -108,3 +108,17 @@ def test_corrupt_checkpoint_refused(tmp_path):
         capture_output=True, text=True, cwd=ROOT,
     )
     assert res.returncode != 0 and f"corrupt checkpoint '{bad}'" in res.stderr and res.stderr.strip().count("\n") == 0
+
+
+def test_prediction_score_compares_with_what_is_seen_later():
+    score = PredictionScore((10, 50), dt=0.1)
+    pos = lambda k: {1: np.array([-4.8, 25.0 * k * 0.1]), 2: np.array([-1.6, 100.0 + 20.0 * k * 0.1])}
+    for k in range(60):
+        score.resolve(k, pos(k) if k < 55 else {1: pos(k)[1]})  # vehicle 2 leaves the perception at 5.5 s
+        # vehicle 1 predicted exactly; vehicle 2 predicted 1 m too far ahead at every horizon
+        pred = {1: np.stack([pos(k + j)[1] for j in range(1, 51)]), 2: np.stack([pos(k + j)[2] + [0, 1.0] for j in range(1, 51)])}
+        score.add(k, pred)
+    out = score.summary()
+    # 1 s: 50 resolved steps (10..59) of vehicle 1 and 45 (10..54) of vehicle 2, the latter 1 m off
+    assert out["prediction_samples_1s"] == 95 and out["prediction_rmse_1s_m"] == pytest.approx((45 / 95) ** 0.5)
+    assert out["prediction_samples_5s"] == 15 and out["prediction_rmse_5s_m"] == pytest.approx((5 / 15) ** 0.5)
