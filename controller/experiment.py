@@ -60,6 +60,8 @@ def validate(cfg: DictConfig) -> None:
         raise EvaluationError("seeds is empty: e.g. seeds=[1001]")
     if not float(cfg.duration) > 0:
         raise EvaluationError(f"duration must be positive, got {cfg.duration}")
+    if cfg.gui and not os.environ.get("DISPLAY"):
+        raise EvaluationError("gui=true needs a display (DISPLAY is not set): run without gui=true")
     for p in mpc_policies(cfg):
         make_predictor(cfg, p)  # loads and checks the checkpoint for cslstm
 

@@ -1,6 +1,7 @@
 """Closed loop in real SUMO: a scripted overtaking, short episodes of every policy, bad input."""
 
 import json
+import os
 from pathlib import Path
 import subprocess
 import sys
@@ -85,13 +86,15 @@ def test_evaluate_cli_writes_results_traces_and_plots(tmp_path):
         ("checkpoint=/nonexistent/cslstm.pt", "cslstm.pt"),
         ("flows=[rush]", "unknown flow 'rush'"),
         ("policies=[sumo,oracle]", "unknown policy 'oracle'"),
+        ("gui=true", "gui=true needs a display"),
     ],
 )
 def test_bad_input_refused_before_sumo_starts(tmp_path, override, message):
     out = tmp_path / "never"
+    env = {k: v for k, v in os.environ.items() if k != "DISPLAY"}
     res = subprocess.run(
         [sys.executable, str(ROOT / "controller" / "evaluate.py"), override, f"out_dir={out}", "progress=false"],
-        capture_output=True, text=True, cwd=ROOT,
+        capture_output=True, text=True, cwd=ROOT, env=env,
     )
     assert res.returncode != 0
     err = res.stderr.strip()
