@@ -14,7 +14,7 @@ Architecture (the reference code's layer names and sizes; every size is config, 
 - ``dec_lstm`` LSTM(368 + 32 + 3 + 2 -> 128), fed the same encoding + maneuver one-hots at every future
   step, and ``op`` Linear(128 -> 5): a bivariate Gaussian (mu_x, mu_y, sigma_x, sigma_y, rho) per step.
 
-Two implementation choices make it several times faster than the reference on a CPU, with the same
+Two implementation choices make it faster than the reference on a CPU (tests/bench/bench_train.py), with the same
 mathematics (tests/test_cslstm_model.py checks both against the literal construction):
 
 - the 3x3 convolution over the (mostly empty) social tensor is computed from the neighbours only:
