@@ -178,6 +178,8 @@ def run(cfg: DictConfig, extra_callbacks: tuple = ()) -> dict | None:
             "epochs": int(trainer.current_epoch),
             "global_step": int(trainer.global_step),
             "pretrain_epochs": int(cfg.pretrain_epochs),
+            "mean_loss": str(cfg.mean_loss),
+            "beta_nll": float(cfg.beta_nll),
             "lr": float(cfg.lr),
             "lr_final": float(cfg.lr_final),
             "batch_size": int(cfg.data.batch_size),
