@@ -55,13 +55,13 @@ ego:
     lcKeepRight: 0
     lcOvertakeRight: 1
     lcSpeedGain: 1.0
-    accel: 2.6
-    decel: 4.5
+    accel: ${decision.a_max}   # a_max (paper, Constraints)
+    decel: ${neg:${decision.a_min}}   # -a_min
     tau: 1.2
     minGap: 2.5
-    maxSpeed: 30.0             # v_max (paper, Constraints)
-    speedFactor: 1.08          # v_ref / speed limit = 27 / 25
-    speedDev: 0.0              # exactly v_ref, no random spread
+    maxSpeed: ${control.v_max}   # v_max (paper, Constraints)
+    speedFactor: ${ratio:${decision.v_ref},${road.speed_limit}}   # v_ref / the speed limit: exactly v_ref, as the MPC policies
+    speedDev: 0.0              # no random spread
 
 evaluation:
   road_margin_m: 600.0    # road length = ego.depart_x + v_max * duration + this

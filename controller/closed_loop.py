@@ -288,13 +288,15 @@ def summarize(trace: pd.DataFrame, dt: float, loop: LoopParams, wall_s: float) -
     n = len(trace)
     duration = n * dt
     distance = float(trace["x"].iloc[-1] - trace["x"].iloc[0]) if n else 0.0
+    travel_s = (n - 1) * dt  # the distance covers the n - 1 steps between the first and the last row
     lanes = trace["lane"].to_numpy()
     col = trace["collision"].to_numpy(bool)
     gap = trace["leader_gap"].to_numpy(float)
     viol = gap < loop.min_gap
     cut = trace["cut_in"].to_numpy(bool)
     return {
-        "mean_speed_mps": distance / duration if duration else math.nan,
+        "mean_speed_mps": distance / travel_s if travel_s > 0 else math.nan,
+        "travel_s": travel_s,
         "distance_m": distance,
         "lane_changes": int(np.count_nonzero(np.diff(lanes))),
         "collisions": int(np.count_nonzero(col & ~np.r_[False, col[:-1]])),

@@ -32,6 +32,10 @@ log = logging.getLogger(__name__)
 
 if not OmegaConf.has_resolver("csv"):
     OmegaConf.register_new_resolver("csv", lambda xs: ",".join(str(x) for x in xs))
+if not OmegaConf.has_resolver("neg"):
+    OmegaConf.register_new_resolver("neg", lambda x: -float(x))
+if not OmegaConf.has_resolver("ratio"):
+    OmegaConf.register_new_resolver("ratio", lambda a, b: float(a) / float(b))
 
 
 class EvaluationError(ValueError):
@@ -60,10 +64,34 @@ def validate(cfg: DictConfig) -> None:
         raise EvaluationError("seeds is empty: e.g. seeds=[1001]")
     if not float(cfg.duration) > 0:
         raise EvaluationError(f"duration must be positive, got {cfg.duration}")
+    check_consistency(cfg)
     if cfg.gui and not os.environ.get("DISPLAY"):
         raise EvaluationError("gui=true needs a display (DISPLAY is not set): run without gui=true")
     for p in mpc_policies(cfg):
         make_predictor(cfg, p)  # loads and checks the checkpoint for cslstm
+
+
+def check_consistency(cfg: DictConfig) -> None:
+    """The values several config groups must agree on (one line naming both keys where they do not)."""
+    dt = float(cfg.sumo.step_length)
+    pairs = [
+        ("decision.T_s", float(cfg.decision.T_s), "sumo.step_length", dt),
+        ("control.T_s", float(cfg.control.T_s), "sumo.step_length", dt),
+        ("control.T", int(cfg.control.T), "decision.T", int(cfg.decision.T)),
+        ("ego.length", float(cfg.ego.length), "decision.b", float(cfg.decision.b)),
+        ("loop.min_gap", float(cfg.loop.min_gap), "decision.ds_min", float(cfg.decision.ds_min)),
+    ]
+    for name, pred in cfg.predictors.items():
+        pairs.append((f"predictors.{name}.frame_rate_hz", float(pred.frame_rate_hz), "1 / sumo.step_length", 1.0 / dt))
+        if pred.get("history") is not None:
+            pairs.append((f"predictors.{name}.history", int(pred.history), "perception.history_frames", int(cfg.perception.history_frames)))
+        if int(pred.horizon) < int(cfg.decision.T):
+            raise EvaluationError(f"predictors.{name}.horizon={pred.horizon} is shorter than decision.T={cfg.decision.T}")
+    for a, va, b, vb in pairs:
+        if abs(va - vb) > 1e-9 * max(1.0, abs(vb)):
+            raise EvaluationError(f"{a}={va:g} must equal {b}={vb:g}")
+    if float(cfg.loop.context_range) < float(cfg.perception.track_range):
+        raise EvaluationError(f"loop.context_range={cfg.loop.context_range} must cover perception.track_range={cfg.perception.track_range}")
 
 
 def make_predictor(cfg: DictConfig, policy: str):

@@ -27,8 +27,8 @@ def representative_episode(traces: pd.DataFrame) -> str:
     mpc = traces[traces["policy"] != "sumo"]
     if not len(mpc):
         return str(traces["episode"].iloc[0])
-    changes = mpc.groupby("episode")["lane"].apply(lambda s: int(np.count_nonzero(np.diff(s.to_numpy()))))
-    return str(changes.idxmax())
+    per_policy = mpc.groupby(["episode", "policy"], sort=False)["lane"].apply(lambda s: int(np.count_nonzero(np.diff(s.to_numpy()))))
+    return str(per_policy.groupby(level="episode", sort=False).sum().idxmax())
 
 
 def paper_figures(traces: pd.DataFrame, out_dir: Path, road: Road | None = None, episode: str | None = None) -> list[Path]:
@@ -61,7 +61,7 @@ def paper_figures(traces: pd.DataFrame, out_dir: Path, road: Road | None = None,
 
 def top_down(traces: pd.DataFrame, out_dir: Path, road: Road | None = None, ego_size: tuple[float, float] = (5.0, 1.8),
              policy: str = "cslstm", window_s: float = 8.0) -> Path | None:
-    """The ego's footprint every 0.5 s through its first lane change, with its leader (outlined at the
+    """The ego's footprint every 2 s through its first lane change, with its leader (outlined at the
     ego's size in its lane's center: the trace keeps only its gap), over the lanes."""
     plt = _plt()
     road = road or Road()

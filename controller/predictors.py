@@ -94,7 +94,8 @@ class PerceivedScene:
             h[have] = data[1:3, np.searchsorted(f, want[have])].T
             ids.append(int(tr.keys[k, 1]))
             hists.append(h)
-        return cls.from_histories(np.array(ids, dtype=np.int64), np.stack(hists).reshape(-1, history + 1, 2), road)
+        hist = np.stack(hists) if hists else np.zeros((0, history + 1, 2))
+        return cls.from_histories(np.array(ids, dtype=np.int64), hist, road)
 
     def rows(self, targets) -> np.ndarray:
         """Row of each target id; ``ValueError`` for an id that is not in the scene or not observed now."""

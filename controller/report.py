@@ -48,7 +48,7 @@ def summarize_policy(episodes: list[dict], traces: pd.DataFrame, policy: str) ->
     if not done:
         return None
     tr = traces[traces["policy"] == policy] if len(traces) else traces
-    duration = sum(_float(d["duration_s"]) for d in done)
+    duration = sum(_float(d.get("travel_s", d["duration_s"])) for d in done)
     distance = sum(_float(d["distance_m"]) for d in done)
     out = {
         "episodes": len(done),

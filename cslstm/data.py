@@ -267,6 +267,8 @@ class BatchSampler(Sampler):
     def _shard(self, rank: int, world: int) -> tuple[int, int]:
         """Evaluation (no shuffle) under DDP: rank ``r`` takes the contiguous samples ``[lo, hi)``, so
         every sample is evaluated exactly once and every rank has some (the sums are reduced)."""
+        if self.n < world:
+            raise ValueError(f"{self.n} evaluation samples cannot be shared by {world} DDP ranks: use fewer devices")
         return rank * self.n // world, (rank + 1) * self.n // world
 
     def __len__(self) -> int:

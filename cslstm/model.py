@@ -277,8 +277,9 @@ def masked_mse(pred: Tensor, fut: Tensor, mask: Tensor) -> Tensor:
 def masked_nll(pred: Tensor, fut: Tensor, mask: Tensor, beta: float = 0.0) -> Tensor:
     """Mean bivariate NLL over the valid future steps. ``beta > 0``: beta-NLL (Seitzer et al., ICLR 2022),
     each step's NLL weighted by ``(sigma_x sigma_y)^beta`` (no gradient through the weight), so that
-    uncertain, large-error samples are not down-weighted in the means' gradient (``beta = 1``: the means
-    learn as under MSE; ``beta = 0``: the plain NLL of the reference)."""
+    uncertain, large-error samples are not down-weighted in the means' gradient (``beta = 1`` with
+    ``sigma_x = sigma_y`` and ``rho = 0``: the means learn as under MSE; ``beta = 0``: the plain NLL of the
+    reference)."""
     nll = bivariate_nll(pred, fut)
     if beta > 0.0:
         nll = nll * (pred[..., 2] * pred[..., 3]).detach().pow(beta)

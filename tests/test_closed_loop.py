@@ -74,6 +74,12 @@ def test_evaluate_cli_writes_results_traces_and_plots(tmp_path):
                     "gap_violation_s", "solver_fallbacks", "prediction_fallbacks", "step_ms_median",
                     "step_ms_p99", "realtime_factor"):
             assert key in s
+        if pol != "sumo":  # the predictor scored in the loop, and frozen time on the same targets
+            for h in ("1s", "5s"):
+                assert s[f"prediction_samples_{h}"] > 0 and s[f"baseline_prediction_samples_{h}"] > 0
+                assert np.isfinite(s[f"prediction_rmse_{h}_m"]) and np.isfinite(s[f"baseline_prediction_rmse_{h}_m"])
+    ft = results["summary"]["frozen_time"]
+    assert ft["prediction_rmse_1s_m"] == pytest.approx(ft["baseline_prediction_rmse_1s_m"])
     for png in ("fig4_lateral_position.png", "fig5_velocity.png", "fig6_acceleration.png", "fig7_leader_distance.png"):
         assert (out / png).stat().st_size > 1000
     assert (out / "traces.csv").exists()

@@ -56,12 +56,10 @@ def test_social_tensor_places_each_neighbour_at_its_cell():
 
 def test_sparse_social_conv_equals_the_dense_convolution():
     net = tiny(cells=49)
+    # 40 distinct (target, cell) slots: the social tensor holds one neighbour per cell, as the grid does
+    slot = torch.randperm(7 * 147, generator=torch.Generator().manual_seed(0))[:40]
+    nb, cell = slot // 147, slot % 147
     enc = torch.randn(40, 16)
-    nb = torch.randint(0, 7, (40,))
-    cell = torch.randperm(7 * 147)[:40] % 147  # distinct cells per row are not required by the math
-    cell = torch.unique(nb * 147 + cell) % 147
-    nb = nb[: len(cell)]
-    enc = enc[: len(cell)]
     dense = net.soc_conv(net.social_tensor(enc, nb, cell, 7))
     sparse = net.social_conv(enc, nb, cell, 7)
     assert sparse.shape == dense.shape == (7, 8, 47, 1)

@@ -76,6 +76,40 @@ def test_batch_sampler_is_seeded_per_epoch_and_sharded():
     assert len(BatchSampler(103, 10, shuffle=True, drop_last=True)) == 10
 
 
+def test_training_batches_are_disjoint_and_equal_in_number_across_ranks(monkeypatch):
+    per_rank = []
+    for rank in range(2):
+        monkeypatch.setattr(BatchSampler, "_rank_world", staticmethod(lambda r=rank: (r, 2)))
+        s = BatchSampler(103, 10, shuffle=True, seed=3)
+        per_rank.append([b.copy() for b in s])
+        assert len(per_rank[-1]) == len(s) == 5  # 11 batches, 5 whole ones per rank
+    a, b = (np.concatenate(x) for x in per_rank)
+    assert not set(a.tolist()) & set(b.tolist())
+
+
+def test_training_loss_fits_the_means_by_squared_error_in_mse_mode(synth):
+    from cslstm.model import masked_mse
+    from cslstm.module import training_loss
+
+    ds = TrajectoryBatches(load_split(synth, "train"), Windows(30, 50, 2), 49)
+    torch.manual_seed(0)
+    net = CSLSTM(cells=49, hist_len=16, fut_len=25, d_s=2, input_embedding_size=8, encoder_size=16, decoder_size=16,
+                 soc_conv_depth=8, conv_3x1_depth=4, dyn_embedding_size=8, velocity_input=True)
+    b = ds[np.arange(32)]
+    head = net.op.weight  # rows 0:2 give the means, 2:5 the spreads and correlation
+    parts = training_loss(net, b, pretraining=False, mean_loss="mse")
+    assert set(parts) == {"loss", "nll", "mse", "ce"}
+    (g,) = torch.autograd.grad(parts["loss"], head)
+    net.zero_grad()
+    pred, _, _ = net.teacher_forced(b["hist"], b["nbrs"], b["nbr_batch"], b["nbr_cell"],
+                                    F.one_hot(b["lat"], 3).float(), F.one_hot(b["lon"], 2).float())
+    (g_mse,) = torch.autograd.grad(masked_mse(pred, b["fut"], b["fut_mask"]), head)
+    torch.testing.assert_close(g[0:2], g_mse[0:2])  # the NLL does not reach the means
+    assert g[2:].abs().sum() > 0  # ... but does fit the spreads
+    pre = training_loss(net, b, pretraining=True)
+    assert set(pre) == {"loss", "mse"} and torch.isclose(pre["loss"], pre["mse"])
+
+
 def test_evaluation_batches_cover_every_sample_once_across_ranks(monkeypatch):
     seen = []
     for rank in range(3):

@@ -1,6 +1,6 @@
 # @package _global_
 # The default evaluation (the README's first command): all four flows, one seed, two minutes of ego
-# driving each; about five minutes on two cores.
+# driving each; one to two minutes on two cores.
 flows: [light, medium, dense, mixed]
 seeds: [1001]          # evaluation seeds, separate from the recording seeds (42 + i)
 duration: 120.0        # s of ego driving per episode

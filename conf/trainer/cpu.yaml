@@ -1,5 +1,5 @@
 # Lightning Trainer arguments (every key is passed through). Sized so that training the bundled model on
-# the recorder's default dataset (~110k train rows) takes ~25 min on 2 CPU cores.
+# the recorder's default dataset (~110k train rows) takes ~15 min on 2 CPU cores.
 accelerator: cpu
 devices: 1
 strategy: auto
