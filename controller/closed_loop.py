@@ -19,7 +19,7 @@ from controller.decision import EgoLongState, LaneChangeDecision, LaneScene
 from controller.perception import LaneNeighbours, Neighbour, Perception, PerceptionParams
 from controller.sumo_env import EGO_ID, EgoParams, SumoEpisode, rectangles_overlap
 from controller.vehicle import VehicleParams, rk4_step
-from datagen.road import LEFT, Road
+from datagen.road import Road
 from datagen.traffic import Flow, Perturbations, SumoOptions
 
 log = logging.getLogger(__name__)
@@ -67,7 +67,8 @@ class MPCDriver:
     def __init__(self, predictor, decision: LaneChangeDecision, controller: LaneChangeController,
                  vehicle: VehicleParams, road: Road, ego: EgoParams, loop: LoopParams, baseline=None) -> None:
         """``baseline``: a second predictor run on the same targets for the record only (the loop scores
-        it beside ``predictor``: frozen time on the very same scenes); it does not drive."""
+        it beside ``predictor``: frozen time on the very same scenes); it does not drive. Passing the
+        predictor itself scores it twice without predicting twice."""
         self.predictor, self.decision, self.controller = predictor, decision, controller
         self.baseline = baseline
         self.last_predictions: dict[int, np.ndarray] = {}
@@ -104,7 +105,9 @@ class MPCDriver:
             info.prediction_fallbacks = int(result.fallbacks)
             predictions = {v: result.positions[i] for i, v in enumerate(ids)}
             self.last_predictions = predictions
-            if self.baseline is not None:
+            if self.baseline is self.predictor:  # the policy's predictor is the baseline: no second call
+                self.last_baseline = predictions
+            elif self.baseline is not None:
                 base = self.baseline.predict(scene, np.array(ids)).positions
                 self.last_baseline = {v: base[i] for i, v in enumerate(ids)}
         # 2. Decide (Algorithm 1) only while driving straight in the target lane.
@@ -219,7 +222,6 @@ def run_episode(spec: EpisodeSpec, road: Road, opts: SumoOptions, perturbations:
         prev_lanes: dict[int, int] = {}
         prev_ego_lane = int(road.lane_of(truth.lat))
         cut_in_until = -1.0
-        in_collision = False
         prev_accel = 0.0
         for k in range(n_steps):
             t_step = time.perf_counter()

@@ -14,7 +14,6 @@ import logging
 import math
 import os
 import sys
-import tempfile
 from dataclasses import replace
 from pathlib import Path
 
@@ -24,6 +23,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from controller.sumo_env import EgoParams
 from controller.closed_loop import SUMO_POLICY, EpisodeSpec, LoopParams, MPCDriver, failed_episode, run_episode
+from datagen.files import atomic_write_bytes, atomic_write_text
 from datagen.pipeline import perturbations as parse_perturbations
 from datagen.road import Road
 from datagen.traffic import Flow
@@ -106,7 +106,7 @@ def make_predictor(cfg: DictConfig, policy: str):
 
 def evaluation_road(cfg: DictConfig) -> Road:
     """The recorder's road, long enough for the ego's whole episode."""
-    base = Road(**{k: v for k, v in cfg.road.items() if k != "_target_"})
+    base: Road = instantiate(cfg.road)
     need = cfg.ego.depart_x + cfg.control.v_max * float(cfg.duration) + cfg.evaluation.road_margin_m
     return replace(base, length=max(base.length, need))
 
@@ -123,12 +123,14 @@ def make_driver_factory(cfg: DictConfig, policy: str, road: Road):
 
     def make():
         vehicle = instantiate(cfg.vehicle)
+        predictor = make_predictor(cfg, policy)
+        baseline = predictor if policy == "frozen_time" else instantiate(cfg.predictors.frozen_time)
         return MPCDriver(
-            predictor=make_predictor(cfg, policy),
+            predictor=predictor,
             decision=LaneChangeDecision(instantiate(cfg.decision), road),
             controller=LaneChangeController(instantiate(cfg.control), vehicle, road),
             vehicle=vehicle, road=road, ego=ego_params(cfg, sumo_drives=False), loop=instantiate(cfg.loop),
-            baseline=instantiate(cfg.predictors.frozen_time),  # scored beside the policy's predictor, on the same scenes
+            baseline=baseline,  # frozen time, scored beside the policy's predictor on the same scenes
         )
 
     return make
@@ -143,14 +145,6 @@ def ego_params(cfg: DictConfig, sumo_drives: bool = True) -> EgoParams:
 
 def episode_name(flow: str, seed: int) -> str:
     return f"{flow}_s{seed}"
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "wb") as f:
-        f.write(data)
-    os.replace(tmp, path)
 
 
 def run_job(cfg: DictConfig) -> dict:
@@ -201,8 +195,8 @@ def run_job(cfg: DictConfig) -> dict:
             bar.close()
     if traces:
         data = pd.concat(traces, ignore_index=True).to_csv(index=False, float_format="%.6g").encode()
-        _atomic_write(out_dir / "traces" / f"{name}.csv", data)
-    _atomic_write(out_dir / "episodes" / f"{name}.json", (json.dumps(record, indent=2, default=_json) + "\n").encode())
+        atomic_write_bytes(out_dir / "traces" / f"{name}.csv", data)
+    atomic_write_text(out_dir / "episodes" / f"{name}.json", json.dumps(record, indent=2, default=_json) + "\n")
     if cfg.progress:
         done = len(list((out_dir / "episodes").glob("*.json")))
         total = len(cfg.flows) * len(cfg.seeds)

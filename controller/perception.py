@@ -67,6 +67,7 @@ class Perception:
         self.ego_length = ego_length
         self._ids: dict[str, int] = {}
         self._hist: dict[int, deque] = {}
+        self._members = None
         self.frame = -1
 
     def vid(self, sumo_id: str) -> int:
@@ -88,6 +89,7 @@ class Perception:
             del self._hist[v]
         self._last = others
         self._ego = (self.vid(ego_id), ego_lat, ego_lon)
+        self._members = None  # scene_members() of this frame, computed once on first use
 
     def _push(self, v: int, frame: int, lat: float, lon: float, n: int) -> None:
         h = self._hist.get(v)
@@ -114,7 +116,14 @@ class Perception:
         return {v: np.array(h[-1][1:]) for v, h in self._hist.items() if h and h[-1][0] == self.frame}
 
     def scene_members(self) -> tuple[list[int], np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Vehicles within the perception range (the ego first): ids, lanes, lat, lon, speed, length."""
+        """Vehicles within the perception range (the ego first): ids, lanes, lat, lon, speed, length.
+        Computed once per frame (the neighbours, the predictors' scene and the loop's bookkeeping all
+        read it); treat the arrays as read-only."""
+        if self._members is None:
+            self._members = self._scene_members()
+        return self._members
+
+    def _scene_members(self):
         o = self._last
         ego_vid, ego_lat, ego_lon = self._ego
         near = np.abs(o.lon - ego_lon) <= self.params.perception_range

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+
+from datagen.files import atomic_write, atomic_write_text
 
 SUMMARY_KEYS = (
     "mean_speed_mps", "distance_m", "lane_changes", "collisions", "min_gap_m", "min_ttc_s", "rms_jerk_mps3",
@@ -38,7 +38,7 @@ def _load_traces(out_dir: Path) -> pd.DataFrame:
 
 
 def _float(v) -> float:
-    return float(v) if not isinstance(v, str) else float(v.replace("inf", "inf"))
+    return float(v)  # episode files store non-finite values as strings ("inf", "nan")
 
 
 def summarize_policy(episodes: list[dict], traces: pd.DataFrame, policy: str) -> dict | None:
@@ -106,14 +106,6 @@ def comparison_table(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def _atomic_json(path: Path, obj) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        json.dump(obj, f, indent=2, default=lambda o: str(o))
-        f.write("\n")
-    os.replace(tmp, path)
-
-
 def aggregate(out_dir: Path, policies: list[str], plots: bool = True, quiet: bool = False,
               figures_dir: str | Path | None = None, road=None, ego_size: tuple[float, float] | None = None) -> dict:
     """``road`` (datagen.road.Road) and ``ego_size`` (length, width) draw the plots (defaults: the
@@ -128,9 +120,9 @@ def aggregate(out_dir: Path, policies: list[str], plots: bool = True, quiet: boo
         for e in episodes for p, r in e["policies"].items() if r.get("failed")
     ]
     results = {"summary": summary, "episodes": episodes, "failed": failed}
-    _atomic_json(out_dir / "results.json", results)
+    atomic_write_text(out_dir / "results.json", json.dumps(results, indent=2, default=str) + "\n")
     if len(traces):
-        traces.to_csv(out_dir / "traces.csv", index=False, float_format="%.6g")
+        atomic_write(out_dir / "traces.csv", lambda tmp: traces.to_csv(tmp, index=False, float_format="%.6g"))
     if plots and len(traces):
         from controller.plots import paper_figures, top_down
 

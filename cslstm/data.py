@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
-from datagen.dataset import N_TRAJ_META, UNIT_TO_M, DatasetError, SplitData, detect_format, load_meta, load_split, split_path
+from datagen.dataset import N_TRAJ_META, DatasetError, SplitData, detect_format, load_meta, load_split, split_path
 
 log = logging.getLogger(__name__)
 

@@ -27,8 +27,8 @@ log = logging.getLogger("cslstm.evaluate")
 def run(cfg: DictConfig) -> dict:
     from cslstm import export as ex
     from cslstm import metrics
-    from cslstm.data import UNIT_TO_M, TrajectoryBatches, Windows, check_meta
-    from datagen.dataset import detect_format, load_split, split_path
+    from cslstm.data import TrajectoryBatches, Windows, check_meta
+    from datagen.dataset import UNIT_TO_M, detect_format, load_split, split_path
 
     model, side = ex.load(str(cfg.checkpoint))
     root = str(cfg.data.root)

@@ -22,11 +22,12 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import tempfile
 import warnings
 from pathlib import Path
 
 import torch
+
+from datagen.files import atomic_write, atomic_write_text
 
 SIDECAR_FORMAT = "cslstm-torchscript/1"
 
@@ -49,22 +50,6 @@ def sidecar_path(path: str | os.PathLike) -> Path:
     return Path(path).with_suffix(".json")
 
 
-def _atomic_write(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it 0600; the export is meant to be shared
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-
-
 def script(net: torch.nn.Module) -> torch.jit.ScriptModule:
     net = net.eval()
     with quiet_jit():
@@ -81,8 +66,8 @@ def export(net: torch.nn.Module, path: str | os.PathLike, sidecar: dict) -> Path
         with quiet_jit():
             torch.jit.save(scripted, tmp)
 
-    _atomic_write(path, save)
-    _atomic_write(sidecar_path(path), lambda tmp: Path(tmp).write_text(json.dumps(side, indent=2, sort_keys=True) + "\n"))
+    atomic_write(path, save)
+    atomic_write_text(sidecar_path(path), json.dumps(side, indent=2, sort_keys=True) + "\n")
     return path
 
 

@@ -154,7 +154,7 @@ class CSLSTMModule(L.LightningModule):
         loss = self.trainer.callback_metrics.get("train/loss_epoch")
         msg = f"epoch {self.current_epoch}: {'MSE' if self.in_pretraining() else 'NLL+CE'} loss {float(loss) if loss is not None else float('nan'):.4f}"
         if m is not None:
-            msg += f", val RMSE 1..5 s " + " ".join(f"{r:.3f}" for r in m["rmse_ml"]) + f" m, val NLL {m['nll_mean']:.3f}"
+            msg += ", val RMSE 1..5 s " + " ".join(f"{r:.3f}" for r in m["rmse_ml"]) + f" m, val NLL {m['nll_mean']:.3f}"
         msg += f" ({time.perf_counter() - getattr(self, '_t0', time.perf_counter()):.0f} s)"
         if self.trainer.is_global_zero:
             print(msg, flush=True)

@@ -6,7 +6,6 @@ then export the best model as TorchScript + sidecar (cslstm/export.py) with its 
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import sys
@@ -80,7 +79,8 @@ def run(cfg: DictConfig, extra_callbacks: tuple = ()) -> dict | None:
 
     from cslstm import export as ex
     from cslstm import metrics
-    from cslstm.data import UNIT_TO_M, CSLSTMDataModule
+    from cslstm.data import CSLSTMDataModule
+    from datagen.dataset import UNIT_TO_M
     from cslstm.module import CSLSTMModule
 
     for name in ("lightning.pytorch.utilities.rank_zero", "lightning.fabric.utilities.rank_zero"):

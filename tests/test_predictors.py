@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from hydra.utils import instantiate
 
 from cslstm import export as ex
 from cslstm.data import TrajectoryBatches, Windows
@@ -32,7 +33,7 @@ def export_tiny(path, grid=SUMO_GRID, poison: bool = False):
 
 def road() -> Road:
     cfg = compose_config("record")
-    return Road(**{k: v for k, v in cfg.road.items() if k != "_target_"})
+    return instantiate(cfg.road)
 
 
 def test_frozen_time_extrapolates_the_last_velocity():

@@ -6,15 +6,15 @@ import sys
 
 import numpy as np
 import pytest
+from hydra.utils import instantiate
 from scipy.io import loadmat
 
 from datagen.dataset import load_meta, load_split
 from datagen.pipeline import ConfigError, parse_job, record
-from datagen.road import Road
 
 from conftest import ROOT, SHORT_RECORDING, compose_config
 
-ROAD = Road(**{k: v for k, v in compose_config("record").road.items() if k != "_target_"})
+ROAD = instantiate(compose_config("record").road)
 
 
 def test_short_recording_has_sane_values(recorded_dataset):

@@ -71,10 +71,10 @@ def main() -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
 
+    from hydra.utils import instantiate
+
     from controller.predictors import CSLSTMPredictor, PerceivedScene
     from datagen.dataset import load_split
-    from datagen.grid import GridSpec
-    from datagen.road import Road
     from tests.bench.bench_train import dataset_root
     from tests.conftest import compose_config
 
@@ -82,9 +82,9 @@ def main() -> None:
     ckpt = checkpoint_path(Path(args.checkpoint), cfg)
     root = dataset_root(Path(args.root))
     rec = compose_config("record")
-    road = Road(**{k: v for k, v in rec.road.items() if k != "_target_"})
+    road = instantiate(rec.road)
     split = load_split(root, "test")
-    pred = CSLSTMPredictor(ckpt, grid=GridSpec(**{k: v for k, v in cfg.data.grid.items() if k != "_target_"}))
+    pred = CSLSTMPredictor(ckpt, grid=instantiate(cfg.data.grid))
 
     # Scenes: frames of the busiest dataset, each with 5 targets that have a full history.
     ds_ids, counts = np.unique(split.traj[:, 0].astype(np.int64), return_counts=True)
