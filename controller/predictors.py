@@ -4,8 +4,8 @@
 the last ``history`` frames plus the current one of every vehicle within the perception range, in the
 recorder's coordinates), the positions of the ``targets`` over the next ``horizon`` frames (0.1 s apart).
 
-- :class:`FrozenTimePredictor`: constant velocity (the paper's baseline). :func:`frozen_time` is the one
-  implementation; ``cslstm/evaluate.py`` scores the same function on the test split.
+- :class:`FrozenTimePredictor`: constant velocity (the paper's baseline), :func:`cslstm.baselines.frozen_time`,
+  the one implementation, which ``cslstm/evaluate.py`` scores on the test split.
 - :class:`CSLSTMPredictor`: the TorchScript CS-LSTM that ``cslstm/train.py`` exports, fed exactly as in
   training: the social grid from :func:`datagen.grid.social_grid` (as the recorder builds it), histories
   down-sampled by the sidecar's ``d_s`` relative to each target, all targets in one batched call, the most
@@ -26,6 +26,7 @@ from typing import Sequence
 
 import numpy as np
 
+from cslstm.baselines import frozen_time
 from datagen.dataset import UNIT_TO_M
 from datagen.grid import GridSpec, social_grid
 
@@ -122,28 +123,6 @@ class PredictionResult:
     positions: np.ndarray
     fallbacks: int = 0
     fallback_mask: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
-
-
-def frozen_time(history: np.ndarray, horizon: int = 50, velocity_frames: int = 1) -> np.ndarray:
-    """Constant-velocity prediction (the paper's frozen time) of ``history (n, T, 2)`` (oldest first, last
-    = now, one frame apart): ``(n, horizon, 2)`` absolute positions at frames 1..horizon after now.
-
-    The velocity is ``(p_now - p_j) / (now - j)`` with ``j`` the latest observed frame at least
-    ``velocity_frames`` before now (0 velocity if there is none). A NaN current position gives NaN."""
-    h = np.asarray(history, dtype=np.float64)
-    n, t, _ = h.shape
-    k = max(1, int(velocity_frames))
-    now = h[:, -1]
-    v = np.zeros((n, 2))
-    if t > k:
-        fin = np.all(np.isfinite(h[:, : t - k]), axis=2)  # (n, t - k)
-        has = fin.any(axis=1)
-        j = (t - k - 1) - np.argmax(fin[:, ::-1], axis=1)
-        gap = (t - 1 - j).astype(np.float64)
-        ref = h[np.arange(n), j]
-        v = np.where(has[:, None], (now - ref) / gap[:, None], 0.0)
-    steps = np.arange(1, horizon + 1, dtype=np.float64)
-    return now[:, None, :] + steps[None, :, None] * v[:, None, :]
 
 
 class Predictor(ABC):

@@ -1,8 +1,8 @@
 """python cslstm/evaluate.py [checkpoint=checkpoints/cslstm.pt] [data=ngsim data.root=DIR] [out_dir=results/cslstm]
 
 Test-split RMSE (m) at 1..5 s and NLL of an exported CS-LSTM (the most likely maneuver's mean, as the
-paper feeds the MPC, and the probability-weighted mean of the six modes) against frozen time (the same
-function as the closed loop's :class:`controller.predictors.FrozenTimePredictor`). Writes
+paper feeds the MPC, and the probability-weighted mean of the six modes) against frozen time
+(:func:`cslstm.baselines.frozen_time`, the function the closed loop's frozen-time predictor calls). Writes
 ``out_dir/metrics.json``, prints the table and draws the paper's Fig. 3 style plot
 (``out_dir/fig3_longitudinal.png``: longitudinal position over the horizon, truth / frozen time / CS-LSTM).
 """
@@ -18,6 +18,7 @@ import hydra
 import numpy as np
 from omegaconf import DictConfig
 
+from cslstm.baselines import frozen_time
 from cslstm.export import CheckpointError
 from datagen.dataset import DatasetError
 
@@ -74,8 +75,6 @@ def plot_cases(model, ds, win, rate: float, velocity_frames: int, n: int, to_m: 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import torch
-
-    from controller.predictors import frozen_time
 
     full = np.flatnonzero(ds.index.last_col - ds.index.col >= win.t_f)
     if len(full) == 0:

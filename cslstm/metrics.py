@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 
+from cslstm.baselines import frozen_time
 from cslstm.model import bivariate_nll, mixture_nll
 
 HORIZONS_S = (1, 2, 3, 4, 5)
@@ -106,10 +108,6 @@ def evaluate_split(model, ds, *, horizons_s=HORIZONS_S, frame_rate_hz: float = 1
                    d_s: int = 2, length_to_m: float = 1.0, velocity_frames: int = 1, batch_size: int = 512) -> dict:
     """CS-LSTM (``model``: eager or TorchScript) against frozen time on every sample of ``ds``
     (a :class:`cslstm.data.TrajectoryBatches`): the metrics.json layout of cslstm/evaluate.py."""
-    import numpy as np
-
-    from controller.predictors import frozen_time
-
     steps = horizon_steps(horizons_s, frame_rate_hz, d_s, t_f // d_s)
     frames = [int(round(h * frame_rate_hz)) for h in horizons_s]
     total = None
