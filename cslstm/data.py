@@ -391,7 +391,3 @@ try:
 
 except ImportError:  # pragma: no cover - lightning is a dependency; the batches work without it
     pass
-
-
-def eval_loader(ds: TrajectoryBatches, batch_size: int, workers: int = 0) -> DataLoader:
-    return _loader(ds, BatchSampler(len(ds), batch_size, shuffle=False), workers)

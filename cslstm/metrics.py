@@ -95,15 +95,6 @@ def finish(total: dict, steps: list[int], length_to_m: float = 1.0) -> dict:
     }
 
 
-def evaluate_loader(net, loader) -> dict:
-    total = None
-    for batch in loader:
-        total = accumulate(total, batch_sums(net, batch))
-    if total is None:
-        raise ValueError("no samples to evaluate")
-    return total
-
-
 def evaluate_split(model, ds, *, horizons_s=HORIZONS_S, frame_rate_hz: float = 10.0, t_h: int = 30, t_f: int = 50,
                    d_s: int = 2, length_to_m: float = 1.0, velocity_frames: int = 1, batch_size: int = 512) -> dict:
     """CS-LSTM (``model``: eager or TorchScript) against frozen time on every sample of ``ds``
