@@ -14,8 +14,8 @@ import pytest
 import torch
 from torch.nn import functional as F
 
+import synthetic
 from conftest import ROOT, compose_config
-from cslstm import synthetic
 from cslstm.data import BatchSampler, TrajectoryBatches, Windows, load_batches
 from cslstm.export import CheckpointError
 from cslstm.model import CSLSTM, masked_mse

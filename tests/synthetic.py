@@ -1,4 +1,4 @@
-"""Small synthetic NGSIM-style datasets (tests, benchmarks without a recording).
+"""Test fixture: small synthetic NGSIM-style datasets (training and loader tests without a SUMO recording).
 
 Three lanes of vehicles at constant speeds with small speed waves, some changing lanes smoothly over
 3 s and some braking, entering at different times. ``kind="sumo"``: the recorder's conventions (metres,
