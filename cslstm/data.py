@@ -25,10 +25,18 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
-from datagen.dataset import N_TRAJ_META, DatasetError, SplitData, detect_format, load_meta, load_split, split_path
+from datagen.dataset import (
+    N_TRAJ_META,
+    UNIT_TO_M,
+    DatasetError,
+    SplitData,
+    detect_format,
+    load_meta,
+    load_split,
+    split_path,
+)
 
 log = logging.getLogger(__name__)
-
 
 
 @dataclass(frozen=True)
@@ -326,6 +334,13 @@ def check_meta(root: str, cfg) -> dict | None:
     return meta
 
 
+def length_to_m(units: str) -> float:
+    """Metres per dataset length unit; one-line ``DatasetError`` for an unknown unit."""
+    if units not in UNIT_TO_M:
+        raise DatasetError(f"data.units '{units}' unknown: use one of {sorted(UNIT_TO_M)}")
+    return UNIT_TO_M[units]
+
+
 def windows_from_cfg(cfg) -> Windows:
     try:
         return Windows(int(cfg.t_h), int(cfg.t_f), int(cfg.d_s))
@@ -360,6 +375,7 @@ try:
             super().__init__()
             self.cfg = cfg
             self.seed = int(seed)
+            self.length_to_m = length_to_m(str(cfg.units))
             self.meta = None
             self.splits: dict[str, TrajectoryBatches] = {}
 
@@ -370,6 +386,25 @@ try:
             for s in splits:
                 if s not in self.splits:
                     self.splits[s] = load_batches(self.cfg, s)
+
+        def model_inputs(self, residual_cv: bool = True) -> dict:
+            """The :class:`cslstm.model.CSLSTM` arguments the data fixes: grid, history/future lengths,
+            ``sigma_min`` and the train split's normalisation (output scale: of the deviation from constant
+            velocity with ``residual_cv``, of the whole displacement without)."""
+            self.prepare("train")
+            win = windows_from_cfg(self.cfg)
+            norm = self.splits["train"].normalisation(seed=self.seed)
+            return {
+                "cells": int(self.cfg.grid.cells),
+                "lanes": int(self.cfg.grid.lanes),
+                "hist_len": win.hist_len,
+                "fut_len": win.fut_len,
+                "d_s": win.d_s,
+                "sigma_min": float(self.cfg.sigma_min),
+                "input_scale": list(norm["input_scale"]),
+                "velocity_scale": list(norm["velocity_scale"]),
+                "output_scale": list(norm["output_scale_residual" if residual_cv else "output_scale"]),
+            }
 
         def setup(self, stage: str | None = None) -> None:
             self.prepare(*({"fit": ("train", "val"), "validate": ("val",), "test": ("test",)}.get(stage or "fit", ("train", "val"))))

@@ -26,6 +26,7 @@ import warnings
 from pathlib import Path
 
 import torch
+from omegaconf import OmegaConf
 
 from datagen.files import atomic_write, atomic_write_text
 
@@ -44,6 +45,88 @@ def quiet_jit():
         warnings.filterwarnings("ignore", category=FutureWarning)
         warnings.filterwarnings("ignore", message=r".*torch\.jit.*")
         yield
+
+
+LATERAL_AXIS = "localX grows towards the left lane (lane ids grow by grid.left_step towards the left)"
+"""The sidecar's ``lateral_axis``: the direction of the model's lateral coordinate."""
+NORMALISATION_NOTE = (
+    "applied inside the model: inputs and outputs are in the dataset's units, "
+    "relative to the target's current position"
+)
+"""The sidecar's ``normalisation.note``."""
+IO = {
+    "forward": "(hist (T_h/d_s+1, B, 2), nbrs (T_h/d_s+1, N, 2), "
+    "nbr_batch (N,) int64, nbr_cell (N,) int64) -> "
+    "(fut (T_f/d_s, B, 5) [mu_x, mu_y, sigma_x, sigma_y, rho] of the most likely maneuver, "
+    "lat_prob (B, 3), lon_prob (B, 2))",
+    "predict_modes": "same inputs -> (modes (6, T_f/d_s, B, 5), lat_prob, lon_prob); mode = lon * 3 + lat",
+    "positions": "[localX (lateral), localY (longitudinal)] relative to the target's current position; "
+    "history frames t-t_h..t every d_s, future t+d_s..t+t_f",
+}
+"""The sidecar's ``io``: the TorchScript module's entry points (see the module docstring)."""
+MANEUVERS = {"lat": ["keep", "left", "right"], "lon": ["normal", "braking"]}
+"""The sidecar's ``maneuvers``: class names in the order of the maneuver heads."""
+SCALES = ("input_scale", "output_scale", "velocity_scale")
+"""The model arguments the sidecar keeps under ``normalisation`` rather than ``model``."""
+
+
+def build_sidecar(
+    cfg, model_inputs: dict, *, dataset_meta: dict | None, run: dict, test_metrics: dict
+) -> dict:
+    """The sidecar of a model trained with the train config ``cfg`` (conf/train.yaml): ``model_inputs`` are
+    the constructor arguments the data fixed (:meth:`cslstm.data.CSLSTMDataModule.model_inputs`),
+    ``dataset_meta`` the dataset's meta.json (None: none), ``run`` what training produced
+    (``best_checkpoint``, ``best_epoch``, ``epochs``, ``global_step``, ``train_samples``, ``val_samples``),
+    ``test_metrics`` :func:`cslstm.metrics.evaluate_split` of the best model."""
+    net = {k: v for k, v in OmegaConf.to_container(cfg.model, resolve=True).items() if k != "_target_"}
+    net.update(model_inputs)
+    d, g, m = cfg.data, cfg.data.grid, cfg.module
+    meta = dataset_meta or {}
+    lr = float(m.optimizer.lr)
+    return {
+        "model": {k: v for k, v in net.items() if k not in SCALES},
+        "grid": {
+            "cells": int(g.cells),
+            "cell_length": float(g.cell_length),
+            "lanes": int(g.lanes),
+            "left_step": int(g.left_step),
+        },
+        "t_h": int(d.t_h),
+        "t_f": int(d.t_f),
+        "d_s": int(d.d_s),
+        "frame_rate_hz": float(d.frame_rate_hz),
+        "units": {"length": str(d.units)},
+        "lateral_axis": LATERAL_AXIS,
+        "normalisation": {
+            **{k: net[k] for k in SCALES},
+            "residual_cv": bool(net.get("residual_cv", True)),
+            "note": NORMALISATION_NOTE,
+        },
+        "io": dict(IO),
+        "maneuvers": {k: list(v) for k, v in MANEUVERS.items()},
+        "dataset": {
+            "root": str(d.root),
+            "digest": meta.get("digest"),
+            "format": meta.get("format", d.get("format")),
+        },
+        "training": {
+            "best_checkpoint": str(run["best_checkpoint"]),
+            "best_epoch": int(run["best_epoch"]),
+            "epochs": int(run["epochs"]),
+            "global_step": int(run["global_step"]),
+            "pretrain_epochs": int(m.pretrain_epochs),
+            "mean_loss": str(m.mean_loss),
+            "beta_nll": float(m.beta_nll),
+            "lr": lr,
+            "lr_final": lr if m.lr_final is None else float(m.lr_final),
+            "batch_size": int(d.batch_size),
+            "seed": int(cfg.seed),
+            "train_samples": int(run["train_samples"]),
+            "val_samples": int(run["val_samples"]),
+        },
+        "test_metrics": test_metrics,
+        "torch_version": torch.__version__,
+    }
 
 
 def sidecar_path(path: str | os.PathLike) -> Path:

@@ -1,10 +1,15 @@
-"""The LightningModule that trains :class:`cslstm.model.CSLSTM` (Deo & Trivedi's schedule).
+"""The LightningModule that trains a :class:`cslstm.model.CSLSTM` (Deo & Trivedi's schedule).
+
+The net is built outside and injected (``net``), as the optimizer is (``optimizer``, a partial); both come
+from conf/ through ``hydra.utils.instantiate`` in cslstm/train.py.
 
 - epochs ``< pretrain_epochs``: masked MSE of the teacher-forced (true maneuver) mean trajectory;
 - after: masked bivariate-Gaussian NLL of the true maneuver's decoder output (``beta_nll > 0``: beta-NLL,
   see :func:`cslstm.model.masked_nll`) + lateral and longitudinal maneuver cross-entropy;
-- Adam (optionally cosine-decayed per epoch to ``lr_final``); validation (all six modes, :mod:`cslstm.metrics`): RMSE at 1..5 s of the most likely
-  maneuver's mean, mixture NLL, maneuver accuracy, logged to TensorBoard (``val/...``).
+- the optimizer (``optimizer``: a partial, Adam in conf/module/cslstm.yaml, called with the parameters),
+  optionally cosine-decayed per epoch to ``lr_final``;
+- validation (all six modes, :mod:`cslstm.metrics`): RMSE at 1..5 s of the most likely maneuver's mean,
+  mixture NLL, maneuver accuracy, logged to TensorBoard (``val/...``).
   ``val/score`` (what the best checkpoint is chosen by) is the mean RMSE over the horizons, counted
   only once the NLL phase has started (during pre-training the maneuver heads are untrained).
 - A non-finite loss or gradient raises :class:`NonFiniteLossError` before the optimizer step, so the
@@ -13,8 +18,11 @@
 
 from __future__ import annotations
 
-import torch
+import time
+from collections.abc import Callable, Iterable
+
 import lightning.pytorch as L
+import torch
 from torch.nn import functional as F
 
 from cslstm import metrics
@@ -60,12 +68,18 @@ def training_loss(net: CSLSTM, b: dict, pretraining: bool, mean_loss: str = "nll
 
 
 class CSLSTMModule(L.LightningModule):
+    """``net``: the CS-LSTM to train; ``optimizer``: called with the parameters, returns the optimizer;
+    ``lr_final``: the learning rate the cosine schedule reaches after ``max_epochs`` (None, or not below the
+    optimizer's lr: constant); ``pretrain_epochs``: epochs of MSE before the NLL phase; ``mean_loss`` /
+    ``beta_nll``: see :func:`training_loss`; ``horizons_s``, ``frame_rate_hz``: the validation RMSE's
+    horizons; ``length_to_m``: metres per dataset length unit (metrics in m)."""
+
     def __init__(
         self,
-        model: dict,
-        lr: float = 1e-3,
+        net: CSLSTM,
+        optimizer: Callable[[Iterable[torch.nn.Parameter]], torch.optim.Optimizer],
         lr_final: float | None = None,
-        max_epochs: int = 1,
+        max_epochs: int | None = 1,
         pretrain_epochs: int = 5,
         horizons_s: tuple = metrics.HORIZONS_S,
         frame_rate_hz: float = 10.0,
@@ -74,11 +88,13 @@ class CSLSTMModule(L.LightningModule):
         mean_loss: str = "nll",
     ) -> None:
         super().__init__()
-        self.save_hyperparameters()
-        self.net = CSLSTM(**model)
-        self.lr = float(lr)
-        self.lr_final = float(lr if lr_final is None else lr_final)
-        self.max_epochs = max(1, int(max_epochs))
+        # the net's weights are in the state dict; the optimizer partial is no plain value a checkpoint
+        # loads with torch.load(weights_only=True), as Lightning's resume does
+        self.save_hyperparameters(ignore=["net", "optimizer"])
+        self.net = net
+        self.optimizer = optimizer
+        self.lr_final = None if lr_final is None else float(lr_final)
+        self.max_epochs = max(1, int(max_epochs or 1))
         self.pretrain_epochs = int(pretrain_epochs)
         self.steps = metrics.horizon_steps(horizons_s, frame_rate_hz, self.net.d_s, self.net.fut_len)
         self.length_to_m = float(length_to_m)
@@ -143,13 +159,9 @@ class CSLSTMModule(L.LightningModule):
         self.val_metrics = m
 
     def on_train_epoch_start(self) -> None:
-        import time
-
         self._t0 = time.perf_counter()
 
     def on_train_epoch_end(self) -> None:
-        import time
-
         m = getattr(self, "val_metrics", None)
         loss = self.trainer.callback_metrics.get("train/loss_epoch")
         msg = f"epoch {self.current_epoch}: {'MSE' if self.in_pretraining() else 'NLL+CE'} loss {float(loss) if loss is not None else float('nan'):.4f}"
@@ -160,8 +172,8 @@ class CSLSTMModule(L.LightningModule):
             print(msg, flush=True)
 
     def configure_optimizers(self):
-        opt = torch.optim.Adam(self.parameters(), lr=self.lr, fused=True)  # one kernel for all parameters (CPU and GPU)
-        if self.lr_final >= self.lr:
+        opt = self.optimizer(self.parameters())
+        if self.lr_final is None or self.lr_final >= opt.defaults["lr"]:
             return opt
         sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=self.max_epochs, eta_min=self.lr_final)
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "epoch"}}

@@ -183,7 +183,7 @@ def _weights(path: Path) -> dict:
 
 
 def test_resume_from_last_reaches_the_same_state(tmp_path, synth):
-    common = ["trainer.max_epochs=3", "pretrain_epochs=1", "export=false"]
+    common = ["trainer.max_epochs=3", "module.pretrain_epochs=1", "export=false"]
     run(tiny_cfg(tmp_path / "a", synth, *common))
     with pytest.raises(RuntimeError, match="killed"):
         run(tiny_cfg(tmp_path / "b", synth, *common), extra_callbacks=(_Kill(2),))
@@ -198,7 +198,7 @@ def test_resume_from_last_reaches_the_same_state(tmp_path, synth):
 
 
 def test_train_exports_a_sidecar_with_test_metrics(tmp_path, synth):
-    side = run(tiny_cfg(tmp_path, synth, "trainer.max_epochs=2", "pretrain_epochs=1"))
+    side = run(tiny_cfg(tmp_path, synth, "trainer.max_epochs=2", "module.pretrain_epochs=1"))
     pt = tmp_path / "ck" / "cslstm.pt"
     meta = json.loads(pt.with_suffix(".json").read_text())
     assert meta == json.loads(json.dumps(side | {"format": meta["format"]}))
@@ -226,7 +226,7 @@ def test_train_exports_a_sidecar_with_test_metrics(tmp_path, synth):
 
 def test_ngsim_mat_files_train(tmp_path, synth_ngsim):
     # the reference's loss and input (the SUMO runs of this file use the project's defaults)
-    cfg = tiny_cfg(tmp_path, synth_ngsim, "data=ngsim", "trainer.max_epochs=1", "pretrain_epochs=0", "mean_loss=nll",
+    cfg = tiny_cfg(tmp_path, synth_ngsim, "data=ngsim", "trainer.max_epochs=1", "module.pretrain_epochs=0", "module.mean_loss=nll",
                    "model.velocity_input=false")
     assert cfg.data.grid.cells == 13 and cfg.data.units == "ft"
     ds = load_batches(cfg.data, "train")
@@ -260,7 +260,7 @@ class _Poison(L.Callback):
 
 
 def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path, synth):
-    cfg = tiny_cfg(tmp_path, synth, "trainer.max_epochs=3", "pretrain_epochs=1")
+    cfg = tiny_cfg(tmp_path, synth, "trainer.max_epochs=3", "module.pretrain_epochs=1")
     with pytest.raises(NonFiniteLossError, match="non-finite training loss") as e:
         run(cfg, extra_callbacks=(_Poison(6),))
     assert "\n" not in str(e.value)
@@ -300,7 +300,7 @@ def test_ddp_on_two_cpu_processes_runs_from_the_command_line(tmp_path, synth):
     ov = [o for o in TINY_MODEL] + [
         f"data.root={synth}", "data.batch_size=32", f"ckpt_dir={tmp_path / 'ck'}", f"log_dir={tmp_path / 'logs'}",
         f"export_path={tmp_path / 'ck' / 'cslstm.pt'}", "trainer.enable_progress_bar=false", "trainer.max_epochs=2",
-        "pretrain_epochs=1", "trainer.limit_train_batches=3", "trainer.limit_val_batches=2",
+        "module.pretrain_epochs=1", "trainer.limit_train_batches=3", "trainer.limit_val_batches=2",
         "trainer.accelerator=cpu", "trainer.devices=2", "trainer.strategy=ddp",
     ]
     p = subprocess.run([sys.executable, "cslstm/train.py", *ov], cwd=ROOT, capture_output=True, text=True, timeout=600)

@@ -1,5 +1,8 @@
-# CS-LSTM sizes (Deo & Trivedi 2018 reference code; the paper, Future State Prediction). The grid and the
-# history/future lengths come from the data config.
+# The CS-LSTM nn.Module (cslstm/model.py; Deo & Trivedi 2018, the paper's Future State Prediction) and its
+# sizes, as in the reference code. What the data fixes (grid, history/future lengths, sigma_min, the train
+# split's normalisation) cslstm/train.py passes to instantiate; the LightningModule (conf/module/cslstm.yaml)
+# gets the net injected.
+_target_: cslstm.model.CSLSTM
 input_embedding_size: 32
 encoder_size: 64
 decoder_size: 128

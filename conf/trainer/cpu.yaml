@@ -1,5 +1,7 @@
-# Lightning Trainer arguments (every key is passed through). Sized so that training the bundled model on
-# the recorder's default dataset (~110k train rows) takes ~15 min on 2 CPU cores.
+# The Lightning Trainer (every key is its argument; cslstm/train.py adds the callbacks and the logger). Sized
+# so that training the bundled model on the recorder's default dataset (~110k train rows) takes ~15 min on 2
+# CPU cores.
+_target_: lightning.pytorch.Trainer
 accelerator: cpu
 devices: 1
 strategy: auto

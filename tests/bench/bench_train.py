@@ -109,13 +109,13 @@ def main() -> None:
     batches = [next(sampler) for _ in range(args.steps)]
     pre = [ds[i] for i in batches]  # the reference is timed on already gathered batches
     for i in range(3):  # warm-up
-        our_step(net, ds, batches[i], opt, str(cfg.mean_loss))
+        our_step(net, ds, batches[i], opt, str(cfg.module.mean_loss))
         reference_step(ref_net, pre[i], ref_opt)
     ours, ref = [], []
     for _ in range(args.repeats):
         t0 = time.perf_counter()
         for i in batches:
-            our_step(net, ds, i, opt, str(cfg.mean_loss))
+            our_step(net, ds, i, opt, str(cfg.module.mean_loss))
         ours.append(args.steps * bs / (time.perf_counter() - t0))
         t0 = time.perf_counter()
         for b in pre:
@@ -126,7 +126,7 @@ def main() -> None:
         "batch_size": bs, "grid": f"3x{int(cfg.data.grid.cells)}", "t_h": ds.win.t_h, "t_f": ds.win.t_f, "d_s": ds.win.d_s,
         "torch_threads": torch.get_num_threads(), "train_samples": len(ds),
         "ours_samples_per_s": round(o, 1), "reference_model_step_samples_per_s": round(r, 1),
-        "speedup": round(o / r, 2), "target_speedup": 2.0, "mean_loss": str(cfg.mean_loss),
+        "speedup": round(o / r, 2), "target_speedup": 2.0, "mean_loss": str(cfg.module.mean_loss),
         "velocity_input": bool(cfg.model.velocity_input),
     }))
 
