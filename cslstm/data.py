@@ -17,10 +17,11 @@ as there). Rows whose target lacks ``t_h`` frames of history or ``d_s`` frames o
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
 
+import lightning.pytorch as L
 import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
@@ -365,64 +366,58 @@ def load_batches(cfg, split: str) -> TrajectoryBatches:
     return ds
 
 
-try:
-    import lightning.pytorch as L
+class CSLSTMDataModule(L.LightningDataModule):
+    """Train/val/test batches of one dataset (conf/data/*.yaml)."""
 
-    class CSLSTMDataModule(L.LightningDataModule):
-        """Train/val/test batches of one dataset (conf/data/*.yaml)."""
+    def __init__(self, cfg, seed: int = 0) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.seed = int(seed)
+        self.length_to_m = length_to_m(str(cfg.units))
+        self.meta = None
+        self.splits: dict[str, TrajectoryBatches] = {}
 
-        def __init__(self, cfg, seed: int = 0) -> None:
-            super().__init__()
-            self.cfg = cfg
-            self.seed = int(seed)
-            self.length_to_m = length_to_m(str(cfg.units))
-            self.meta = None
-            self.splits: dict[str, TrajectoryBatches] = {}
+    def prepare(self, *splits: str) -> None:
+        """Check meta.json and load the given splits (idempotent); call before building the model."""
+        if self.meta is None:
+            self.meta = check_meta(str(self.cfg.root), self.cfg)
+        for s in splits:
+            if s not in self.splits:
+                self.splits[s] = load_batches(self.cfg, s)
 
-        def prepare(self, *splits: str) -> None:
-            """Check meta.json and load the given splits (idempotent); call before building the model."""
-            if self.meta is None:
-                self.meta = check_meta(str(self.cfg.root), self.cfg)
-            for s in splits:
-                if s not in self.splits:
-                    self.splits[s] = load_batches(self.cfg, s)
+    def model_inputs(self, residual_cv: bool = True) -> dict:
+        """The :class:`cslstm.model.CSLSTM` arguments the data fixes: grid, history/future lengths,
+        ``sigma_min`` and the train split's normalisation (output scale: of the deviation from constant
+        velocity with ``residual_cv``, of the whole displacement without)."""
+        self.prepare("train")
+        win = windows_from_cfg(self.cfg)
+        norm = self.splits["train"].normalisation(seed=self.seed)
+        return {
+            "cells": int(self.cfg.grid.cells),
+            "lanes": int(self.cfg.grid.lanes),
+            "hist_len": win.hist_len,
+            "fut_len": win.fut_len,
+            "d_s": win.d_s,
+            "sigma_min": float(self.cfg.sigma_min),
+            "input_scale": list(norm["input_scale"]),
+            "velocity_scale": list(norm["velocity_scale"]),
+            "output_scale": list(norm["output_scale_residual" if residual_cv else "output_scale"]),
+        }
 
-        def model_inputs(self, residual_cv: bool = True) -> dict:
-            """The :class:`cslstm.model.CSLSTM` arguments the data fixes: grid, history/future lengths,
-            ``sigma_min`` and the train split's normalisation (output scale: of the deviation from constant
-            velocity with ``residual_cv``, of the whole displacement without)."""
-            self.prepare("train")
-            win = windows_from_cfg(self.cfg)
-            norm = self.splits["train"].normalisation(seed=self.seed)
-            return {
-                "cells": int(self.cfg.grid.cells),
-                "lanes": int(self.cfg.grid.lanes),
-                "hist_len": win.hist_len,
-                "fut_len": win.fut_len,
-                "d_s": win.d_s,
-                "sigma_min": float(self.cfg.sigma_min),
-                "input_scale": list(norm["input_scale"]),
-                "velocity_scale": list(norm["velocity_scale"]),
-                "output_scale": list(norm["output_scale_residual" if residual_cv else "output_scale"]),
-            }
+    def setup(self, stage: str | None = None) -> None:
+        self.prepare(*({"fit": ("train", "val"), "validate": ("val",), "test": ("test",)}.get(stage or "fit", ("train", "val"))))
 
-        def setup(self, stage: str | None = None) -> None:
-            self.prepare(*({"fit": ("train", "val"), "validate": ("val",), "test": ("test",)}.get(stage or "fit", ("train", "val"))))
+    def train_dataloader(self) -> DataLoader:
+        ds = self.splits["train"]
+        s = BatchSampler(len(ds), int(self.cfg.batch_size), shuffle=True, seed=self.seed, drop_last=True)
+        return _loader(ds, s, int(self.cfg.num_workers))
 
-        def train_dataloader(self) -> DataLoader:
-            ds = self.splits["train"]
-            s = BatchSampler(len(ds), int(self.cfg.batch_size), shuffle=True, seed=self.seed, drop_last=True)
-            return _loader(ds, s, int(self.cfg.num_workers))
+    def _eval_loader(self, split: str) -> DataLoader:
+        ds = self.splits[split]
+        return _loader(ds, BatchSampler(len(ds), int(self.cfg.eval_batch_size), shuffle=False), int(self.cfg.num_workers))
 
-        def _eval_loader(self, split: str) -> DataLoader:
-            ds = self.splits[split]
-            return _loader(ds, BatchSampler(len(ds), int(self.cfg.eval_batch_size), shuffle=False), int(self.cfg.num_workers))
+    def val_dataloader(self) -> DataLoader:
+        return self._eval_loader("val")
 
-        def val_dataloader(self) -> DataLoader:
-            return self._eval_loader("val")
-
-        def test_dataloader(self) -> DataLoader:
-            return self._eval_loader("test")
-
-except ImportError:  # pragma: no cover - lightning is a dependency; the batches work without it
-    pass
+    def test_dataloader(self) -> DataLoader:
+        return self._eval_loader("test")

@@ -16,26 +16,25 @@ from pathlib import Path
 
 import hydra
 import numpy as np
+import torch
 from omegaconf import DictConfig
 
+from cslstm import export as ex
+from cslstm import metrics
 from cslstm.baselines import frozen_time
 from cslstm.export import CheckpointError
-from datagen.dataset import DatasetError
+from datagen.dataset import DatasetError, detect_format, load_split, split_path
 
 log = logging.getLogger("cslstm.evaluate")
 
 
 def run(cfg: DictConfig) -> dict:
-    from cslstm import export as ex
-    from cslstm import metrics
-    from cslstm.data import TrajectoryBatches, Windows, check_meta
-    from datagen.dataset import UNIT_TO_M, detect_format, load_split, split_path
+    from cslstm.data import TrajectoryBatches, Windows, check_meta, length_to_m  # imports lightning
 
     model, side = ex.load(str(cfg.checkpoint))
     root = str(cfg.data.root)
     units = str(cfg.data.units)
-    if units not in UNIT_TO_M:
-        raise DatasetError(f"data.units '{units}' unknown: use one of {sorted(UNIT_TO_M)}")
+    to_m = length_to_m(units)
     ex.check_against(side, cfg.checkpoint, grid=cfg.data.grid, frame_rate_hz=float(cfg.data.frame_rate_hz), units=units)
     meta = check_meta(root, cfg.data)
     digest = (meta or {}).get("digest")
@@ -52,7 +51,7 @@ def run(cfg: DictConfig) -> dict:
     vf = int(cfg.frozen_time.velocity_frames)
     res = metrics.evaluate_split(
         model, ds, horizons_s=tuple(cfg.horizons_s), frame_rate_hz=rate, t_h=win.t_h, t_f=win.t_f, d_s=win.d_s,
-        length_to_m=UNIT_TO_M[units], velocity_frames=vf, batch_size=int(cfg.data.eval_batch_size),
+        length_to_m=to_m, velocity_frames=vf, batch_size=int(cfg.data.eval_batch_size),
     )
     res["checkpoint"] = str(cfg.checkpoint)
     res["dataset"] = {"root": root, "split": str(cfg.split), "digest": digest}
@@ -62,7 +61,7 @@ def run(cfg: DictConfig) -> dict:
     print(metrics.table(res))
     print(f"wrote {out / 'metrics.json'}")
     if cfg.plot and int(cfg.n_plot) > 0:
-        fig = plot_cases(model, ds, win, rate, vf, int(cfg.n_plot), UNIT_TO_M[units], out / "fig3_longitudinal.png")
+        fig = plot_cases(model, ds, win, rate, vf, int(cfg.n_plot), to_m, out / "fig3_longitudinal.png")
         print(f"wrote {fig}")
     return res
 
@@ -74,7 +73,6 @@ def plot_cases(model, ds, win, rate: float, velocity_frames: int, n: int, to_m: 
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import torch
 
     full = np.flatnonzero(ds.index.last_col - ds.index.col >= win.t_f)
     if len(full) == 0:

@@ -29,6 +29,7 @@ from cslstm import metrics
 from cslstm.model import CSLSTM, masked_mse, masked_nll
 
 PRETRAIN_PENALTY = 1.0e6
+"""Added to ``val/score`` (m) during pre-training, so the best checkpoint comes from the NLL phase."""
 
 
 class NonFiniteLossError(RuntimeError):

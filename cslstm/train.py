@@ -18,10 +18,12 @@ import warnings
 from pathlib import Path
 
 import hydra
+import torch
 from hydra.errors import InstantiationException
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 
+from cslstm import export, metrics
 from cslstm.export import CheckpointError
 from datagen.dataset import DatasetError
 
@@ -48,8 +50,6 @@ def resolve_ckpt_path(cfg: DictConfig) -> Path | None:
 
 def check_resume(path: Path, module) -> None:
     """A checkpoint of another shape is refused with one line (before Lightning's long message)."""
-    import torch
-
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=False)
         state = ckpt["state_dict"]
@@ -68,8 +68,6 @@ def check_resume(path: Path, module) -> None:
 
 def load_best(module, trainer) -> dict:
     """Load the best checkpoint's weights into ``module``; what the run produced, for the sidecar."""
-    import torch
-
     cb = trainer.checkpoint_callback
     best = Path(cb.best_model_path or cb.last_model_path)
     state = torch.load(best, map_location="cpu", weights_only=False)
@@ -84,8 +82,6 @@ def load_best(module, trainer) -> dict:
 
 def evaluate_test(cfg: DictConfig, dm, net) -> dict:
     """The test split's table (:func:`cslstm.metrics.evaluate_split`) of ``net``."""
-    from cslstm import metrics
-
     dm.prepare("test")
     d = cfg.data
     return metrics.evaluate_split(
@@ -97,9 +93,8 @@ def evaluate_test(cfg: DictConfig, dm, net) -> dict:
 
 def run(cfg: DictConfig, extra_callbacks: tuple = ()) -> dict | None:
     """Train, test and export; returns the sidecar (None on DDP ranks other than 0)."""
-    import lightning.pytorch as L
+    import lightning.pytorch as L  # here, not at the top: a few seconds of start-up
 
-    from cslstm import export, metrics
     from cslstm.data import CSLSTMDataModule
 
     quiet_lightning()
@@ -136,7 +131,7 @@ def run(cfg: DictConfig, extra_callbacks: tuple = ()) -> dict | None:
 
 @hydra.main(config_path="../conf", config_name="train", version_base=None)
 def main(cfg: DictConfig) -> None:
-    from cslstm.module import NonFiniteLossError
+    from cslstm.module import NonFiniteLossError  # imports lightning
 
     try:
         run(cfg)

@@ -11,7 +11,7 @@ three leaders and two followers) with all their grid neighbours, in one batched 
 - ``model_call_1``: the forward for a single target, for scale.
 
 Without a dataset it records a short one; without the checkpoint it exports an untrained model of the
-configured shape (same cost). Target (issue #3): ``model_call`` median <= 3 ms. One JSON object last.
+configured shape (same cost). Target: ``model_call`` median <= 3 ms. One JSON object last.
 """
 
 from __future__ import annotations

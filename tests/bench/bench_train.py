@@ -12,7 +12,7 @@ d_s = 2, batch 128, the model sizes of conf/model/cslstm.yaml), interleaved so m
   the same sizes and the reference's positions-only input: target and neighbour histories through the encoder separately, the dense social
   tensor, ``nn.LSTM`` decoding the repeated encoding, the same loss, backward and Adam.
 
-Without ``data/sumo`` (``python datagen/record.py``) it records a short dataset first. Target (issue #3):
+Without ``data/sumo`` (``python datagen/record.py``) it records a short dataset first. Target:
 ``ours`` at least 2x the reference's samples/s (the reference code: ~550-620 samples/s here), aim 3x.
 Prints one JSON object as its last line.
 """
@@ -100,7 +100,7 @@ def main() -> None:
         net = CSLSTM(cells=int(cfg.data.grid.cells), hist_len=ds.win.hist_len, fut_len=ds.win.fut_len, d_s=ds.win.d_s,
                      sigma_min=float(cfg.data.sigma_min), input_scale=norm["input_scale"],
                      output_scale=norm["output_scale_residual"], velocity_scale=norm["velocity_scale"], **{**model_kw, **kw})
-        return net, torch.optim.Adam(net.parameters(), lr=1e-4, fused=True)  # as cslstm/module.py
+        return net, torch.optim.Adam(net.parameters(), lr=1e-4, fused=True)  # as conf/module/cslstm.yaml
 
     net, opt = make()  # the project's configuration (conf/model/cslstm.yaml, conf/train.yaml)
     ref_net, ref_opt = make(velocity_input=False)  # the reference's positions-only input
