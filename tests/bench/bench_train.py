@@ -12,7 +12,7 @@ d_s = 2, batch 128, the model sizes of conf/model/cslstm.yaml), interleaved so m
   the same sizes and the reference's positions-only input: target and neighbour histories through the encoder separately, the dense social
   tensor, ``nn.LSTM`` decoding the repeated encoding, the same loss, backward and Adam.
 
-Without ``data/sumo`` (``python datagen/record.py``) it records a short dataset first. Target (issue #3):
+Without ``data/sumo`` (``python datagen/record.py``) it records a short dataset first. Target:
 ``ours`` at least 2x the reference's samples/s (the reference code: ~550-620 samples/s here), aim 3x.
 Prints one JSON object as its last line.
 """
@@ -100,7 +100,7 @@ def main() -> None:
         net = CSLSTM(cells=int(cfg.data.grid.cells), hist_len=ds.win.hist_len, fut_len=ds.win.fut_len, d_s=ds.win.d_s,
                      sigma_min=float(cfg.data.sigma_min), input_scale=norm["input_scale"],
                      output_scale=norm["output_scale_residual"], velocity_scale=norm["velocity_scale"], **{**model_kw, **kw})
-        return net, torch.optim.Adam(net.parameters(), lr=1e-4, fused=True)  # as cslstm/module.py
+        return net, torch.optim.Adam(net.parameters(), lr=1e-4, fused=True)  # as conf/module/cslstm.yaml
 
     net, opt = make()  # the project's configuration (conf/model/cslstm.yaml, conf/train.yaml)
     ref_net, ref_opt = make(velocity_input=False)  # the reference's positions-only input
@@ -109,13 +109,13 @@ def main() -> None:
     batches = [next(sampler) for _ in range(args.steps)]
     pre = [ds[i] for i in batches]  # the reference is timed on already gathered batches
     for i in range(3):  # warm-up
-        our_step(net, ds, batches[i], opt, str(cfg.mean_loss))
+        our_step(net, ds, batches[i], opt, str(cfg.module.mean_loss))
         reference_step(ref_net, pre[i], ref_opt)
     ours, ref = [], []
     for _ in range(args.repeats):
         t0 = time.perf_counter()
         for i in batches:
-            our_step(net, ds, i, opt, str(cfg.mean_loss))
+            our_step(net, ds, i, opt, str(cfg.module.mean_loss))
         ours.append(args.steps * bs / (time.perf_counter() - t0))
         t0 = time.perf_counter()
         for b in pre:
@@ -126,7 +126,7 @@ def main() -> None:
         "batch_size": bs, "grid": f"3x{int(cfg.data.grid.cells)}", "t_h": ds.win.t_h, "t_f": ds.win.t_f, "d_s": ds.win.d_s,
         "torch_threads": torch.get_num_threads(), "train_samples": len(ds),
         "ours_samples_per_s": round(o, 1), "reference_model_step_samples_per_s": round(r, 1),
-        "speedup": round(o / r, 2), "target_speedup": 2.0, "mean_loss": str(cfg.mean_loss),
+        "speedup": round(o / r, 2), "target_speedup": 2.0, "mean_loss": str(cfg.module.mean_loss),
         "velocity_input": bool(cfg.model.velocity_input),
     }))
 
