@@ -32,7 +32,7 @@ episode:            # set per job by the sweeper below (one job = one flow and s
   seed: ${seeds.0}
 
 sumo:
-  _target_: datagen.traffic.SumoOptions
+  _target_: datagen.scenario.SumoOptions
   step_length: 0.1          # s, T_s
   lanechange_duration: 3.0  # s, as the recorder
   extra_args: []

@@ -21,12 +21,12 @@ workers: 2            # flows simulated in parallel processes (libsumo runs one 
 progress: true
 
 sumo:
-  _target_: datagen.traffic.SumoOptions
+  _target_: datagen.scenario.SumoOptions
   step_length: 0.1          # s, T_s (paper: 0.1 s)
   lanechange_duration: 3.0  # s: SUMO moves lane changes laterally over 3 s instead of jumping (project's choice)
   extra_args: []
 
-perturbations:            # random slow-downs that make the traffic brake (project's choice; datagen/traffic.py)
+perturbations:            # random slow-downs that make the traffic brake (project's choice; datagen/scenario.py)
   rate_per_hour: 20       # slow-downs started per vehicle and hour of driving
   speed_factor: [0.4, 0.8]  # target speed as a fraction of the speed limit
   duration_s: [2.0, 5.0]  # how long the slow-down takes
@@ -39,7 +39,7 @@ labels:
   brake_ratio: 0.8    # braking if future mean speed < 0.8 x past mean speed
 
 samples:
-  _target_: datagen.build.SampleSpec
+  _target_: datagen.tables.SampleSpec
   history_frames: 30      # t_h: every sample has 3 s of history (SPEC, Dataset)
   min_future_frames: 1    # and at least one frame of future
   anchor_stride: 10       # one anchor row per vehicle per second: neighbouring 0.1 s rows are near-duplicates; ~140k rows in all at the defaults

@@ -20,7 +20,7 @@ from controller.perception import LaneNeighbours, Neighbour, Perception, Percept
 from controller.sumo_env import EGO_ID, EgoParams, SumoEpisode, rectangles_overlap
 from controller.vehicle import VehicleParams, rk4_step
 from datagen.road import Road
-from datagen.traffic import Flow, Perturbations, SumoOptions
+from datagen.scenario import Flow, Perturbations, SumoOptions
 
 log = logging.getLogger(__name__)
 

@@ -24,9 +24,9 @@ from omegaconf import DictConfig, OmegaConf
 from controller.sumo_env import EgoParams
 from controller.closed_loop import SUMO_POLICY, EpisodeSpec, LoopParams, MPCDriver, failed_episode, run_episode
 from datagen.files import atomic_write_bytes, atomic_write_text
-from datagen.pipeline import perturbations as parse_perturbations
+from datagen.job import perturbations as parse_perturbations
 from datagen.road import Road
-from datagen.traffic import Flow
+from datagen.scenario import Flow
 
 log = logging.getLogger(__name__)
 

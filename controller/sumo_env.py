@@ -19,7 +19,7 @@ import numpy as np
 
 from controller.perception import Observation
 from datagen.road import Road
-from datagen.traffic import EDGE_ID, ROUTE_ID, Flow, Perturbations, SumoOptions, build_network, routes_xml, start_sumo, sumo_command
+from datagen.scenario import EDGE_ID, ROUTE_ID, Flow, Perturbations, SumoOptions, build_network, routes_xml, start_sumo, sumo_command
 
 EGO_ID = "ego"
 

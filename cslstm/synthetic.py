@@ -3,7 +3,7 @@
 Three lanes of vehicles at constant speeds with small speed waves, some changing lanes smoothly over
 3 s and some braking, entering at different times. ``kind="sumo"``: the recorder's conventions (metres,
 lane 0 rightmost at y = -8.0, lane index and y grow to the left, 3 x 49 grid of 4.5 m), built with the
-recorder's own table code (:func:`datagen.build.flow_tables`). ``kind="ngsim"``: the reference NGSIM
+recorder's own table code (:func:`datagen.tables.flow_tables`). ``kind="ngsim"``: the reference NGSIM
 preprocessing's (feet, lane ids 1..3 growing to the right with localX, 3 x 13 grid of 15 ft).
 """
 
@@ -15,11 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
-from datagen.build import FlowTables, SampleSpec, flow_tables, split_tables
+from datagen.tables import FlowTables, SampleSpec, flow_tables, split_tables
 from datagen.dataset import UNIT_TO_M, SplitData, meta_bytes, split_path, write_split
 from datagen.grid import GridSpec, social_grid
 from datagen.labels import LabelSpec, lateral_labels, longitudinal_labels
-from datagen.recorder import FlowRecording
+from datagen.simulate import FlowRecording
 from datagen.road import Road
 
 FT = UNIT_TO_M["ft"]

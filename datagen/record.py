@@ -1,6 +1,6 @@
 """python datagen/record.py [duration=1000] [flows=[light,dense]] [seed=42] [out_dir=data/sumo] [format=npz|mat]
 
-Simulate the highway flows in SUMO and record them as NGSIM-style tensors (see datagen/pipeline.py).
+Simulate the highway flows in SUMO and record them as NGSIM-style tensors (see datagen/job.py).
 """
 
 import sys
@@ -9,7 +9,7 @@ import hydra
 from omegaconf import DictConfig
 
 from datagen.dataset import DatasetError
-from datagen.pipeline import ConfigError, record
+from datagen.job import ConfigError, record
 
 
 @hydra.main(config_path="../conf", config_name="record", version_base=None)

@@ -33,7 +33,7 @@ SHORT_RECORDING = [
 @pytest.fixture(scope="session")
 def recorded_dataset(tmp_path_factory) -> Path:
     """A short real SUMO recording (npz), made once per test session."""
-    from datagen.pipeline import record
+    from datagen.job import record
 
     out = tmp_path_factory.mktemp("rec") / "sumo"
     record(compose_config("record", SHORT_RECORDING + [f"out_dir={out}"]))

@@ -12,8 +12,8 @@ import pytest
 from controller.closed_loop import EpisodeSpec, PredictionScore, run_episode
 from controller.experiment import ego_params, evaluation_road, make_driver_factory
 from controller.sumo_env import ScriptedVehicle
-from datagen.pipeline import perturbations
-from datagen.traffic import Flow, VehicleType
+from datagen.job import perturbations
+from datagen.scenario import Flow, VehicleType
 from hydra.utils import instantiate
 
 from conftest import ROOT, compose_config

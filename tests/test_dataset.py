@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from scipy.io import loadmat
 
-from datagen.build import split_tables, split_vehicles, SampleSpec, FlowTables
+from datagen.tables import split_tables, split_vehicles, SampleSpec, FlowTables
 from datagen.dataset import DatasetError, SplitData, Tracks, load_split, split_path, write_split
 
 

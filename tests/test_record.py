@@ -10,7 +10,7 @@ from hydra.utils import instantiate
 from scipy.io import loadmat
 
 from datagen.dataset import load_meta, load_split
-from datagen.pipeline import ConfigError, parse_job, record
+from datagen.job import ConfigError, parse_job, record
 
 from conftest import ROOT, SHORT_RECORDING, compose_config
 

@@ -29,10 +29,10 @@ def main() -> None:
     ap.add_argument("--no-full", action="store_true", help="skip timing the default 4 x 1000 s recording")
     args = ap.parse_args()
 
-    from datagen.build import flow_tables
-    from datagen.pipeline import parse_job, record, write_dataset
-    from datagen.build import split_tables
-    from datagen.recorder import record_flow
+    from datagen.tables import flow_tables
+    from datagen.job import parse_job, record, write_dataset
+    from datagen.tables import split_tables
+    from datagen.simulate import record_flow
 
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base=None):
         tmp = Path(tempfile.mkdtemp(prefix="bench-record-"))

@@ -38,7 +38,7 @@ def dataset_root(root: Path) -> Path:
     if (root / "TrainSet.npz").exists() or (root / "TrainSet.mat").exists():
         return root
     from tests.conftest import SHORT_RECORDING, compose_config
-    from datagen.pipeline import record
+    from datagen.job import record
 
     out = Path(tempfile.mkdtemp(prefix="bench-train-")) / "sumo"
     print(f"{root} has no dataset; recording a short one into {out}", file=sys.stderr)

@@ -9,7 +9,7 @@ import numpy as np
 from datagen.dataset import SplitData, Tracks
 from datagen.grid import GridSpec, social_grid
 from datagen.labels import LabelSpec, lateral_labels, longitudinal_labels
-from datagen.recorder import FlowRecording
+from datagen.simulate import FlowRecording
 from datagen.road import LEFT, Road
 
 

@@ -16,13 +16,13 @@ import numpy as np
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from datagen.build import FlowTables, SampleSpec, flow_tables, split_tables
+from datagen.tables import FlowTables, SampleSpec, flow_tables, split_tables
 from datagen.dataset import FORMATS, META_FILE, SPLITS, SplitData, meta_bytes, split_path, write_split
 from datagen.grid import GridSpec
 from datagen.labels import LabelSpec
-from datagen.recorder import record_flow
+from datagen.simulate import record_flow
 from datagen.road import Road
-from datagen.traffic import Flow, Perturbations, SumoOptions, sumo_version
+from datagen.scenario import Flow, Perturbations, SumoOptions, sumo_version
 
 RUNTIME_KEYS = ("out_dir", "gui", "workers", "progress")
 """Config keys that do not change the data (left out of meta.json, so output stays byte-identical)."""

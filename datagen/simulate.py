@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 
 from datagen.road import Road
-from datagen.traffic import DEFAULT_LENGTH, Flow, Perturbations, SumoOptions, build_network, routes_xml, start_sumo, sumo_command
+from datagen.scenario import DEFAULT_LENGTH, Flow, Perturbations, SumoOptions, build_network, routes_xml, start_sumo, sumo_command
 
 
 @dataclass
