@@ -19,8 +19,9 @@ from controller.decision import EgoLongState, LaneChangeDecision, LaneScene
 from controller.perception import LaneNeighbours, Neighbour, Perception, PerceptionParams
 from controller.sumo_env import EGO_ID, EgoParams, SumoEpisode, rectangles_overlap
 from controller.vehicle import VehicleParams, rk4_step
+from datagen.perturbations import Perturbations
 from datagen.road import Road
-from datagen.scenario import Flow, Perturbations, SumoOptions
+from datagen.scenario import Flow, SumoOptions
 
 log = logging.getLogger(__name__)
 

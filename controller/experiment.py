@@ -24,7 +24,7 @@ from omegaconf import DictConfig, OmegaConf
 from controller.sumo_env import EgoParams
 from controller.closed_loop import SUMO_POLICY, EpisodeSpec, LoopParams, MPCDriver, failed_episode, run_episode
 from datagen.files import atomic_write_bytes, atomic_write_text
-from datagen.job import perturbations as parse_perturbations
+from datagen.perturbations import Perturbations
 from datagen.road import Road
 from datagen.scenario import Flow
 
@@ -158,7 +158,7 @@ def run_job(cfg: DictConfig) -> dict:
     road = evaluation_road(cfg)
     flow = Flow.from_config(flow_name, cfg.flow_defs[flow_name])
     opts = instantiate(cfg.sumo, extra_args=tuple(cfg.sumo.extra_args))
-    perturb = parse_perturbations(cfg.perturbations)
+    perturb = Perturbations.from_config(cfg.perturbations)
     ego = ego_params(cfg)
     loop: LoopParams = instantiate(cfg.loop)
     spec_kw = dict(flow=flow, seed=seed, duration=float(cfg.duration), warmup_time=warmup_time(cfg, road),

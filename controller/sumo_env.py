@@ -18,8 +18,9 @@ from pathlib import Path
 import numpy as np
 
 from controller.perception import Observation
+from datagen.perturbations import Perturbations
 from datagen.road import Road
-from datagen.scenario import EDGE_ID, ROUTE_ID, Flow, Perturbations, SumoOptions, build_network, routes_xml, start_sumo, sumo_command
+from datagen.scenario import EDGE_ID, ROUTE_ID, Flow, SumoOptions, build_network, routes_xml, start_sumo, sumo_command
 
 EGO_ID = "ego"
 

@@ -2,11 +2,8 @@
 
 from __future__ import annotations
 
-import hashlib
 import multiprocessing as mp
 import os
-import shutil
-import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
@@ -16,13 +13,15 @@ import numpy as np
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from datagen.tables import FlowTables, SampleSpec, flow_tables, split_tables
-from datagen.dataset import FORMATS, META_FILE, SPLITS, SplitData, meta_bytes, split_path, write_split
+from datagen.dataset import FORMATS, META_FILE, SplitData
 from datagen.grid import GridSpec
 from datagen.labels import LabelSpec
-from datagen.simulate import record_flow
+from datagen.perturbations import Perturbations
 from datagen.road import Road
-from datagen.scenario import Flow, Perturbations, SumoOptions, sumo_version
+from datagen.scenario import Flow, SumoOptions, sumo_version
+from datagen.simulate import record_flow
+from datagen.tables import FlowTables, SampleSpec, flow_tables, split_tables
+from datagen.writer import write_dataset
 
 RUNTIME_KEYS = ("out_dir", "gui", "workers", "progress")
 """Config keys that do not change the data (left out of meta.json, so output stays byte-identical)."""
@@ -79,6 +78,7 @@ def parse_job(cfg: DictConfig) -> RecordJob:
         grid = instantiate(cfg.grid)
         samples = instantiate(cfg.samples, split=tuple(cfg.samples.split))
         flows = tuple(Flow.from_config(n, cfg.flow_defs[n]) for n in names)
+        perturbations = Perturbations.from_config(cfg.perturbations)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
     if abs(sum(samples.split) - 1.0) > 1e-9 or min(samples.split) < 0:
@@ -91,7 +91,7 @@ def parse_job(cfg: DictConfig) -> RecordJob:
         labels=instantiate(cfg.labels),
         samples=samples,
         sumo=instantiate(cfg.sumo, extra_args=tuple(cfg.sumo.extra_args)),
-        perturbations=perturbations(cfg.perturbations),
+        perturbations=perturbations,
         flows=flows,
         duration=duration,
         warmup_time=float(cfg.warmup_time),
@@ -102,13 +102,6 @@ def parse_job(cfg: DictConfig) -> RecordJob:
         workers=max(1, int(cfg.workers)),
         progress=bool(cfg.progress),
     )
-
-
-def perturbations(cfg) -> Perturbations:
-    p = Perturbations(float(cfg.rate_per_hour), tuple(cfg.speed_factor), tuple(cfg.duration_s))
-    if p.rate_per_hour < 0 or not 0 < p.speed_factor[0] <= p.speed_factor[1] or not 0 < p.duration_s[0] <= p.duration_s[1]:
-        raise ConfigError(f"perturbations: need rate_per_hour >= 0 and increasing positive ranges, got {p}")
-    return p
 
 
 def _check_out_dir(out_dir: Path) -> None:
@@ -221,15 +214,13 @@ def class_counts(traj: np.ndarray) -> dict:
     return {"lat": lat, "lon": lon}
 
 
-def build_meta(job: RecordJob, cfg: DictConfig, splits: dict[str, SplitData], stats: list[dict], digests: dict) -> dict:
+def build_meta(job: RecordJob, cfg: DictConfig, splits: dict[str, SplitData], stats: list[dict]) -> dict:
+    """meta.json's description of the dataset (the writer adds the file entries): units, coordinates,
+    every spec, per-flow and per-split counts and the resolved config (less :data:`RUNTIME_KEYS`)."""
     config = OmegaConf.to_container(cfg, resolve=True)
     for k in RUNTIME_KEYS:
         config.pop(k, None)
     return {
-        "format": job.fmt,
-        "files": {s: split_path(".", s, job.fmt).name for s in SPLITS},
-        "sha256": digests,
-        "digest": hashlib.sha256("".join(digests[s] for s in sorted(digests)).encode()).hexdigest(),
         "seed": job.seed,
         "sumo_version": sumo_version(),
         "units": {"length": "m", "time": "s", "speed": "m/s"},
@@ -260,42 +251,6 @@ def build_meta(job: RecordJob, cfg: DictConfig, splits: dict[str, SplitData], st
     }
 
 
-def write_dataset(job: RecordJob, cfg: DictConfig, splits: dict[str, SplitData], stats: list[dict]) -> dict:
-    """Write every file into a staging folder beside ``out_dir``, then swap it in: an interrupted run leaves
-    the older dataset whole, and never a half-written set."""
-    out_dir = job.out_dir
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    stage = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.partial-", dir=out_dir.parent))
-    try:
-        digests = {}
-        for name, data in splits.items():
-            path = split_path(stage, name, job.fmt)
-            write_split(path, data, job.fmt)
-            digests[name] = _sha256(path)
-        meta = build_meta(job, cfg, splits, stats, digests)
-        (stage / META_FILE).write_bytes(meta_bytes(meta))
-        os.chmod(stage, 0o755)
-        old = None
-        if out_dir.exists():
-            old = out_dir.parent / f".{out_dir.name}.old-{os.getpid()}"
-            os.replace(out_dir, old)
-        os.replace(stage, out_dir)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(stage, ignore_errors=True)
-        raise
-    return meta
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def summary(meta: dict, out_dir: Path, wall_s: float) -> str:
     lines = [f"recorded {len(meta['datasets'])} flow(s) into {out_dir}/ ({meta['format']}) in {wall_s:.1f} s"]
     lines.append(f"  {'dsId':>4} {'flow':>7} {'vehicles':>9} {'rows':>8}")
@@ -318,6 +273,6 @@ def record(cfg: DictConfig) -> dict:
     t0 = time.perf_counter()
     tables, stats = simulate_flows(job)
     splits = split_tables(tables, job.samples, job.seed)
-    meta = write_dataset(job, cfg, splits, stats)
+    meta = write_dataset(job.out_dir, job.fmt, splits, build_meta(job, cfg, splits, stats))
     print(summary(meta, job.out_dir, time.perf_counter() - t0))
     return meta

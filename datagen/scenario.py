@@ -13,8 +13,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
-import numpy as np
-
 from datagen.road import Road
 
 EDGE_ID = "highway"
@@ -180,30 +178,3 @@ def start_sumo(cmd: list[str], gui: bool = False):
         import libsumo as api
     api.start(cmd)
     return api
-
-
-@dataclass(frozen=True)
-class Perturbations:
-    """Random slow-downs of surrounding vehicles (project's choice, conf ``perturbations``).
-
-    IDM traffic without disturbances flows so smoothly that no vehicle ever brakes by the labels' 20 %
-    and constant velocity predicts it perfectly. Each second every vehicle starts, with probability
-    ``rate_per_hour / 3600``, a slow-down to ``U(speed_factor) x speed_limit`` over ``U(duration_s)``
-    seconds (TraCI ``slowDown``), after which its car-following model takes over again; the vehicles
-    behind it react through IDM. Drawn from a seeded generator, so runs are reproducible.
-    """
-
-    rate_per_hour: float = 0.0
-    speed_factor: tuple[float, float] = (0.5, 0.8)
-    duration_s: tuple[float, float] = (3.0, 6.0)
-
-    def apply(self, api, vehicle_ids, rng, speed_limit: float) -> int:
-        """Start this second's slow-downs among ``vehicle_ids``; returns how many started."""
-        if self.rate_per_hour <= 0 or not vehicle_ids:
-            return 0
-        ids = sorted(vehicle_ids)
-        hit = np.flatnonzero(rng.random(len(ids)) < self.rate_per_hour / 3600.0)
-        for i in hit:
-            speed = rng.uniform(*self.speed_factor) * speed_limit
-            api.vehicle.slowDown(ids[i], speed, rng.uniform(*self.duration_s))
-        return len(hit)

@@ -12,8 +12,9 @@ from operator import itemgetter
 import numpy as np
 import pandas as pd
 
+from datagen.perturbations import Perturbations
 from datagen.road import Road
-from datagen.scenario import DEFAULT_LENGTH, Flow, Perturbations, SumoOptions, build_network, routes_xml, start_sumo, sumo_command
+from datagen.scenario import DEFAULT_LENGTH, Flow, SumoOptions, build_network, routes_xml, start_sumo, sumo_command
 
 
 @dataclass
@@ -71,7 +72,7 @@ def record_flow(
     warmup_time: float,
     min_lon: float,
     opts: SumoOptions,
-    perturbations: Perturbations = Perturbations(),
+    perturbations: Perturbations,
     gui: bool = False,
     on_second=None,
     plain: bool = False,

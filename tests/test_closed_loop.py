@@ -12,7 +12,7 @@ import pytest
 from controller.closed_loop import EpisodeSpec, PredictionScore, run_episode
 from controller.experiment import ego_params, evaluation_road, make_driver_factory
 from controller.sumo_env import ScriptedVehicle
-from datagen.job import perturbations
+from datagen.perturbations import Perturbations
 from datagen.scenario import Flow, VehicleType
 from hydra.utils import instantiate
 
@@ -26,7 +26,7 @@ def _episode(cfg, policy, flow, duration, scripted=(), warmup=5.0):
     ego = ego_params(cfg)
     return run_episode(
         EpisodeSpec(flow=flow, seed=7, duration=duration, policy=policy, warmup_time=warmup, scripted=scripted),
-        road, instantiate(cfg.sumo, extra_args=()), perturbations(cfg.perturbations), ego,
+        road, instantiate(cfg.sumo, extra_args=()), Perturbations.from_config(cfg.perturbations), ego,
         instantiate(cfg.loop), instantiate(cfg.perception),
         make_driver=None if policy == "sumo" else make_driver_factory(cfg, policy, road),
     )

@@ -29,10 +29,10 @@ def main() -> None:
     ap.add_argument("--no-full", action="store_true", help="skip timing the default 4 x 1000 s recording")
     args = ap.parse_args()
 
-    from datagen.tables import flow_tables
-    from datagen.job import parse_job, record, write_dataset
-    from datagen.tables import split_tables
+    from datagen.job import build_meta, parse_job, record
     from datagen.simulate import record_flow
+    from datagen.tables import flow_tables, split_tables
+    from datagen.writer import write_dataset
 
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base=None):
         tmp = Path(tempfile.mkdtemp(prefix="bench-record-"))
@@ -56,7 +56,8 @@ def main() -> None:
             rec = record_flow(**kw)
             sim.append(time.perf_counter() - t0)
             tables = flow_tables(rec, 1, job.road, job.grid, job.labels, job.samples)
-            write_dataset(job, cfg, split_tables([tables], job.samples, job.seed), [{"vehicles": 0}])
+            splits = split_tables([tables], job.samples, job.seed)
+            write_dataset(job.out_dir, job.fmt, splits, build_meta(job, cfg, splits, [{"vehicles": 0}]))
             full.append(time.perf_counter() - t0)
             rows = len(tables.traj)
         result = {
