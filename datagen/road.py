@@ -55,7 +55,3 @@ class Road:
 
     def has_lane(self, lane: int) -> bool:
         return 0 <= lane < self.n_lanes
-
-    @property
-    def recorded_length(self) -> float:
-        return self.length - self.warmup
