@@ -16,6 +16,8 @@ defaults:
   - controller/control@control
   - predictor@predictors.frozen_time: frozen_time
   - predictor@predictors.cslstm: cslstm
+  - sumo: default
+  - perturbations: default
   - suite: default
   - _self_
   - override hydra/launcher: local   # conf/hydra/launcher/local.yaml: joblib, 2 workers
@@ -30,16 +32,6 @@ progress: true
 episode:            # set per job by the sweeper below (one job = one flow and seed, every policy)
   flow: ${flows.0}
   seed: ${seeds.0}
-
-sumo:
-  _target_: datagen.scenario.SumoOptions
-  step_length: 0.1          # s, T_s
-  lanechange_duration: 3.0  # s, as the recorder
-  extra_args: []
-perturbations:              # as the recorder (conf/record.yaml)
-  rate_per_hour: 20
-  speed_factor: [0.4, 0.8]
-  duration_s: [2.0, 5.0]
 
 ego:
   _target_: controller.sumo_env.EgoParams

@@ -1,4 +1,4 @@
-# python datagen/record.py [key=value ...]: record SUMO highway traffic as NGSIM-style tensors (issue #2).
+# python datagen/record.py [key=value ...]: record SUMO highway traffic as NGSIM-style tensors (README, 1.).
 defaults:
   - road: highway
   - grid: sumo
@@ -6,9 +6,10 @@ defaults:
   - flow@flow_defs.medium: medium
   - flow@flow_defs.dense: dense
   - flow@flow_defs.mixed: mixed
+  - sumo: default
+  - perturbations: default
   - _self_
-  - override hydra/job_logging: stdout
-  - override hydra/hydra_logging: disabled
+  - hydra: default
 
 flows: [light, medium, dense, mixed]   # names from conf/flow/; dsId = position in this list + 1
 duration: 1000.0      # s of recorded traffic per flow (paper: 1000 s)
@@ -20,32 +21,16 @@ gui: false            # true: sumo-gui through TraCI (needs a display)
 workers: 2            # flows simulated in parallel processes (libsumo runs one simulation per process)
 progress: true
 
-sumo:
-  _target_: datagen.scenario.SumoOptions
-  step_length: 0.1          # s, T_s (paper: 0.1 s)
-  lanechange_duration: 3.0  # s: SUMO moves lane changes laterally over 3 s instead of jumping (project's choice)
-  extra_args: []
-
-perturbations:            # random slow-downs that make the traffic brake (project's choice; datagen/scenario.py)
-  rate_per_hour: 20       # slow-downs started per vehicle and hour of driving
-  speed_factor: [0.4, 0.8]  # target speed as a fraction of the speed limit
-  duration_s: [2.0, 5.0]  # how long the slow-down takes
-
-labels:
+labels:               # the reference preprocessing's maneuver windows (Deo & Trivedi 2018), in frames
   _target_: datagen.labels.LabelSpec
-  lat_window: 40      # frames: a lane change within +-4 s labels the row (Deo & Trivedi 2018)
+  lat_window: 40      # frames: a lane change within +-4 s labels the row
   lon_past: 30        # frames of past speed
   lon_future: 50      # frames of future speed
   brake_ratio: 0.8    # braking if future mean speed < 0.8 x past mean speed
 
 samples:
   _target_: datagen.tables.SampleSpec
-  history_frames: 30      # t_h: every sample has 3 s of history (SPEC, Dataset)
+  history_frames: 30      # t_h: every sample has the 30 frames (3 s) of history the predictor takes (paper, Future State Prediction)
   min_future_frames: 1    # and at least one frame of future
   anchor_stride: 10       # one anchor row per vehicle per second: neighbouring 0.1 s rows are near-duplicates; ~140k rows in all at the defaults
   split: [0.7, 0.1, 0.2]  # train/val/test by vehicle within each flow
-
-hydra:
-  output_subdir: null
-  run:
-    dir: .
