@@ -6,8 +6,7 @@ defaults:
   - data: sumo
   - predictor@frozen_time: frozen_time   # the baseline: the closed loop's frozen-time predictor, same function
   - _self_
-  - override hydra/job_logging: stdout
-  - override hydra/hydra_logging: disabled
+  - hydra: default
 
 checkpoint: checkpoints/cslstm.pt
 split: test
@@ -15,8 +14,3 @@ horizons_s: [1, 2, 3, 4, 5]
 out_dir: results/cslstm
 n_plot: 4            # test cases in the Fig. 3 style plot (at the 50/80/95/99 % quantiles of frozen time's 5 s error)
 plot: true
-
-hydra:
-  output_subdir: null
-  run:
-    dir: .

@@ -20,9 +20,8 @@ defaults:
   - perturbations: default
   - suite: default
   - _self_
+  - hydra: default
   - override hydra/launcher: local   # conf/hydra/launcher/local.yaml: joblib, 2 workers
-  - override hydra/job_logging: stdout
-  - override hydra/hydra_logging: disabled
 
 checkpoint: checkpoints/cslstm.pt   # TorchScript export of cslstm/train.py (+ its .json sidecar)
 policies: [sumo, frozen_time, cslstm]
@@ -78,7 +77,6 @@ loop:
 
 hydra:
   mode: MULTIRUN
-  output_subdir: null
   sweep:
     dir: ${out_dir}/.jobs
     subdir: ${hydra.job.num}

@@ -8,8 +8,7 @@ defaults:
   - model: cslstm
   - trainer: cpu
   - _self_
-  - override hydra/job_logging: stdout
-  - override hydra/hydra_logging: disabled
+  - hydra: default
 
 seed: 42
 lr: 0.001               # Adam (Deo & Trivedi 2018)
@@ -23,8 +22,3 @@ ckpt_path: null         # null: train from scratch | last: resume checkpoints/la
 log_dir: logs           # TensorBoard: logs/cslstm/version_N
 export_path: checkpoints/cslstm.pt   # TorchScript; the sidecar goes beside it (.json)
 export: true
-
-hydra:
-  output_subdir: null
-  run:
-    dir: .
