@@ -1,5 +1,5 @@
 # python cslstm/evaluate.py [checkpoint=checkpoints/cslstm.pt] [data=ngsim data.root=DIR] [split=test]
-# Test-set RMSE at 1..5 s and NLL of an exported CS-LSTM against frozen time (issue #3); writes
+# Test-set RMSE at 1..5 s and NLL of an exported CS-LSTM against frozen time (README, 2.); writes
 # out_dir/metrics.json and the paper's Fig. 3 style plot. The checkpoint's sidecar defines t_h, t_f, d_s;
 # the dataset's grid, units and frame rate must match it.
 defaults:
@@ -14,3 +14,7 @@ horizons_s: [1, 2, 3, 4, 5]
 out_dir: results/cslstm
 n_plot: 4            # test cases in the Fig. 3 style plot (at the 50/80/95/99 % quantiles of frozen time's 5 s error)
 plot: true
+
+frozen_time:         # offline, the baseline predicts the dataset's future at its frame rate
+  horizon: ${data.t_f}
+  frame_rate_hz: ${data.frame_rate_hz}

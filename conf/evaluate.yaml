@@ -1,12 +1,11 @@
 # python controller/evaluate.py [suite=full] [checkpoint=...] [flows=[...]] [seeds=[...]] [duration=...]
 #                               [policies=[...]] [out_dir=...] [gui=true]
-# The paper's closed-loop experiment (issue #5): on identical traffic (same flow, same seed), the ego is
+# The paper's closed-loop experiment (paper, Simulation; README, 3.): on identical traffic (same flow, same seed), the ego is
 # driven by SUMO's own driver (sumo), by MPC + frozen-time prediction and by MPC + CS-LSTM prediction.
 # Episodes are (flow, seed) pairs, run in parallel through Hydra's multirun (joblib launcher here; the
 # same config runs on the Ray or submitit launchers); every policy of an episode runs in the same job.
 defaults:
   - road: highway
-  - grid: sumo
   - flow@flow_defs.light: light
   - flow@flow_defs.medium: medium
   - flow@flow_defs.dense: dense
@@ -34,7 +33,7 @@ episode:            # set per job by the sweeper below (one job = one flow and s
 
 ego:
   _target_: controller.sumo_env.EgoParams
-  length: 5.0        # m, b (paper)
+  length: ${decision.b}   # m, b (paper, Lane-change Decision, Constraints)
   width: 1.8         # m
   v_ref: ${decision.v_ref}
   depart_x: 600.0    # m, after the road's 400 m warm-up section
@@ -62,14 +61,14 @@ evaluation:
 
 perception:
   _target_: controller.perception.PerceptionParams
-  perception_range: 110.0   # m, SPEC
-  history_frames: 30        # 3 s at 10 Hz
+  perception_range: 110.0   # m: "vehicles within 110 m" (paper, Future State Prediction)
+  history_frames: 30        # "the most recent 30 frames" (+ the current one), 3 s (paper, Future State Prediction)
   track_range: 160.0        # m
 
 loop:
   _target_: controller.closed_loop.LoopParams
   settle_tol_y: 0.2         # m, decisions are taken when driving straight in the target lane (paper)
-  min_gap: 10.0             # m, 2b
+  min_gap: ${decision.ds_min}   # m, 2b: gap violations are counted below the decision's hard gap bound
   cut_in_window_s: 1.0
   context_range: 160.0
   default_width: 1.8

@@ -72,24 +72,9 @@ def validate(cfg: DictConfig) -> None:
 
 
 def check_consistency(cfg: DictConfig) -> None:
-    """The values several config groups must agree on (one line naming both keys where they do not)."""
-    dt = float(cfg.sumo.step_length)
-    pairs = [
-        ("decision.T_s", float(cfg.decision.T_s), "sumo.step_length", dt),
-        ("control.T_s", float(cfg.control.T_s), "sumo.step_length", dt),
-        ("control.T", int(cfg.control.T), "decision.T", int(cfg.decision.T)),
-        ("ego.length", float(cfg.ego.length), "decision.b", float(cfg.decision.b)),
-        ("loop.min_gap", float(cfg.loop.min_gap), "decision.ds_min", float(cfg.decision.ds_min)),
-    ]
-    for name, pred in cfg.predictors.items():
-        pairs.append((f"predictors.{name}.frame_rate_hz", float(pred.frame_rate_hz), "1 / sumo.step_length", 1.0 / dt))
-        if pred.get("history") is not None:
-            pairs.append((f"predictors.{name}.history", int(pred.history), "perception.history_frames", int(cfg.perception.history_frames)))
-        if int(pred.horizon) < int(cfg.decision.T):
-            raise EvaluationError(f"predictors.{name}.horizon={pred.horizon} is shorter than decision.T={cfg.decision.T}")
-    for a, va, b, vb in pairs:
-        if abs(va - vb) > 1e-9 * max(1.0, abs(vb)):
-            raise EvaluationError(f"{a}={va:g} must equal {b}={vb:g}")
+    """The values several config groups must agree on and that are set independently (one line naming both
+    keys where they do not). Shared values (T, T_s, b, the frame rate, the history) are interpolated from
+    one place in conf/, and the CS-LSTM checks its sidecar against them when it loads."""
     if float(cfg.loop.context_range) < float(cfg.perception.track_range):
         raise EvaluationError(f"loop.context_range={cfg.loop.context_range} must cover perception.track_range={cfg.perception.track_range}")
 

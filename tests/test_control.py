@@ -6,24 +6,25 @@ import math
 import numpy as np
 import pytest
 from hydra.utils import instantiate
-from omegaconf import OmegaConf
 
 from controller.control import ControlParams, LaneChangeController
 from controller.vehicle import VehicleParams, rk4_step
 from datagen.road import Road
+
+from conftest import compose_config
 
 ROAD = Road()
 
 
 @pytest.fixture(scope="module")
 def vp() -> VehicleParams:
-    return instantiate(OmegaConf.load("conf/controller/vehicle.yaml"))
+    return instantiate(compose_config("evaluate").vehicle)
 
 
 @pytest.fixture(scope="module")
 def cp() -> ControlParams:
     # uncompiled here so the tests never wait for a C compile (the closed loop uses the cached .so)
-    return dataclasses.replace(instantiate(OmegaConf.load("conf/controller/control.yaml")), codegen=False)
+    return dataclasses.replace(instantiate(compose_config("evaluate").control), codegen=False)
 
 
 @pytest.fixture()

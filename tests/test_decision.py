@@ -5,18 +5,19 @@ import math
 import numpy as np
 import pytest
 from hydra.utils import instantiate
-from omegaconf import OmegaConf
 
 from controller.decision import (Decision, DecisionParams, EgoLongState, LaneChangeDecision, LaneScene,
                                  lane_constraints_met, lane_cost, select_lane)
 from datagen.road import Road
+
+from conftest import compose_config
 
 S0, V0 = 500.0, 25.0
 
 
 @pytest.fixture(scope="module")
 def params() -> DecisionParams:
-    return instantiate(OmegaConf.load("conf/controller/decision.yaml"))
+    return instantiate(compose_config("evaluate").decision)
 
 
 @pytest.fixture(scope="module")

@@ -5,17 +5,18 @@ import math
 import numpy as np
 import pytest
 from hydra.utils import instantiate
-from omegaconf import OmegaConf
 
 from controller.vehicle import (VehicleParams, VehicleState, casadi_dynamics, casadi_rk4, dynamics,
                                 rk4_step)
+
+from conftest import compose_config
 
 DT = 0.1
 
 
 @pytest.fixture(scope="module")
 def vp() -> VehicleParams:
-    return instantiate(OmegaConf.load("conf/controller/vehicle.yaml"))
+    return instantiate(compose_config("evaluate").vehicle)
 
 
 def simulate(vp, X, U, n, feedback=None):

@@ -1,10 +1,10 @@
-# Lane-change NMPC on the dynamic bicycle model (paper, Lane-change Control: Table III, Constraints; SPEC "Control").
+# Lane-change NMPC on the dynamic bicycle model (paper, Lane-change Control: Table III, Constraints).
 # y_min / y_max come from the road (conf/road: y_min = -9.6 m, y_max = 0 m, paper Constraints).
 _target_: controller.control.ControlParams
 _convert_: all
-T: 50                # steps, project's choice: the decision's horizon (Table I)
-T_s: 0.1             # s, as the decision's time step
-v_ref: 27.0          # m/s, Table I reference speed
+T: ${decision.T}     # steps, project's choice: the decision's horizon (Table I)
+T_s: ${decision.T_s} # s, the decision's time step
+v_ref: ${decision.v_ref}   # m/s, Table I reference speed
 lambda_v: 1.0        # Table III
 lambda_y: 100.0      # Table III
 lambda_delta: 1.0e5  # Table III
@@ -12,13 +12,13 @@ lambda_ddelta: 1.0e4 # Table III
 lambda_a: 1.0        # Table III
 lambda_da: 50.0      # Table III
 lambda_l: 500.0      # Table III
-d_safe: 15.0         # m, paper: d_safe = 3b (leader distance penalty)
+d_safe: ${decision.d_safe}   # m, d_safe = 3b (leader distance penalty, Cost Function)
 v_min: 20.0          # m/s, Constraints (softened)
 v_max: 30.0          # m/s, Constraints (softened)
 delta_min_deg: -5.0  # deg, Constraints
 delta_max_deg: 5.0   # deg, Constraints
-a_min: -4.5          # m/s^2, Constraints
-a_max: 2.6           # m/s^2, Constraints
+a_min: ${decision.a_min}   # m/s^2, Constraints (as the decision's)
+a_max: ${decision.a_max}   # m/s^2, Constraints (as the decision's)
 w_v_soft: 100.0      # project's choice: linear weight of the speed-bound slack per m/s; below lambda_l so a slow leader's gap beats v_min
 solver: fatrop       # project's choice: fatrop (structure-exploiting IP) or ipopt
 max_iter: 50         # project's choice

@@ -1,4 +1,5 @@
-# Lane-change decision MPC (paper, Lane-change Decision: Table I, Constraints, Algorithm 1; SPEC "Decision").
+# Lane-change decision MPC (paper, Lane-change Decision: Table I, Constraints, Algorithm 1). The home of the
+# values the closed loop shares: v_ref, T (Table I), b, a_min, a_max (Constraints), d_safe (Optimal Lane Selection).
 _target_: controller.decision.DecisionParams
 _convert_: all
 v_ref: 27.0        # m/s, Table I: reference speed
@@ -11,13 +12,13 @@ ds_ref: 50.0       # m, Table I / cost function: reference following distance (a
 J_th: 0.3          # Table I: lane-change threshold of driving cost
 k_p: 0.1           # Table I: penalty term on lane change
 T: 50              # steps, Table I: length of predictive horizon
-T_s: 0.1           # s, Modelling: time step
+T_s: ${sumo.step_length}   # s, Modelling: time step, one SUMO step (conf/sumo/default.yaml)
 b: 5.0             # m, Constraints: ego body length
 ds_min: 10.0       # m, Constraints: hard gap bounds ds > 2b, ds_f > 2b
-d_safe: 15.0       # m, Optimal Lane Selection: d_safe = 3b (target lane admission, now)
+d_safe: 15.0       # m, Optimal Lane Selection: d_safe = 3b (target lane admission, now; the control's leader distance penalty)
 a_min: -4.5        # m/s^2, Constraints
 a_max: 2.6         # m/s^2, Constraints
-average_over_horizon: true   # SPEC choice: sums divided by T + 1 so that J_th = 0.3 is meaningful
+average_over_horizon: true   # project's choice: sums divided by T + 1, so that Table I's J_th = 0.3 is meaningful
 evaluate_all_lanes: false    # project's choice: true also solves neighbours Algorithm 1 does not need (logging)
 lp_solver: highspy           # project's choice: HiGHS's own Python API (persistent, warm-started), or a casadi.conic plugin ("highs")
 lp_fallback_solver: highs    # project's choice: casadi.conic plugin used when the highspy package is missing

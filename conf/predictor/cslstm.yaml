@@ -4,9 +4,9 @@ defaults:
   - /grid@grid: sumo
 _target_: controller.predictors.CSLSTMPredictor
 checkpoint: ${checkpoint}   # the top-level `checkpoint=` of conf/evaluate.yaml (default: the bundled checkpoints/cslstm.pt)
-history: 30            # frames of history (+ the current one) the perception provides (paper: 30)
-horizon: 50            # frames predicted, 0.1 s apart (paper: 50)
-frame_rate_hz: 10
+history: ${perception.history_frames}   # frames of history (+ the current one) the perception provides
+horizon: ${decision.T}   # frames predicted: the decision's horizon T (paper, Table I)
+frame_rate_hz: ${ratio:1,${sumo.step_length}}   # 1 / T_s: one frame per SUMO step
 units: m               # the scene's length unit
-velocity_frames: 1     # of the frozen-time fallback (conf/predictor/frozen_time.yaml)
+velocity_frames: ${predictors.frozen_time.velocity_frames}   # of the frozen-time fallback
 num_threads: 1         # torch intra-op threads during the call: 1, as the evaluation runs 2 episodes in parallel on 2 cores (null: leave torch's setting)

@@ -22,7 +22,6 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 from hydra.utils import instantiate
-from omegaconf import OmegaConf
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
@@ -31,10 +30,11 @@ from controller.control import ControlParams, LaneChangeController  # noqa: E402
 from controller.decision import EgoLongState, LaneChangeDecision, LaneScene  # noqa: E402
 from controller.vehicle import VehicleParams, casadi_rk4, rk4_step  # noqa: E402
 from datagen.road import Road  # noqa: E402
+from tests.conftest import compose_config  # noqa: E402
 
 
 def load(name: str):
-    return instantiate(OmegaConf.load(ROOT / "conf" / "controller" / f"{name}.yaml"))
+    return instantiate(compose_config("evaluate")[name])
 
 
 def random_scenes(rng: np.random.Generator, T: int, T_s: float, s0: float) -> dict[int, LaneScene]:
