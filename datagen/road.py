@@ -19,13 +19,18 @@ LEFT = 1
 
 @dataclass(frozen=True)
 class Road:
-    """A straight multi-lane highway segment (conf/road/*.yaml)."""
+    """A straight multi-lane highway segment; the defaults are conf/road/highway.yaml's."""
 
     n_lanes: int = 3
+    """Lanes (paper, Simulation: three)."""
     lane_width: float = 3.2
-    length: float = 3000.0
-    warmup: float = 500.0
-    speed_limit: float = 33.33
+    """Lane width (m), SUMO's default."""
+    length: float = 2400.0
+    """Road length (m)."""
+    warmup: float = 400.0
+    """Length (m) at the start of the road that is simulated but not recorded."""
+    speed_limit: float = 25.0
+    """Lane speed limit (m/s); a vehicle's desired speed is this times its vType's speedFactor."""
 
     def __post_init__(self) -> None:
         if self.n_lanes < 1 or self.lane_width <= 0 or self.length <= self.warmup or self.warmup < 0:

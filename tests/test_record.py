@@ -10,7 +10,12 @@ from hydra.utils import instantiate
 from scipy.io import loadmat
 
 from datagen.dataset import load_meta, load_split
+from datagen.grid import GridSpec
 from datagen.job import ConfigError, parse_job, record
+from datagen.labels import LabelSpec
+from datagen.road import Road
+from datagen.scenario import Flow
+from datagen.tables import SampleSpec
 
 from conftest import ROOT, SHORT_RECORDING, compose_config
 
@@ -84,12 +89,26 @@ def test_rerun_replaces_an_old_dataset_whole(tmp_path):
         ("duration=-5", "duration must be positive"),
         ("flows=[light,rush]", "unknown flow 'rush'"),
         ("format=csv", "unknown format 'csv'"),
+        ("perturbations.rate_per_hour=-1", "perturbations: need rate_per_hour >= 0"),
+        ("perturbations.speed_factor=[0.8,0.4]", "perturbations: need"),
     ],
 )
 def test_bad_input_is_refused_before_sumo_starts(tmp_path, override, message):
     cfg = compose_config("record", [override, f"out_dir={tmp_path / 'x'}"])
     with pytest.raises(ConfigError, match=message):
         parse_job(cfg)
+
+
+def test_dataclass_defaults_are_the_composed_config():
+    """The datagen specs' defaults (what tests and fixtures build) never contradict conf/."""
+    cfg = compose_config("record")
+    assert Road() == instantiate(cfg.road)
+    assert GridSpec() == instantiate(cfg.grid)
+    assert LabelSpec() == instantiate(cfg.labels)
+    assert SampleSpec() == instantiate(cfg.samples, split=tuple(cfg.samples.split))
+    bare = Flow("bare", vehs_per_hour=1.0, vtypes=())
+    for name, flow in cfg.flow_defs.items():
+        assert (bare.depart_speed, bare.depart_lane) == (flow.depart_speed, flow.depart_lane), name
 
 
 def test_bad_input_cli_one_line_nonzero_exit_nothing_written(tmp_path):
