@@ -48,7 +48,7 @@ class Tracks:
     data: np.ndarray  # (3, total) float64 rows frame, localX, localY
 
     @classmethod
-    def from_dict(cls, tracks: dict[tuple[int, int], np.ndarray]) -> "Tracks":
+    def from_dict(cls, tracks: dict[tuple[int, int], np.ndarray]) -> Tracks:
         keys = sorted(tracks)
         arrays = [np.asarray(tracks[k], dtype=np.float64).reshape(3, -1) for k in keys]
         length = np.array([a.shape[1] for a in arrays], dtype=np.int64)
@@ -84,12 +84,12 @@ class Tracks:
         for i in range(n_ds):
             for j in range(n_veh):
                 cell[i, j] = np.zeros((0, 0))
-        for (ds, veh), s, n in zip(self.keys, self.start, self.length):
+        for (ds, veh), s, n in zip(self.keys, self.start, self.length, strict=True):
             cell[ds - 1, veh - 1] = self.data[:, s : s + n]
         return cell
 
     @classmethod
-    def from_cell(cls, cell: np.ndarray) -> "Tracks":
+    def from_cell(cls, cell: np.ndarray) -> Tracks:
         tracks = {}
         cell = np.atleast_2d(cell)
         for i in range(cell.shape[0]):
@@ -167,7 +167,9 @@ def detect_format(root: str | os.PathLike) -> str:
     for fmt in FORMATS:
         if split_path(root, "train", fmt).exists():
             return fmt
-    raise DatasetError(f"no dataset in '{root}': expected TrainSet.npz or TrainSet.mat (run datagen/record.py)")
+    raise DatasetError(
+        f"no dataset in '{root}': expected TrainSet.npz or TrainSet.mat (run datagen/record.py)"
+    )
 
 
 def load_split(root: str | os.PathLike, split: str, fmt: str | None = None) -> SplitData:
@@ -192,7 +194,9 @@ def load_split(root: str | os.PathLike, split: str, fmt: str | None = None) -> S
     except Exception as exc:  # corrupt zip / mat / missing key
         raise DatasetError(f"corrupt dataset file '{path}': {type(exc).__name__}: {exc}") from None
     if traj.ndim != 2 or traj.shape[1] <= N_TRAJ_META:
-        raise DatasetError(f"corrupt dataset file '{path}': traj has shape {traj.shape}, expected (N, 8 + grid)")
+        raise DatasetError(
+            f"corrupt dataset file '{path}': traj has shape {traj.shape}, expected (N, 8 + grid)"
+        )
     return SplitData(np.asarray(traj, dtype=np.float64), tracks)
 
 

@@ -1,5 +1,5 @@
 """Atomic file writes: write to a temporary name beside the target, then rename, so a reader never sees
-a half-written file and a failed write leaves the older file in place (DEVELOPERS.md, Standards).
+a half-written file and a failed write leaves the older file in place.
 The one implementation the exporters, the evaluation's episode files and its reports use."""
 
 from __future__ import annotations
@@ -7,8 +7,8 @@ from __future__ import annotations
 import contextlib
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[str], None]) -> Path:

@@ -19,17 +19,22 @@ import numpy as np
 
 @dataclass(frozen=True)
 class GridSpec:
-    """Social grid geometry (conf/grid/*.yaml)."""
+    """Social grid geometry (conf/grid/*.yaml); the defaults are the paper's grid, conf/grid/sumo.yaml."""
 
     cells: int = 49
+    """Longitudinal cells per lane (G, odd: the target's cell is the middle one)."""
     cell_length: float = 4.5
+    """Cell length in the data's length unit (paper: one vehicle length)."""
     lanes: int = 3
+    """Left, own and right lane."""
     left_step: int = 1
     """Lane-id step towards the left: +1 for SUMO (index grows to the left), -1 for NGSIM."""
 
     def __post_init__(self) -> None:
         if self.cells < 1 or self.cells % 2 == 0 or self.cell_length <= 0 or self.lanes != 3:
-            raise ValueError(f"grid: need an odd number of cells > 0, cell_length > 0 and 3 lanes, got {self}")
+            raise ValueError(
+                f"grid: need an odd number of cells > 0, cell_length > 0 and 3 lanes, got {self}"
+            )
         if self.left_step not in (-1, 1):
             raise ValueError(f"grid: left_step must be +1 or -1, got {self.left_step}")
 

@@ -1,4 +1,6 @@
-"""The recorder's job: validate the config, simulate the flows, build the tables, write them atomically."""
+"""The recording job behind ``datagen/record.py``: every input checked into one :class:`RecordJob` before
+SUMO starts, the flows simulated in parallel processes (each into its tables), the tables split by
+vehicle, and the dataset written whole with its ``meta.json`` (:mod:`datagen.writer`)."""
 
 from __future__ import annotations
 
@@ -13,9 +15,9 @@ import numpy as np
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from datagen.dataset import FORMATS, META_FILE, SplitData
+from datagen.dataset import FORMATS, META_FILE, TRAJ_COLUMNS, SplitData
 from datagen.grid import GridSpec
-from datagen.labels import LabelSpec
+from datagen.labels import BRAKING, KEEP, LEFT_CHANGE, NORMAL, RIGHT_CHANGE, LabelSpec
 from datagen.perturbations import Perturbations
 from datagen.road import Road
 from datagen.scenario import Flow, SumoOptions, sumo_version
@@ -33,6 +35,8 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class RecordJob:
+    """Everything one recording needs, checked (:func:`parse_job`); ``conf/record.yaml`` names each field."""
+
     road: Road
     grid: GridSpec
     labels: LabelSpec
@@ -82,7 +86,9 @@ def parse_job(cfg: DictConfig) -> RecordJob:
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
     if abs(sum(samples.split) - 1.0) > 1e-9 or min(samples.split) < 0:
-        raise ConfigError(f"samples.split must be three non-negative fractions summing to 1, got {list(samples.split)}")
+        raise ConfigError(
+            f"samples.split must be three non-negative fractions summing to 1, got {list(samples.split)}"
+        )
     if samples.anchor_stride < 1:
         raise ConfigError(f"samples.anchor_stride must be >= 1, got {samples.anchor_stride}")
     return RecordJob(
@@ -124,6 +130,7 @@ def _check_out_dir(out_dir: Path) -> None:
 
 # ------------------------------------------------------------------------------------- the work
 def _simulate(args) -> tuple[FlowTables, dict]:
+    """One flow, in a worker process: SUMO, then its tables (so that they are built in parallel too)."""
     job, i, queue = args
     flow = job.flows[i]
     tick = (lambda: queue.put(i)) if queue is not None else None
@@ -155,7 +162,7 @@ def _simulate(args) -> tuple[FlowTables, dict]:
 
 def _vtype_counts(vtypes: list[str]) -> dict[str, int]:
     names, counts = np.unique(np.array(vtypes, dtype=str), return_counts=True)
-    return {str(n): int(c) for n, c in zip(names, counts)}
+    return {str(n): int(c) for n, c in zip(names, counts, strict=True)}
 
 
 def simulate_flows(job: RecordJob) -> tuple[list[FlowTables], list[dict]]:
@@ -209,9 +216,12 @@ def _drain(queue, bars, timeout: float) -> None:
 
 
 def class_counts(traj: np.ndarray) -> dict:
-    lat = {name: int(np.sum(traj[:, 6] == k)) for k, name in ((1, "keep"), (2, "left"), (3, "right"))}
-    lon = {name: int(np.sum(traj[:, 7] == k)) for k, name in ((1, "normal"), (2, "braking"))}
-    return {"lat": lat, "lon": lon}
+    """Rows per maneuver class (:mod:`datagen.labels`) of a ``traj`` table."""
+    lat, lon = traj[:, TRAJ_COLUMNS.index("lat")], traj[:, TRAJ_COLUMNS.index("lon")]
+    lat_classes = ((KEEP, "keep"), (LEFT_CHANGE, "left"), (RIGHT_CHANGE, "right"))
+    lat_counts = {name: int(np.sum(lat == k)) for k, name in lat_classes}
+    lon_counts = {name: int(np.sum(lon == k)) for k, name in ((NORMAL, "normal"), (BRAKING, "braking"))}
+    return {"lat": lat_counts, "lon": lon_counts}
 
 
 def build_meta(job: RecordJob, cfg: DictConfig, splits: dict[str, SplitData], stats: list[dict]) -> dict:
@@ -231,8 +241,7 @@ def build_meta(job: RecordJob, cfg: DictConfig, splits: dict[str, SplitData], st
             "localY": "longitudinal position x of the front bumper (m)",
             "laneId": "SUMO lane index, 0 = rightmost, grows to the left",
         },
-        "traj_columns": ["dsId", "vehId", "frame", "localX", "localY", "laneId", "lat", "lon"]
-        + [f"grid_{k}" for k in range(job.grid.size)],
+        "traj_columns": [*TRAJ_COLUMNS, *(f"grid_{k}" for k in range(job.grid.size))],
         "grid": asdict(job.grid),
         "perturbations": asdict(job.perturbations),
         "labels": asdict(job.labels),
@@ -240,11 +249,15 @@ def build_meta(job: RecordJob, cfg: DictConfig, splits: dict[str, SplitData], st
         "road": asdict(job.road),
         "datasets": [
             {"dsId": i + 1, "flow": f.name, **{k: v for k, v in st.items() if not k.endswith("_s")}}
-            for i, (f, st) in enumerate(zip(job.flows, stats))
+            for i, (f, st) in enumerate(zip(job.flows, stats, strict=True))
         ],
         "counts": {
-            s: {"rows": int(len(d.traj)), "vehicles": int(len(np.unique(d.traj[:, :2], axis=0))) if len(d.traj) else 0,
-                "tracks": len(d.tracks), "maneuvers": class_counts(d.traj)}
+            s: {
+                "rows": int(len(d.traj)),
+                "vehicles": int(len(np.unique(d.traj[:, :2], axis=0))) if len(d.traj) else 0,
+                "tracks": len(d.tracks),
+                "maneuvers": class_counts(d.traj),
+            }
             for s, d in splits.items()
         },
         "config": config,
@@ -252,11 +265,15 @@ def build_meta(job: RecordJob, cfg: DictConfig, splits: dict[str, SplitData], st
 
 
 def summary(meta: dict, out_dir: Path, wall_s: float) -> str:
+    """The table the recorder prints at the end: vehicles and rows per flow, rows and classes per split."""
     lines = [f"recorded {len(meta['datasets'])} flow(s) into {out_dir}/ ({meta['format']}) in {wall_s:.1f} s"]
     lines.append(f"  {'dsId':>4} {'flow':>7} {'vehicles':>9} {'rows':>8}")
     for d in meta["datasets"]:
         lines.append(f"  {d['dsId']:>4} {d['flow']:>7} {d['vehicles']:>9} {d['rows']:>8}")
-    lines.append(f"  {'split':>12} {'rows':>8} {'vehicles':>9} {'keep':>7} {'left':>6} {'right':>6} {'normal':>7} {'brake':>6}")
+    lines.append(
+        f"  {'split':>12} {'rows':>8} {'vehicles':>9} {'keep':>7} {'left':>6} {'right':>6} "
+        f"{'normal':>7} {'brake':>6}"
+    )
     for s, c in meta["counts"].items():
         m = c["maneuvers"]
         lines.append(

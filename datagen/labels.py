@@ -22,12 +22,17 @@ NORMAL, BRAKING = 1, 2
 
 @dataclass(frozen=True)
 class LabelSpec:
-    """Labelling windows (conf/record.yaml ``labels``), in frames."""
+    """Labelling windows in frames; the defaults are the reference preprocessing's (conf/record.yaml
+    ``labels``)."""
 
     lat_window: int = 40
+    """A lane change within +-this many frames of a row labels it left or right."""
     lon_past: int = 30
+    """Frames of past speed."""
     lon_future: int = 50
+    """Frames of future speed."""
     brake_ratio: float = 0.8
+    """Braking when the future mean speed is below this times the past mean speed."""
 
 
 def lateral_labels(lane: np.ndarray, spec: LabelSpec, left_step: int = 1) -> np.ndarray:

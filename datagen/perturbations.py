@@ -29,7 +29,9 @@ class Perturbations:
     def __post_init__(self) -> None:
         ranges = (self.speed_factor, self.duration_s)
         if self.rate_per_hour < 0 or any(len(r) != 2 or not 0 < r[0] <= r[1] for r in ranges):
-            raise ValueError(f"perturbations: need rate_per_hour >= 0 and increasing positive ranges, got {self}")
+            raise ValueError(
+                f"perturbations: need rate_per_hour >= 0 and increasing positive ranges, got {self}"
+            )
 
     @classmethod
     def from_config(cls, cfg) -> Perturbations:

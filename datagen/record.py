@@ -1,6 +1,8 @@
-"""python datagen/record.py [duration=1000] [flows=[light,dense]] [seed=42] [out_dir=data/sumo] [format=npz|mat]
+"""python datagen/record.py [duration=1000] [flows=[light,dense]] [seed=42] [out_dir=data/sumo]
+                         [format=npz|mat] [workers=2] [gui=true]
 
-Simulate the highway flows in SUMO and record them as NGSIM-style tensors (see datagen/job.py).
+Simulate the highway flows in SUMO and record them as NGSIM-style tensors (README, 1.; the job is
+:func:`datagen.job.record`, its config ``conf/record.yaml``). Bad input: one line on stderr, exit 1.
 """
 
 import sys

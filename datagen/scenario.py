@@ -1,4 +1,6 @@
-"""The highway scenario in SUMO's own files: the network (netconvert) and the traffic flows (routes).
+"""The highway scenario as SUMO runs it: the network (built by SUMO's netconvert), the traffic flows and
+their vehicle types (the routes file), SUMO's command line and its start (libsumo in-process, or sumo-gui
+through TraCI). The recorder and the closed-loop evaluation both build their simulations here.
 
 Surrounding vehicles (paper, Simulation): IDM car following, LC2013 lane changing with the tendency to
 keep right cancelled (``lcKeepRight=0``) and overtaking allowed on every lane (``lcOvertakeRight=1``).
@@ -18,7 +20,7 @@ from datagen.road import Road
 EDGE_ID = "highway"
 ROUTE_ID = "highway_route"
 DEFAULT_LENGTH = 5.0
-"""SUMO's default passenger-car length (m); the paper's b."""
+"""SUMO's default vehicle length (m), for a vehicle type that sets none (conf/vtype/*.yaml set theirs)."""
 
 
 def sumo_home() -> str:
@@ -38,6 +40,7 @@ def sumo_binary(name: str) -> str:
 
 
 def sumo_version() -> str:
+    """The installed SUMO's version line (recorded in meta.json)."""
     out = subprocess.run([sumo_binary("sumo"), "--version"], capture_output=True, text=True, check=True)
     return out.stdout.splitlines()[0].strip()
 
@@ -53,7 +56,8 @@ class VehicleType:
 
 @dataclass(frozen=True)
 class Flow:
-    """One traffic flow (conf/flow/*.yaml): Poisson arrivals of ``vehs_per_hour`` over all lanes."""
+    """One traffic flow (conf/flow/*.yaml): Poisson arrivals of ``vehs_per_hour`` over all lanes; the
+    depart defaults are the flows' in conf/flow."""
 
     name: str
     vehs_per_hour: float
@@ -62,7 +66,7 @@ class Flow:
     depart_lane: str = "random"
 
     @classmethod
-    def from_config(cls, name: str, cfg) -> "Flow":
+    def from_config(cls, name: str, cfg) -> Flow:
         vtypes = tuple(
             VehicleType(str(k), float(v["probability"]), dict(v.get("attributes", {})))
             for k, v in cfg["vtypes"].items()
@@ -73,8 +77,8 @@ class Flow:
             name=name,
             vehs_per_hour=float(cfg["vehs_per_hour"]),
             vtypes=vtypes,
-            depart_speed=str(cfg.get("depart_speed", "desired")),
-            depart_lane=str(cfg.get("depart_lane", "random")),
+            depart_speed=str(cfg.get("depart_speed", cls.depart_speed)),
+            depart_lane=str(cfg.get("depart_lane", cls.depart_lane)),
         )
 
 
@@ -143,14 +147,20 @@ def routes_xml(flows: list[Flow], begin: float, end: float, extra_vtypes: str = 
 
 @dataclass(frozen=True)
 class SumoOptions:
-    """SUMO run options (conf/record.yaml ``sumo``)."""
+    """SUMO run options (conf/sumo/default.yaml)."""
 
-    step_length: float = 0.1
-    lanechange_duration: float = 3.0
-    extra_args: tuple[str, ...] = ()
+    step_length: float
+    """Simulation step (s): T_s, one frame of the recording."""
+    lanechange_duration: float
+    """Time (s) SUMO takes to move a lane change across, instead of jumping."""
+    extra_args: tuple[str, ...]
+    """Further SUMO command-line arguments, as they are."""
 
 
-def sumo_command(net: Path, routes: Path, seed: int, end: float, opts: SumoOptions, gui: bool = False) -> list[str]:
+def sumo_command(
+    net: Path, routes: Path, seed: int, end: float, opts: SumoOptions, gui: bool = False
+) -> list[str]:
+    """SUMO's command line for ``net`` and ``routes``, from time 0 to ``end`` (s)."""
     return [
         sumo_binary("sumo-gui" if gui else "sumo"),
         "--net-file", str(net),
@@ -168,7 +178,8 @@ def sumo_command(net: Path, routes: Path, seed: int, end: float, opts: SumoOptio
 
 
 def start_sumo(cmd: list[str], gui: bool = False):
-    """Start SUMO in-process through libsumo (or sumo-gui through TraCI when ``gui``); returns the API module."""
+    """Start SUMO in-process through libsumo (or sumo-gui through TraCI when ``gui``); returns the API
+    module (``libsumo`` or ``traci``, the same functions)."""
     sumo_home()
     if gui:
         if not os.environ.get("DISPLAY"):

@@ -4,17 +4,24 @@ from __future__ import annotations
 
 import tempfile
 from dataclasses import dataclass
-from pathlib import Path
-
 from itertools import chain
 from operator import itemgetter
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from datagen.perturbations import Perturbations
 from datagen.road import Road
-from datagen.scenario import DEFAULT_LENGTH, Flow, SumoOptions, build_network, routes_xml, start_sumo, sumo_command
+from datagen.scenario import (
+    DEFAULT_LENGTH,
+    Flow,
+    SumoOptions,
+    build_network,
+    routes_xml,
+    start_sumo,
+    sumo_command,
+)
 
 
 @dataclass

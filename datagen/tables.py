@@ -1,4 +1,5 @@
-"""From raw flow recordings to the NGSIM-style ``traj`` / ``tracks`` tables and the train/val/test split."""
+"""From a flow's recording to the NGSIM-style ``traj`` / ``tracks`` tables (:mod:`datagen.dataset`):
+tracks, maneuver labels, anchor rows with their social grids, and the train/val/test split by vehicle."""
 
 from __future__ import annotations
 
@@ -6,21 +7,25 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from datagen.dataset import SplitData, Tracks
+from datagen.dataset import N_TRAJ_META, SplitData, Tracks
 from datagen.grid import GridSpec, social_grid
 from datagen.labels import LabelSpec, lateral_labels, longitudinal_labels
-from datagen.simulate import FlowRecording
 from datagen.road import LEFT, Road
+from datagen.simulate import FlowRecording
 
 
 @dataclass(frozen=True)
 class SampleSpec:
-    """Which anchor rows become samples (conf/record.yaml ``samples``)."""
+    """Which anchor rows become samples; the defaults are conf/record.yaml's ``samples``."""
 
-    history_frames: int = 30  # t_h: 3 s of history before the anchor frame (SPEC, Dataset)
+    history_frames: int = 30
+    """t_h: frames of history every sample has before its anchor frame (paper: the most recent 30 frames)."""
     min_future_frames: int = 1
+    """Frames of future every sample has at least."""
     anchor_stride: int = 10
+    """Anchor rows only at frames divisible by this (10: one per vehicle and second)."""
     split: tuple[float, float, float] = (0.7, 0.1, 0.2)
+    """Train, val and test fractions of each flow's vehicles."""
 
 
 @dataclass
@@ -50,7 +55,7 @@ def flow_tables(
     valid = np.ones(len(rec.veh), dtype=bool)
     tracks: dict[tuple[int, int], np.ndarray] = {}
     dropped = 0
-    for s, e in zip(starts, ends):
+    for s, e in zip(starts, ends, strict=True):
         fr = rec.frame[s:e]
         if np.any(np.diff(fr) != 1):  # a gap (teleport): the track is not usable as a trajectory
             valid[s:e] = False
@@ -76,7 +81,7 @@ def flow_tables(
     f_starts = np.concatenate([[0], bounds])
     f_ends = np.concatenate([bounds, [len(order)]])
     rows = []
-    for s, e in zip(f_starts, f_ends):
+    for s, e in zip(f_starts, f_ends, strict=True):
         if fr_sorted[s] % samples.anchor_stride:
             continue
         members = order[s:e]
@@ -98,13 +103,15 @@ def flow_tables(
             ]
         ).astype(np.float64)
         rows.append(np.hstack([meta, g.astype(np.float64)]))
-    traj = np.vstack(rows) if rows else np.zeros((0, 8 + grid.size))
+    traj = np.vstack(rows) if rows else np.zeros((0, N_TRAJ_META + grid.size))
     traj = traj[np.lexsort((traj[:, 2], traj[:, 1]))]
     return FlowTables(ds_id, traj, tracks, n_vehicles=len(starts), dropped_vehicles=dropped)
 
 
-def split_vehicles(veh_ids: np.ndarray, fractions: tuple[float, float, float], seed: int) -> dict[str, np.ndarray]:
-    """Disjoint train/val/test sets of vehicle ids (a seeded permutation cut 70/10/20)."""
+def split_vehicles(
+    veh_ids: np.ndarray, fractions: tuple[float, float, float], seed: int
+) -> dict[str, np.ndarray]:
+    """Disjoint train/val/test sets of vehicle ids: a seeded permutation cut at ``fractions``."""
     ids = np.sort(np.unique(veh_ids))
     perm = np.random.default_rng(seed).permutation(ids)
     n_train = int(round(fractions[0] * len(ids)))
@@ -126,11 +133,11 @@ def split_tables(flows: list[FlowTables], samples: SampleSpec, seed: int) -> dic
         sets = split_vehicles(vehicles, samples.split, seed * 1000 + ft.ds_id)
         for name, ids in sets.items():
             rows = ft.traj[np.isin(ft.traj[:, 1].astype(np.int64), ids)]
-            needed = np.union1d(rows[:, 1], rows[:, 8:].ravel()).astype(np.int64)
+            needed = np.union1d(rows[:, 1], rows[:, N_TRAJ_META:].ravel()).astype(np.int64)
             needed = needed[needed > 0]
             parts[name].append((rows, {(ft.ds_id, int(v)): ft.tracks[(ft.ds_id, int(v))] for v in needed}))
     for name, items in parts.items():
-        traj = np.vstack([r for r, _ in items]) if items else np.zeros((0, 8))
+        traj = np.vstack([r for r, _ in items]) if items else np.zeros((0, N_TRAJ_META))
         tracks: dict = {}
         for _, t in items:
             tracks.update(t)
