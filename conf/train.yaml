@@ -1,4 +1,4 @@
-# python cslstm/train.py [key=value ...]: train CS-LSTM on an NGSIM-style dataset (issue #3), then export
+# python cslstm/train.py [key=value ...]: train CS-LSTM on an NGSIM-style dataset (README, 2.), then export
 # the best model as TorchScript (export_path) with its JSON sidecar.
 #   data=ngsim data.root=DIR      the reference NGSIM preprocessing's TrainSet/ValSet/TestSet.mat (feet)
 #   ckpt_path=last                resume a killed run from checkpoints/last.ckpt

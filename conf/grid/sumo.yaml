@@ -3,4 +3,4 @@ _target_: datagen.grid.GridSpec
 cells: 49          # G, paper
 cell_length: 4.5   # m, "one vehicle length", paper
 lanes: 3           # left, own, right (Deo & Trivedi 2018)
-left_step: 1       # SUMO lane index grows to the left (SPEC, Coordinates)
+left_step: 1       # SUMO lane index grows to the left (datagen/road.py)

@@ -2,7 +2,7 @@
 
     python tests/bench/bench_record.py [--flow dense] [--duration 300] [--repeats 3] [--no-full]
 
-Prints one JSON object as its last line. Target (issue #2): recording <= 1.5x plain stepping; the default
+Prints one JSON object as its last line. Target: recording <= 1.5x plain stepping; the default
 4 x 1000 s recording in about a minute on 2 cores.
 """
 
