@@ -5,13 +5,12 @@ import math
 
 import numpy as np
 import pytest
+from conftest import compose_config
 from hydra.utils import instantiate
 
 from controller.control import ControlParams, LaneChangeController
 from controller.vehicle import VehicleParams, rk4_step
 from datagen.road import Road
-
-from conftest import compose_config
 
 ROAD = Road()
 

@@ -4,13 +4,12 @@ import math
 
 import numpy as np
 import pytest
+from conftest import compose_config
 from hydra.utils import instantiate
 
 from controller.decision import (Decision, DecisionParams, EgoLongState, LaneChangeDecision, LaneScene,
                                  lane_constraints_met, lane_cost, select_lane)
 from datagen.road import Road
-
-from conftest import compose_config
 
 S0, V0 = 500.0, 25.0
 

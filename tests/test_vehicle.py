@@ -4,12 +4,11 @@ import math
 
 import numpy as np
 import pytest
+from conftest import compose_config
 from hydra.utils import instantiate
 
 from controller.vehicle import (VehicleParams, VehicleState, casadi_dynamics, casadi_rk4, dynamics,
                                 rk4_step)
-
-from conftest import compose_config
 
 DT = 0.1
 
