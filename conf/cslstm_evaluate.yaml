@@ -1,13 +1,12 @@
 # python cslstm/evaluate.py [checkpoint=checkpoints/cslstm.pt] [data=ngsim data.root=DIR] [split=test]
-# Test-set RMSE at 1..5 s and NLL of an exported CS-LSTM against frozen time; writes
+# Test-set RMSE at 1..5 s and NLL of an exported CS-LSTM against frozen time (README, 2.); writes
 # out_dir/metrics.json and the paper's Fig. 3 style plot. The checkpoint's sidecar defines t_h, t_f, d_s;
 # the dataset's grid, units and frame rate must match it.
 defaults:
   - data: sumo
   - predictor@frozen_time: frozen_time   # the baseline: the closed loop's frozen-time predictor, same function
   - _self_
-  - override hydra/job_logging: stdout
-  - override hydra/hydra_logging: disabled
+  - hydra: default
 
 checkpoint: checkpoints/cslstm.pt
 split: test
@@ -16,7 +15,6 @@ out_dir: results/cslstm
 n_plot: 4            # test cases in the Fig. 3 style plot (at the 50/80/95/99 % quantiles of frozen time's 5 s error)
 plot: true
 
-hydra:
-  output_subdir: null
-  run:
-    dir: .
+frozen_time:         # offline, the baseline predicts the dataset's future at its frame rate
+  horizon: ${data.t_f}
+  frame_rate_hz: ${data.frame_rate_hz}

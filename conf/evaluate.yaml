@@ -1,12 +1,11 @@
 # python controller/evaluate.py [suite=full] [checkpoint=...] [flows=[...]] [seeds=[...]] [duration=...]
 #                               [policies=[...]] [out_dir=...] [gui=true]
-# The paper's closed-loop experiment (issue #5): on identical traffic (same flow, same seed), the ego is
+# The paper's closed-loop experiment (paper, Simulation; README, 3.): on identical traffic (same flow, same seed), the ego is
 # driven by SUMO's own driver (sumo), by MPC + frozen-time prediction and by MPC + CS-LSTM prediction.
 # Episodes are (flow, seed) pairs, run in parallel through Hydra's multirun (joblib launcher here; the
 # same config runs on the Ray or submitit launchers); every policy of an episode runs in the same job.
 defaults:
   - road: highway
-  - grid: sumo
   - flow@flow_defs.light: light
   - flow@flow_defs.medium: medium
   - flow@flow_defs.dense: dense
@@ -16,11 +15,12 @@ defaults:
   - controller/control@control
   - predictor@predictors.frozen_time: frozen_time
   - predictor@predictors.cslstm: cslstm
+  - sumo: default
+  - perturbations: default
   - suite: default
   - _self_
+  - hydra: default
   - override hydra/launcher: local   # conf/hydra/launcher/local.yaml: joblib, 2 workers
-  - override hydra/job_logging: stdout
-  - override hydra/hydra_logging: disabled
 
 checkpoint: checkpoints/cslstm.pt   # TorchScript export of cslstm/train.py (+ its .json sidecar)
 policies: [sumo, frozen_time, cslstm]
@@ -31,19 +31,9 @@ episode:            # set per job by the sweeper below (one job = one flow and s
   flow: ${flows.0}
   seed: ${seeds.0}
 
-sumo:
-  _target_: datagen.traffic.SumoOptions
-  step_length: 0.1          # s, T_s
-  lanechange_duration: 3.0  # s, as the recorder
-  extra_args: []
-perturbations:              # as the recorder (conf/record.yaml)
-  rate_per_hour: 20
-  speed_factor: [0.4, 0.8]
-  duration_s: [2.0, 5.0]
-
 ego:
   _target_: controller.sumo_env.EgoParams
-  length: 5.0        # m, b (paper)
+  length: ${decision.b}   # m, b (paper, Lane-change Decision, Constraints)
   width: 1.8         # m
   v_ref: ${decision.v_ref}
   depart_x: 600.0    # m, after the road's 400 m warm-up section
@@ -71,14 +61,14 @@ evaluation:
 
 perception:
   _target_: controller.perception.PerceptionParams
-  perception_range: 110.0   # m, SPEC
-  history_frames: 30        # 3 s at 10 Hz
+  perception_range: 110.0   # m: "vehicles within 110 m" (paper, Future State Prediction)
+  history_frames: 30        # "the most recent 30 frames" (+ the current one), 3 s (paper, Future State Prediction)
   track_range: 160.0        # m
 
 loop:
   _target_: controller.closed_loop.LoopParams
   settle_tol_y: 0.2         # m, decisions are taken when driving straight in the target lane (paper)
-  min_gap: 10.0             # m, 2b
+  min_gap: ${decision.ds_min}   # m, 2b: gap violations are counted below the decision's hard gap bound
   cut_in_window_s: 1.0
   context_range: 160.0
   default_width: 1.8
@@ -86,7 +76,6 @@ loop:
 
 hydra:
   mode: MULTIRUN
-  output_subdir: null
   sweep:
     dir: ${out_dir}/.jobs
     subdir: ${hydra.job.num}

@@ -1,5 +1,5 @@
-# python cslstm/train.py [key=value ...]: train CS-LSTM (Deo & Trivedi 2018) on an NGSIM-style dataset, then
-# export the best model as TorchScript (export_path) with its JSON sidecar.
+# python cslstm/train.py [key=value ...]: train CS-LSTM (Deo & Trivedi 2018) on an NGSIM-style dataset
+# (README, 2.), then export the best model as TorchScript (export_path) with its JSON sidecar.
 #   data=ngsim data.root=DIR      the reference NGSIM preprocessing's TrainSet/ValSet/TestSet.mat (feet)
 #   ckpt_path=last                resume a killed run from checkpoints/last.ckpt
 #   trainer.accelerator=cpu trainer.devices=2 trainer.strategy=ddp    (Lightning's own; gpu: trainer=gpu)
@@ -10,8 +10,7 @@ defaults:
   - module: cslstm
   - trainer: cpu
   - _self_
-  - override hydra/job_logging: stdout
-  - override hydra/hydra_logging: disabled
+  - hydra: default
 
 seed: 42
 horizons_s: [1, 2, 3, 4, 5]   # s, RMSE horizons of validation and of the test table
@@ -38,7 +37,3 @@ logger:
   save_dir: ${log_dir}
   name: cslstm
 
-hydra:
-  output_subdir: null
-  run:
-    dir: .

@@ -24,9 +24,9 @@ from omegaconf import DictConfig, OmegaConf
 from controller.sumo_env import EgoParams
 from controller.closed_loop import SUMO_POLICY, EpisodeSpec, LoopParams, MPCDriver, failed_episode, run_episode
 from datagen.files import atomic_write_bytes, atomic_write_text
-from datagen.pipeline import perturbations as parse_perturbations
+from datagen.perturbations import Perturbations
 from datagen.road import Road
-from datagen.traffic import Flow
+from datagen.scenario import Flow
 
 log = logging.getLogger(__name__)
 
@@ -72,24 +72,9 @@ def validate(cfg: DictConfig) -> None:
 
 
 def check_consistency(cfg: DictConfig) -> None:
-    """The values several config groups must agree on (one line naming both keys where they do not)."""
-    dt = float(cfg.sumo.step_length)
-    pairs = [
-        ("decision.T_s", float(cfg.decision.T_s), "sumo.step_length", dt),
-        ("control.T_s", float(cfg.control.T_s), "sumo.step_length", dt),
-        ("control.T", int(cfg.control.T), "decision.T", int(cfg.decision.T)),
-        ("ego.length", float(cfg.ego.length), "decision.b", float(cfg.decision.b)),
-        ("loop.min_gap", float(cfg.loop.min_gap), "decision.ds_min", float(cfg.decision.ds_min)),
-    ]
-    for name, pred in cfg.predictors.items():
-        pairs.append((f"predictors.{name}.frame_rate_hz", float(pred.frame_rate_hz), "1 / sumo.step_length", 1.0 / dt))
-        if pred.get("history") is not None:
-            pairs.append((f"predictors.{name}.history", int(pred.history), "perception.history_frames", int(cfg.perception.history_frames)))
-        if int(pred.horizon) < int(cfg.decision.T):
-            raise EvaluationError(f"predictors.{name}.horizon={pred.horizon} is shorter than decision.T={cfg.decision.T}")
-    for a, va, b, vb in pairs:
-        if abs(va - vb) > 1e-9 * max(1.0, abs(vb)):
-            raise EvaluationError(f"{a}={va:g} must equal {b}={vb:g}")
+    """The values several config groups must agree on and that are set independently (one line naming both
+    keys where they do not). Shared values (T, T_s, b, the frame rate, the history) are interpolated from
+    one place in conf/, and the CS-LSTM checks its sidecar against them when it loads."""
     if float(cfg.loop.context_range) < float(cfg.perception.track_range):
         raise EvaluationError(f"loop.context_range={cfg.loop.context_range} must cover perception.track_range={cfg.perception.track_range}")
 
@@ -158,7 +143,7 @@ def run_job(cfg: DictConfig) -> dict:
     road = evaluation_road(cfg)
     flow = Flow.from_config(flow_name, cfg.flow_defs[flow_name])
     opts = instantiate(cfg.sumo, extra_args=tuple(cfg.sumo.extra_args))
-    perturb = parse_perturbations(cfg.perturbations)
+    perturb = Perturbations.from_config(cfg.perturbations)
     ego = ego_params(cfg)
     loop: LoopParams = instantiate(cfg.loop)
     spec_kw = dict(flow=flow, seed=seed, duration=float(cfg.duration), warmup_time=warmup_time(cfg, road),

@@ -1,6 +1,8 @@
-"""python datagen/record.py [duration=1000] [flows=[light,dense]] [seed=42] [out_dir=data/sumo] [format=npz|mat]
+"""python datagen/record.py [duration=1000] [flows=[light,dense]] [seed=42] [out_dir=data/sumo]
+                         [format=npz|mat] [workers=2] [gui=true]
 
-Simulate the highway flows in SUMO and record them as NGSIM-style tensors (see datagen/pipeline.py).
+Simulate the highway flows in SUMO and record them as NGSIM-style tensors (README, 1.; the job is
+:func:`datagen.job.record`, its config ``conf/record.yaml``). Bad input: one line on stderr, exit 1.
 """
 
 import sys
@@ -9,7 +11,7 @@ import hydra
 from omegaconf import DictConfig
 
 from datagen.dataset import DatasetError
-from datagen.pipeline import ConfigError, record
+from datagen.job import ConfigError, record
 
 
 @hydra.main(config_path="../conf", config_name="record", version_base=None)

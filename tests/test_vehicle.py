@@ -4,8 +4,8 @@ import math
 
 import numpy as np
 import pytest
+from conftest import compose_config
 from hydra.utils import instantiate
-from omegaconf import OmegaConf
 
 from controller.vehicle import (VehicleParams, VehicleState, casadi_dynamics, casadi_rk4, dynamics,
                                 rk4_step)
@@ -15,7 +15,7 @@ DT = 0.1
 
 @pytest.fixture(scope="module")
 def vp() -> VehicleParams:
-    return instantiate(OmegaConf.load("conf/controller/vehicle.yaml"))
+    return instantiate(compose_config("evaluate").vehicle)
 
 
 def simulate(vp, X, U, n, feedback=None):

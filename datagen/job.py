@@ -1,12 +1,11 @@
-"""The recorder's job: validate the config, simulate the flows, build the tables, write them atomically."""
+"""The recording job behind ``datagen/record.py``: every input checked into one :class:`RecordJob` before
+SUMO starts, the flows simulated in parallel processes (each into its tables), the tables split by
+vehicle, and the dataset written whole with its ``meta.json`` (:mod:`datagen.writer`)."""
 
 from __future__ import annotations
 
-import hashlib
 import multiprocessing as mp
 import os
-import shutil
-import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
@@ -16,13 +15,15 @@ import numpy as np
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from datagen.build import FlowTables, SampleSpec, flow_tables, split_tables
-from datagen.dataset import FORMATS, META_FILE, SPLITS, SplitData, meta_bytes, split_path, write_split
+from datagen.dataset import FORMATS, META_FILE, TRAJ_COLUMNS, SplitData
 from datagen.grid import GridSpec
-from datagen.labels import LabelSpec
-from datagen.recorder import record_flow
+from datagen.labels import BRAKING, KEEP, LEFT_CHANGE, NORMAL, RIGHT_CHANGE, LabelSpec
+from datagen.perturbations import Perturbations
 from datagen.road import Road
-from datagen.traffic import Flow, Perturbations, SumoOptions, sumo_version
+from datagen.scenario import Flow, SumoOptions, sumo_version
+from datagen.simulate import record_flow
+from datagen.tables import FlowTables, SampleSpec, flow_tables, split_tables
+from datagen.writer import write_dataset
 
 RUNTIME_KEYS = ("out_dir", "gui", "workers", "progress")
 """Config keys that do not change the data (left out of meta.json, so output stays byte-identical)."""
@@ -34,6 +35,8 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class RecordJob:
+    """Everything one recording needs, checked (:func:`parse_job`); ``conf/record.yaml`` names each field."""
+
     road: Road
     grid: GridSpec
     labels: LabelSpec
@@ -79,10 +82,13 @@ def parse_job(cfg: DictConfig) -> RecordJob:
         grid = instantiate(cfg.grid)
         samples = instantiate(cfg.samples, split=tuple(cfg.samples.split))
         flows = tuple(Flow.from_config(n, cfg.flow_defs[n]) for n in names)
+        perturbations = Perturbations.from_config(cfg.perturbations)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
     if abs(sum(samples.split) - 1.0) > 1e-9 or min(samples.split) < 0:
-        raise ConfigError(f"samples.split must be three non-negative fractions summing to 1, got {list(samples.split)}")
+        raise ConfigError(
+            f"samples.split must be three non-negative fractions summing to 1, got {list(samples.split)}"
+        )
     if samples.anchor_stride < 1:
         raise ConfigError(f"samples.anchor_stride must be >= 1, got {samples.anchor_stride}")
     return RecordJob(
@@ -91,7 +97,7 @@ def parse_job(cfg: DictConfig) -> RecordJob:
         labels=instantiate(cfg.labels),
         samples=samples,
         sumo=instantiate(cfg.sumo, extra_args=tuple(cfg.sumo.extra_args)),
-        perturbations=perturbations(cfg.perturbations),
+        perturbations=perturbations,
         flows=flows,
         duration=duration,
         warmup_time=float(cfg.warmup_time),
@@ -102,13 +108,6 @@ def parse_job(cfg: DictConfig) -> RecordJob:
         workers=max(1, int(cfg.workers)),
         progress=bool(cfg.progress),
     )
-
-
-def perturbations(cfg) -> Perturbations:
-    p = Perturbations(float(cfg.rate_per_hour), tuple(cfg.speed_factor), tuple(cfg.duration_s))
-    if p.rate_per_hour < 0 or not 0 < p.speed_factor[0] <= p.speed_factor[1] or not 0 < p.duration_s[0] <= p.duration_s[1]:
-        raise ConfigError(f"perturbations: need rate_per_hour >= 0 and increasing positive ranges, got {p}")
-    return p
 
 
 def _check_out_dir(out_dir: Path) -> None:
@@ -131,6 +130,7 @@ def _check_out_dir(out_dir: Path) -> None:
 
 # ------------------------------------------------------------------------------------- the work
 def _simulate(args) -> tuple[FlowTables, dict]:
+    """One flow, in a worker process: SUMO, then its tables (so that they are built in parallel too)."""
     job, i, queue = args
     flow = job.flows[i]
     tick = (lambda: queue.put(i)) if queue is not None else None
@@ -162,7 +162,7 @@ def _simulate(args) -> tuple[FlowTables, dict]:
 
 def _vtype_counts(vtypes: list[str]) -> dict[str, int]:
     names, counts = np.unique(np.array(vtypes, dtype=str), return_counts=True)
-    return {str(n): int(c) for n, c in zip(names, counts)}
+    return {str(n): int(c) for n, c in zip(names, counts, strict=True)}
 
 
 def simulate_flows(job: RecordJob) -> tuple[list[FlowTables], list[dict]]:
@@ -216,20 +216,21 @@ def _drain(queue, bars, timeout: float) -> None:
 
 
 def class_counts(traj: np.ndarray) -> dict:
-    lat = {name: int(np.sum(traj[:, 6] == k)) for k, name in ((1, "keep"), (2, "left"), (3, "right"))}
-    lon = {name: int(np.sum(traj[:, 7] == k)) for k, name in ((1, "normal"), (2, "braking"))}
-    return {"lat": lat, "lon": lon}
+    """Rows per maneuver class (:mod:`datagen.labels`) of a ``traj`` table."""
+    lat, lon = traj[:, TRAJ_COLUMNS.index("lat")], traj[:, TRAJ_COLUMNS.index("lon")]
+    lat_classes = ((KEEP, "keep"), (LEFT_CHANGE, "left"), (RIGHT_CHANGE, "right"))
+    lat_counts = {name: int(np.sum(lat == k)) for k, name in lat_classes}
+    lon_counts = {name: int(np.sum(lon == k)) for k, name in ((NORMAL, "normal"), (BRAKING, "braking"))}
+    return {"lat": lat_counts, "lon": lon_counts}
 
 
-def build_meta(job: RecordJob, cfg: DictConfig, splits: dict[str, SplitData], stats: list[dict], digests: dict) -> dict:
+def build_meta(job: RecordJob, cfg: DictConfig, splits: dict[str, SplitData], stats: list[dict]) -> dict:
+    """meta.json's description of the dataset (the writer adds the file entries): units, coordinates,
+    every spec, per-flow and per-split counts and the resolved config (less :data:`RUNTIME_KEYS`)."""
     config = OmegaConf.to_container(cfg, resolve=True)
     for k in RUNTIME_KEYS:
         config.pop(k, None)
     return {
-        "format": job.fmt,
-        "files": {s: split_path(".", s, job.fmt).name for s in SPLITS},
-        "sha256": digests,
-        "digest": hashlib.sha256("".join(digests[s] for s in sorted(digests)).encode()).hexdigest(),
         "seed": job.seed,
         "sumo_version": sumo_version(),
         "units": {"length": "m", "time": "s", "speed": "m/s"},
@@ -240,8 +241,7 @@ def build_meta(job: RecordJob, cfg: DictConfig, splits: dict[str, SplitData], st
             "localY": "longitudinal position x of the front bumper (m)",
             "laneId": "SUMO lane index, 0 = rightmost, grows to the left",
         },
-        "traj_columns": ["dsId", "vehId", "frame", "localX", "localY", "laneId", "lat", "lon"]
-        + [f"grid_{k}" for k in range(job.grid.size)],
+        "traj_columns": [*TRAJ_COLUMNS, *(f"grid_{k}" for k in range(job.grid.size))],
         "grid": asdict(job.grid),
         "perturbations": asdict(job.perturbations),
         "labels": asdict(job.labels),
@@ -249,59 +249,31 @@ def build_meta(job: RecordJob, cfg: DictConfig, splits: dict[str, SplitData], st
         "road": asdict(job.road),
         "datasets": [
             {"dsId": i + 1, "flow": f.name, **{k: v for k, v in st.items() if not k.endswith("_s")}}
-            for i, (f, st) in enumerate(zip(job.flows, stats))
+            for i, (f, st) in enumerate(zip(job.flows, stats, strict=True))
         ],
         "counts": {
-            s: {"rows": int(len(d.traj)), "vehicles": int(len(np.unique(d.traj[:, :2], axis=0))) if len(d.traj) else 0,
-                "tracks": len(d.tracks), "maneuvers": class_counts(d.traj)}
+            s: {
+                "rows": int(len(d.traj)),
+                "vehicles": int(len(np.unique(d.traj[:, :2], axis=0))) if len(d.traj) else 0,
+                "tracks": len(d.tracks),
+                "maneuvers": class_counts(d.traj),
+            }
             for s, d in splits.items()
         },
         "config": config,
     }
 
 
-def write_dataset(job: RecordJob, cfg: DictConfig, splits: dict[str, SplitData], stats: list[dict]) -> dict:
-    """Write every file into a staging folder beside ``out_dir``, then swap it in: an interrupted run leaves
-    the older dataset whole, and never a half-written set."""
-    out_dir = job.out_dir
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    stage = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.partial-", dir=out_dir.parent))
-    try:
-        digests = {}
-        for name, data in splits.items():
-            path = split_path(stage, name, job.fmt)
-            write_split(path, data, job.fmt)
-            digests[name] = _sha256(path)
-        meta = build_meta(job, cfg, splits, stats, digests)
-        (stage / META_FILE).write_bytes(meta_bytes(meta))
-        os.chmod(stage, 0o755)
-        old = None
-        if out_dir.exists():
-            old = out_dir.parent / f".{out_dir.name}.old-{os.getpid()}"
-            os.replace(out_dir, old)
-        os.replace(stage, out_dir)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(stage, ignore_errors=True)
-        raise
-    return meta
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def summary(meta: dict, out_dir: Path, wall_s: float) -> str:
+    """The table the recorder prints at the end: vehicles and rows per flow, rows and classes per split."""
     lines = [f"recorded {len(meta['datasets'])} flow(s) into {out_dir}/ ({meta['format']}) in {wall_s:.1f} s"]
     lines.append(f"  {'dsId':>4} {'flow':>7} {'vehicles':>9} {'rows':>8}")
     for d in meta["datasets"]:
         lines.append(f"  {d['dsId']:>4} {d['flow']:>7} {d['vehicles']:>9} {d['rows']:>8}")
-    lines.append(f"  {'split':>12} {'rows':>8} {'vehicles':>9} {'keep':>7} {'left':>6} {'right':>6} {'normal':>7} {'brake':>6}")
+    lines.append(
+        f"  {'split':>12} {'rows':>8} {'vehicles':>9} {'keep':>7} {'left':>6} {'right':>6} "
+        f"{'normal':>7} {'brake':>6}"
+    )
     for s, c in meta["counts"].items():
         m = c["maneuvers"]
         lines.append(
@@ -318,6 +290,6 @@ def record(cfg: DictConfig) -> dict:
     t0 = time.perf_counter()
     tables, stats = simulate_flows(job)
     splits = split_tables(tables, job.samples, job.seed)
-    meta = write_dataset(job, cfg, splits, stats)
+    meta = write_dataset(job.out_dir, job.fmt, splits, build_meta(job, cfg, splits, stats))
     print(summary(meta, job.out_dir, time.perf_counter() - t0))
     return meta
