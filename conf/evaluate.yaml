@@ -42,7 +42,7 @@ perturbations:              # as the recorder (conf/record.yaml)
   duration_s: [2.0, 5.0]
 
 ego:
-  _target_: controller.sumo_env.EgoParams
+  _target_: controller.loop.sumo_env.EgoParams
   length: 5.0        # m, b (paper)
   width: 1.8         # m
   v_ref: ${decision.v_ref}
@@ -70,13 +70,13 @@ evaluation:
   traffic_tail_s: 120.0   # s of traffic demand after the episode's end
 
 perception:
-  _target_: controller.perception.PerceptionParams
+  _target_: controller.loop.perception.PerceptionParams
   perception_range: 110.0   # m, SPEC
   history_frames: 30        # 3 s at 10 Hz
   track_range: 160.0        # m
 
 loop:
-  _target_: controller.closed_loop.LoopParams
+  _target_: controller.loop.episode.LoopParams
   settle_tol_y: 0.2         # m, decisions are taken when driving straight in the target lane (paper)
   min_gap: 10.0             # m, 2b
   cut_in_window_s: 1.0
@@ -96,4 +96,4 @@ hydra:
       episode.seed: ${csv:${seeds}}
   callbacks:
     report:
-      _target_: controller.experiment.ReportCallback
+      _target_: controller.experiment.config.ReportCallback

@@ -1,9 +1,9 @@
 """Lane-change decision and control by MPC (Zheng, Wang, Lin), the paper's two modules.
 
-- :mod:`controller.vehicle`: dynamic bicycle model (paper, Dynamic Bicycle Model, Table II) as a
+- :mod:`controller.mpc.vehicle`: dynamic bicycle model (paper, Dynamic Bicycle Model, Table II) as a
   CasADi function for the optimiser and a fast numpy RK4 step for the closed-loop plant.
-- :mod:`controller.decision`: per-lane point-mass MPC, an exact LP (paper, Lane-change Decision,
+- :mod:`controller.mpc.decision`: per-lane point-mass MPC, an exact LP (paper, Lane-change Decision,
   Table I) and the lane selection of Algorithm 1.
-- :mod:`controller.control`: lane-change NMPC on the bicycle model (paper, Lane-change Control,
+- :mod:`controller.mpc.control`: lane-change NMPC on the bicycle model (paper, Lane-change Control,
   Table III, Constraints).
 """

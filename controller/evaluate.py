@@ -1,13 +1,13 @@
 """python controller/evaluate.py [suite=full] [checkpoint=checkpoints/cslstm.pt] [flows=[...]] [seeds=[...]]
                                  [duration=120] [policies=[sumo,frozen_time,cslstm]] [out_dir=...] [gui=true]
 
-The paper's closed-loop comparison in SUMO (see controller/experiment.py and conf/evaluate.yaml).
+The paper's closed-loop comparison in SUMO (see controller/experiment/ and conf/evaluate.yaml).
 """
 
 import hydra
 from omegaconf import DictConfig
 
-from controller.experiment import run_job
+from controller.experiment.config import run_job
 
 
 @hydra.main(config_path="../conf", config_name="evaluate", version_base=None)

@@ -75,7 +75,7 @@ def plot_cases(model, ds, win, rate: float, velocity_frames: int, n: int, to_m: 
     import matplotlib.pyplot as plt
     import torch
 
-    from controller.predictors import frozen_time
+    from controller.loop.predictors import frozen_time
 
     full = np.flatnonzero(ds.index.last_col - ds.index.col >= win.t_f)
     if len(full) == 0:

@@ -108,7 +108,7 @@ def evaluate_split(model, ds, *, horizons_s=HORIZONS_S, frame_rate_hz: float = 1
     (a :class:`cslstm.data.TrajectoryBatches`): the metrics.json layout of cslstm/evaluate.py."""
     import numpy as np
 
-    from controller.predictors import frozen_time
+    from controller.loop.predictors import frozen_time
 
     steps = horizon_steps(horizons_s, frame_rate_hz, d_s, t_f // d_s)
     frames = [int(round(h * frame_rate_hz)) for h in horizons_s]

@@ -9,9 +9,9 @@ import sys
 import numpy as np
 import pytest
 
-from controller.closed_loop import EpisodeSpec, PredictionScore, run_episode
-from controller.experiment import ego_params, evaluation_road, make_driver_factory
-from controller.sumo_env import ScriptedVehicle
+from controller.loop.episode import EpisodeSpec, PredictionScore, run_episode
+from controller.experiment.config import ego_params, evaluation_road, make_driver_factory
+from controller.loop.sumo_env import ScriptedVehicle
 from datagen.pipeline import perturbations
 from datagen.traffic import Flow, VehicleType
 from hydra.utils import instantiate

@@ -8,8 +8,8 @@ import pytest
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
-from controller.control import ControlParams, LaneChangeController
-from controller.vehicle import VehicleParams, rk4_step
+from controller.mpc.control import ControlParams, LaneChangeController
+from controller.mpc.vehicle import VehicleParams, rk4_step
 from datagen.road import Road
 
 ROAD = Road()

@@ -7,7 +7,7 @@ import pytest
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
-from controller.decision import (Decision, DecisionParams, EgoLongState, LaneChangeDecision, LaneScene,
+from controller.mpc.decision import (Decision, DecisionParams, EgoLongState, LaneChangeDecision, LaneScene,
                                  lane_constraints_met, lane_cost, select_lane)
 from datagen.road import Road
 
@@ -118,7 +118,7 @@ def test_lp_cost_matches_numpy_with_follower_and_jerk(decider, params):
     # a perturbed feasible plan is never cheaper (it is an optimum)
     a = plan.trajectory[1:, 2].copy()
     a[5:10] += 0.05
-    from controller.decision import point_mass_rollout
+    from controller.mpc.decision import point_mass_rollout
     other = point_mass_rollout(state.to_array(), a, params.T_s)
     if lane_constraints_met(other, scene, params, False):
         assert lane_cost(other, scene, params, False) >= plan.cost - 1e-9
@@ -161,7 +161,7 @@ def test_highspy_matches_casadi_highs(params, warm_start):
 def test_missing_highspy_falls_back_to_casadi(params, monkeypatch):
     import dataclasses
 
-    import controller.decision as decision
+    import controller.mpc.decision as decision
     monkeypatch.setattr(decision, "highspy", None)
     d = LaneChangeDecision(dataclasses.replace(params, lp_solver="highspy"), Road())
     assert d.lp.backend == params.lp_fallback_solver

@@ -1,6 +1,6 @@
 import numpy as np
 
-from controller.perception import Observation, Perception, PerceptionParams, lane_neighbours
+from controller.loop.perception import Observation, Perception, PerceptionParams, lane_neighbours
 from datagen.road import Road
 
 ROAD = Road()

@@ -1,4 +1,4 @@
-"""controller/predictors.py: frozen time, and the CS-LSTM predictor fed exactly as the model was trained."""
+"""controller/loop/predictors.py: frozen time, and the CS-LSTM predictor fed exactly as the model was trained."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from hydra.utils import instantiate
 from cslstm import export as ex
 from cslstm.data import TrajectoryBatches, Windows
 from cslstm.model import CSLSTM
-from controller.predictors import CSLSTMPredictor, FrozenTimePredictor, PerceivedScene, frozen_time
+from controller.loop.predictors import CSLSTMPredictor, FrozenTimePredictor, PerceivedScene, frozen_time
 from datagen.dataset import load_split
 from datagen.grid import GridSpec
 from datagen.road import Road

@@ -7,7 +7,7 @@ import pytest
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
-from controller.vehicle import (VehicleParams, VehicleState, casadi_dynamics, casadi_rk4, dynamics,
+from controller.mpc.vehicle import (VehicleParams, VehicleState, casadi_dynamics, casadi_rk4, dynamics,
                                 rk4_step)
 
 DT = 0.1

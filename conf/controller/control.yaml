@@ -1,6 +1,6 @@
 # Lane-change NMPC on the dynamic bicycle model (paper, Lane-change Control: Table III, Constraints; SPEC "Control").
 # y_min / y_max come from the road (conf/road: y_min = -9.6 m, y_max = 0 m, paper Constraints).
-_target_: controller.control.ControlParams
+_target_: controller.mpc.control.ControlParams
 _convert_: all
 T: 50                # steps, project's choice: the decision's horizon (Table I)
 T_s: 0.1             # s, as the decision's time step

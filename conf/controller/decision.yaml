@@ -1,5 +1,5 @@
 # Lane-change decision MPC (paper, Lane-change Decision: Table I, Constraints, Algorithm 1; SPEC "Decision").
-_target_: controller.decision.DecisionParams
+_target_: controller.mpc.decision.DecisionParams
 _convert_: all
 v_ref: 27.0        # m/s, Table I: reference speed
 t_h: 1.5           # s, Table I: time headway during car-following

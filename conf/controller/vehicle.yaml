@@ -1,5 +1,5 @@
 # Ego vehicle: dynamic bicycle model (paper, Dynamic Bicycle Model, Table II; SPEC "Vehicle").
-_target_: controller.vehicle.VehicleParams
+_target_: controller.mpc.vehicle.VehicleParams
 m: 1470.0          # kg, Table II: mass of the vehicle
 k_f: -100000.0     # N/rad, Table II: front axle equivalent sideslip stiffness (negative in the paper's sign convention)
 k_r: -100000.0     # N/rad, Table II: rear axle equivalent sideslip stiffness

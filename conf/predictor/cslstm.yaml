@@ -2,7 +2,7 @@
 # The grid is the perception's (the recorder's, conf/grid/sumo.yaml); the sidecar must match it.
 defaults:
   - /grid@grid: sumo
-_target_: controller.predictors.CSLSTMPredictor
+_target_: controller.loop.predictors.CSLSTMPredictor
 checkpoint: ${checkpoint}   # the top-level `checkpoint=` of conf/evaluate.yaml (default: the bundled checkpoints/cslstm.pt)
 history: 30            # frames of history (+ the current one) the perception provides (paper: 30)
 horizon: 50            # frames predicted, 0.1 s apart (paper: 50)

@@ -27,9 +27,9 @@ from omegaconf import OmegaConf
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from controller.control import ControlParams, LaneChangeController  # noqa: E402
-from controller.decision import EgoLongState, LaneChangeDecision, LaneScene  # noqa: E402
-from controller.vehicle import VehicleParams, casadi_rk4, rk4_step  # noqa: E402
+from controller.mpc.control import ControlParams, LaneChangeController  # noqa: E402
+from controller.mpc.decision import EgoLongState, LaneChangeDecision, LaneScene  # noqa: E402
+from controller.mpc.vehicle import VehicleParams, casadi_rk4, rk4_step  # noqa: E402
 from datagen.road import Road  # noqa: E402
 
 

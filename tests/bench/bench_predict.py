@@ -73,7 +73,7 @@ def main() -> None:
 
     from hydra.utils import instantiate
 
-    from controller.predictors import CSLSTMPredictor, PerceivedScene
+    from controller.loop.predictors import CSLSTMPredictor, PerceivedScene
     from datagen.dataset import load_split
     from tests.bench.bench_train import dataset_root
     from tests.conftest import compose_config

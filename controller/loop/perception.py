@@ -135,8 +135,8 @@ class Perception:
         return ids, self.road.lane_of(lat), lat, lon, speed, length
 
     def scene(self):
-        """The :class:`controller.predictors.PerceivedScene` the predictors take (the ego included)."""
-        from controller.predictors import PerceivedScene
+        """The :class:`controller.loop.predictors.PerceivedScene` the predictors take (the ego included)."""
+        from controller.loop.predictors import PerceivedScene
 
         ids, lanes, lat, lon, speed, length = self.scene_members()
         return PerceivedScene(np.array(ids), lanes, self.history(ids), length)

@@ -49,7 +49,7 @@ import casadi as ca
 import numpy as np
 
 from datagen.road import Road
-from controller.vehicle import N_INPUT, N_STATE, VehicleParams, VehicleState, casadi_rk4
+from controller.mpc.vehicle import N_INPUT, N_STATE, VehicleParams, VehicleState, casadi_rk4
 
 log = logging.getLogger(__name__)
 

@@ -124,9 +124,9 @@ def aggregate(out_dir: Path, policies: list[str], plots: bool = True, quiet: boo
     if len(traces):
         atomic_write(out_dir / "traces.csv", lambda tmp: traces.to_csv(tmp, index=False, float_format="%.6g"))
     if plots and len(traces):
-        from controller.plots import paper_figures, top_down
+        from controller.experiment.plots import paper_figures, top_down
 
-        from controller.sumo_env import EgoParams
+        from controller.loop.sumo_env import EgoParams
 
         size = ego_size or (EgoParams.length, EgoParams.width)
         figs = paper_figures(traces, out_dir, road)

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.perception import Observation
+from controller.loop.perception import Observation
 from datagen.road import Road
 from datagen.traffic import EDGE_ID, ROUTE_ID, Flow, Perturbations, SumoOptions, build_network, routes_xml, start_sumo, sumo_command
 

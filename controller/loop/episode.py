@@ -14,11 +14,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from controller.control import LaneChangeController
-from controller.decision import EgoLongState, LaneChangeDecision, LaneScene
-from controller.perception import LaneNeighbours, Neighbour, Perception, PerceptionParams
-from controller.sumo_env import EGO_ID, EgoParams, SumoEpisode, rectangles_overlap
-from controller.vehicle import VehicleParams, rk4_step
+from controller.mpc.control import LaneChangeController
+from controller.mpc.decision import EgoLongState, LaneChangeDecision, LaneScene
+from controller.loop.perception import LaneNeighbours, Neighbour, Perception, PerceptionParams
+from controller.loop.sumo_env import EGO_ID, EgoParams, SumoEpisode, rectangles_overlap
+from controller.mpc.vehicle import VehicleParams, rk4_step
 from datagen.road import Road
 from datagen.traffic import Flow, Perturbations, SumoOptions
 

@@ -21,8 +21,8 @@ from hydra.experimental.callback import Callback
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from controller.sumo_env import EgoParams
-from controller.closed_loop import SUMO_POLICY, EpisodeSpec, LoopParams, MPCDriver, failed_episode, run_episode
+from controller.loop.sumo_env import EgoParams
+from controller.loop.episode import SUMO_POLICY, EpisodeSpec, LoopParams, MPCDriver, failed_episode, run_episode
 from datagen.files import atomic_write_bytes, atomic_write_text
 from datagen.pipeline import perturbations as parse_perturbations
 from datagen.road import Road
@@ -118,8 +118,8 @@ def warmup_time(cfg: DictConfig, road: Road) -> float:
 
 
 def make_driver_factory(cfg: DictConfig, policy: str, road: Road):
-    from controller.control import LaneChangeController
-    from controller.decision import LaneChangeDecision
+    from controller.mpc.control import LaneChangeController
+    from controller.mpc.decision import LaneChangeDecision
 
     def make():
         vehicle = instantiate(cfg.vehicle)
@@ -206,7 +206,7 @@ def run_job(cfg: DictConfig) -> dict:
         )
         print(f"[{done}/{total} episodes] {name}: {speeds}", flush=True)
     try:
-        from controller.report import aggregate
+        from controller.experiment.report import aggregate
 
         aggregate(out_dir, list(cfg.policies), plots=False, quiet=True)
     except Exception as exc:  # noqa: BLE001 - the final callback aggregates again
@@ -247,7 +247,7 @@ class ReportCallback(Callback):
                     p.unlink()
 
     def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
-        from controller.report import aggregate
+        from controller.experiment.report import aggregate
 
         aggregate(Path(config.out_dir), list(config.policies), plots=True, quiet=False,
                   figures_dir=config.get("figures_dir"), road=evaluation_road(config),
