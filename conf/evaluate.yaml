@@ -96,4 +96,4 @@ hydra:
       episode.seed: ${csv:${seeds}}
   callbacks:
     report:
-      _target_: controller.experiment.config.ReportCallback
+      _target_: controller.experiment.callback.ReportCallback

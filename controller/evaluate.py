@@ -7,7 +7,7 @@ The paper's closed-loop comparison in SUMO (see controller/experiment/ and conf/
 import hydra
 from omegaconf import DictConfig
 
-from controller.experiment.config import run_job
+from controller.experiment.job import run_job
 
 
 @hydra.main(config_path="../conf", config_name="evaluate", version_base=None)

@@ -161,8 +161,8 @@ def test_highspy_matches_casadi_highs(params, warm_start):
 def test_missing_highspy_falls_back_to_casadi(params, monkeypatch):
     import dataclasses
 
-    import controller.mpc.decision as decision
-    monkeypatch.setattr(decision, "highspy", None)
+    import controller.mpc.lp as lp
+    monkeypatch.setattr(lp, "highspy", None)
     d = LaneChangeDecision(dataclasses.replace(params, lp_solver="highspy"), Road())
     assert d.lp.backend == params.lp_fallback_solver
     scenes = {0: leader(params, 0, 30.0, 20.0)}

@@ -1,34 +1,27 @@
-"""The evaluation job behind ``controller/evaluate.py``: checks, episodes, results (issue #5).
+"""The evaluation's config (conf/evaluate.yaml): its checks, and the objects built from it.
 
-Hydra runs it as a multirun: one job per (flow, seed) drives every policy on that traffic and writes
-``out_dir/episodes/<flow>_s<seed>.json`` and ``out_dir/traces/<flow>_s<seed>.csv`` (atomically); the
-:class:`ReportCallback` checks the whole config before any SUMO starts and, at the end, aggregates
-every finished episode into ``out_dir/results.json``, prints the comparison table and draws the plots.
-Each job also re-aggregates after its episode, so an interrupted run keeps what it finished.
+:func:`validate` runs every check that can fail before SUMO starts (flows, policies, numbers, the
+checkpoint) and raises :class:`EvaluationError` with one line; :func:`evaluation_road`,
+:func:`warmup_time`, :func:`ego_params`, :func:`make_predictor` and :func:`make_driver_factory` build
+an episode's road, traffic timing, ego, predictors and MPC drivers from it. Importing this module
+registers the resolvers the config uses (``csv``, ``neg``, ``ratio``).
 """
 
 from __future__ import annotations
 
-import json
-import logging
-import math
 import os
-import sys
 from dataclasses import replace
-from pathlib import Path
 
-from hydra.experimental.callback import Callback
+from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
+from controller.loop.driver import MPCDriver
+from controller.loop.episode import SUMO_POLICY
 from controller.loop.sumo_env import EgoParams
-from controller.loop.episode import SUMO_POLICY, EpisodeSpec, LoopParams, MPCDriver, failed_episode, run_episode
-from datagen.files import atomic_write_bytes, atomic_write_text
-from datagen.pipeline import perturbations as parse_perturbations
+from controller.mpc.control import LaneChangeController
+from controller.mpc.decision import LaneChangeDecision
 from datagen.road import Road
-from datagen.traffic import Flow
-
-log = logging.getLogger(__name__)
 
 if not OmegaConf.has_resolver("csv"):
     OmegaConf.register_new_resolver("csv", lambda xs: ",".join(str(x) for x in xs))
@@ -118,8 +111,7 @@ def warmup_time(cfg: DictConfig, road: Road) -> float:
 
 
 def make_driver_factory(cfg: DictConfig, policy: str, road: Road):
-    from controller.mpc.control import LaneChangeController
-    from controller.mpc.decision import LaneChangeDecision
+    """A function that builds a fresh :class:`MPCDriver` of ``policy`` (one per episode)."""
 
     def make():
         vehicle = instantiate(cfg.vehicle)
@@ -129,7 +121,8 @@ def make_driver_factory(cfg: DictConfig, policy: str, road: Road):
             predictor=predictor,
             decision=LaneChangeDecision(instantiate(cfg.decision), road),
             controller=LaneChangeController(instantiate(cfg.control), vehicle, road),
-            vehicle=vehicle, road=road, ego=ego_params(cfg, sumo_drives=False), loop=instantiate(cfg.loop),
+            vehicle=vehicle, road=road, ego=ego_params(cfg, sumo_drives=False),
+            settle_tol_y=float(cfg.loop.settle_tol_y),
             baseline=baseline,  # frozen time, scored beside the policy's predictor on the same scenes
         )
 
@@ -144,111 +137,13 @@ def ego_params(cfg: DictConfig, sumo_drives: bool = True) -> EgoParams:
 
 
 def episode_name(flow: str, seed: int) -> str:
+    """An episode's file name in ``out_dir/episodes`` and ``out_dir/traces``."""
     return f"{flow}_s{seed}"
 
 
-def run_job(cfg: DictConfig) -> dict:
-    """One (flow, seed): every policy on identical traffic. Failures are recorded, never raised."""
-    import pandas as pd
-    from tqdm import tqdm
-
-    out_dir = Path(cfg.out_dir)
-    flow_name, seed = str(cfg.episode.flow), int(cfg.episode.seed)
-    name = episode_name(flow_name, seed)
-    road = evaluation_road(cfg)
-    flow = Flow.from_config(flow_name, cfg.flow_defs[flow_name])
-    opts = instantiate(cfg.sumo, extra_args=tuple(cfg.sumo.extra_args))
-    perturb = parse_perturbations(cfg.perturbations)
-    ego = ego_params(cfg)
-    loop: LoopParams = instantiate(cfg.loop)
-    spec_kw = dict(flow=flow, seed=seed, duration=float(cfg.duration), warmup_time=warmup_time(cfg, road),
-                   traffic_tail_s=float(cfg.evaluation.traffic_tail_s))
-    record = {"flow": flow_name, "seed": seed, "duration_s": float(cfg.duration), "policies": {}}
-    traces = []
-    # Per-step bars only when episodes run one at a time; in parallel each finished episode prints a line.
-    bars = bool(cfg.progress) and _parallel_jobs() == 1
-    for policy in cfg.policies:
-        bar = tqdm(total=int(round(float(cfg.duration))), desc=f"{name} {policy:>11}", unit="s",
-                   disable=not bars, leave=False)
-        steps = [0]
-
-        def tick():
-            steps[0] += 1
-            if steps[0] % 10 == 0:
-                bar.update(1)
-
-        try:
-            summary, trace = run_episode(
-                EpisodeSpec(policy=policy, **spec_kw), road, opts, perturb, ego, loop, instantiate(cfg.perception),
-                make_driver=None if policy == SUMO_POLICY else make_driver_factory(cfg, policy, road),
-                gui=bool(cfg.gui), progress=tick,
-            )
-            trace.insert(0, "policy", policy)
-            traces.append(trace)
-            record["policies"][policy] = summary
-            log.info("%s %s: %.2f m/s, %d lane changes, %d collisions", name, policy,
-                     summary["mean_speed_mps"], summary["lane_changes"], summary["collisions"])
-        except Exception as exc:  # an episode that fails is recorded with its reason; the others go on
-            record["policies"][policy] = failed_episode(exc)
-            log.error("%s %s failed: %s", name, policy, exc)
-        finally:
-            bar.close()
-    if traces:
-        data = pd.concat(traces, ignore_index=True).to_csv(index=False, float_format="%.6g").encode()
-        atomic_write_bytes(out_dir / "traces" / f"{name}.csv", data)
-    atomic_write_text(out_dir / "episodes" / f"{name}.json", json.dumps(record, indent=2, default=_json) + "\n")
-    if cfg.progress:
-        done = len(list((out_dir / "episodes").glob("*.json")))
-        total = len(cfg.flows) * len(cfg.seeds)
-        speeds = ", ".join(
-            f"{p} {r['mean_speed_mps']:.2f} m/s" if not r.get("failed") else f"{p} FAILED"
-            for p, r in record["policies"].items()
-        )
-        print(f"[{done}/{total} episodes] {name}: {speeds}", flush=True)
+def parallel_jobs() -> int:
+    """How many jobs the Hydra launcher runs at once (1 when not under Hydra)."""
     try:
-        from controller.experiment.report import aggregate
-
-        aggregate(out_dir, list(cfg.policies), plots=False, quiet=True)
-    except Exception as exc:  # noqa: BLE001 - the final callback aggregates again
-        log.warning("interim aggregation failed: %s", exc)
-    return record
-
-
-def _parallel_jobs() -> int:
-    try:
-        from hydra.core.hydra_config import HydraConfig
-
         return int(HydraConfig.get().launcher.get("n_jobs", 1) or 1)
     except Exception:  # noqa: BLE001 - not under Hydra
         return 1
-
-
-def _json(o):
-    if isinstance(o, float) and not math.isfinite(o):
-        return str(o)
-    if hasattr(o, "item"):
-        return o.item()
-    raise TypeError(type(o))
-
-
-class ReportCallback(Callback):
-    """Checks before the multirun starts; aggregates, prints and plots when it ends."""
-
-    def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
-        try:
-            validate(config)
-        except EvaluationError as exc:
-            sys.exit(f"error: {exc}")
-        out = Path(config.out_dir)
-        for sub in ("episodes", "traces"):  # a fresh comparison: earlier episodes of this out_dir go
-            d = out / sub
-            if d.exists():
-                for p in d.iterdir():
-                    p.unlink()
-
-    def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
-        from controller.experiment.report import aggregate
-
-        aggregate(Path(config.out_dir), list(config.policies), plots=True, quiet=False,
-                  figures_dir=config.get("figures_dir"), road=evaluation_road(config),
-                  ego_size=(float(config.ego.length), float(config.ego.width)))

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from controller.loop.scene import PerceivedScene
 from datagen.road import LEFT, Road
 
 
@@ -134,10 +135,8 @@ class Perception:
         length = np.r_[self.ego_length, o.length[near]]
         return ids, self.road.lane_of(lat), lat, lon, speed, length
 
-    def scene(self):
-        """The :class:`controller.loop.predictors.PerceivedScene` the predictors take (the ego included)."""
-        from controller.loop.predictors import PerceivedScene
-
+    def scene(self) -> PerceivedScene:
+        """The :class:`PerceivedScene` the predictors take (the ego included)."""
         ids, lanes, lat, lon, speed, length = self.scene_members()
         return PerceivedScene(np.array(ids), lanes, self.history(ids), length)
 

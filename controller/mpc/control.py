@@ -33,23 +33,17 @@ safe keep-lane command (:meth:`LaneChangeController.safe_command`) with ``fallba
 
 from __future__ import annotations
 
-import contextlib
-import hashlib
 import logging
 import math
-import os
-import shutil
-import subprocess
-import tempfile
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
-from datagen.road import Road
+from controller.mpc.codegen import compiled_nlp
 from controller.mpc.vehicle import N_INPUT, N_STATE, VehicleParams, VehicleState, casadi_rk4
+from datagen.road import Road
 
 log = logging.getLogger(__name__)
 
@@ -189,36 +183,6 @@ def _solver_options(p: ControlParams, equality: list[bool], solver: str) -> dict
     return opts
 
 
-def _compiled_nlp(name: str, nlp: dict, p: ControlParams, opts: dict) -> str | None:
-    """Generate C for the NLP's functions, compile once into the cache, return the .so path (or None)."""
-    compiler = shutil.which(p.compiler)
-    if compiler is None:
-        log.warning("control: no C compiler %r found; running the NLP uncompiled", p.compiler)
-        return None
-    cache = Path(os.path.expanduser(p.cache_dir))
-    try:
-        cache.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory() as tmp:
-            # a solver of the same plugin emits exactly the functions it needs (nlp_f, nlp_jac_g, ...)
-            gen = ca.nlpsol(name, p.solver, nlp, opts)
-            with contextlib.chdir(tmp):  # CasADi writes the file into the working directory
-                c_path = Path(tmp) / gen.generate_dependencies(f"{name}.c", {"with_header": False})
-            code = c_path.read_bytes()
-            key = hashlib.sha256(code + " ".join(p.codegen_flags).encode() + ca.__version__.encode())
-            so = cache / f"{name}_{key.hexdigest()[:16]}.so"
-            if so.exists():
-                return str(so)
-            tmp_so = cache / f"{so.name}.{os.getpid()}.tmp"
-            log.info("control: compiling the NLP to %s (once)", so)
-            subprocess.run([compiler, *p.codegen_flags, "-shared", "-fPIC", str(c_path), "-o", str(tmp_so)],
-                           check=True, capture_output=True)
-            os.replace(tmp_so, so)
-            return str(so)
-    except (OSError, subprocess.CalledProcessError, RuntimeError) as exc:
-        log.warning("control: code generation failed (%s); running the NLP uncompiled", exc)
-        return None
-
-
 class LaneChangeController:
     """Lane-change NMPC (paper, Lane-change Control). Build once, then call :meth:`solve` each step."""
 
@@ -232,7 +196,8 @@ class LaneChangeController:
         self._equality = [bool(lo == hi) for lo, hi in zip(self._bounds["lbg"], self._bounds["ubg"])]
         opts = _solver_options(params, self._equality, params.solver)
         name = f"lanechange_nmpc_{params.solver}"
-        so = _compiled_nlp("lanechange_nmpc", nlp, params, opts) if params.codegen else None
+        so = (compiled_nlp("lanechange_nmpc", params.solver, nlp, opts, params.compiler, params.codegen_flags,
+                           params.cache_dir) if params.codegen else None)
         self.compiled = so is not None
         self.solver = ca.nlpsol(name, params.solver, so if so else nlp, opts)
         self.solver_name = params.solver + ("+codegen" if self.compiled else "")

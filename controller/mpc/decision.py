@@ -46,15 +46,10 @@ import math
 import time
 from dataclasses import dataclass, field
 
-import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
-try:  # HiGHS's own Python API: persistent instance, bound updates, warm-started simplex
-    import highspy
-except ImportError:  # pragma: no cover - optional dependency, casadi.conic is the fallback
-    highspy = None
-
+from controller.mpc.lp import HIGHSPY, CasadiLP, HighspyLP, resolve_lp_solver
 from datagen.road import LEFT, Road
 
 log = logging.getLogger(__name__)
@@ -252,108 +247,6 @@ def select_lane(J_c: float, J_r: float, J_l: float, params: DecisionParams) -> i
 
 # ----------------------------------------------------------------------------- the LP
 
-HIGHSPY = "highspy"
-
-
-def resolve_lp_solver(name: str, fallback: str) -> str:
-    """The LP backend to use: ``name``, or ``fallback`` (a casadi.conic plugin) when ``name`` is
-    ``"highspy"`` and the ``highspy`` package is not installed."""
-    if name == HIGHSPY and highspy is None:
-        log.warning("decision: highspy is not installed; falling back to casadi.conic '%s'", fallback)
-        return fallback
-    return name
-
-
-@dataclass
-class _LPResult:
-    """One LP solve: ``ok`` = proven optimal, ``z`` the primal solution, ``objective`` = c^T z."""
-
-    ok: bool
-    status: str
-    z: np.ndarray | None
-    objective: float
-    iterations: int
-
-
-class _CasadiLP:
-    """The LP ``min c^T z, lba <= A z <= uba, lbx <= z <= ubx`` through ``casadi.conic`` (any plugin).
-
-    ``options``: nested plugin options under the plugin's name (e.g. ``{"highs": {...}}``), the other
-    keys are casadi.conic options. Every call is a cold solve (the plugins keep no basis).
-    """
-
-    def __init__(self, name: str, plugin: str, A: sp.csc_matrix, c: np.ndarray, lbx: np.ndarray,
-                 ubx: np.ndarray, options: dict) -> None:
-        opts: dict = {"error_on_fail": False}
-        user = dict(options)
-        if plugin == "highs":
-            opts["highs"] = {"output_flag": False, **user.pop("highs", {})}
-        opts.update(user)
-        n = A.shape[1]
-        self.A = ca.DM(ca.Sparsity(A.shape[0], n, A.indptr.tolist(), A.indices.tolist()), A.data.tolist())
-        self.c, self.lbx, self.ubx = ca.DM(c), ca.DM(lbx), ca.DM(ubx)
-        self.solver = ca.conic(name, plugin, {"a": self.A.sparsity(), "h": ca.Sparsity(n, n)}, opts)
-
-    def solve(self, lba: np.ndarray, uba: np.ndarray) -> _LPResult:
-        sol = self.solver(g=self.c, a=self.A, lba=lba, uba=uba, lbx=self.lbx, ubx=self.ubx)
-        stats = self.solver.stats()
-        z = np.asarray(sol["x"]).reshape(-1)
-        iters = stats.get("simplex_iteration_count", stats.get("iter_count", 0))
-        return _LPResult(bool(stats.get("success", False)), str(stats.get("return_status", "unknown")),
-                         z, float(sol["cost"]), int(iters or 0))
-
-
-class _HighspyLP:
-    """The same LP held in one persistent ``highspy.Highs`` instance; a call changes only the row bounds.
-
-    With ``warm_start`` the instance keeps the previous call's optimal basis: the matrix and the cost are
-    unchanged, so that basis stays *dual* feasible after the bound change and the dual simplex restarts
-    from it (the standard warm start for MPC re-solves, here the same lane 0.1 s later). After a failed
-    solve (infeasible lane, error) the basis is dropped and the next call starts cold.
-    """
-
-    def __init__(self, A: sp.csc_matrix, c: np.ndarray, lbx: np.ndarray, ubx: np.ndarray,
-                 options: dict, warm_start: bool) -> None:
-        assert highspy is not None
-        self.h = highspy.Highs()
-        self.h.setOptionValue("output_flag", False)
-        for key, value in options.items():
-            if self.h.setOptionValue(key, value) != highspy.HighsStatus.kOk:
-                raise ValueError(f"decision: bad highspy option {key}={value!r}")
-        lp = highspy.HighsLp()
-        lp.num_col_, lp.num_row_ = A.shape[1], A.shape[0]
-        lp.col_cost_ = np.asarray(c, dtype=float)
-        lp.col_lower_, lp.col_upper_ = np.asarray(lbx, dtype=float), np.asarray(ubx, dtype=float)
-        lp.row_lower_ = np.full(A.shape[0], -highspy.kHighsInf)
-        lp.row_upper_ = np.full(A.shape[0], highspy.kHighsInf)
-        lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
-        lp.a_matrix_.start_ = A.indptr.astype(np.int32)
-        lp.a_matrix_.index_ = A.indices.astype(np.int32)
-        lp.a_matrix_.value_ = A.data.astype(float)
-        lp.a_matrix_.num_col_, lp.a_matrix_.num_row_ = A.shape[1], A.shape[0]
-        if self.h.passModel(lp) != highspy.HighsStatus.kOk:
-            raise RuntimeError("decision: highspy rejected the LP")
-        self.rows = np.arange(A.shape[0], dtype=np.int32)
-        self.warm_start = warm_start
-
-    def solve(self, lba: np.ndarray, uba: np.ndarray) -> _LPResult:
-        h = self.h
-        if not self.warm_start:
-            h.clearSolver()
-        h.changeRowsBounds(len(self.rows), self.rows, lba, uba)
-        run_status = h.run()
-        status = h.getModelStatus()
-        info = h.getInfo()
-        ok = run_status != highspy.HighsStatus.kError and status == highspy.HighsModelStatus.kOptimal
-        if not ok:
-            h.clearSolver()
-            return _LPResult(False, h.modelStatusToString(status), None, math.inf,
-                             int(info.simplex_iteration_count))
-        z = np.asarray(h.getSolution().col_value)
-        return _LPResult(True, h.modelStatusToString(status), z, float(info.objective_function_value),
-                         int(info.simplex_iteration_count))
-
-
 class LaneLP:
     """The per-lane decision LP, condensed on the inputs and built once per lane shape.
 
@@ -367,8 +260,8 @@ class LaneLP:
         a_min <= a <= a_max,  e, m >= 0
 
     The matrix and cost are fixed per shape; a call only sets the row bounds. Solved by
-    :class:`_HighspyLP` (warm-started HiGHS dual simplex, one per lane slot and shape) or
-    :class:`_CasadiLP` (``casadi.conic``, cold), per ``lp_solver`` (:func:`resolve_lp_solver`).
+    :class:`HighspyLP` (warm-started HiGHS dual simplex, one per lane slot and shape) or
+    :class:`CasadiLP` (``casadi.conic``, cold), per ``lp_solver`` (:func:`resolve_lp_solver`).
     """
 
     def __init__(self, params: DecisionParams) -> None:
@@ -387,7 +280,7 @@ class LaneLP:
         self.D = (np.eye(T) - np.eye(T, k=-1)) / Ts
         self.backend = resolve_lp_solver(params.lp_solver, params.lp_fallback_solver)
         self._structures: dict[tuple[bool, bool], tuple[sp.csc_matrix, np.ndarray]] = {}
-        self._solvers: dict[tuple, _CasadiLP | _HighspyLP] = {}
+        self._solvers: dict[tuple, CasadiLP | HighspyLP] = {}
         self.n_solves = 0
         self.n_iterations = 0
 
@@ -430,7 +323,7 @@ class LaneLP:
         self._structures[key] = (A, c)
         return A, c
 
-    def _solver(self, scene: LaneScene, current: bool, leader: bool, follower: bool) -> _CasadiLP | _HighspyLP:
+    def _solver(self, scene: LaneScene, current: bool, leader: bool, follower: bool) -> CasadiLP | HighspyLP:
         """One solver per lane shape and, for highspy, per lane slot (lane, current): that slot's previous
         solve is the closest LP to warm-start from (closed loop: the same lane, 0.1 s later)."""
         slot = (scene.lane, current) if self.backend == HIGHSPY else ()
@@ -442,11 +335,11 @@ class LaneLP:
             lbx = np.concatenate([np.full(T, p.a_min), np.zeros((nb - 1) * T)])
             ubx = np.concatenate([np.full(T, p.a_max), np.full((nb - 1) * T, np.inf)])
             if self.backend == HIGHSPY:
-                self._solvers[key] = _HighspyLP(A, c, lbx, ubx, dict(p.lp_solver_options.get(HIGHSPY, {})),
+                self._solvers[key] = HighspyLP(A, c, lbx, ubx, dict(p.lp_solver_options.get(HIGHSPY, {})),
                                                 p.lp_warm_start)
             else:
                 options = {k: v for k, v in p.lp_solver_options.items() if k != HIGHSPY}
-                self._solvers[key] = _CasadiLP(f"decision_lp_{int(leader)}{int(follower)}", self.backend,
+                self._solvers[key] = CasadiLP(f"decision_lp_{int(leader)}{int(follower)}", self.backend,
                                                A, c, lbx, ubx, options)
         return self._solvers[key]
 

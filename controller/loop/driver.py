@@ -1,0 +1,121 @@
+"""The paper's controller as one object that drives the ego each step: predict -> decide -> control -> plant.
+
+:class:`MPCDriver` is built once per episode from a predictor, the lane-change decision (Algorithm 1),
+the lane-change NMPC and the bicycle-model plant; :meth:`MPCDriver.step` takes the perception of one
+0.1 s step and advances the plant's state, returning what it decided (:class:`StepInfo`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from controller.loop.perception import LaneNeighbours, Neighbour, Perception
+from controller.loop.sumo_env import EgoParams
+from controller.mpc.control import LaneChangeController
+from controller.mpc.decision import EgoLongState, LaneChangeDecision, LaneScene
+from controller.mpc.vehicle import VehicleParams, rk4_step
+from datagen.road import Road
+
+
+@dataclass
+class StepInfo:
+    l_sw: int = 0
+    costs: dict = field(default_factory=lambda: {-1: math.nan, 0: math.nan, 1: math.nan})
+    target_lane: int = -1
+    control_fallback: bool = False
+    decision_fallback: bool = False
+    prediction_fallbacks: int = 0
+    delta: float = math.nan
+
+
+class MPCDriver:
+    """The paper's controller: predictor + lane-change decision + lane-change NMPC + bicycle plant."""
+
+    def __init__(self, predictor, decision: LaneChangeDecision, controller: LaneChangeController,
+                 vehicle: VehicleParams, road: Road, ego: EgoParams, settle_tol_y: float, baseline=None) -> None:
+        """``baseline``: a second predictor run on the same targets for the record only (the loop scores
+        it beside ``predictor``: frozen time on the very same scenes); it does not drive. Passing the
+        predictor itself scores it twice without predicting twice. ``settle_tol_y``: decisions are taken
+        only within this lateral distance (m) of the target lane's center."""
+        self.predictor, self.decision, self.controller = predictor, decision, controller
+        self.baseline = baseline
+        self.last_predictions: dict[int, np.ndarray] = {}
+        self.last_baseline: dict[int, np.ndarray] = {}
+        self.vehicle, self.road, self.ego, self.settle_tol_y = vehicle, road, ego, settle_tol_y
+        self.T = decision.params.T
+        self.dt = decision.params.T_s
+
+    def reset(self, X0: np.ndarray) -> None:
+        self.X = np.asarray(X0, dtype=float).copy()
+        self.u_prev = np.zeros(2)
+        self.a_prev2 = 0.0
+        self.target_lane = int(self.road.lane_of(self.X[1]))
+        self.controller.reset()
+
+    def _long(self, predictions: dict[int, np.ndarray], nb: Neighbour | None) -> np.ndarray | None:
+        if nb is None:
+            return None
+        traj = predictions[nb.vid]
+        return np.r_[nb.pos, traj[: self.T, 1]]
+
+    def step(self, perception: Perception, nbrs: LaneNeighbours) -> StepInfo:
+        info = StepInfo()
+        lane = int(self.road.lane_of(self.X[1]))
+        # 1. Predict the leaders (left, own, right) and the neighbour lanes' followers.
+        wanted = [nb for nb in nbrs.leaders.values() if nb is not None]
+        wanted += [nb for off, nb in nbrs.followers.items() if nb is not None and off != 0]
+        predictions: dict[int, np.ndarray] = {}
+        self.last_predictions, self.last_baseline = predictions, {}
+        if wanted:
+            ids = sorted({nb.vid for nb in wanted})
+            scene = perception.scene()
+            result = self.predictor.predict(scene, np.array(ids))
+            info.prediction_fallbacks = int(result.fallbacks)
+            predictions = {v: result.positions[i] for i, v in enumerate(ids)}
+            self.last_predictions = predictions
+            if self.baseline is self.predictor:  # the policy's predictor is the baseline: no second call
+                self.last_baseline = predictions
+            elif self.baseline is not None:
+                base = self.baseline.predict(scene, np.array(ids)).positions
+                self.last_baseline = {v: base[i] for i, v in enumerate(ids)}
+        # 2. Decide (Algorithm 1) only while driving straight in the target lane.
+        settled = abs(self.X[1] - float(self.road.lane_center(self.target_lane))) < self.settle_tol_y
+        if settled:
+            scenes = {}
+            for off, ln in nbrs.lanes.items():
+                lead, foll = nbrs.leaders[off], nbrs.followers[off]
+                scenes[ln] = LaneScene(
+                    lane=ln,
+                    leader_pos=self._long(predictions, lead),
+                    leader_length=lead.length if lead else self.ego.length,
+                    follower_pos=self._long(predictions, foll) if off != 0 else None,
+                    follower_length=foll.length if foll else self.ego.length,
+                )
+            a_now = self.u_prev[0]
+            ego_long = EgoLongState(s=self.X[0], v=self.X[3], a=a_now, j=(a_now - self.a_prev2) / self.dt)
+            d = self.decision.decide(ego_long, lane, scenes)
+            info.l_sw, info.costs, info.decision_fallback = d.l_sw, d.costs, d.fallback
+            if d.l_sw != 0:
+                self.target_lane = lane + d.l_sw
+        info.target_lane = self.target_lane
+        # 3. Control towards the target lane's center, minding the nearer of the current and target leaders.
+        off_target = self.target_lane - lane
+        leaders = [nbrs.leaders.get(0)] + ([nbrs.leaders.get(off_target)] if off_target else [])
+        leaders = [nb for nb in leaders if nb is not None]
+        lead = min(leaders, key=lambda nb: nb.gap) if leaders else None
+        res = self.controller.solve(
+            self.X, float(self.road.lane_center(self.target_lane)),
+            leader_pos=self._long(predictions, lead), leader_length=lead.length if lead else self.ego.length,
+            u_prev=self.u_prev,
+        )
+        info.control_fallback = res.fallback
+        info.delta = res.delta
+        # 4. The plant.
+        U = np.array([res.a, res.delta])
+        self.X = rk4_step(self.vehicle, self.X, U, self.dt)
+        self.a_prev2 = self.u_prev[0]
+        self.u_prev = U
+        return info
