@@ -16,7 +16,7 @@ from controller.loop.perception import LaneNeighbours, Neighbour, Perception
 from controller.loop.sumo_env import EgoParams
 from controller.mpc.control import LaneChangeController
 from controller.mpc.decision import EgoLongState, LaneChangeDecision, LaneScene
-from controller.mpc.vehicle import VehicleParams, rk4_step
+from controller.mpc.vehicle import N_INPUT, BicyclePlant, Input, State, VehicleParams
 from datagen.road import Road
 
 
@@ -32,7 +32,11 @@ class StepInfo:
 
 
 class MPCDriver:
-    """The paper's controller: predictor + lane-change decision + lane-change NMPC + bicycle plant."""
+    """The paper's controller: predictor + lane-change decision + lane-change NMPC + bicycle plant.
+
+    Built once per episode; :meth:`reset` to the ego's state when the MPC takes over, then one
+    :meth:`step` per 0.1 s. ``X`` is the plant's state, ``u_prev`` the input applied last.
+    """
 
     def __init__(self, predictor, decision: LaneChangeDecision, controller: LaneChangeController,
                  vehicle: VehicleParams, road: Road, ego: EgoParams, settle_tol_y: float, baseline=None) -> None:
@@ -47,12 +51,18 @@ class MPCDriver:
         self.vehicle, self.road, self.ego, self.settle_tol_y = vehicle, road, ego, settle_tol_y
         self.T = decision.params.T
         self.dt = decision.params.T_s
+        self.plant = BicyclePlant(vehicle, self.dt)
+
+    @property
+    def X(self) -> np.ndarray:
+        """The plant's bicycle state ``[x, y, phi, u, v, omega]``."""
+        return self.plant.X
 
     def reset(self, X0: np.ndarray) -> None:
-        self.X = np.asarray(X0, dtype=float).copy()
-        self.u_prev = np.zeros(2)
+        self.plant.reset(X0)
+        self.u_prev = np.zeros(N_INPUT)
         self.a_prev2 = 0.0
-        self.target_lane = int(self.road.lane_of(self.X[1]))
+        self.target_lane = int(self.road.lane_of(self.X[State.y]))
         self.controller.reset()
 
     def _long(self, predictions: dict[int, np.ndarray], nb: Neighbour | None) -> np.ndarray | None:
@@ -63,7 +73,7 @@ class MPCDriver:
 
     def step(self, perception: Perception, nbrs: LaneNeighbours) -> StepInfo:
         info = StepInfo()
-        lane = int(self.road.lane_of(self.X[1]))
+        lane = int(self.road.lane_of(self.X[State.y]))
         # 1. Predict the leaders (left, own, right) and the neighbour lanes' followers.
         wanted = [nb for nb in nbrs.leaders.values() if nb is not None]
         wanted += [nb for off, nb in nbrs.followers.items() if nb is not None and off != 0]
@@ -82,7 +92,7 @@ class MPCDriver:
                 base = self.baseline.predict(scene, np.array(ids)).positions
                 self.last_baseline = {v: base[i] for i, v in enumerate(ids)}
         # 2. Decide (Algorithm 1) only while driving straight in the target lane.
-        settled = abs(self.X[1] - float(self.road.lane_center(self.target_lane))) < self.settle_tol_y
+        settled = abs(self.X[State.y] - float(self.road.lane_center(self.target_lane))) < self.settle_tol_y
         if settled:
             scenes = {}
             for off, ln in nbrs.lanes.items():
@@ -94,8 +104,9 @@ class MPCDriver:
                     follower_pos=self._long(predictions, foll) if off != 0 else None,
                     follower_length=foll.length if foll else self.ego.length,
                 )
-            a_now = self.u_prev[0]
-            ego_long = EgoLongState(s=self.X[0], v=self.X[3], a=a_now, j=(a_now - self.a_prev2) / self.dt)
+            a_now = self.u_prev[Input.a]
+            ego_long = EgoLongState(s=self.X[State.x], v=self.X[State.u], a=a_now,
+                                    j=(a_now - self.a_prev2) / self.dt)
             d = self.decision.decide(ego_long, lane, scenes)
             info.l_sw, info.costs, info.decision_fallback = d.l_sw, d.costs, d.fallback
             if d.l_sw != 0:
@@ -115,7 +126,7 @@ class MPCDriver:
         info.delta = res.delta
         # 4. The plant.
         U = np.array([res.a, res.delta])
-        self.X = rk4_step(self.vehicle, self.X, U, self.dt)
-        self.a_prev2 = self.u_prev[0]
+        self.plant.step(U)
+        self.a_prev2 = self.u_prev[Input.a]
         self.u_prev = U
         return info

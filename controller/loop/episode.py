@@ -17,6 +17,7 @@ import pandas as pd
 from controller.loop.driver import StepInfo
 from controller.loop.perception import Neighbour, Perception, PerceptionParams
 from controller.loop.sumo_env import EGO_ID, EgoParams, SumoEpisode, rectangles_overlap
+from controller.mpc.vehicle import Input, State
 from datagen.road import Road
 from datagen.traffic import Flow, Perturbations, SumoOptions
 
@@ -126,8 +127,9 @@ def run_episode(spec: EpisodeSpec, road: Road, opts: SumoOptions, perturbations:
             obs, widths = env.surroundings()
             truth = env.ego_truth()
             if driver is not None:
-                x, y, yaw, speed = driver.X[0], driver.X[1], driver.X[2], driver.X[3]
-                accel = driver.u_prev[0]
+                X = driver.X
+                x, y, yaw, speed = X[State.x], X[State.y], X[State.phi], X[State.u]
+                accel = driver.u_prev[Input.a]
             else:
                 x, y, yaw, speed, accel = truth.lon, truth.lat, math.radians(90.0 - truth.angle_deg), truth.speed, truth.accel
             perception.observe(k, EGO_ID, y, x, obs)
@@ -141,7 +143,8 @@ def run_episode(spec: EpisodeSpec, road: Road, opts: SumoOptions, perturbations:
                 baseline_score.resolve(k, seen)
                 baseline_score.add(k, driver.last_baseline)
             if driver is not None:
-                env.place_ego(driver.X[0], driver.X[1], driver.X[2], driver.X[3])
+                X = driver.X
+                env.place_ego(X[State.x], X[State.y], X[State.phi], X[State.u])
             # Safety bookkeeping at this instant.
             ego_lane = int(road.lane_of(y))
             lead = nbrs.leaders.get(0)

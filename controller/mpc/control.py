@@ -37,20 +37,48 @@ import logging
 import math
 import time
 from dataclasses import dataclass, field
+from enum import IntEnum
 
 import casadi as ca
 import numpy as np
 
 from controller.mpc.codegen import compiled_nlp
-from controller.mpc.vehicle import N_INPUT, N_STATE, VehicleParams, VehicleState, casadi_rk4
+from controller.mpc.vehicle import N_INPUT, N_STATE, Input, State, VehicleParams, VehicleState, casadi_rk4
 from datagen.road import Road
 
 log = logging.getLogger(__name__)
 
-NX = N_STATE + N_INPUT     # augmented state [X, a_prev, delta_prev]
-NW = N_INPUT + 2           # stage controls [a, delta, s_l, sigma]
-NG = NX + 3                # per-stage constraints: dynamics, hinge, speed low, speed high
+# Stage layout of the NLP's variables, stage-ordered for fatrop: w = [x_0, w_0, x_1, w_1, ..., w_{T-1}, x_T]
+#   x_k = [x, y, phi, u, v, omega, a_prev, delta_prev]  augmented state: the bicycle state X_k (State),
+#                                                       then the input applied one step before
+#   w_k = [a, delta, s_l, sigma]                        stage controls: the input U_k (Input), then the
+#                                                       slacks of the leader hinge and the speed bounds
+NX = N_STATE + N_INPUT     # augmented state
+NW = N_INPUT + 2           # stage controls
+NG = NX + 3                # per-stage constraints: dynamics (NX), hinge, speed low, speed high
 NSTAGE = NX + NW
+STATE = slice(0, N_STATE)       # X_k in x_k
+PREV_INPUT = slice(N_STATE, NX)  # [a_prev, delta_prev] in x_k
+INPUT = slice(0, N_INPUT)       # U_k = [a, delta] in w_k
+
+
+class Control(IntEnum):
+    """Position of each stage control in ``w_k``."""
+
+    a = Input.a          # m/s^2
+    delta = Input.delta  # rad
+    s_l = 2              # m, leader-distance hinge slack: s_l >= max(0, d_safe - d_l)
+    sigma = 3            # m/s, speed-bound slack: v_min - sigma <= u <= v_max + sigma
+
+
+def _x_at(k: int) -> slice:
+    """Where ``x_k`` lies in the stage-ordered variable vector."""
+    return slice(k * NSTAGE, k * NSTAGE + NX)
+
+
+def _w_at(k: int) -> slice:
+    """Where ``w_k`` lies in the stage-ordered variable vector."""
+    return slice(k * NSTAGE + NX, (k + 1) * NSTAGE)
 
 
 @dataclass(frozen=True)
@@ -129,45 +157,65 @@ def _build_nlp(vp: VehicleParams, p: ControlParams, y_min: float, y_max: float) 
     """The multiple-shooting NLP (stage-ordered for fatrop) and its constant bounds."""
     T = p.T
     F = casadi_rk4(vp, p.T_s)
+
+    # ---- parameters: the target lane's center and the leader's predicted rear bumper --------------------
     y_ref = ca.SX.sym("y_ref")
-    lead = ca.SX.sym("leader_rear", T + 1)   # leader_pos - leader_length
-    active = ca.SX.sym("leader_active")
+    lead = ca.SX.sym("leader_rear", T + 1)   # leader_pos - leader_length at k = 0..T
+    active = ca.SX.sym("leader_active")      # 1 with a leader, 0 without (the hinge is then idle)
     par = ca.vertcat(y_ref, active, lead)
-    w, g, lbw, ubw, lbg, ubg = [], [], [], [], [], []
-    J = 0
-    xk = ca.SX.sym("x_0", NX)
-    w.append(xk)
-    lbw += [-np.inf] * NX
-    ubw += [np.inf] * NX
+
+    # ---- variables: augmented states x_0..x_T and stage controls w_0..w_{T-1} ----------------------------
+    xs = [ca.SX.sym(f"x_{k}", NX) for k in range(T + 1)]
+    ws = [ca.SX.sym(f"w_{k}", NW) for k in range(T)]
+
+    # ---- dynamics: X_{k+1} = F(X_k, U_k), one RK4 step per T_s; U_k becomes x_{k+1}'s previous input -----
+    X_next = [F(xs[k][STATE], ws[k][INPUT]) for k in range(T)]
+    dynamics = [xs[k + 1] - ca.vertcat(X_next[k], ws[k][INPUT]) for k in range(T)]
+
+    # ---- hinge and soft speed bounds, on the state each stage's input reaches ---------------------------
+    path = []
     for k in range(T):
-        wk = ca.SX.sym(f"w_{k}", NW)
-        w.append(wk)
-        lbw += [p.a_min, p.delta_min, 0.0, 0.0]
-        ubw += [p.a_max, p.delta_max, np.inf, np.inf]
-        a, delta, s_l, sigma = wk[0], wk[1], wk[2], wk[3]
-        a_prev, delta_prev = xk[N_STATE], xk[N_STATE + 1]
+        _, _, s_l, sigma = ca.vertsplit(ws[k])
+        x_next, _, _, u_next, _, _ = ca.vertsplit(X_next[k])
+        d_l = lead[k + 1] - x_next                                 # bumper-to-bumper gap to the leader
+        path.append(ca.vertcat(s_l - active * (p.d_safe - d_l),   # s_l >= d_safe - d_l (with a leader)
+                               u_next + sigma,                    # v_min <= u + sigma
+                               u_next - sigma))                   # u - sigma <= v_max
+
+    # ---- cost (paper, eq. J of Lane-change Control): inputs and their changes per stage, state from k = 1 -
+    def tracking(x_k: ca.SX) -> ca.SX:
+        _, y, _, u, _, _, _, _ = ca.vertsplit(x_k)
+        return p.lambda_v * (u - p.v_ref) ** 2 + p.lambda_y * (y - y_ref) ** 2
+
+    J = 0
+    for k in range(T):
+        a, delta, s_l, sigma = ca.vertsplit(ws[k])
+        a_prev, delta_prev = ca.vertsplit(xs[k][PREV_INPUT])
         J += (p.lambda_delta * delta ** 2 + p.lambda_a * a ** 2
               + p.lambda_ddelta * (delta - delta_prev) ** 2 + p.lambda_da * (a - a_prev) ** 2
               + p.lambda_l * s_l + p.w_v_soft * sigma)
         if k > 0:
-            J += p.lambda_v * (xk[3] - p.v_ref) ** 2 + p.lambda_y * (xk[1] - y_ref) ** 2
-        x_next = F(xk[:N_STATE], wk[:N_INPUT])
-        xk1 = ca.SX.sym(f"x_{k + 1}", NX)
-        w.append(xk1)
-        lbw += [-np.inf, y_min] + [-np.inf] * (NX - 2)
-        ubw += [np.inf, y_max] + [np.inf] * (NX - 2)
-        # gap-closing constraint first (fatrop's stage layout), then the stage's path constraints
-        g.append(xk1 - ca.vertcat(x_next, wk[:N_INPUT]))
-        lbg += [0.0] * NX
-        ubg += [0.0] * NX
-        d_l = lead[k + 1] - x_next[0]
-        g.append(ca.vertcat(s_l - active * (p.d_safe - d_l), x_next[3] + sigma, x_next[3] - sigma))
-        lbg += [0.0, p.v_min, -np.inf]
-        ubg += [np.inf, np.inf, p.v_max]
-        xk = xk1
-    J += p.lambda_v * (xk[3] - p.v_ref) ** 2 + p.lambda_y * (xk[1] - y_ref) ** 2
+            J += tracking(xs[k])
+    J += tracking(xs[T])
+
+    # ---- bounds: a and delta (paper, Constraints), slacks >= 0, the road's edges on y ---------------------
+    # x_0 is left free here: each call fixes it to the measurement (LaneChangeController.solve).
+    lb_x0, ub_x0 = np.full(NX, -np.inf), np.full(NX, np.inf)
+    lb_x, ub_x = np.full(NX, -np.inf), np.full(NX, np.inf)
+    lb_x[State.y], ub_x[State.y] = y_min, y_max
+    lb_w, ub_w = np.zeros(NW), np.full(NW, np.inf)
+    lb_w[Control.a], ub_w[Control.a] = p.a_min, p.a_max
+    lb_w[Control.delta], ub_w[Control.delta] = p.delta_min, p.delta_max
+    # per stage: dynamics (= 0), then hinge (>= 0), speed low (>= v_min), speed high (<= v_max)
+    lb_g = np.concatenate([np.zeros(NX), [0.0, p.v_min, -np.inf]])
+    ub_g = np.concatenate([np.zeros(NX), [np.inf, np.inf, p.v_max]])
+
+    # ---- the NLP, stage by stage: w = [x_0, w_0, x_1, ..., x_T], g = [dynamics_k, path_k for each k] -----
+    w = [xs[0]] + [v for k in range(T) for v in (ws[k], xs[k + 1])]
+    g = [c for k in range(T) for c in (dynamics[k], path[k])]
     nlp = {"x": ca.vertcat(*w), "f": J, "g": ca.vertcat(*g), "p": par}
-    bounds = {"lbx": np.array(lbw), "ubx": np.array(ubw), "lbg": np.array(lbg), "ubg": np.array(ubg)}
+    bounds = {"lbx": np.concatenate([lb_x0] + [lb_w, lb_x] * T), "ubx": np.concatenate([ub_x0] + [ub_w, ub_x] * T),
+              "lbg": np.tile(lb_g, T), "ubg": np.tile(ub_g, T)}
     return nlp, bounds
 
 
@@ -216,17 +264,16 @@ class LaneChangeController:
         self._w = self._lam_g = None
 
     def _initial_guess(self, X0: np.ndarray, U_prev: np.ndarray) -> np.ndarray:
+        """Straight ahead in the current lane at the measured speed, the previous input held at stage 0."""
         p, T = self.params, self.params.T
         w = np.zeros(NX + T * NSTAGE)
-        x = np.concatenate([X0, U_prev])
         for k in range(T + 1):
-            xk = x.copy()
-            xk[0] = X0[0] + X0[3] * p.T_s * k
-            xk[1:3] = X0[1:3] if k == 0 else (X0[1], 0.0)
-            xk[4:6] = X0[4:6] if k == 0 else 0.0
-            w[k * NSTAGE:k * NSTAGE + NX] = xk
-            if k < T:
-                w[k * NSTAGE + NX:k * NSTAGE + NX + N_INPUT] = U_prev if k == 0 else 0.0
+            xk = np.concatenate([X0, U_prev])
+            xk[State.x] = X0[State.x] + X0[State.u] * p.T_s * k
+            if k > 0:
+                xk[[State.phi, State.v, State.omega]] = 0.0
+            w[_x_at(k)] = xk
+        w[_w_at(0)][INPUT] = U_prev
         return w
 
     @staticmethod
@@ -239,7 +286,7 @@ class LaneChangeController:
     def safe_command(self, X0: np.ndarray) -> tuple[float, float]:
         """Keep-lane fallback: steer to the current lane's center, brake moderately; within bounds."""
         p = self.params
-        y, phi = float(X0[1]), float(X0[2])
+        y, phi = float(X0[State.y]), float(X0[State.phi])
         if not (math.isfinite(y) and math.isfinite(phi)):
             return max(p.a_min, -p.fallback_brake), 0.0
         y_c = float(self.road.lane_center(self.road.lane_of(y)))
@@ -281,13 +328,13 @@ class LaneChangeController:
                 active = 1.0
             x0_aug = np.concatenate([X0, U_prev])
             lbx, ubx = self._bounds["lbx"].copy(), self._bounds["ubx"].copy()
-            lbx[:NX] = ubx[:NX] = x0_aug
+            lbx[_x_at(0)] = ubx[_x_at(0)] = x0_aug
             if self._w is None:
                 w0 = self._initial_guess(X0, U_prev)
                 lam_g0 = np.zeros(T * NG)
             else:
                 w0 = self._shift(self._w, NSTAGE, NX)
-                w0[:NX] = x0_aug
+                w0[_x_at(0)] = x0_aug
                 lam_g0 = self._shift(self._lam_g, NG, 0)
             args = dict(x0=w0, lam_g0=lam_g0, p=np.concatenate([[y_ref, active], lead]),
                         lbx=lbx, ubx=ubx, lbg=self._bounds["lbg"], ubg=self._bounds["ubg"])
@@ -297,17 +344,17 @@ class LaneChangeController:
                 log.debug("control: %s returned %s, retrying with %s", self.params.solver, status,
                          self.params.retry_solver)
                 args.update(x0=self._initial_guess(X0, U_prev), lam_g0=np.zeros(T * NG))
-                args["x0"][:NX] = x0_aug
+                args["x0"][_x_at(0)] = x0_aug
                 sol, stats, status = self._call(self.retry, args)
             w = np.asarray(sol["x"]).reshape(-1)
             if not stats.get("success", False) or not np.all(np.isfinite(w)):
                 raise RuntimeError(f"solver returned {status}")
-            stages = w[:-NX].reshape(T, NSTAGE)
-            traj = np.vstack([stages[:, :N_STATE], w[-NX:][None, :N_STATE]])
-            inputs = stages[:, NX:NX + N_INPUT]
-            a = float(np.clip(inputs[0, 0], p.a_min, p.a_max))
-            delta = float(np.clip(inputs[0, 1], p.delta_min, p.delta_max))
-            gap = (lead - traj[:, 0]) if active else np.full(T + 1, np.inf)
+            stages = w[:-NX].reshape(T, NSTAGE)  # row k: [x_k, w_k]
+            traj = np.vstack([stages[:, STATE], w[_x_at(T)][STATE][None, :]])
+            inputs = stages[:, NX:][:, INPUT]
+            a = float(np.clip(inputs[0, Input.a], p.a_min, p.a_max))
+            delta = float(np.clip(inputs[0, Input.delta], p.delta_min, p.delta_max))
+            gap = (lead - traj[:, State.x]) if active else np.full(T + 1, np.inf)
             self._w = w
             self._lam_g = np.asarray(sol["lam_g"]).reshape(-1)
             res = ControlResult(a, delta, traj, inputs, gap, status, (time.perf_counter() - t0) * 1e3,

@@ -24,12 +24,32 @@ from __future__ import annotations
 
 import math
 from dataclasses import astuple, dataclass
+from enum import IntEnum
 
 import casadi as ca
 import numpy as np
 
-N_STATE = 6
-N_INPUT = 2
+
+class State(IntEnum):
+    """Position of each bicycle state in ``X = [x, y, phi, u, v, omega]``."""
+
+    x = 0      # m, longitudinal position (the front bumper's)
+    y = 1      # m, lateral position (left positive)
+    phi = 2    # rad, yaw angle
+    u = 3      # m/s, longitudinal speed
+    v = 4      # m/s, lateral speed
+    omega = 5  # rad/s, yaw rate
+
+
+class Input(IntEnum):
+    """Position of each input in ``U = [a, delta]``."""
+
+    a = 0      # m/s^2, longitudinal acceleration
+    delta = 1  # rad, front steering angle
+
+
+N_STATE = len(State)
+N_INPUT = len(Input)
 
 
 @dataclass(frozen=True)
@@ -175,3 +195,24 @@ def rk4_step(params: VehicleParams, X: np.ndarray, U: np.ndarray, dt: float,
         x = tuple(xi + h / 6 * (q1 + 2 * q2 + 2 * q3 + q4)
                   for xi, q1, q2, q3, q4 in zip(x, k1, k2, k3, k4))
     return np.array(x)
+
+
+class BicyclePlant:
+    """The closed loop's plant: the bicycle model advanced by :func:`rk4_step`, ``dt`` per :meth:`step`.
+
+    Built once, :meth:`reset` to the measured state, then one :meth:`step` per applied input; ``X`` is
+    the current state.
+    """
+
+    def __init__(self, params: VehicleParams, dt: float) -> None:
+        self.params = params
+        self.dt = dt
+        self.X = np.zeros(N_STATE)
+
+    def reset(self, X0: np.ndarray) -> None:
+        self.X = np.asarray(X0, dtype=float).copy()
+
+    def step(self, U: np.ndarray) -> np.ndarray:
+        """Apply ``U = [a, delta]`` for ``dt``; returns the new state."""
+        self.X = rk4_step(self.params, self.X, U, self.dt)
+        return self.X
