@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import functools
 import os
 from pathlib import Path
 
 import pytest
 from hydra import compose, initialize_config_dir
+from hydra.utils import instantiate
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf"
@@ -18,6 +20,19 @@ def compose_config(name: str, overrides: list[str] | None = None):
     """The config ``python <script>.py overrides...`` would see."""
     with initialize_config_dir(config_dir=str(CONF), version_base=None):
         return compose(config_name=name, overrides=list(overrides or []))
+
+
+@functools.cache
+def _evaluate_config():
+    return compose_config("evaluate")
+
+
+def evaluate_params(key: str):
+    """``cfg.<key>`` of the default evaluation (conf/evaluate.yaml) instantiated, e.g. ``"control"`` ->
+    ControlParams; also ``"decision"``, ``"vehicle"``, ``"perception"``, ``"loop"``, ``"road"``."""
+    import controller.experiment.config  # noqa: F401 - registers the config's resolvers (not needed by every test)
+
+    return instantiate(_evaluate_config()[key])
 
 
 SHORT_RECORDING = [

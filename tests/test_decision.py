@@ -1,6 +1,8 @@
 """Lane-change decision MPC (paper, Lane-change Decision, Table I, Algorithm 1)."""
 
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -10,6 +12,8 @@ from omegaconf import OmegaConf
 from controller.mpc.decision import (Decision, DecisionParams, EgoLongState, LaneChangeDecision, LaneScene,
                                  lane_constraints_met, lane_cost, select_lane)
 from datagen.road import Road
+
+from conftest import ROOT
 
 S0, V0 = 500.0, 25.0
 
@@ -169,3 +173,24 @@ def test_missing_highspy_falls_back_to_casadi(params, monkeypatch):
     out = d.decide(ego(), 0, scenes)
     assert out.l_sw == 1 and not out.fallback
     check_plans(out, scenes, params)
+
+
+def test_highs_prints_nothing():
+    """Neither LP back-end writes to the console, HiGHS's banner included (printed once per process, so
+    in a fresh one)."""
+    pytest.importorskip("highspy")
+    code = (
+        "import sys; sys.path.insert(0, 'tests'); from conftest import evaluate_params\n"
+        "from controller.mpc.decision import EgoLongState, LaneChangeDecision, LaneScene\n"
+        "from datagen.road import Road\n"
+        "import dataclasses, numpy as np\n"
+        "for solver in ('highspy', 'highs'):\n"
+        "    p = dataclasses.replace(evaluate_params('decision'), lp_solver=solver)\n"
+        "    t = np.arange(p.T + 1) * p.T_s\n"
+        "    d = LaneChangeDecision(p, Road()).decide(EgoLongState(0.0, 25.0), 0,\n"
+        "                                             {0: LaneScene(0, leader_pos=35.0 + 20.0 * t)})\n"
+        "    assert d.l_sw == 1 and not d.fallback, d\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert res.stdout == "" and "HiGHS" not in res.stderr, (res.stdout, res.stderr)

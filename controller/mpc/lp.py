@@ -30,6 +30,21 @@ except ImportError:  # pragma: no cover - optional dependency, casadi.conic is t
 
 log = logging.getLogger(__name__)
 
+if highspy is not None:
+
+    class _QuietHighs(highspy.Highs):
+        """A ``highspy.Highs`` that prints nothing, not even HiGHS's banner.
+
+        ``highspy.Highs()`` writes the banner, the first time in a process, when its constructor installs
+        the Python callbacks (``enableCallbacks``), before any option can be set on the instance; so
+        ``output_flag`` is switched off just before that.
+        """
+
+        def enableCallbacks(self) -> None:
+            self.setOptionValue("output_flag", False)
+            super().enableCallbacks()
+
+
 HIGHSPY = "highspy"
 
 
@@ -93,7 +108,7 @@ class HighspyLP:
     def __init__(self, A: sp.csc_matrix, c: np.ndarray, lbx: np.ndarray, ubx: np.ndarray,
                  options: dict, warm_start: bool) -> None:
         assert highspy is not None
-        self.h = highspy.Highs()
+        self.h = _QuietHighs()
         self.h.setOptionValue("output_flag", False)
         for key, value in options.items():
             if self.h.setOptionValue(key, value) != highspy.HighsStatus.kOk:
