@@ -81,7 +81,6 @@ loop:
   min_gap: 10.0             # m, 2b
   cut_in_window_s: 1.0
   context_range: 160.0
-  default_width: 1.8
   score_horizons_frames: [10, 50]   # the predictor's error inside the loop, 1 s and 5 s ahead (results: prediction_rmse_*)
 
 hydra:

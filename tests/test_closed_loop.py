@@ -2,6 +2,7 @@
 
 import json
 import os
+from dataclasses import dataclass
 from pathlib import Path
 import subprocess
 import sys
@@ -11,7 +12,6 @@ import pytest
 
 from controller.loop.episode import EpisodeSpec, PredictionScore, run_episode
 from controller.experiment.config import ego_params, evaluation_road, make_driver_factory
-from controller.loop.sumo_env import ScriptedVehicle
 from datagen.pipeline import perturbations
 from datagen.traffic import Flow, VehicleType
 from hydra.utils import instantiate
@@ -19,6 +19,18 @@ from hydra.utils import instantiate
 from conftest import ROOT, compose_config
 
 CKPT = ROOT / "checkpoints" / "cslstm.pt"
+
+
+@dataclass(frozen=True)
+class ScriptedVehicle:
+    """A vehicle placed by a test scenario: constant desired speed, never changes lanes
+    (``controller.loop.sumo_env.InsertedVehicle``)."""
+
+    id: str
+    depart_x: float
+    lane: int
+    speed: float
+    length: float
 
 
 def _episode(cfg, policy, flow, duration, scripted=(), warmup=5.0):

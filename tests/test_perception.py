@@ -33,15 +33,14 @@ def test_edge_lanes_have_no_neighbour_lane_beyond_the_road():
 def test_perception_histories_range_and_scene():
     p = Perception(PerceptionParams(perception_range=110.0, history_frames=30, track_range=160.0), ROAD, 5.0)
     for k in range(40):
+        seen = np.array([True, k >= 35, True])  # "b" appears late: its history is partly unobserved
         others = Observation(
-            ids=["a", "b", "far"],
-            lat=np.array([-4.8, -1.6, -8.0]),
-            lon=np.array([100.0 + 2.5 * k + 30, 100.0 + 2.5 * k - 50, 100.0 + 2.5 * k + 140]),
-            speed=np.full(3, 25.0),
-            length=np.full(3, 5.0),
+            ids=[v for v, s in zip(["a", "b", "far"], seen, strict=True) if s],
+            lat=np.array([-4.8, -1.6, -8.0])[seen],
+            lon=np.array([100.0 + 2.5 * k + 30, 100.0 + 2.5 * k - 50, 100.0 + 2.5 * k + 140])[seen],
+            speed=np.full(3, 25.0)[seen],
+            length=np.full(3, 5.0)[seen],
         )
-        if k >= 35:  # "b" appears late: its history is partly unobserved
-            pass
         p.observe(k, "ego", -4.8, 100.0 + 2.5 * k, others if k >= 5 else Observation([], *(np.zeros(0),) * 4))
     scene = p.scene()
     # The ego first, then the vehicles within 110 m; "far" (140 m ahead) is tracked but not in the scene.
@@ -50,6 +49,9 @@ def test_perception_histories_range_and_scene():
     assert np.all(np.isfinite(scene.history[0]))  # the ego: 40 frames seen
     np.testing.assert_allclose(np.diff(scene.history[1, :, 1]), 2.5)
     assert list(scene.lane) == [1, 1, 2]
+    late = scene.history[2]  # "b", observed in the last 5 frames (35..39) only
+    assert np.all(np.isnan(late[:-5])) and np.all(np.isfinite(late[-5:]))
+    np.testing.assert_allclose(late[-5:, 1], 100.0 + 2.5 * np.arange(35, 40) - 50)
     nb = p.neighbours()
     assert nb.leaders[0].vid == scene.ids[1] and np.isclose(nb.leaders[0].gap, 25.0)
     assert nb.followers[1].vid == scene.ids[2]

@@ -5,7 +5,6 @@ SUMO's own IDM + LC2013 drive the ego. Produces a per-step trace and the episode
 
 from __future__ import annotations
 
-import logging
 import math
 import time
 import traceback
@@ -21,8 +20,6 @@ from controller.mpc.vehicle import Input, State
 from datagen.road import Road
 from datagen.traffic import Flow, Perturbations, SumoOptions
 
-log = logging.getLogger(__name__)
-
 SUMO_POLICY = "sumo"
 
 
@@ -34,7 +31,6 @@ class LoopParams:
     min_gap: float = 10.0  # m, 2b: gap violations are counted below this (paper, Constraints)
     cut_in_window_s: float = 1.0  # s: a leader that entered the ego's lane this recently is a cut-in
     context_range: float = 160.0  # m, SUMO context subscription around the ego
-    default_width: float = 1.8  # m
     score_horizons_frames: tuple = (10, 50)  # the predictor's in-loop error is scored 1 s and 5 s ahead
 
 
@@ -45,7 +41,7 @@ class EpisodeSpec:
     duration: float  # s of ego driving
     policy: str
     warmup_time: float  # s of traffic before the ego enters
-    scripted: tuple = ()  # ScriptedVehicle's inserted with the ego (test scenarios)
+    scripted: tuple = ()  # vehicles inserted with the ego (test scenarios; sumo_env.InsertedVehicle)
     traffic_tail_s: float = 120.0  # s of traffic demand after the episode's end (conf evaluation.traffic_tail_s)
 
 
@@ -96,7 +92,7 @@ def run_episode(spec: EpisodeSpec, road: Road, opts: SumoOptions, perturbations:
     n_steps = int(round(spec.duration / dt))
     env = SumoEpisode(road, spec.flow, spec.seed, opts, perturbations, ego,
                       warmup_time=spec.warmup_time, end_time=spec.warmup_time + spec.duration + spec.traffic_tail_s,
-                      context_range=loop.context_range, default_width=loop.default_width, gui=gui)
+                      context_range=loop.context_range, gui=gui)
     rows = []
     wall0 = time.perf_counter()
     try:

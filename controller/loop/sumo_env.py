@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import math
 import tempfile
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
@@ -37,15 +39,15 @@ class EgoParams:
     sumo_attributes: tuple = ()  # vType attributes of the ego under the ``sumo`` policy (IDM, LC2013, ...)
 
 
-@dataclass(frozen=True)
-class ScriptedVehicle:
-    """A vehicle placed by a test scenario: constant desired speed, never changes lanes."""
+class InsertedVehicle(Protocol):
+    """A vehicle a scenario inserts beside the ego (:meth:`SumoEpisode.add_scripted`): it drives at its
+    desired ``speed`` (m/s) in its ``lane`` and never changes lanes."""
 
     id: str
-    depart_x: float
+    depart_x: float  # m, front bumper
     lane: int
-    speed: float
-    length: float = 5.0
+    speed: float  # m/s
+    length: float  # m
 
 
 @dataclass
@@ -73,7 +75,6 @@ class SumoEpisode:
         warmup_time: float,
         end_time: float,
         context_range: float,
-        default_width: float,
         gui: bool = False,
     ) -> None:
         self.road, self.ego, self.opts = road, ego, opts
@@ -81,7 +82,6 @@ class SumoEpisode:
         self.rng = np.random.default_rng(seed)
         self.warmup_time = warmup_time
         self.context_range = context_range
-        self.default_width = default_width
         self._tmp = tempfile.TemporaryDirectory(prefix="lanechange-loop-")
         tmp = Path(self._tmp.name)
         net = build_network(road, tmp)
@@ -132,8 +132,8 @@ class SumoEpisode:
             [tc.VAR_POSITION, tc.VAR_SPEED, tc.VAR_LENGTH, tc.VAR_WIDTH],
         )
 
-    def add_scripted(self, vehicles) -> None:
-        """Insert scripted vehicles now (e.g. a slow truck ahead of the ego)."""
+    def add_scripted(self, vehicles: Iterable[InsertedVehicle]) -> None:
+        """Insert scenario vehicles now (e.g. a slow truck ahead of the ego)."""
         api = self.api
         for v in vehicles:
             vtype = f"scripted_{v.id}"

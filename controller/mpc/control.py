@@ -256,7 +256,6 @@ class LaneChangeController:
         self.n_retries = 0
         self._w: np.ndarray | None = None
         self._lam_g: np.ndarray | None = None
-        self._last: ControlResult | None = None
 
     # ------------------------------------------------------------------ helpers
     def reset(self) -> None:
@@ -359,7 +358,6 @@ class LaneChangeController:
             self._lam_g = np.asarray(sol["lam_g"]).reshape(-1)
             res = ControlResult(a, delta, traj, inputs, gap, status, (time.perf_counter() - t0) * 1e3,
                                 False, int(stats.get("iter_count", -1)), float(sol["f"]))
-            self._last = res
             return res
         except Exception as exc:  # noqa: BLE001 - faults must not reach the closed loop
             self.n_fallbacks += 1
