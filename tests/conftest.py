@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
+from omegaconf import OmegaConf
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf"
@@ -27,12 +28,13 @@ def _evaluate_config():
     return compose_config("evaluate")
 
 
-def evaluate_params(key: str):
-    """``cfg.<key>`` of the default evaluation (conf/evaluate.yaml) instantiated, e.g. ``"control"`` ->
-    ControlParams; also ``"decision"``, ``"vehicle"``, ``"perception"``, ``"loop"``, ``"road"``."""
+def evaluate_params(key: str, **kwargs):
+    """``cfg.<key>`` of the default evaluation (conf/evaluate.yaml) instantiated with ``kwargs``: e.g.
+    ``"control"`` -> ControlParams, ``"decision"``, ``"vehicle"``, ``"road"``, ``"predictors.frozen_time"``
+    (``_partial_=True``: the constructor with the config's arguments, to call with overrides)."""
     import controller.experiment.config  # noqa: F401 - registers the config's resolvers (not needed by every test)
 
-    return instantiate(_evaluate_config()[key])
+    return instantiate(OmegaConf.select(_evaluate_config(), key, throw_on_missing=True), **kwargs)
 
 
 SHORT_RECORDING = [

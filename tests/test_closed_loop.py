@@ -37,7 +37,8 @@ def _episode(cfg, policy, flow, duration, scripted=(), warmup=5.0):
     road = evaluation_road(cfg)
     ego = ego_params(cfg)
     return run_episode(
-        EpisodeSpec(flow=flow, seed=7, duration=duration, policy=policy, warmup_time=warmup, scripted=scripted),
+        EpisodeSpec(flow=flow, seed=7, duration=duration, policy=policy, warmup_time=warmup,
+                    traffic_tail_s=float(cfg.evaluation.traffic_tail_s), scripted=scripted),
         road, instantiate(cfg.sumo, extra_args=()), perturbations(cfg.perturbations), ego,
         instantiate(cfg.loop), instantiate(cfg.perception),
         make_driver=None if policy == "sumo" else make_driver_factory(cfg, policy, road),

@@ -5,25 +5,23 @@ import math
 
 import numpy as np
 import pytest
-from hydra.utils import instantiate
-from omegaconf import OmegaConf
-
 from controller.mpc.control import ControlParams, LaneChangeController
 from controller.mpc.vehicle import VehicleParams, rk4_step
-from datagen.road import Road
 
-ROAD = Road()
+from conftest import evaluate_params
+
+ROAD = evaluate_params("road")
 
 
 @pytest.fixture(scope="module")
 def vp() -> VehicleParams:
-    return instantiate(OmegaConf.load("conf/controller/vehicle.yaml"))
+    return evaluate_params("vehicle")
 
 
 @pytest.fixture(scope="module")
 def cp() -> ControlParams:
     # uncompiled here so the tests never wait for a C compile (the closed loop uses the cached .so)
-    return dataclasses.replace(instantiate(OmegaConf.load("conf/controller/control.yaml")), codegen=False)
+    return dataclasses.replace(evaluate_params("control"), codegen=False)
 
 
 @pytest.fixture()

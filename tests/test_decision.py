@@ -6,26 +6,23 @@ import sys
 
 import numpy as np
 import pytest
-from hydra.utils import instantiate
-from omegaconf import OmegaConf
-
 from controller.mpc.decision import (Decision, DecisionParams, EgoLongState, LaneChangeDecision, LaneScene,
                                  lane_constraints_met, lane_cost, select_lane)
-from datagen.road import Road
 
-from conftest import ROOT
+from conftest import ROOT, evaluate_params
 
 S0, V0 = 500.0, 25.0
+ROAD = evaluate_params("road")
 
 
 @pytest.fixture(scope="module")
 def params() -> DecisionParams:
-    return instantiate(OmegaConf.load("conf/controller/decision.yaml"))
+    return evaluate_params("decision")
 
 
 @pytest.fixture(scope="module")
 def decider(params) -> LaneChangeDecision:
-    return LaneChangeDecision(params, Road())
+    return LaneChangeDecision(params, ROAD)
 
 
 def t_axis(params):
@@ -143,8 +140,8 @@ def test_highspy_matches_casadi_highs(params, warm_start):
     """The warm-started highspy path and the cold casadi.conic path solve the same LP."""
     pytest.importorskip("highspy")
     import dataclasses
-    hp = LaneChangeDecision(dataclasses.replace(params, lp_solver="highspy", lp_warm_start=warm_start), Road())
-    ref = LaneChangeDecision(dataclasses.replace(params, lp_solver="highs"), Road())
+    hp = LaneChangeDecision(dataclasses.replace(params, lp_solver="highspy", lp_warm_start=warm_start), ROAD)
+    ref = LaneChangeDecision(dataclasses.replace(params, lp_solver="highs"), ROAD)
     assert hp.lp.backend == "highspy" and ref.lp.backend == "highs"
     for state, scene in _sequence(params):
         for current in (True, False):
@@ -167,7 +164,7 @@ def test_missing_highspy_falls_back_to_casadi(params, monkeypatch):
 
     import controller.mpc.lp as lp
     monkeypatch.setattr(lp, "highspy", None)
-    d = LaneChangeDecision(dataclasses.replace(params, lp_solver="highspy"), Road())
+    d = LaneChangeDecision(dataclasses.replace(params, lp_solver="highspy"), ROAD)
     assert d.lp.backend == params.lp_fallback_solver
     scenes = {0: leader(params, 0, 30.0, 20.0)}
     out = d.decide(ego(), 0, scenes)
@@ -182,12 +179,11 @@ def test_highs_prints_nothing():
     code = (
         "import sys; sys.path.insert(0, 'tests'); from conftest import evaluate_params\n"
         "from controller.mpc.decision import EgoLongState, LaneChangeDecision, LaneScene\n"
-        "from datagen.road import Road\n"
         "import dataclasses, numpy as np\n"
         "for solver in ('highspy', 'highs'):\n"
         "    p = dataclasses.replace(evaluate_params('decision'), lp_solver=solver)\n"
         "    t = np.arange(p.T + 1) * p.T_s\n"
-        "    d = LaneChangeDecision(p, Road()).decide(EgoLongState(0.0, 25.0), 0,\n"
+        "    d = LaneChangeDecision(p, evaluate_params('road')).decide(EgoLongState(0.0, 25.0), 0,\n"
         "                                             {0: LaneScene(0, leader_pos=35.0 + 20.0 * t)})\n"
         "    assert d.l_sw == 1 and not d.fallback, d\n"
     )

@@ -1,9 +1,10 @@
 import numpy as np
 
 from controller.loop.perception import Observation, Perception, PerceptionParams, lane_neighbours
-from datagen.road import Road
 
-ROAD = Road()
+from conftest import evaluate_params
+
+ROAD = evaluate_params("road")
 
 
 def test_hand_placed_scene_lists_the_right_leaders_and_followers():

@@ -10,11 +10,12 @@ from hydra.utils import instantiate
 from cslstm import export as ex
 from cslstm.data import TrajectoryBatches, Windows
 from cslstm.model import CSLSTM
-from controller.loop.predictors import CSLSTMPredictor, FrozenTimePredictor, PerceivedScene, frozen_time
+from controller.loop.predictors import CSLSTMPredictor, frozen_time
+from controller.loop.scene import PerceivedScene
 from datagen.dataset import load_split
 from datagen.grid import GridSpec
 from datagen.road import Road
-from conftest import compose_config
+from conftest import compose_config, evaluate_params
 
 TINY = dict(input_embedding_size=8, encoder_size=16, decoder_size=16, soc_conv_depth=8, conv_3x1_depth=4, dyn_embedding_size=8)
 SUMO_GRID = {"cells": 49, "cell_length": 4.5, "lanes": 3, "left_step": 1}
@@ -29,6 +30,11 @@ def export_tiny(path, grid=SUMO_GRID, poison: bool = False):
                 p.fill_(float("nan"))
     side = {"grid": grid, "t_h": 30, "t_f": 50, "d_s": 2, "frame_rate_hz": 10.0, "units": {"length": "m"}, "model": TINY}
     return ex.export(net, path, side), net
+
+
+def cslstm_predictor(checkpoint, **overrides) -> CSLSTMPredictor:
+    """The predictor conf/predictor/cslstm.yaml builds, on ``checkpoint``, with ``overrides``."""
+    return evaluate_params("predictors.cslstm", _partial_=True)(checkpoint=checkpoint, **overrides)
 
 
 def road() -> Road:
@@ -46,11 +52,11 @@ def test_frozen_time_extrapolates_the_last_velocity():
     np.testing.assert_allclose(out[0, :, 0], -4.8 + 0.01 * (30 + k))
     np.testing.assert_allclose(out[1, :, 1], 50.0 + 3.0 * (30 + k))
     scene = PerceivedScene.from_histories([7, 3], hist, road())
-    res = FrozenTimePredictor().predict(scene, [3])
+    res = evaluate_params("predictors.frozen_time").predict(scene, [3])
     np.testing.assert_allclose(res.positions[0], out[1])
     assert res.fallbacks == 0
     with pytest.raises(ValueError, match=r"targets \[9\] are not in the scene"):
-        FrozenTimePredictor().predict(scene, [9])
+        evaluate_params("predictors.frozen_time").predict(scene, [9])
 
 
 def scene_at(split, ds_id: int, frame: int) -> PerceivedScene:
@@ -59,7 +65,7 @@ def scene_at(split, ds_id: int, frame: int) -> PerceivedScene:
 
 def test_cslstm_predictor_feeds_the_model_exactly_as_training_does(recorded_dataset, tmp_path):
     path, net = export_tiny(tmp_path / "m.pt")
-    pred = CSLSTMPredictor(path, grid=GridSpec(**SUMO_GRID))
+    pred = cslstm_predictor(path, grid=GridSpec(**SUMO_GRID))
     split = load_split(recorded_dataset, "test")
     ds = TrajectoryBatches(split, Windows(30, 50, 2), 49)
     counts = np.diff(ds.index.nbr_ptr)
@@ -88,7 +94,7 @@ def test_cslstm_predictor_feeds_the_model_exactly_as_training_does(recorded_data
 
 def test_batched_prediction_equals_one_by_one(recorded_dataset, tmp_path):
     path, _ = export_tiny(tmp_path / "m.pt")
-    pred = CSLSTMPredictor(path, grid=GridSpec(**SUMO_GRID))
+    pred = cslstm_predictor(path, grid=GridSpec(**SUMO_GRID))
     split = load_split(recorded_dataset, "train")
     row = split.traj[len(split.traj) // 2]
     scene = scene_at(split, int(row[0]), int(row[2]))
@@ -101,7 +107,7 @@ def test_batched_prediction_equals_one_by_one(recorded_dataset, tmp_path):
 
 def test_non_finite_predictions_and_short_histories_fall_back_to_frozen_time(recorded_dataset, tmp_path):
     path, _ = export_tiny(tmp_path / "bad.pt", poison=True)
-    pred = CSLSTMPredictor(path, grid=GridSpec(**SUMO_GRID))
+    pred = cslstm_predictor(path, grid=GridSpec(**SUMO_GRID))
     split = load_split(recorded_dataset, "train")
     row = split.traj[len(split.traj) // 3]
     scene = scene_at(split, int(row[0]), int(row[2]))
@@ -115,9 +121,9 @@ def test_non_finite_predictions_and_short_histories_fall_back_to_frozen_time(rec
 def test_a_sidecar_of_another_grid_or_rate_is_refused(tmp_path):
     path, _ = export_tiny(tmp_path / "ngsim.pt", grid={"cells": 13, "cell_length": 15.0, "lanes": 3, "left_step": -1})
     with pytest.raises(ex.CheckpointError, match=r"ngsim.pt' was trained on a 3 x 13 grid"):
-        CSLSTMPredictor(path, grid=GridSpec(**SUMO_GRID))
+        cslstm_predictor(path, grid=GridSpec(**SUMO_GRID))
     path, _ = export_tiny(tmp_path / "ok.pt")
     with pytest.raises(ex.CheckpointError, match="trained at 10.0 Hz"):
-        CSLSTMPredictor(path, grid=GridSpec(**SUMO_GRID), frame_rate_hz=25)
+        cslstm_predictor(path, grid=GridSpec(**SUMO_GRID), frame_rate_hz=25)
     with pytest.raises(ex.CheckpointError, match="missing checkpoint"):
-        CSLSTMPredictor(tmp_path / "nope.pt")
+        cslstm_predictor(tmp_path / "nope.pt")

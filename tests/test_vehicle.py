@@ -4,18 +4,17 @@ import math
 
 import numpy as np
 import pytest
-from hydra.utils import instantiate
-from omegaconf import OmegaConf
-
 from controller.mpc.vehicle import (VehicleParams, VehicleState, casadi_dynamics, casadi_rk4, dynamics,
                                 rk4_step)
+
+from conftest import evaluate_params
 
 DT = 0.1
 
 
 @pytest.fixture(scope="module")
 def vp() -> VehicleParams:
-    return instantiate(OmegaConf.load("conf/controller/vehicle.yaml"))
+    return evaluate_params("vehicle")
 
 
 def simulate(vp, X, U, n, feedback=None):

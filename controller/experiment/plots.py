@@ -31,9 +31,9 @@ def representative_episode(traces: pd.DataFrame) -> str:
     return str(per_policy.groupby(level="episode", sort=False).sum().idxmax())
 
 
-def paper_figures(traces: pd.DataFrame, out_dir: Path, road: Road | None = None, episode: str | None = None) -> list[Path]:
+def paper_figures(traces: pd.DataFrame, out_dir: Path, road: Road, episode: str | None = None) -> list[Path]:
+    """Figs. 4-7 of ``episode`` (default: :func:`representative_episode`), one PNG each in ``out_dir``."""
     plt = _plt()
-    road = road or Road()
     episode = episode or representative_episode(traces)
     ep = traces[traces["episode"] == episode]
     panels = [("y", "lateral position y (m)", "fig4_lateral_position"), ("speed", "velocity (m/s)", "fig5_velocity"),
@@ -59,12 +59,11 @@ def paper_figures(traces: pd.DataFrame, out_dir: Path, road: Road | None = None,
     return paths
 
 
-def top_down(traces: pd.DataFrame, out_dir: Path, road: Road | None = None, ego_size: tuple[float, float] = (5.0, 1.8),
+def top_down(traces: pd.DataFrame, out_dir: Path, road: Road, ego_size: tuple[float, float],
              policy: str = "cslstm", window_s: float = 8.0) -> Path | None:
     """The ego's footprint every 2 s through its first lane change, with its leader (outlined at the
     ego's size in its lane's center: the trace keeps only its gap), over the lanes."""
     plt = _plt()
-    road = road or Road()
     length, width = ego_size
     tr = traces[traces["policy"] == policy]
     if not len(tr):

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from controller.experiment.plots import paper_figures, top_down
 from datagen.files import atomic_write, atomic_write_text
+from datagen.road import Road
 
 SUMMARY_KEYS = (
     "mean_speed_mps", "distance_m", "lane_changes", "collisions", "min_gap_m", "min_ttc_s", "rms_jerk_mps3",
@@ -107,9 +110,13 @@ def comparison_table(summary: dict) -> str:
 
 
 def aggregate(out_dir: Path, policies: list[str], plots: bool = True, quiet: bool = False,
-              figures_dir: str | Path | None = None, road=None, ego_size: tuple[float, float] | None = None) -> dict:
-    """``road`` (datagen.road.Road) and ``ego_size`` (length, width) draw the plots (defaults: the
-    dataclasses' defaults)."""
+              figures_dir: str | Path | None = None, road: Road | None = None,
+              ego_size: tuple[float, float] | None = None) -> dict:
+    """Pool every finished episode of ``out_dir`` into ``results.json`` (and ``traces.csv``); with
+    ``plots``, draw the figures on ``road`` with the ego's ``ego_size`` (length, width), copied to
+    ``figures_dir`` when given; unless ``quiet``, print the comparison table."""
+    if plots and (road is None or ego_size is None):
+        raise ValueError("aggregate: plots=True needs the road and the ego's (length, width)")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     episodes = _load_episodes(out_dir)
@@ -124,16 +131,9 @@ def aggregate(out_dir: Path, policies: list[str], plots: bool = True, quiet: boo
     if len(traces):
         atomic_write(out_dir / "traces.csv", lambda tmp: traces.to_csv(tmp, index=False, float_format="%.6g"))
     if plots and len(traces):
-        from controller.experiment.plots import paper_figures, top_down
-
-        from controller.loop.sumo_env import EgoParams
-
-        size = ego_size or (EgoParams.length, EgoParams.width)
         figs = paper_figures(traces, out_dir, road)
-        td = top_down(traces, out_dir, road, size)
+        td = top_down(traces, out_dir, road, ego_size)
         if figures_dir:  # the README's copies (suite=full)
-            import shutil
-
             fdir = Path(figures_dir)
             fdir.mkdir(parents=True, exist_ok=True)
             for p in [*figs, td]:

@@ -27,11 +27,11 @@ SUMO_POLICY = "sumo"
 class LoopParams:
     """conf/evaluate.yaml ``loop``."""
 
-    settle_tol_y: float = 0.2  # m: the ego "maintains a straight course" (paper) within this of y_ref
-    min_gap: float = 10.0  # m, 2b: gap violations are counted below this (paper, Constraints)
-    cut_in_window_s: float = 1.0  # s: a leader that entered the ego's lane this recently is a cut-in
-    context_range: float = 160.0  # m, SUMO context subscription around the ego
-    score_horizons_frames: tuple = (10, 50)  # the predictor's in-loop error is scored 1 s and 5 s ahead
+    settle_tol_y: float           # m: the ego "maintains a straight course" (paper) within this of y_ref
+    min_gap: float                # m, 2b: gap violations are counted below this (paper, Constraints)
+    cut_in_window_s: float        # s: a leader that entered the ego's lane this recently is a cut-in
+    context_range: float          # m, SUMO context subscription around the ego
+    score_horizons_frames: tuple  # the predictor's in-loop error is scored 1 s and 5 s ahead
 
 
 @dataclass
@@ -41,8 +41,8 @@ class EpisodeSpec:
     duration: float  # s of ego driving
     policy: str
     warmup_time: float  # s of traffic before the ego enters
+    traffic_tail_s: float  # s of traffic demand after the episode's end (conf/evaluate.yaml evaluation)
     scripted: tuple = ()  # vehicles inserted with the ego (test scenarios; sumo_env.InsertedVehicle)
-    traffic_tail_s: float = 120.0  # s of traffic demand after the episode's end (conf evaluation.traffic_tail_s)
 
 
 class PredictionScore:

@@ -22,9 +22,9 @@ from datagen.road import LEFT, Road
 class PerceptionParams:
     """conf/evaluate.yaml ``perception``."""
 
-    perception_range: float = 110.0  # m, SPEC: every vehicle within 110 m
-    history_frames: int = 30  # frames before now (3 s at 10 Hz), SPEC
-    track_range: float = 160.0  # m: vehicles are tracked this far out so that they have history on entering
+    perception_range: float  # m, SPEC: every vehicle within 110 m
+    history_frames: int      # frames before now (3 s at 10 Hz), SPEC
+    track_range: float       # m: vehicles are tracked this far out so that they have history on entering
 
 
 @dataclass(frozen=True)

@@ -67,8 +67,8 @@ class Predictor(ABC):
     """Positions of the asked-for vehicles over the next ``horizon`` frames of ``dt`` seconds."""
 
     name = "predictor"
-    horizon: int = 50
-    dt: float = 0.1
+    horizon: int  # frames predicted
+    dt: float  # s between frames
 
     @abstractmethod
     def predict(self, scene: PerceivedScene, targets: Sequence[int] | np.ndarray) -> PredictionResult: ...
@@ -79,7 +79,7 @@ class FrozenTimePredictor(Predictor):
 
     name = "frozen_time"
 
-    def __init__(self, horizon: int = 50, velocity_frames: int = 1, frame_rate_hz: float = 10.0) -> None:
+    def __init__(self, horizon: int, velocity_frames: int, frame_rate_hz: float) -> None:
         self.horizon = int(horizon)
         self.velocity_frames = int(velocity_frames)
         self.dt = 1.0 / float(frame_rate_hz)
@@ -104,20 +104,20 @@ class CSLSTMPredictor(Predictor):
 
     def __init__(
         self,
-        checkpoint: str | os.PathLike = "checkpoints/cslstm.pt",
-        grid: GridSpec | None = None,
-        history: int = 30,
-        horizon: int = 50,
-        frame_rate_hz: float = 10.0,
-        units: str = "m",
-        velocity_frames: int = 1,
-        num_threads: int | None = None,
+        checkpoint: str | os.PathLike,
+        grid: GridSpec,
+        history: int,
+        horizon: int,
+        frame_rate_hz: float,
+        units: str,
+        velocity_frames: int,
+        num_threads: int | None,
     ) -> None:
         import torch
 
         from cslstm.export import CheckpointError, load
 
-        self.grid = grid if grid is not None else GridSpec()
+        self.grid = grid
         self.history = int(history)
         self.horizon = int(horizon)
         self.dt = 1.0 / float(frame_rate_hz)

@@ -30,13 +30,13 @@ EGO_ID = "ego"
 class EgoParams:
     """The ego vehicle (conf/evaluate.yaml ``ego``)."""
 
-    length: float = 5.0  # m, b (paper, Table II set-up)
-    width: float = 1.8  # m
-    v_ref: float = 27.0  # m/s, desired speed (paper, Table I v_ref)
-    depart_x: float = 600.0  # m, where the ego enters (after the road's warm-up section)
-    depart_lane: int = 1  # the middle lane
-    depart_speed: float = 25.0  # m/s
-    sumo_attributes: tuple = ()  # vType attributes of the ego under the ``sumo`` policy (IDM, LC2013, ...)
+    length: float           # m, b (paper, Table II set-up)
+    width: float            # m
+    v_ref: float            # m/s, desired speed (paper, Table I v_ref)
+    depart_x: float         # m, where the ego enters (after the road's warm-up section)
+    depart_lane: int        # lane index (0 = rightmost)
+    depart_speed: float     # m/s
+    sumo_attributes: tuple  # vType attributes of the ego under the ``sumo`` policy (IDM, LC2013, ...)
 
 
 class InsertedVehicle(Protocol):

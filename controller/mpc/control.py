@@ -36,7 +36,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import IntEnum
 
 import casadi as ca
@@ -85,36 +85,36 @@ def _w_at(k: int) -> slice:
 class ControlParams:
     """NMPC parameters (conf/controller/control.yaml; paper Table III, Constraints)."""
 
-    T: int = 50                   # steps (project choice, as the decision's Table I horizon)
-    T_s: float = 0.1              # s
-    v_ref: float = 27.0           # m/s, Table I (reference speed, shared with the decision)
-    lambda_v: float = 1.0         # Table III
-    lambda_y: float = 100.0       # Table III
-    lambda_delta: float = 1e5     # Table III
-    lambda_ddelta: float = 1e4    # Table III
-    lambda_a: float = 1.0         # Table III
-    lambda_da: float = 50.0       # Table III
-    lambda_l: float = 500.0       # Table III
-    d_safe: float = 15.0          # m, paper: d_safe = 3b
-    v_min: float = 20.0           # m/s, Constraints
-    v_max: float = 30.0           # m/s, Constraints
-    delta_min_deg: float = -5.0   # deg, Constraints
-    delta_max_deg: float = 5.0    # deg, Constraints
-    a_min: float = -4.5           # m/s^2, Constraints
-    a_max: float = 2.6            # m/s^2, Constraints
-    w_v_soft: float = 100.0       # project's choice: linear weight of the speed slack (< lambda_l: the gap wins)
-    solver: str = "fatrop"        # project's choice: "fatrop" (structure exploiting) or "ipopt"
-    max_iter: int = 50            # project's choice: solver iteration cap per call
-    tol: float = 1e-6             # project's choice: solver tolerance
-    codegen: bool = True          # project's choice: compile the NLP functions to C (cached on disk)
-    codegen_flags: tuple[str, ...] = ("-O1",)   # project's choice: C compiler flags
-    cache_dir: str = "~/.cache/lanechange-mpc"  # project's choice: where compiled NLPs are kept
-    compiler: str = "gcc"         # project's choice: C compiler used for codegen
-    fallback_k_y: float = 0.05    # rad/m, project's choice: keep-lane law delta = k_y e_y - k_phi phi
-    fallback_k_phi: float = 1.0   # rad/rad, project's choice
-    fallback_brake: float = 2.0   # m/s^2, project's choice: the fallback brakes with max(a_min, -this)
-    solver_options: dict = field(default_factory=dict)  # extra plugin options (e.g. {"fatrop.mu_init": 0.1})
-    retry_solver: str | None = "ipopt"  # project's choice: second try (cold) when the first solver fails
+    T: int                          # steps (project choice, as the decision's Table I horizon)
+    T_s: float                      # s
+    v_ref: float                    # m/s, Table I (reference speed, shared with the decision)
+    lambda_v: float                 # Table III
+    lambda_y: float                 # Table III
+    lambda_delta: float             # Table III
+    lambda_ddelta: float            # Table III
+    lambda_a: float                 # Table III
+    lambda_da: float                # Table III
+    lambda_l: float                 # Table III
+    d_safe: float                   # m, paper: d_safe = 3b
+    v_min: float                    # m/s, Constraints
+    v_max: float                    # m/s, Constraints
+    delta_min_deg: float            # deg, Constraints
+    delta_max_deg: float            # deg, Constraints
+    a_min: float                    # m/s^2, Constraints
+    a_max: float                    # m/s^2, Constraints
+    w_v_soft: float                 # project's choice: linear weight of the speed slack (< lambda_l: the gap wins)
+    solver: str                     # project's choice: "fatrop" (structure exploiting) or "ipopt"
+    max_iter: int                   # project's choice: solver iteration cap per call
+    tol: float                      # project's choice: solver tolerance
+    codegen: bool                   # project's choice: compile the NLP functions to C (cached on disk)
+    codegen_flags: list[str]        # project's choice: C compiler flags
+    cache_dir: str                  # project's choice: where compiled NLPs are kept
+    compiler: str                   # project's choice: C compiler used for codegen
+    fallback_k_y: float             # rad/m, project's choice: keep-lane law delta = k_y e_y - k_phi phi
+    fallback_k_phi: float           # rad/rad, project's choice
+    fallback_brake: float           # m/s^2, project's choice: the fallback brakes with max(a_min, -this)
+    solver_options: dict            # extra plugin options (e.g. {"fatrop.mu_init": 0.1})
+    retry_solver: str | None        # project's choice: second try (cold) when the first solver fails
 
     def __post_init__(self) -> None:
         if self.T < 2 or self.T_s <= 0 or self.v_min >= self.v_max or self.a_min >= self.a_max:

@@ -61,31 +61,29 @@ KEEP = 0
 class DecisionParams:
     """Decision MPC parameters (conf/controller/decision.yaml; paper Table I, Constraints, Algorithm 1)."""
 
-    v_ref: float = 27.0        # m/s, Table I
-    t_h: float = 1.5           # s, Table I
-    d0: float = 5.0            # m, Table I
-    lambda_j: float = 0.1      # Table I
-    lambda_1: float = 1.0      # Table I
-    lambda_2: float = 0.2      # Table I
-    ds_ref: float = 50.0       # m, Table I / cost function
-    J_th: float = 0.3          # Table I
-    k_p: float = 0.1           # Table I
-    T: int = 50                # steps, Table I
-    T_s: float = 0.1           # s, Modelling
-    b: float = 5.0             # m, ego length (Constraints)
-    ds_min: float = 10.0       # m, Constraints: ds > 2b, ds_f > 2b
-    d_safe: float = 15.0       # m, Optimal Lane Selection: d_safe = 3b
-    a_min: float = -4.5        # m/s^2, Constraints
-    a_max: float = 2.6         # m/s^2, Constraints
-    average_over_horizon: bool = True   # SPEC: divide the sums by T + 1 so that J_th = 0.3 applies
-    evaluate_all_lanes: bool = False    # project's choice: also solve neighbours Algorithm 1 does not need
-    lp_solver: str = "highspy"          # project's choice: "highspy" or a casadi.conic plugin ("highs")
-    lp_fallback_solver: str = "highs"   # project's choice: casadi.conic plugin if highspy is missing
-    lp_warm_start: bool = True          # project's choice: highspy keeps each lane slot's basis
-    lp_solver_options: dict = field(default_factory=lambda: {
-        "highs": {"simplex_strategy": 4, "presolve": "off", "threads": 1},
-        "highspy": {"simplex_strategy": 1, "presolve": "off"}})  # project's choice
-    feasibility_tol: float = 1e-6       # project's choice: slack on the recomputed constraints in checks
+    v_ref: float                # m/s, Table I
+    t_h: float                  # s, Table I
+    d0: float                   # m, Table I
+    lambda_j: float             # Table I
+    lambda_1: float             # Table I
+    lambda_2: float             # Table I
+    ds_ref: float               # m, Table I / cost function
+    J_th: float                 # Table I
+    k_p: float                  # Table I
+    T: int                      # steps, Table I
+    T_s: float                  # s, Modelling
+    b: float                    # m, ego length (Constraints)
+    ds_min: float               # m, Constraints: ds > 2b, ds_f > 2b
+    d_safe: float               # m, Optimal Lane Selection: d_safe = 3b
+    a_min: float                # m/s^2, Constraints
+    a_max: float                # m/s^2, Constraints
+    average_over_horizon: bool  # SPEC: divide the sums by T + 1 so that J_th = 0.3 applies
+    evaluate_all_lanes: bool    # project's choice: also solve neighbours Algorithm 1 does not need
+    lp_solver: str              # project's choice: "highspy" or a casadi.conic plugin ("highs")
+    lp_fallback_solver: str     # project's choice: casadi.conic plugin if highspy is missing
+    lp_warm_start: bool         # project's choice: highspy keeps each lane slot's basis
+    lp_solver_options: dict     # project's choice: options per back-end ("highs": casadi.conic, "highspy")
+    feasibility_tol: float      # project's choice: slack on the recomputed constraints in checks
 
     def __post_init__(self) -> None:
         if self.T < 3 or self.T_s <= 0 or self.v_ref <= 0 or self.ds_ref <= 0:

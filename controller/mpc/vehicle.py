@@ -56,15 +56,15 @@ N_INPUT = len(Input)
 class VehicleParams:
     """Ego vehicle parameters (conf/controller/vehicle.yaml; paper Table II and Lane-change Decision)."""
 
-    m: float = 1470.0          # kg, Table II
-    k_f: float = -100000.0     # N/rad, Table II (front axle equivalent sideslip stiffness)
-    k_r: float = -100000.0     # N/rad, Table II (rear)
-    l_f: float = 1.085         # m, Table II (C.m. to front axle)
-    l_r: float = 2.503         # m, Table II (C.m. to rear axle)
-    I_z: float = 2400.0        # kg m^2, Table II
-    b: float = 5.0             # m, ego body length (paper, Lane-change Decision, Constraints)
-    u_eps: float = 1.0         # m/s, project's choice: the tyre model divides by max(u, u_eps)
-    rk4_substeps: int = 2      # project's choice: RK4 sub-steps per plant step in rk4_step
+    m: float           # kg, Table II
+    k_f: float         # N/rad, Table II (front axle equivalent sideslip stiffness)
+    k_r: float         # N/rad, Table II (rear)
+    l_f: float         # m, Table II (C.m. to front axle)
+    l_r: float         # m, Table II (C.m. to rear axle)
+    I_z: float         # kg m^2, Table II
+    b: float           # m, ego body length (paper, Lane-change Decision, Constraints)
+    u_eps: float       # m/s, project's choice: the tyre model divides by max(u, u_eps)
+    rk4_substeps: int  # project's choice: RK4 sub-steps per plant step in rk4_step
 
     def __post_init__(self) -> None:
         if self.m <= 0 or self.I_z <= 0 or self.l_f <= 0 or self.l_r <= 0 or self.b <= 0:

@@ -21,8 +21,6 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
-from hydra.utils import instantiate
-from omegaconf import OmegaConf
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
@@ -30,11 +28,12 @@ sys.path.insert(0, str(ROOT))
 from controller.mpc.control import ControlParams, LaneChangeController  # noqa: E402
 from controller.mpc.decision import EgoLongState, LaneChangeDecision, LaneScene  # noqa: E402
 from controller.mpc.vehicle import VehicleParams, casadi_rk4, rk4_step  # noqa: E402
-from datagen.road import Road  # noqa: E402
+from tests.conftest import evaluate_params  # noqa: E402
 
 
 def load(name: str):
-    return instantiate(OmegaConf.load(ROOT / "conf" / "controller" / f"{name}.yaml"))
+    """``cfg.<name>`` of the default evaluation, instantiated (``"decision"``, ``"control"``, ``"road"``, ...)."""
+    return evaluate_params(name)
 
 
 def random_scenes(rng: np.random.Generator, T: int, T_s: float, s0: float) -> dict[int, LaneScene]:
@@ -96,9 +95,9 @@ def bench_decision(n: int, rng: np.random.Generator, closed_loop: bool) -> dict:
     independent :func:`random_scenes` per call (warm starts from an unrelated LP).
     """
     params = dataclasses.replace(load("decision"), evaluate_all_lanes=True)
-    dec = LaneChangeDecision(params, Road())
-    lazy = LaneChangeDecision(load("decision"), Road())
-    ref = LaneChangeDecision(dataclasses.replace(params, lp_solver="highs"), Road())
+    dec = LaneChangeDecision(params, load("road"))
+    lazy = LaneChangeDecision(load("decision"), load("road"))
+    ref = LaneChangeDecision(dataclasses.replace(params, lp_solver="highs"), load("road"))
     seq = DecisionSequence(rng, params.T, params.T_s)
     times, times_lazy, times_ref, n_lanes = [], [], [], []
     u_d, max_cost_diff = 0.0, 0.0
@@ -139,7 +138,7 @@ def bench_decision(n: int, rng: np.random.Generator, closed_loop: bool) -> dict:
 
 def closed_loop_inputs(n: int, T: int, T_s: float, rng: np.random.Generator):
     """Yields (y_ref, leader_pos) for a lane-change sequence: a new target lane every 4 s."""
-    road = Road()
+    road = load("road")
     t = np.arange(T + 1) * T_s
     lanes = [1, 2, 1, 0, 1]
     lead_x, lead_v = 45.0, 24.0
@@ -154,7 +153,7 @@ def closed_loop_inputs(n: int, T: int, T_s: float, rng: np.random.Generator):
 def bench_control(n: int, rng: np.random.Generator) -> dict:
     vp: VehicleParams = load("vehicle")
     cp: ControlParams = load("control")
-    road = Road()
+    road = load("road")
     t0 = time.perf_counter()
     ctrl = LaneChangeController(cp, vp, road)
     build_s = time.perf_counter() - t0
@@ -181,7 +180,7 @@ def opti_ipopt_baseline(n: int, rng: np.random.Generator) -> dict:
     """A plain Opti + IPOPT transcription of the same control problem (MX, no structure, no codegen)."""
     vp: VehicleParams = load("vehicle")
     p: ControlParams = load("control")
-    road = Road()
+    road = load("road")
     T = p.T
     F = casadi_rk4(vp, p.T_s)
     opti = ca.Opti()

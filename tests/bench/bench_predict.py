@@ -73,7 +73,7 @@ def main() -> None:
 
     from hydra.utils import instantiate
 
-    from controller.loop.predictors import CSLSTMPredictor, PerceivedScene
+    from controller.loop.scene import PerceivedScene
     from datagen.dataset import load_split
     from tests.bench.bench_train import dataset_root
     from tests.conftest import compose_config
@@ -84,7 +84,10 @@ def main() -> None:
     rec = compose_config("record")
     road = instantiate(rec.road)
     split = load_split(root, "test")
-    pred = CSLSTMPredictor(ckpt, grid=instantiate(cfg.data.grid))
+    # the closed loop's predictor (conf/predictor/cslstm.yaml) on this checkpoint and the data's grid;
+    # num_threads=None leaves torch's thread setting (--threads) alone
+    make = instantiate(compose_config("evaluate").predictors.cslstm, _partial_=True)
+    pred = make(checkpoint=ckpt, grid=instantiate(cfg.data.grid), num_threads=None)
 
     # Scenes: frames of the busiest dataset, each with 5 targets that have a full history.
     ds_ids, counts = np.unique(split.traj[:, 0].astype(np.int64), return_counts=True)
