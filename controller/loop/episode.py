@@ -1,5 +1,5 @@
 """One closed-loop episode: perceive -> predict -> decide (MPC, Algorithm 1) -> control (NMPC) -> plant
--> move the ego in SUMO -> step SUMO, every 0.1 s (SPEC, Closed loop), or the ``sumo`` baseline where
+-> move the ego in SUMO -> step SUMO, every 0.1 s (README, Closed loop), or the ``sumo`` baseline where
 SUMO's own IDM + LC2013 drive the ego. Produces a per-step trace and the episode's summary metrics.
 """
 
@@ -183,7 +183,7 @@ def run_episode(spec: EpisodeSpec, road: Road, opts: SumoOptions, perturbations:
 
 
 def summarize(trace: pd.DataFrame, dt: float, loop: LoopParams, wall_s: float) -> dict:
-    """The episode's figures (issue #5's results.json keys)."""
+    """The episode's figures (the per-episode keys of results.json, README, Closed loop)."""
     n = len(trace)
     duration = n * dt
     distance = float(trace["x"].iloc[-1] - trace["x"].iloc[0]) if n else 0.0

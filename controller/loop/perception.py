@@ -1,4 +1,4 @@
-"""Closed-loop perception: what the ego knows of its surroundings each 0.1 s step (SPEC, Closed loop).
+"""Closed-loop perception: what the ego knows of its surroundings each 0.1 s step (README, Closed loop).
 
 Every vehicle within ``perception_range`` of the ego, with its last ``history_frames`` + 1 positions in
 the recorder's coordinates (lateral y, longitudinal x of the front bumper), and per lane (left, own,
@@ -22,8 +22,8 @@ from datagen.road import LEFT, Road
 class PerceptionParams:
     """conf/evaluate.yaml ``perception``."""
 
-    perception_range: float  # m, SPEC: every vehicle within 110 m
-    history_frames: int      # frames before now (3 s at 10 Hz), SPEC
+    perception_range: float  # m: every vehicle this close to the ego is perceived (covers the social grid)
+    history_frames: int      # frames before now: the predictor's history (paper, Future State Prediction)
     track_range: float       # m: vehicles are tracked this far out so that they have history on entering
 
 
@@ -159,7 +159,7 @@ def lane_neighbours(
     length: np.ndarray,
 ) -> LaneNeighbours:
     """Per lane offset, the nearest vehicle whose front is ahead of the ego's front (leader) and the
-    nearest whose front is behind it (follower); gaps bumper to bumper (SPEC, Coordinates)."""
+    nearest whose front is behind it (follower); gaps bumper to bumper."""
     out = LaneNeighbours()
     for off in (LEFT, 0, -LEFT):
         lane = ego_lane + off

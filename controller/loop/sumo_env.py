@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Protocol
 
 import numpy as np
+from libsumo import constants as tc
 
 from controller.loop.perception import Observation
 from datagen.road import Road
@@ -113,8 +114,6 @@ class SumoEpisode:
     def insert_ego(self) -> None:
         """Insert the ego, driven by SUMO (retrying each step until SUMO finds room), and subscribe to
         its surroundings."""
-        from libsumo import constants as tc
-
         api, e = self.api, self.ego
         api.vehicle.add(
             EGO_ID, ROUTE_ID, typeID="ego", depart="now", departPos=f"{e.depart_x:.2f}",
@@ -150,16 +149,12 @@ class SumoEpisode:
         self.api.vehicle.setLaneChangeMode(EGO_ID, 0)
 
     def ego_truth(self) -> EgoTruth:
-        from libsumo import constants as tc
-
         r = self.api.vehicle.getSubscriptionResults(EGO_ID)
         x, y = r[tc.VAR_POSITION]
         return EgoTruth(lat=y, lon=x, speed=r[tc.VAR_SPEED], accel=r[tc.VAR_ACCELERATION], angle_deg=r[tc.VAR_ANGLE])
 
     def surroundings(self) -> tuple[Observation, np.ndarray]:
         """The vehicles within ``context_range`` of the ego (ego excluded) and their widths."""
-        from libsumo import constants as tc
-
         res = self.api.vehicle.getContextSubscriptionResults(EGO_ID) or {}
         ids = [k for k in res if k != EGO_ID]
         pos = np.array([res[k][tc.VAR_POSITION] for k in ids], dtype=float).reshape(-1, 2)

@@ -7,10 +7,10 @@ Cost over the horizon (paper, eq. J of Lane-change Control)::
                        + lambda_ddelta (delta_k - delta_{k-1})^2 + lambda_da (a_k - a_{k-1})^2
       + w_v sigma_k                                  (project's choice: softened speed bounds)
 
-``d_l,k = leader_pos_k - leader_length - x_k`` (bumper to bumper, SPEC "Coordinates": the model's ``x`` is
-the ego's front-bumper position). ``delta_{-1}, a_{-1}`` are the previously applied input, so the first
+``d_l,k = leader_pos_k - leader_length - x_k`` (bumper to bumper: the model's ``x`` is the ego's
+front-bumper position). ``delta_{-1}, a_{-1}`` are the previously applied input, so the first
 Delta terms penalise the change from what the vehicle is doing now (the paper's sums start one step
-later; SPEC/issue choice). The state terms start at k = 1 since X_0 is the measurement. The hinge
+later; project's choice). The state terms start at k = 1 since X_0 is the measurement. The hinge
 ``max(0, lambda_l (d_safe - d_l))`` is exact via a slack ``s_l >= 0, s_l >= d_safe - d_l`` with linear
 cost ``lambda_l s_l``.
 

@@ -4,15 +4,15 @@ Model (paper, eqs. s(k+1) .. j(k+1), Table I): ``x = [s, v, a, j]``, ``u = a``::
 
     s(k+1) = s(k) + v(k) T_s,   v(k+1) = v(k) + a(k) T_s,   a(k+1) = u(k),   j(k+1) = (a(k+1) - a(k)) / T_s
 
-Lane cost (paper, eq. "cost function in MLACC"; SPEC "Decision": averaged over the T + 1 steps
-l = 0..T when ``average_over_horizon``)::
+Lane cost (paper, eq. "cost function in MLACC"; averaged over the T + 1 steps l = 0..T when
+``average_over_horizon``, the project's reading under which the paper's J_th = 0.3 is meaningful)::
 
     J = sum_l |v - v_ref| / v_ref + lambda_j |j| + lambda_1 m1 + lambda_2 m2
     m1 = max(0, (ds_d - ds) / ds_ref),        ds_d = d0 + t_h v
     m2 = max(0, (ds_df - ds_f) / ds_ref),     ds_df = d0 + t_h v_f,   m2 = 0 in the current lane
 
 with bumper-to-bumper gaps ``ds = leader_pos - leader_length - s`` and ``ds_f = s - b - follower_pos``
-(SPEC "Coordinates"; every position is a front bumper's).
+(every position is a front bumper's, as in the recorder's coordinates: README).
 
 Exact LP. ``|.|`` and ``max(0, .)`` are replaced by slack variables ``e >= +-(.)``, ``m >= (.)``,
 ``m >= 0`` that the minimisation pushes onto the kinks, so the optimum of the LP *is* the optimum of
@@ -77,7 +77,7 @@ class DecisionParams:
     d_safe: float               # m, Optimal Lane Selection: d_safe = 3b
     a_min: float                # m/s^2, Constraints
     a_max: float                # m/s^2, Constraints
-    average_over_horizon: bool  # SPEC: divide the sums by T + 1 so that J_th = 0.3 applies
+    average_over_horizon: bool  # project's choice: divide the sums by T + 1 so that J_th = 0.3 applies
     evaluate_all_lanes: bool    # project's choice: also solve neighbours Algorithm 1 does not need
     lp_solver: str              # project's choice: "highspy" or a casadi.conic plugin ("highs")
     lp_fallback_solver: str     # project's choice: casadi.conic plugin if highspy is missing

@@ -1,7 +1,7 @@
 """Dynamic bicycle model of the ego vehicle (paper, Dynamic Bicycle Model, eq. X' = f(X, U), Table II).
 
 State ``X = [x, y, phi, u, v, omega]`` with ``u`` the longitudinal and ``v`` the lateral speed (the
-paper's equations; its prose swaps the two names, SPEC "Vehicle"). Input ``U = [a, delta]``. With the
+paper's equations; its prose swaps the two names). Input ``U = [a, delta]``. With the
 small-angle simplification ``cos delta = 1, sin delta = 0``::
 
     x'     = u cos phi - v sin phi
@@ -97,8 +97,8 @@ class VehicleParams:
 class VehicleState:
     """Bicycle state ``X = [x, y, phi, u, v, omega]`` in SI units.
 
-    ``x`` is used as the ego's front-bumper longitudinal position (SPEC "Coordinates": a vehicle's
-    position is its front bumper's); for highway yaw angles the front bumper and the C.m. differ by a
+    ``x`` is used as the ego's front-bumper longitudinal position (in the recorder's coordinates, README,
+    a vehicle's position is its front bumper's); for highway yaw angles the front bumper and the C.m. differ by a
     constant offset that the dynamics do not see, so gaps stay bumper to bumper.
     """
 
