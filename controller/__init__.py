@@ -1,9 +1,11 @@
-"""Lane-change decision and control by MPC (Zheng, Wang, Lin), the paper's two modules.
+"""Lane-change decision and control by MPC (Zheng, Wang, Lin), and the closed-loop experiment around it.
 
-- :mod:`controller.mpc.vehicle`: dynamic bicycle model (paper, Dynamic Bicycle Model, Table II) as a
-  CasADi function for the optimiser and a fast numpy RK4 step for the closed-loop plant.
-- :mod:`controller.mpc.decision`: per-lane point-mass MPC, an exact LP (paper, Lane-change Decision,
-  Table I) and the lane selection of Algorithm 1.
-- :mod:`controller.mpc.control`: lane-change NMPC on the bicycle model (paper, Lane-change Control,
-  Table III, Constraints).
+Three layers, each importing only the ones below it:
+
+- :mod:`controller.mpc`: the paper's algorithms, pure maths (bicycle model, decision LP and
+  Algorithm 1, NMPC);
+- :mod:`controller.loop`: one closed-loop episode in SUMO (perception, predictors, the MPC driver);
+- :mod:`controller.experiment`: the Hydra evaluation over flows, seeds and policies, its report and plots.
+
+``controller/evaluate.py`` is the entry point.
 """

@@ -18,8 +18,14 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig
 from tqdm import tqdm
 
-from controller.experiment.config import (ego_params, episode_name, evaluation_road, make_driver_factory,
-                                          parallel_jobs, warmup_time)
+from controller.experiment.config import (
+    ego_params,
+    episode_name,
+    evaluation_road,
+    make_driver_factory,
+    parallel_jobs,
+    warmup_time,
+)
 from controller.experiment.report import aggregate
 from controller.loop.episode import SUMO_POLICY, EpisodeSpec, LoopParams, failed_episode, run_episode
 from datagen.files import atomic_write_bytes, atomic_write_text
@@ -51,14 +57,15 @@ def run_job(cfg: DictConfig) -> dict:
                    disable=not bars, leave=False)
         steps = [0]
 
-        def tick():
+        def tick(bar=bar, steps=steps):
             steps[0] += 1
             if steps[0] % 10 == 0:
                 bar.update(1)
 
         try:
             summary, trace = run_episode(
-                EpisodeSpec(policy=policy, **spec_kw), road, opts, perturb, ego, loop, instantiate(cfg.perception),
+                EpisodeSpec(policy=policy, **spec_kw), road, opts, perturb, ego, loop,
+                instantiate(cfg.perception),
                 make_driver=None if policy == SUMO_POLICY else make_driver_factory(cfg, policy, road),
                 gui=bool(cfg.gui), progress=tick,
             )
@@ -75,7 +82,8 @@ def run_job(cfg: DictConfig) -> dict:
     if traces:
         data = pd.concat(traces, ignore_index=True).to_csv(index=False, float_format="%.6g").encode()
         atomic_write_bytes(out_dir / "traces" / f"{name}.csv", data)
-    atomic_write_text(out_dir / "episodes" / f"{name}.json", json.dumps(record, indent=2, default=_json) + "\n")
+    atomic_write_text(out_dir / "episodes" / f"{name}.json",
+                      json.dumps(record, indent=2, default=_json) + "\n")
     if cfg.progress:
         done = len(list((out_dir / "episodes").glob("*.json")))
         total = len(cfg.flows) * len(cfg.seeds)

@@ -47,7 +47,8 @@ def _float(v) -> float:
 def summarize_policy(episodes: list[dict], traces: pd.DataFrame, policy: str) -> dict | None:
     """Pool one policy's finished episodes: totals for counts, minima for the safety margins,
     distance over time for the speed, pooled per-step figures for jerk and latency."""
-    done = [e["policies"][policy] for e in episodes if policy in e["policies"] and not e["policies"][policy].get("failed")]
+    done = [e["policies"][policy] for e in episodes
+            if policy in e["policies"] and not e["policies"][policy].get("failed")]
     if not done:
         return None
     tr = traces[traces["policy"] == policy] if len(traces) else traces
@@ -67,7 +68,8 @@ def summarize_policy(episodes: list[dict], traces: pd.DataFrame, policy: str) ->
         "prediction_fallbacks": int(sum(d["prediction_fallbacks"] for d in done)),
         "realtime_factor": float(np.mean([_float(d["realtime_factor"]) for d in done])),
     }
-    rmse_keys = {k for d in done for k in d if k.startswith(("prediction_rmse_", "baseline_prediction_rmse_"))}
+    rmse_keys = {k for d in done for k in d
+                 if k.startswith(("prediction_rmse_", "baseline_prediction_rmse_"))}
     for key in sorted(rmse_keys):  # pooled over episodes
         n_key = key.replace("prediction_rmse_", "prediction_samples_").removesuffix("_m")
         n = np.array([d.get(n_key, 0) for d in done], dtype=float)
@@ -93,8 +95,10 @@ def comparison_table(summary: dict) -> str:
             ("min_ttc_s", "min TTC s", "{:.1f}"), ("rms_jerk_mps3", "jerk rms", "{:.2f}"),
             ("gap_violation_s", "gap<2b s", "{:.1f}"), ("cut_in_gap_violation_s", "cut-in s", "{:.1f}"),
             ("solver_fallbacks", "solver fb", "{}"), ("prediction_fallbacks", "pred fb", "{}"),
-            ("prediction_rmse_1s_m", "pred 1 s m", "{:.2f}"), ("baseline_prediction_rmse_1s_m", "FT 1 s m", "{:.2f}"),
-            ("prediction_rmse_5s_m", "pred 5 s m", "{:.2f}"), ("baseline_prediction_rmse_5s_m", "FT 5 s m", "{:.2f}"),
+            ("prediction_rmse_1s_m", "pred 1 s m", "{:.2f}"),
+            ("baseline_prediction_rmse_1s_m", "FT 1 s m", "{:.2f}"),
+            ("prediction_rmse_5s_m", "pred 5 s m", "{:.2f}"),
+            ("baseline_prediction_rmse_5s_m", "FT 5 s m", "{:.2f}"),
             ("step_ms_median", "step ms", "{:.1f}"), ("step_ms_p99", "p99 ms", "{:.1f}"),
             ("realtime_factor", "RT x", "{:.1f}")]
     head = "| policy | episodes | " + " | ".join(c[1] for c in cols) + " |"

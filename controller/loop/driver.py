@@ -39,7 +39,8 @@ class MPCDriver:
     """
 
     def __init__(self, predictor, decision: LaneChangeDecision, controller: LaneChangeController,
-                 vehicle: VehicleParams, road: Road, ego: EgoParams, settle_tol_y: float, baseline=None) -> None:
+                 vehicle: VehicleParams, road: Road, ego: EgoParams, settle_tol_y: float,
+                 baseline=None) -> None:
         """``baseline``: a second predictor run on the same targets for the record only (the loop scores
         it beside ``predictor``: frozen time on the very same scenes); it does not drive. Passing the
         predictor itself scores it twice without predicting twice. ``settle_tol_y``: decisions are taken

@@ -91,7 +91,8 @@ def run_episode(spec: EpisodeSpec, road: Road, opts: SumoOptions, perturbations:
     dt = opts.step_length
     n_steps = int(round(spec.duration / dt))
     env = SumoEpisode(road, spec.flow, spec.seed, opts, perturbations, ego,
-                      warmup_time=spec.warmup_time, end_time=spec.warmup_time + spec.duration + spec.traffic_tail_s,
+                      warmup_time=spec.warmup_time,
+                      end_time=spec.warmup_time + spec.duration + spec.traffic_tail_s,
                       context_range=loop.context_range, gui=gui)
     rows = []
     wall0 = time.perf_counter()
@@ -127,7 +128,8 @@ def run_episode(spec: EpisodeSpec, road: Road, opts: SumoOptions, perturbations:
                 x, y, yaw, speed = X[State.x], X[State.y], X[State.phi], X[State.u]
                 accel = driver.u_prev[Input.a]
             else:
-                x, y, yaw, speed, accel = truth.lon, truth.lat, math.radians(90.0 - truth.angle_deg), truth.speed, truth.accel
+                x, y, speed, accel = truth.lon, truth.lat, truth.speed, truth.accel
+                yaw = math.radians(90.0 - truth.angle_deg)
             perception.observe(k, EGO_ID, y, x, obs)
             nbrs = perception.neighbours()
             info = driver.step(perception, nbrs) if driver is not None else StepInfo()
@@ -158,15 +160,16 @@ def run_episode(spec: EpisodeSpec, road: Road, opts: SumoOptions, perturbations:
                 "leader_id": lead.vid if lead else -1, "leader_gap": lead.gap if lead else math.inf,
                 "leader_speed": lead.speed if lead else math.nan, "ttc": ttc,
                 "cut_in": t <= cut_in_until, "collision": collision,
-                "l_sw": info.l_sw, "J_right": info.costs.get(-1, math.nan), "J_keep": info.costs.get(0, math.nan),
-                "J_left": info.costs.get(1, math.nan), "control_fallback": info.control_fallback,
-                "decision_fallback": info.decision_fallback, "prediction_fallbacks": info.prediction_fallbacks,
+                "l_sw": info.l_sw, "J_right": info.costs.get(-1, math.nan),
+                "J_keep": info.costs.get(0, math.nan), "J_left": info.costs.get(1, math.nan),
+                "control_fallback": info.control_fallback, "decision_fallback": info.decision_fallback,
+                "prediction_fallbacks": info.prediction_fallbacks,
                 "step_ms": step_ms,
             })
             prev_accel = accel
             prev_ego_lane = ego_lane
             ids, lanes, *_ = perception.scene_members()
-            prev_lanes = dict(zip(ids, (int(l) for l in lanes)))
+            prev_lanes = dict(zip(ids, (int(ln) for ln in lanes), strict=True))
             env.step()
             if env.sumo_collision():
                 rows[-1]["collision"] = True
@@ -178,7 +181,8 @@ def run_episode(spec: EpisodeSpec, road: Road, opts: SumoOptions, perturbations:
     finally:
         env.close()
     trace = pd.DataFrame(rows)
-    baseline = {k.replace("prediction_", "baseline_prediction_"): v for k, v in baseline_score.summary().items()}
+    baseline = {k.replace("prediction_", "baseline_prediction_"): v
+                for k, v in baseline_score.summary().items()}
     return summarize(trace, dt, loop, wall) | score.summary() | baseline, trace
 
 
@@ -214,4 +218,5 @@ def summarize(trace: pd.DataFrame, dt: float, loop: LoopParams, wall_s: float) -
 
 
 def failed_episode(exc: BaseException) -> dict:
-    return {"failed": True, "reason": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc(limit=5)}
+    return {"failed": True, "reason": f"{type(exc).__name__}: {exc}",
+            "traceback": traceback.format_exc(limit=5)}

@@ -82,7 +82,7 @@ class Perception:
         keep = np.abs(others.lon - ego_lon) <= self.params.track_range
         seen = {self.vid(ego_id)}
         self._push(self.vid(ego_id), frame, ego_lat, ego_lon, n)
-        for sid, y, x in zip(np.asarray(others.ids)[keep], others.lat[keep], others.lon[keep]):
+        for sid, y, x in zip(np.asarray(others.ids)[keep], others.lat[keep], others.lon[keep], strict=True):
             v = self.vid(str(sid))
             seen.add(v)
             self._push(v, frame, float(y), float(x), n)
@@ -143,7 +143,8 @@ class Perception:
     def neighbours(self) -> LaneNeighbours:
         """Leader and follower in the left, own and right lane of the ego (those lanes that exist)."""
         ids, lanes, lat, lon, speed, length = self.scene_members()
-        return lane_neighbours(self.road, lanes[0], lon[0], self.ego_length, ids[1:], lanes[1:], lat[1:], lon[1:], speed[1:], length[1:])
+        return lane_neighbours(self.road, lanes[0], lon[0], self.ego_length,
+                               ids[1:], lanes[1:], lat[1:], lon[1:], speed[1:], length[1:])
 
 
 def lane_neighbours(
@@ -173,10 +174,12 @@ def lane_neighbours(
         out.followers[off] = None
         if len(ahead):
             i = ahead[np.argmin(lon[ahead])]
-            out.leaders[off] = Neighbour(int(ids[i]), float(lon[i]), float(lat[i]), float(speed[i]), float(length[i]),
+            out.leaders[off] = Neighbour(int(ids[i]), float(lon[i]), float(lat[i]), float(speed[i]),
+                                         float(length[i]),
                                          gap=float(lon[i] - length[i] - ego_lon))
         if len(behind):
             i = behind[np.argmax(lon[behind])]
-            out.followers[off] = Neighbour(int(ids[i]), float(lon[i]), float(lat[i]), float(speed[i]), float(length[i]),
+            out.followers[off] = Neighbour(int(ids[i]), float(lon[i]), float(lat[i]), float(speed[i]),
+                                           float(length[i]),
                                            gap=float(ego_lon - ego_length - lon[i]))
     return out

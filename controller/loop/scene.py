@@ -34,7 +34,8 @@ class PerceivedScene:
         self.lane = np.asarray(self.lane, dtype=np.int64).reshape(-1)
         self.history = np.asarray(self.history, dtype=np.float64)
         n = len(self.ids)
-        if self.history.ndim != 3 or self.history.shape[0] != n or self.history.shape[2] != 2 or len(self.lane) != n:
+        if (self.history.ndim != 3 or self.history.shape[0] != n or self.history.shape[2] != 2
+                or len(self.lane) != n):
             raise ValueError(
                 f"PerceivedScene: need ids (n,), lane (n,), history (n, T, 2); got {self.ids.shape}, "
                 f"{self.lane.shape}, {self.history.shape}"
@@ -47,7 +48,7 @@ class PerceivedScene:
                 raise ValueError(f"PerceivedScene: lengths has {len(self.lengths)} entries for {n} vehicles")
 
     @classmethod
-    def from_histories(cls, ids, history, road, lengths=None) -> "PerceivedScene":
+    def from_histories(cls, ids, history, road, lengths=None) -> PerceivedScene:
         """A scene whose lanes are ``road.lane_of(current lateral position)``, as the recorder's grids use."""
         history = np.asarray(history, dtype=np.float64)
         y = history[:, -1, 0]
@@ -58,7 +59,7 @@ class PerceivedScene:
         return len(self.ids)
 
     @classmethod
-    def from_split(cls, split, ds_id: int, frame: int, road, history: int = 30) -> "PerceivedScene":
+    def from_split(cls, split, ds_id: int, frame: int, road, history: int = 30) -> PerceivedScene:
         """The scene a perception would see at ``frame`` of dataset ``ds_id`` of a recorded split
         (``datagen.dataset.SplitData``): every track observed then, with frames ``frame - history .. frame``
         (NaN where a track has none). For tests and benchmarks on recorded traffic."""

@@ -22,7 +22,17 @@ from libsumo import constants as tc
 
 from controller.loop.perception import Observation
 from datagen.road import Road
-from datagen.traffic import EDGE_ID, ROUTE_ID, Flow, Perturbations, SumoOptions, build_network, routes_xml, start_sumo, sumo_command
+from datagen.traffic import (
+    EDGE_ID,
+    ROUTE_ID,
+    Flow,
+    Perturbations,
+    SumoOptions,
+    build_network,
+    routes_xml,
+    start_sumo,
+    sumo_command,
+)
 
 EGO_ID = "ego"
 
@@ -151,7 +161,8 @@ class SumoEpisode:
     def ego_truth(self) -> EgoTruth:
         r = self.api.vehicle.getSubscriptionResults(EGO_ID)
         x, y = r[tc.VAR_POSITION]
-        return EgoTruth(lat=y, lon=x, speed=r[tc.VAR_SPEED], accel=r[tc.VAR_ACCELERATION], angle_deg=r[tc.VAR_ANGLE])
+        return EgoTruth(lat=y, lon=x, speed=r[tc.VAR_SPEED], accel=r[tc.VAR_ACCELERATION],
+                        angle_deg=r[tc.VAR_ANGLE])
 
     def surroundings(self) -> tuple[Observation, np.ndarray]:
         """The vehicles within ``context_range`` of the ego (ego excluded) and their widths."""
@@ -169,7 +180,8 @@ class SumoEpisode:
         return obs, width
 
     def place_ego(self, lon: float, lat: float, yaw: float, speed: float) -> None:
-        """Move the ego to the plant's state for the next step (SUMO's angle: degrees clockwise from north)."""
+        """Move the ego to the plant's state for the next step (SUMO's angle: degrees clockwise from
+        north)."""
         angle = 90.0 - math.degrees(yaw)
         self.api.vehicle.moveToXY(EGO_ID, EDGE_ID, -1, lon, lat, angle, keepRoute=2)
         self.api.vehicle.setSpeed(EGO_ID, max(0.0, speed))

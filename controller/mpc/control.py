@@ -102,7 +102,7 @@ class ControlParams:
     delta_max_deg: float            # deg, Constraints
     a_min: float                    # m/s^2, Constraints
     a_max: float                    # m/s^2, Constraints
-    w_v_soft: float                 # project's choice: linear weight of the speed slack (< lambda_l: the gap wins)
+    w_v_soft: float                 # project's choice: speed-slack weight (< lambda_l: the gap wins)
     solver: str                     # project's choice: "fatrop" (structure exploiting) or "ipopt"
     max_iter: int                   # project's choice: solver iteration cap per call
     tol: float                      # project's choice: solver tolerance
@@ -214,7 +214,8 @@ def _build_nlp(vp: VehicleParams, p: ControlParams, y_min: float, y_max: float) 
     w = [xs[0]] + [v for k in range(T) for v in (ws[k], xs[k + 1])]
     g = [c for k in range(T) for c in (dynamics[k], path[k])]
     nlp = {"x": ca.vertcat(*w), "f": J, "g": ca.vertcat(*g), "p": par}
-    bounds = {"lbx": np.concatenate([lb_x0] + [lb_w, lb_x] * T), "ubx": np.concatenate([ub_x0] + [ub_w, ub_x] * T),
+    bounds = {"lbx": np.concatenate([lb_x0] + [lb_w, lb_x] * T),
+              "ubx": np.concatenate([ub_x0] + [ub_w, ub_x] * T),
               "lbg": np.tile(lb_g, T), "ubg": np.tile(ub_g, T)}
     return nlp, bounds
 
@@ -241,7 +242,8 @@ class LaneChangeController:
         self.n_fallbacks = 0
         self.n_solves = 0
         nlp, self._bounds = _build_nlp(vehicle, params, road.y_min, road.y_max)
-        self._equality = [bool(lo == hi) for lo, hi in zip(self._bounds["lbg"], self._bounds["ubg"])]
+        self._equality = [bool(lo == hi)
+                          for lo, hi in zip(self._bounds["lbg"], self._bounds["ubg"], strict=True)]
         opts = _solver_options(params, self._equality, params.solver)
         name = f"lanechange_nmpc_{params.solver}"
         so = (compiled_nlp("lanechange_nmpc", params.solver, nlp, opts, params.compiler, params.codegen_flags,

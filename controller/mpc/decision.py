@@ -291,7 +291,7 @@ class LaneLP:
         k0 = p.first_constrained_step
         nb = 3 + leader + follower
         n = nb * T
-        I = np.eye(T)
+        eye = np.eye(T)
 
         def row(blocks: dict[int, np.ndarray], nrows: int = T) -> np.ndarray:
             r = np.zeros((nrows, n))
@@ -299,14 +299,14 @@ class LaneLP:
                 r[:, b_idx * T:(b_idx + 1) * T] = blk
             return r
 
-        rows = [row({0: -self.Mv / p.v_ref, 1: I}), row({0: self.Mv / p.v_ref, 1: I}),
-                row({0: -self.D, 2: I}), row({0: self.D, 2: I})]
+        rows = [row({0: -self.Mv / p.v_ref, 1: eye}), row({0: self.Mv / p.v_ref, 1: eye}),
+                row({0: -self.D, 2: eye}), row({0: self.D, 2: eye})]
         ib = 3
         if leader:
-            rows.append(row({0: -(p.t_h * self.Mv + self.Ms), ib: p.ds_ref * I}))
+            rows.append(row({0: -(p.t_h * self.Mv + self.Ms), ib: p.ds_ref * eye}))
             ib += 1
         if follower:
-            rows.append(row({0: self.Ms, ib: p.ds_ref * I}))
+            rows.append(row({0: self.Ms, ib: p.ds_ref * eye}))
         if leader:
             rows.append(row({0: self.Ms[k0 - 1:]}, T - k0 + 1))
         if follower:
@@ -440,7 +440,8 @@ class LaneChangeDecision:
         """A change is considered only when the current leader is closer than ds_ref."""
         if scene.leader_pos is None:
             return False
-        return bool(leader_gap(ego.s, np.asarray(scene.leader_pos)[0], scene.leader_length) < self.params.ds_ref)
+        gap = leader_gap(ego.s, np.asarray(scene.leader_pos)[0], scene.leader_length)
+        return bool(gap < self.params.ds_ref)
 
     def _plan(self, ego: EgoLongState, scene: LaneScene, current: bool) -> LanePlan:
         try:
@@ -469,7 +470,7 @@ class LaneChangeDecision:
                 if not self.admissible(ego, scene):
                     continue
                 plans[l_sw] = self._plan(ego, scene, current=False)
-        costs = {l: (plans[l].cost if l in plans else math.inf) for l in (RIGHT, KEEP, LEFT)}
+        costs = {k: (plans[k].cost if k in plans else math.inf) for k in (RIGHT, KEEP, LEFT)}
         l_sw = select_lane(costs[KEEP], costs[RIGHT], costs[LEFT], p) if need_neighbours else KEEP
         chosen = plans.get(l_sw)
         fallback = chosen is None or not chosen.feasible or not math.isfinite(chosen.u_d)

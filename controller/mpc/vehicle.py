@@ -98,8 +98,8 @@ class VehicleState:
     """Bicycle state ``X = [x, y, phi, u, v, omega]`` in SI units.
 
     ``x`` is used as the ego's front-bumper longitudinal position (in the recorder's coordinates, README,
-    a vehicle's position is its front bumper's); for highway yaw angles the front bumper and the C.m. differ by a
-    constant offset that the dynamics do not see, so gaps stay bumper to bumper.
+    a vehicle's position is its front bumper's); for highway yaw angles the front bumper and the C.m.
+    differ by a constant offset that the dynamics do not see, so gaps stay bumper to bumper.
     """
 
     x: float = 0.0
@@ -113,7 +113,7 @@ class VehicleState:
         return np.array(astuple(self), dtype=float)
 
     @classmethod
-    def from_array(cls, X: np.ndarray | list[float]) -> "VehicleState":
+    def from_array(cls, X: np.ndarray | list[float]) -> VehicleState:
         X = np.asarray(X, dtype=float).reshape(-1)
         if X.size != N_STATE:
             raise ValueError(f"VehicleState needs {N_STATE} values, got {X.size}")
@@ -189,11 +189,11 @@ def rk4_step(params: VehicleParams, X: np.ndarray, U: np.ndarray, dt: float,
     x = tuple(float(v) for v in X)
     for _ in range(n):
         k1 = _f(params, x, a, delta)
-        k2 = _f(params, tuple(xi + h / 2 * ki for xi, ki in zip(x, k1)), a, delta)
-        k3 = _f(params, tuple(xi + h / 2 * ki for xi, ki in zip(x, k2)), a, delta)
-        k4 = _f(params, tuple(xi + h * ki for xi, ki in zip(x, k3)), a, delta)
+        k2 = _f(params, tuple(xi + h / 2 * ki for xi, ki in zip(x, k1, strict=True)), a, delta)
+        k3 = _f(params, tuple(xi + h / 2 * ki for xi, ki in zip(x, k2, strict=True)), a, delta)
+        k4 = _f(params, tuple(xi + h * ki for xi, ki in zip(x, k3, strict=True)), a, delta)
         x = tuple(xi + h / 6 * (q1 + 2 * q2 + 2 * q3 + q4)
-                  for xi, q1, q2, q3, q4 in zip(x, k1, k2, k3, k4))
+                  for xi, q1, q2, q3, q4 in zip(x, k1, k2, k3, k4, strict=True))
     return np.array(x)
 
 
