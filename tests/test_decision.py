@@ -1,13 +1,15 @@
 """Lane-change decision MPC (paper, Lane-change Decision, Table I, Algorithm 1)."""
 
+import dataclasses
 import math
 import subprocess
 import sys
 
 import numpy as np
 import pytest
+import controller.mpc.lp as lp
 from controller.mpc.decision import (Decision, DecisionParams, EgoLongState, LaneChangeDecision, LaneScene,
-                                 lane_constraints_met, lane_cost, select_lane)
+                                     lane_constraints_met, lane_cost, point_mass_rollout, select_lane)
 
 from conftest import ROOT, evaluate_params
 
@@ -119,7 +121,6 @@ def test_lp_cost_matches_numpy_with_follower_and_jerk(decider, params):
     # a perturbed feasible plan is never cheaper (it is an optimum)
     a = plan.trajectory[1:, 2].copy()
     a[5:10] += 0.05
-    from controller.mpc.decision import point_mass_rollout
     other = point_mass_rollout(state.to_array(), a, params.T_s)
     if lane_constraints_met(other, scene, params, False):
         assert lane_cost(other, scene, params, False) >= plan.cost - 1e-9
@@ -139,7 +140,6 @@ def _sequence(params, n=12):
 def test_highspy_matches_casadi_highs(params, warm_start):
     """The warm-started highspy path and the cold casadi.conic path solve the same LP."""
     pytest.importorskip("highspy")
-    import dataclasses
     hp = LaneChangeDecision(dataclasses.replace(params, lp_solver="highspy", lp_warm_start=warm_start), ROAD)
     ref = LaneChangeDecision(dataclasses.replace(params, lp_solver="highs"), ROAD)
     assert hp.lp.backend == "highspy" and ref.lp.backend == "highs"
@@ -160,9 +160,6 @@ def test_highspy_matches_casadi_highs(params, warm_start):
 
 
 def test_missing_highspy_falls_back_to_casadi(params, monkeypatch):
-    import dataclasses
-
-    import controller.mpc.lp as lp
     monkeypatch.setattr(lp, "highspy", None)
     d = LaneChangeDecision(dataclasses.replace(params, lp_solver="highspy"), ROAD)
     assert d.lp.backend == params.lp_fallback_solver

@@ -23,7 +23,7 @@ bounds (the current state, the predicted leader/follower positions). Solved by H
 its own Python API ``highspy``, one persistent instance per lane slot and shape whose dual simplex
 restarts from the previous call's optimal basis (closed loop: nearly the same LP, 0.1 s later; about
 6 iterations instead of about 240 cold); else (config ``lp_solver``, or ``highspy`` missing) cold through
-``casadi.conic``. Either way the optimum of the same LP.
+``casadi.conic``. Either way the optimum of the same LP (the back-ends: :mod:`controller.mpc.lp`).
 
 Hard constraints (paper, Constraints): ``ds > 2b`` (``ds_min``) against the leader and, in a target lane,
 ``ds_f > 2b`` against the follower, imposed on the steps ``k >= 3`` up to T. ``s(1)`` and ``s(2)`` follow
