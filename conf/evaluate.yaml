@@ -32,7 +32,7 @@ episode:            # set per job by the sweeper below (one job = one flow and s
   seed: ${seeds.0}
 
 ego:
-  _target_: controller.sumo_env.EgoParams
+  _target_: controller.loop.sumo_env.EgoParams
   length: ${decision.b}   # m, b (paper, Lane-change Decision, Constraints)
   width: 1.8         # m
   v_ref: ${decision.v_ref}
@@ -60,18 +60,17 @@ evaluation:
   traffic_tail_s: 120.0   # s of traffic demand after the episode's end
 
 perception:
-  _target_: controller.perception.PerceptionParams
+  _target_: controller.loop.perception.PerceptionParams
   perception_range: 110.0   # m: "vehicles within 110 m" (paper, Future State Prediction)
   history_frames: 30        # "the most recent 30 frames" (+ the current one), 3 s (paper, Future State Prediction)
   track_range: 160.0        # m
 
 loop:
-  _target_: controller.closed_loop.LoopParams
+  _target_: controller.loop.episode.LoopParams
   settle_tol_y: 0.2         # m, decisions are taken when driving straight in the target lane (paper)
   min_gap: ${decision.ds_min}   # m, 2b: gap violations are counted below the decision's hard gap bound
   cut_in_window_s: 1.0
   context_range: 160.0
-  default_width: 1.8
   score_horizons_frames: [10, 50]   # the predictor's error inside the loop, 1 s and 5 s ahead (results: prediction_rmse_*)
 
 hydra:
@@ -85,4 +84,4 @@ hydra:
       episode.seed: ${csv:${seeds}}
   callbacks:
     report:
-      _target_: controller.experiment.ReportCallback
+      _target_: controller.experiment.callback.ReportCallback

@@ -2,6 +2,7 @@
 
 import json
 import os
+from dataclasses import dataclass
 from pathlib import Path
 import subprocess
 import sys
@@ -9,9 +10,8 @@ import sys
 import numpy as np
 import pytest
 
-from controller.closed_loop import EpisodeSpec, PredictionScore, run_episode
-from controller.experiment import ego_params, evaluation_road, make_driver_factory
-from controller.sumo_env import ScriptedVehicle
+from controller.experiment.config import ego_params, evaluation_road, make_driver_factory
+from controller.loop.episode import EpisodeSpec, PredictionScore, run_episode
 from datagen.perturbations import Perturbations
 from datagen.scenario import Flow, VehicleType
 from hydra.utils import instantiate
@@ -21,11 +21,24 @@ from conftest import ROOT, compose_config
 CKPT = ROOT / "checkpoints" / "cslstm.pt"
 
 
+@dataclass(frozen=True)
+class ScriptedVehicle:
+    """A vehicle placed by a test scenario: constant desired speed, never changes lanes
+    (``controller.loop.sumo_env.InsertedVehicle``)."""
+
+    id: str
+    depart_x: float
+    lane: int
+    speed: float
+    length: float
+
+
 def _episode(cfg, policy, flow, duration, scripted=(), warmup=5.0):
     road = evaluation_road(cfg)
     ego = ego_params(cfg)
     return run_episode(
-        EpisodeSpec(flow=flow, seed=7, duration=duration, policy=policy, warmup_time=warmup, scripted=scripted),
+        EpisodeSpec(flow=flow, seed=7, duration=duration, policy=policy, warmup_time=warmup,
+                    traffic_tail_s=float(cfg.evaluation.traffic_tail_s), scripted=scripted),
         road, instantiate(cfg.sumo, extra_args=()), Perturbations.from_config(cfg.perturbations), ego,
         instantiate(cfg.loop), instantiate(cfg.perception),
         make_driver=None if policy == "sumo" else make_driver_factory(cfg, policy, road),

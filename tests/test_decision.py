@@ -1,27 +1,30 @@
 """Lane-change decision MPC (paper, Lane-change Decision, Table I, Algorithm 1)."""
 
+import dataclasses
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
-from conftest import compose_config
-from hydra.utils import instantiate
+import controller.mpc.lp as lp
+from controller.mpc.decision import (Decision, DecisionParams, EgoLongState, LaneChangeDecision, LaneScene,
+                                     lane_constraints_met, lane_cost, point_mass_rollout, select_lane)
 
-from controller.decision import (Decision, DecisionParams, EgoLongState, LaneChangeDecision, LaneScene,
-                                 lane_constraints_met, lane_cost, select_lane)
-from datagen.road import Road
+from conftest import ROOT, evaluate_params
 
 S0, V0 = 500.0, 25.0
+ROAD = evaluate_params("road")
 
 
 @pytest.fixture(scope="module")
 def params() -> DecisionParams:
-    return instantiate(compose_config("evaluate").decision)
+    return evaluate_params("decision")
 
 
 @pytest.fixture(scope="module")
 def decider(params) -> LaneChangeDecision:
-    return LaneChangeDecision(params, Road())
+    return LaneChangeDecision(params, ROAD)
 
 
 def t_axis(params):
@@ -118,7 +121,6 @@ def test_lp_cost_matches_numpy_with_follower_and_jerk(decider, params):
     # a perturbed feasible plan is never cheaper (it is an optimum)
     a = plan.trajectory[1:, 2].copy()
     a[5:10] += 0.05
-    from controller.decision import point_mass_rollout
     other = point_mass_rollout(state.to_array(), a, params.T_s)
     if lane_constraints_met(other, scene, params, False):
         assert lane_cost(other, scene, params, False) >= plan.cost - 1e-9
@@ -138,9 +140,8 @@ def _sequence(params, n=12):
 def test_highspy_matches_casadi_highs(params, warm_start):
     """The warm-started highspy path and the cold casadi.conic path solve the same LP."""
     pytest.importorskip("highspy")
-    import dataclasses
-    hp = LaneChangeDecision(dataclasses.replace(params, lp_solver="highspy", lp_warm_start=warm_start), Road())
-    ref = LaneChangeDecision(dataclasses.replace(params, lp_solver="highs"), Road())
+    hp = LaneChangeDecision(dataclasses.replace(params, lp_solver="highspy", lp_warm_start=warm_start), ROAD)
+    ref = LaneChangeDecision(dataclasses.replace(params, lp_solver="highs"), ROAD)
     assert hp.lp.backend == "highspy" and ref.lp.backend == "highs"
     for state, scene in _sequence(params):
         for current in (True, False):
@@ -159,13 +160,30 @@ def test_highspy_matches_casadi_highs(params, warm_start):
 
 
 def test_missing_highspy_falls_back_to_casadi(params, monkeypatch):
-    import dataclasses
-
-    import controller.decision as decision
-    monkeypatch.setattr(decision, "highspy", None)
-    d = LaneChangeDecision(dataclasses.replace(params, lp_solver="highspy"), Road())
+    monkeypatch.setattr(lp, "highspy", None)
+    d = LaneChangeDecision(dataclasses.replace(params, lp_solver="highspy"), ROAD)
     assert d.lp.backend == params.lp_fallback_solver
     scenes = {0: leader(params, 0, 30.0, 20.0)}
     out = d.decide(ego(), 0, scenes)
     assert out.l_sw == 1 and not out.fallback
     check_plans(out, scenes, params)
+
+
+def test_highs_prints_nothing():
+    """Neither LP back-end writes to the console, HiGHS's banner included (printed once per process, so
+    in a fresh one)."""
+    pytest.importorskip("highspy")
+    code = (
+        "import sys; sys.path.insert(0, 'tests'); from conftest import evaluate_params\n"
+        "from controller.mpc.decision import EgoLongState, LaneChangeDecision, LaneScene\n"
+        "import dataclasses, numpy as np\n"
+        "for solver in ('highspy', 'highs'):\n"
+        "    p = dataclasses.replace(evaluate_params('decision'), lp_solver=solver)\n"
+        "    t = np.arange(p.T + 1) * p.T_s\n"
+        "    d = LaneChangeDecision(p, evaluate_params('road')).decide(EgoLongState(0.0, 25.0), 0,\n"
+        "                                             {0: LaneScene(0, leader_pos=35.0 + 20.0 * t)})\n"
+        "    assert d.l_sw == 1 and not d.fallback, d\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert res.stdout == "" and "HiGHS" not in res.stderr, (res.stdout, res.stderr)

@@ -4,18 +4,17 @@ import math
 
 import numpy as np
 import pytest
-from conftest import compose_config
-from hydra.utils import instantiate
-
-from controller.vehicle import (VehicleParams, VehicleState, casadi_dynamics, casadi_rk4, dynamics,
+from controller.mpc.vehicle import (VehicleParams, VehicleState, casadi_dynamics, casadi_rk4, dynamics,
                                 rk4_step)
+
+from conftest import evaluate_params
 
 DT = 0.1
 
 
 @pytest.fixture(scope="module")
 def vp() -> VehicleParams:
-    return instantiate(compose_config("evaluate").vehicle)
+    return evaluate_params("vehicle")
 
 
 def simulate(vp, X, U, n, feedback=None):

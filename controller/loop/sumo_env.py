@@ -12,15 +12,27 @@ from __future__ import annotations
 
 import math
 import tempfile
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
+from libsumo import constants as tc
 
-from controller.perception import Observation
+from controller.loop.perception import Observation
 from datagen.perturbations import Perturbations
 from datagen.road import Road
-from datagen.scenario import EDGE_ID, ROUTE_ID, Flow, SumoOptions, build_network, routes_xml, start_sumo, sumo_command
+from datagen.scenario import (
+    EDGE_ID,
+    ROUTE_ID,
+    Flow,
+    SumoOptions,
+    build_network,
+    routes_xml,
+    start_sumo,
+    sumo_command,
+)
 
 EGO_ID = "ego"
 
@@ -29,24 +41,24 @@ EGO_ID = "ego"
 class EgoParams:
     """The ego vehicle (conf/evaluate.yaml ``ego``)."""
 
-    length: float = 5.0  # m, b (paper, Table II set-up)
-    width: float = 1.8  # m
-    v_ref: float = 27.0  # m/s, desired speed (paper, Table I v_ref)
-    depart_x: float = 600.0  # m, where the ego enters (after the road's warm-up section)
-    depart_lane: int = 1  # the middle lane
-    depart_speed: float = 25.0  # m/s
-    sumo_attributes: tuple = ()  # vType attributes of the ego under the ``sumo`` policy (IDM, LC2013, ...)
+    length: float           # m, b (paper, Table II set-up)
+    width: float            # m
+    v_ref: float            # m/s, desired speed (paper, Table I v_ref)
+    depart_x: float         # m, where the ego enters (after the road's warm-up section)
+    depart_lane: int        # lane index (0 = rightmost)
+    depart_speed: float     # m/s
+    sumo_attributes: tuple  # vType attributes of the ego under the ``sumo`` policy (IDM, LC2013, ...)
 
 
-@dataclass(frozen=True)
-class ScriptedVehicle:
-    """A vehicle placed by a test scenario: constant desired speed, never changes lanes."""
+class InsertedVehicle(Protocol):
+    """A vehicle a scenario inserts beside the ego (:meth:`SumoEpisode.add_scripted`): it drives at its
+    desired ``speed`` (m/s) in its ``lane`` and never changes lanes."""
 
     id: str
-    depart_x: float
+    depart_x: float  # m, front bumper
     lane: int
-    speed: float
-    length: float = 5.0
+    speed: float  # m/s
+    length: float  # m
 
 
 @dataclass
@@ -74,7 +86,6 @@ class SumoEpisode:
         warmup_time: float,
         end_time: float,
         context_range: float,
-        default_width: float,
         gui: bool = False,
     ) -> None:
         self.road, self.ego, self.opts = road, ego, opts
@@ -82,7 +93,6 @@ class SumoEpisode:
         self.rng = np.random.default_rng(seed)
         self.warmup_time = warmup_time
         self.context_range = context_range
-        self.default_width = default_width
         self._tmp = tempfile.TemporaryDirectory(prefix="lanechange-loop-")
         tmp = Path(self._tmp.name)
         net = build_network(road, tmp)
@@ -114,8 +124,6 @@ class SumoEpisode:
     def insert_ego(self) -> None:
         """Insert the ego, driven by SUMO (retrying each step until SUMO finds room), and subscribe to
         its surroundings."""
-        from libsumo import constants as tc
-
         api, e = self.api, self.ego
         api.vehicle.add(
             EGO_ID, ROUTE_ID, typeID="ego", depart="now", departPos=f"{e.depart_x:.2f}",
@@ -133,8 +141,8 @@ class SumoEpisode:
             [tc.VAR_POSITION, tc.VAR_SPEED, tc.VAR_LENGTH, tc.VAR_WIDTH],
         )
 
-    def add_scripted(self, vehicles) -> None:
-        """Insert scripted vehicles now (e.g. a slow truck ahead of the ego)."""
+    def add_scripted(self, vehicles: Iterable[InsertedVehicle]) -> None:
+        """Insert scenario vehicles now (e.g. a slow truck ahead of the ego)."""
         api = self.api
         for v in vehicles:
             vtype = f"scripted_{v.id}"
@@ -151,16 +159,13 @@ class SumoEpisode:
         self.api.vehicle.setLaneChangeMode(EGO_ID, 0)
 
     def ego_truth(self) -> EgoTruth:
-        from libsumo import constants as tc
-
         r = self.api.vehicle.getSubscriptionResults(EGO_ID)
         x, y = r[tc.VAR_POSITION]
-        return EgoTruth(lat=y, lon=x, speed=r[tc.VAR_SPEED], accel=r[tc.VAR_ACCELERATION], angle_deg=r[tc.VAR_ANGLE])
+        return EgoTruth(lat=y, lon=x, speed=r[tc.VAR_SPEED], accel=r[tc.VAR_ACCELERATION],
+                        angle_deg=r[tc.VAR_ANGLE])
 
     def surroundings(self) -> tuple[Observation, np.ndarray]:
         """The vehicles within ``context_range`` of the ego (ego excluded) and their widths."""
-        from libsumo import constants as tc
-
         res = self.api.vehicle.getContextSubscriptionResults(EGO_ID) or {}
         ids = [k for k in res if k != EGO_ID]
         pos = np.array([res[k][tc.VAR_POSITION] for k in ids], dtype=float).reshape(-1, 2)
@@ -175,7 +180,8 @@ class SumoEpisode:
         return obs, width
 
     def place_ego(self, lon: float, lat: float, yaw: float, speed: float) -> None:
-        """Move the ego to the plant's state for the next step (SUMO's angle: degrees clockwise from north)."""
+        """Move the ego to the plant's state for the next step (SUMO's angle: degrees clockwise from
+        north)."""
         angle = 90.0 - math.degrees(yaw)
         self.api.vehicle.moveToXY(EGO_ID, EDGE_ID, -1, lon, lat, angle, keepRoute=2)
         self.api.vehicle.setSpeed(EGO_ID, max(0.0, speed))

@@ -1,29 +1,25 @@
 """One closed-loop episode: perceive -> predict -> decide (MPC, Algorithm 1) -> control (NMPC) -> plant
--> move the ego in SUMO -> step SUMO, every 0.1 s (SPEC, Closed loop), or the ``sumo`` baseline where
+-> move the ego in SUMO -> step SUMO, every 0.1 s (README, Closed loop), or the ``sumo`` baseline where
 SUMO's own IDM + LC2013 drive the ego. Produces a per-step trace and the episode's summary metrics.
 """
 
 from __future__ import annotations
 
-import logging
 import math
 import time
 import traceback
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 
-from controller.control import LaneChangeController
-from controller.decision import EgoLongState, LaneChangeDecision, LaneScene
-from controller.perception import LaneNeighbours, Neighbour, Perception, PerceptionParams
-from controller.sumo_env import EGO_ID, EgoParams, SumoEpisode, rectangles_overlap
-from controller.vehicle import VehicleParams, rk4_step
+from controller.loop.driver import StepInfo
+from controller.loop.perception import Neighbour, Perception, PerceptionParams
+from controller.loop.sumo_env import EGO_ID, EgoParams, SumoEpisode, rectangles_overlap
+from controller.mpc.vehicle import Input, State
 from datagen.perturbations import Perturbations
 from datagen.road import Road
 from datagen.scenario import Flow, SumoOptions
-
-log = logging.getLogger(__name__)
 
 SUMO_POLICY = "sumo"
 
@@ -32,12 +28,11 @@ SUMO_POLICY = "sumo"
 class LoopParams:
     """conf/evaluate.yaml ``loop``."""
 
-    settle_tol_y: float = 0.2  # m: the ego "maintains a straight course" (paper) within this of y_ref
-    min_gap: float = 10.0  # m, 2b: gap violations are counted below this (paper, Constraints)
-    cut_in_window_s: float = 1.0  # s: a leader that entered the ego's lane this recently is a cut-in
-    context_range: float = 160.0  # m, SUMO context subscription around the ego
-    default_width: float = 1.8  # m
-    score_horizons_frames: tuple = (10, 50)  # the predictor's in-loop error is scored 1 s and 5 s ahead
+    settle_tol_y: float           # m: the ego "maintains a straight course" (paper) within this of y_ref
+    min_gap: float                # m, 2b: gap violations are counted below this (paper, Constraints)
+    cut_in_window_s: float        # s: a leader that entered the ego's lane this recently is a cut-in
+    context_range: float          # m, SUMO context subscription around the ego
+    score_horizons_frames: tuple  # the predictor's in-loop error is scored 1 s and 5 s ahead
 
 
 @dataclass
@@ -47,108 +42,8 @@ class EpisodeSpec:
     duration: float  # s of ego driving
     policy: str
     warmup_time: float  # s of traffic before the ego enters
-    scripted: tuple = ()  # ScriptedVehicle's inserted with the ego (test scenarios)
-    traffic_tail_s: float = 120.0  # s of traffic demand after the episode's end (conf evaluation.traffic_tail_s)
-
-
-@dataclass
-class StepInfo:
-    l_sw: int = 0
-    costs: dict = field(default_factory=lambda: {-1: math.nan, 0: math.nan, 1: math.nan})
-    target_lane: int = -1
-    control_fallback: bool = False
-    decision_fallback: bool = False
-    prediction_fallbacks: int = 0
-    delta: float = math.nan
-
-
-class MPCDriver:
-    """The paper's controller: predictor + lane-change decision + lane-change NMPC + bicycle plant."""
-
-    def __init__(self, predictor, decision: LaneChangeDecision, controller: LaneChangeController,
-                 vehicle: VehicleParams, road: Road, ego: EgoParams, loop: LoopParams, baseline=None) -> None:
-        """``baseline``: a second predictor run on the same targets for the record only (the loop scores
-        it beside ``predictor``: frozen time on the very same scenes); it does not drive. Passing the
-        predictor itself scores it twice without predicting twice."""
-        self.predictor, self.decision, self.controller = predictor, decision, controller
-        self.baseline = baseline
-        self.last_predictions: dict[int, np.ndarray] = {}
-        self.last_baseline: dict[int, np.ndarray] = {}
-        self.vehicle, self.road, self.ego, self.loop = vehicle, road, ego, loop
-        self.T = decision.params.T
-        self.dt = decision.params.T_s
-
-    def reset(self, X0: np.ndarray) -> None:
-        self.X = np.asarray(X0, dtype=float).copy()
-        self.u_prev = np.zeros(2)
-        self.a_prev2 = 0.0
-        self.target_lane = int(self.road.lane_of(self.X[1]))
-        self.controller.reset()
-
-    def _long(self, predictions: dict[int, np.ndarray], nb: Neighbour | None) -> np.ndarray | None:
-        if nb is None:
-            return None
-        traj = predictions[nb.vid]
-        return np.r_[nb.pos, traj[: self.T, 1]]
-
-    def step(self, perception: Perception, nbrs: LaneNeighbours) -> StepInfo:
-        info = StepInfo()
-        lane = int(self.road.lane_of(self.X[1]))
-        # 1. Predict the leaders (left, own, right) and the neighbour lanes' followers.
-        wanted = [nb for nb in nbrs.leaders.values() if nb is not None]
-        wanted += [nb for off, nb in nbrs.followers.items() if nb is not None and off != 0]
-        predictions: dict[int, np.ndarray] = {}
-        self.last_predictions, self.last_baseline = predictions, {}
-        if wanted:
-            ids = sorted({nb.vid for nb in wanted})
-            scene = perception.scene()
-            result = self.predictor.predict(scene, np.array(ids))
-            info.prediction_fallbacks = int(result.fallbacks)
-            predictions = {v: result.positions[i] for i, v in enumerate(ids)}
-            self.last_predictions = predictions
-            if self.baseline is self.predictor:  # the policy's predictor is the baseline: no second call
-                self.last_baseline = predictions
-            elif self.baseline is not None:
-                base = self.baseline.predict(scene, np.array(ids)).positions
-                self.last_baseline = {v: base[i] for i, v in enumerate(ids)}
-        # 2. Decide (Algorithm 1) only while driving straight in the target lane.
-        settled = abs(self.X[1] - float(self.road.lane_center(self.target_lane))) < self.loop.settle_tol_y
-        if settled:
-            scenes = {}
-            for off, ln in nbrs.lanes.items():
-                lead, foll = nbrs.leaders[off], nbrs.followers[off]
-                scenes[ln] = LaneScene(
-                    lane=ln,
-                    leader_pos=self._long(predictions, lead),
-                    leader_length=lead.length if lead else self.ego.length,
-                    follower_pos=self._long(predictions, foll) if off != 0 else None,
-                    follower_length=foll.length if foll else self.ego.length,
-                )
-            a_now = self.u_prev[0]
-            ego_long = EgoLongState(s=self.X[0], v=self.X[3], a=a_now, j=(a_now - self.a_prev2) / self.dt)
-            d = self.decision.decide(ego_long, lane, scenes)
-            info.l_sw, info.costs, info.decision_fallback = d.l_sw, d.costs, d.fallback
-            if d.l_sw != 0:
-                self.target_lane = lane + d.l_sw
-        info.target_lane = self.target_lane
-        # 3. Control towards the target lane's center, minding the nearer of the current and target leaders.
-        off_target = self.target_lane - lane
-        leaders = [nbrs.leaders.get(0)] + ([nbrs.leaders.get(off_target)] if off_target else [])
-        leaders = [nb for nb in leaders if nb is not None]
-        lead = min(leaders, key=lambda nb: nb.gap) if leaders else None
-        res = self.controller.solve(
-            self.X, float(self.road.lane_center(self.target_lane)),
-            leader_pos=self._long(predictions, lead), leader_length=lead.length if lead else self.ego.length,
-            u_prev=self.u_prev,
-        )
-        info.control_fallback = res.fallback
-        info.delta = res.delta
-        # 4. The plant.
-        U = np.array([res.a, res.delta])
-        self.X = rk4_step(self.vehicle, self.X, U, self.dt)
-        self.a_prev2 = self.u_prev[0]
-        self.u_prev = U
-        return info
+    traffic_tail_s: float  # s of traffic demand after the episode's end (conf/evaluate.yaml evaluation)
+    scripted: tuple = ()  # vehicles inserted with the ego (test scenarios; sumo_env.InsertedVehicle)
 
 
 class PredictionScore:
@@ -197,8 +92,9 @@ def run_episode(spec: EpisodeSpec, road: Road, opts: SumoOptions, perturbations:
     dt = opts.step_length
     n_steps = int(round(spec.duration / dt))
     env = SumoEpisode(road, spec.flow, spec.seed, opts, perturbations, ego,
-                      warmup_time=spec.warmup_time, end_time=spec.warmup_time + spec.duration + spec.traffic_tail_s,
-                      context_range=loop.context_range, default_width=loop.default_width, gui=gui)
+                      warmup_time=spec.warmup_time,
+                      end_time=spec.warmup_time + spec.duration + spec.traffic_tail_s,
+                      context_range=loop.context_range, gui=gui)
     rows = []
     wall0 = time.perf_counter()
     try:
@@ -229,10 +125,12 @@ def run_episode(spec: EpisodeSpec, road: Road, opts: SumoOptions, perturbations:
             obs, widths = env.surroundings()
             truth = env.ego_truth()
             if driver is not None:
-                x, y, yaw, speed = driver.X[0], driver.X[1], driver.X[2], driver.X[3]
-                accel = driver.u_prev[0]
+                X = driver.X
+                x, y, yaw, speed = X[State.x], X[State.y], X[State.phi], X[State.u]
+                accel = driver.u_prev[Input.a]
             else:
-                x, y, yaw, speed, accel = truth.lon, truth.lat, math.radians(90.0 - truth.angle_deg), truth.speed, truth.accel
+                x, y, speed, accel = truth.lon, truth.lat, truth.speed, truth.accel
+                yaw = math.radians(90.0 - truth.angle_deg)
             perception.observe(k, EGO_ID, y, x, obs)
             nbrs = perception.neighbours()
             info = driver.step(perception, nbrs) if driver is not None else StepInfo()
@@ -244,7 +142,8 @@ def run_episode(spec: EpisodeSpec, road: Road, opts: SumoOptions, perturbations:
                 baseline_score.resolve(k, seen)
                 baseline_score.add(k, driver.last_baseline)
             if driver is not None:
-                env.place_ego(driver.X[0], driver.X[1], driver.X[2], driver.X[3])
+                X = driver.X
+                env.place_ego(X[State.x], X[State.y], X[State.phi], X[State.u])
             # Safety bookkeeping at this instant.
             ego_lane = int(road.lane_of(y))
             lead = nbrs.leaders.get(0)
@@ -262,15 +161,16 @@ def run_episode(spec: EpisodeSpec, road: Road, opts: SumoOptions, perturbations:
                 "leader_id": lead.vid if lead else -1, "leader_gap": lead.gap if lead else math.inf,
                 "leader_speed": lead.speed if lead else math.nan, "ttc": ttc,
                 "cut_in": t <= cut_in_until, "collision": collision,
-                "l_sw": info.l_sw, "J_right": info.costs.get(-1, math.nan), "J_keep": info.costs.get(0, math.nan),
-                "J_left": info.costs.get(1, math.nan), "control_fallback": info.control_fallback,
-                "decision_fallback": info.decision_fallback, "prediction_fallbacks": info.prediction_fallbacks,
+                "l_sw": info.l_sw, "J_right": info.costs.get(-1, math.nan),
+                "J_keep": info.costs.get(0, math.nan), "J_left": info.costs.get(1, math.nan),
+                "control_fallback": info.control_fallback, "decision_fallback": info.decision_fallback,
+                "prediction_fallbacks": info.prediction_fallbacks,
                 "step_ms": step_ms,
             })
             prev_accel = accel
             prev_ego_lane = ego_lane
             ids, lanes, *_ = perception.scene_members()
-            prev_lanes = dict(zip(ids, (int(l) for l in lanes)))
+            prev_lanes = dict(zip(ids, (int(ln) for ln in lanes), strict=True))
             env.step()
             if env.sumo_collision():
                 rows[-1]["collision"] = True
@@ -282,12 +182,13 @@ def run_episode(spec: EpisodeSpec, road: Road, opts: SumoOptions, perturbations:
     finally:
         env.close()
     trace = pd.DataFrame(rows)
-    baseline = {k.replace("prediction_", "baseline_prediction_"): v for k, v in baseline_score.summary().items()}
+    baseline = {k.replace("prediction_", "baseline_prediction_"): v
+                for k, v in baseline_score.summary().items()}
     return summarize(trace, dt, loop, wall) | score.summary() | baseline, trace
 
 
 def summarize(trace: pd.DataFrame, dt: float, loop: LoopParams, wall_s: float) -> dict:
-    """The episode's figures (issue #5's results.json keys)."""
+    """The episode's figures (the per-episode keys of results.json, README, Closed loop)."""
     n = len(trace)
     duration = n * dt
     distance = float(trace["x"].iloc[-1] - trace["x"].iloc[0]) if n else 0.0
@@ -318,4 +219,5 @@ def summarize(trace: pd.DataFrame, dt: float, loop: LoopParams, wall_s: float) -
 
 
 def failed_episode(exc: BaseException) -> dict:
-    return {"failed": True, "reason": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc(limit=5)}
+    return {"failed": True, "reason": f"{type(exc).__name__}: {exc}",
+            "traceback": traceback.format_exc(limit=5)}

@@ -7,10 +7,10 @@ Cost over the horizon (paper, eq. J of Lane-change Control)::
                        + lambda_ddelta (delta_k - delta_{k-1})^2 + lambda_da (a_k - a_{k-1})^2
       + w_v sigma_k                                  (project's choice: softened speed bounds)
 
-``d_l,k = leader_pos_k - leader_length - x_k`` (bumper to bumper, SPEC "Coordinates": the model's ``x`` is
-the ego's front-bumper position). ``delta_{-1}, a_{-1}`` are the previously applied input, so the first
+``d_l,k = leader_pos_k - leader_length - x_k`` (bumper to bumper: the model's ``x`` is the ego's
+front-bumper position). ``delta_{-1}, a_{-1}`` are the previously applied input, so the first
 Delta terms penalise the change from what the vehicle is doing now (the paper's sums start one step
-later; SPEC/issue choice). The state terms start at k = 1 since X_0 is the measurement. The hinge
+later; project's choice). The state terms start at k = 1 since X_0 is the measurement. The hinge
 ``max(0, lambda_l (d_safe - d_l))`` is exact via a slack ``s_l >= 0, s_l >= d_safe - d_l`` with linear
 cost ``lambda_l s_l``.
 
@@ -33,66 +33,88 @@ safe keep-lane command (:meth:`LaneChangeController.safe_command`) with ``fallba
 
 from __future__ import annotations
 
-import contextlib
-import hashlib
 import logging
 import math
-import os
-import shutil
-import subprocess
-import tempfile
 import time
-from dataclasses import dataclass, field
-from pathlib import Path
+from dataclasses import dataclass
+from enum import IntEnum
 
 import casadi as ca
 import numpy as np
 
+from controller.mpc.codegen import compiled_nlp
+from controller.mpc.vehicle import N_INPUT, N_STATE, Input, State, VehicleParams, VehicleState, casadi_rk4
 from datagen.road import Road
-from controller.vehicle import N_INPUT, N_STATE, VehicleParams, VehicleState, casadi_rk4
 
 log = logging.getLogger(__name__)
 
-NX = N_STATE + N_INPUT     # augmented state [X, a_prev, delta_prev]
-NW = N_INPUT + 2           # stage controls [a, delta, s_l, sigma]
-NG = NX + 3                # per-stage constraints: dynamics, hinge, speed low, speed high
+# Stage layout of the NLP's variables, stage-ordered for fatrop: w = [x_0, w_0, x_1, w_1, ..., w_{T-1}, x_T]
+#   x_k = [x, y, phi, u, v, omega, a_prev, delta_prev]  augmented state: the bicycle state X_k (State),
+#                                                       then the input applied one step before
+#   w_k = [a, delta, s_l, sigma]                        stage controls: the input U_k (Input), then the
+#                                                       slacks of the leader hinge and the speed bounds
+NX = N_STATE + N_INPUT     # augmented state
+NW = N_INPUT + 2           # stage controls
+NG = NX + 3                # per-stage constraints: dynamics (NX), hinge, speed low, speed high
 NSTAGE = NX + NW
+STATE = slice(0, N_STATE)       # X_k in x_k
+PREV_INPUT = slice(N_STATE, NX)  # [a_prev, delta_prev] in x_k
+INPUT = slice(0, N_INPUT)       # U_k = [a, delta] in w_k
+
+
+class Control(IntEnum):
+    """Position of each stage control in ``w_k``."""
+
+    a = Input.a          # m/s^2
+    delta = Input.delta  # rad
+    s_l = 2              # m, leader-distance hinge slack: s_l >= max(0, d_safe - d_l)
+    sigma = 3            # m/s, speed-bound slack: v_min - sigma <= u <= v_max + sigma
+
+
+def _x_at(k: int) -> slice:
+    """Where ``x_k`` lies in the stage-ordered variable vector."""
+    return slice(k * NSTAGE, k * NSTAGE + NX)
+
+
+def _w_at(k: int) -> slice:
+    """Where ``w_k`` lies in the stage-ordered variable vector."""
+    return slice(k * NSTAGE + NX, (k + 1) * NSTAGE)
 
 
 @dataclass(frozen=True)
 class ControlParams:
     """NMPC parameters (conf/controller/control.yaml; paper Table III, Constraints)."""
 
-    T: int = 50                   # steps (project choice, as the decision's Table I horizon)
-    T_s: float = 0.1              # s
-    v_ref: float = 27.0           # m/s, Table I (reference speed, shared with the decision)
-    lambda_v: float = 1.0         # Table III
-    lambda_y: float = 100.0       # Table III
-    lambda_delta: float = 1e5     # Table III
-    lambda_ddelta: float = 1e4    # Table III
-    lambda_a: float = 1.0         # Table III
-    lambda_da: float = 50.0       # Table III
-    lambda_l: float = 500.0       # Table III
-    d_safe: float = 15.0          # m, paper: d_safe = 3b
-    v_min: float = 20.0           # m/s, Constraints
-    v_max: float = 30.0           # m/s, Constraints
-    delta_min_deg: float = -5.0   # deg, Constraints
-    delta_max_deg: float = 5.0    # deg, Constraints
-    a_min: float = -4.5           # m/s^2, Constraints
-    a_max: float = 2.6            # m/s^2, Constraints
-    w_v_soft: float = 100.0       # project's choice: linear weight of the speed slack (< lambda_l: the gap wins)
-    solver: str = "fatrop"        # project's choice: "fatrop" (structure exploiting) or "ipopt"
-    max_iter: int = 50            # project's choice: solver iteration cap per call
-    tol: float = 1e-6             # project's choice: solver tolerance
-    codegen: bool = True          # project's choice: compile the NLP functions to C (cached on disk)
-    codegen_flags: tuple[str, ...] = ("-O1",)   # project's choice: C compiler flags
-    cache_dir: str = "~/.cache/lanechange-mpc"  # project's choice: where compiled NLPs are kept
-    compiler: str = "gcc"         # project's choice: C compiler used for codegen
-    fallback_k_y: float = 0.05    # rad/m, project's choice: keep-lane law delta = k_y e_y - k_phi phi
-    fallback_k_phi: float = 1.0   # rad/rad, project's choice
-    fallback_brake: float = 2.0   # m/s^2, project's choice: the fallback brakes with max(a_min, -this)
-    solver_options: dict = field(default_factory=dict)  # extra plugin options (e.g. {"fatrop.mu_init": 0.1})
-    retry_solver: str | None = "ipopt"  # project's choice: second try (cold) when the first solver fails
+    T: int                          # steps (project choice, as the decision's Table I horizon)
+    T_s: float                      # s
+    v_ref: float                    # m/s, Table I (reference speed, shared with the decision)
+    lambda_v: float                 # Table III
+    lambda_y: float                 # Table III
+    lambda_delta: float             # Table III
+    lambda_ddelta: float            # Table III
+    lambda_a: float                 # Table III
+    lambda_da: float                # Table III
+    lambda_l: float                 # Table III
+    d_safe: float                   # m, paper: d_safe = 3b
+    v_min: float                    # m/s, Constraints
+    v_max: float                    # m/s, Constraints
+    delta_min_deg: float            # deg, Constraints
+    delta_max_deg: float            # deg, Constraints
+    a_min: float                    # m/s^2, Constraints
+    a_max: float                    # m/s^2, Constraints
+    w_v_soft: float                 # project's choice: speed-slack weight (< lambda_l: the gap wins)
+    solver: str                     # project's choice: "fatrop" (structure exploiting) or "ipopt"
+    max_iter: int                   # project's choice: solver iteration cap per call
+    tol: float                      # project's choice: solver tolerance
+    codegen: bool                   # project's choice: compile the NLP functions to C (cached on disk)
+    codegen_flags: list[str]        # project's choice: C compiler flags
+    cache_dir: str                  # project's choice: where compiled NLPs are kept
+    compiler: str                   # project's choice: C compiler used for codegen
+    fallback_k_y: float             # rad/m, project's choice: keep-lane law delta = k_y e_y - k_phi phi
+    fallback_k_phi: float           # rad/rad, project's choice
+    fallback_brake: float           # m/s^2, project's choice: the fallback brakes with max(a_min, -this)
+    solver_options: dict            # extra plugin options (e.g. {"fatrop.mu_init": 0.1})
+    retry_solver: str | None        # project's choice: second try (cold) when the first solver fails
 
     def __post_init__(self) -> None:
         if self.T < 2 or self.T_s <= 0 or self.v_min >= self.v_max or self.a_min >= self.a_max:
@@ -135,45 +157,66 @@ def _build_nlp(vp: VehicleParams, p: ControlParams, y_min: float, y_max: float) 
     """The multiple-shooting NLP (stage-ordered for fatrop) and its constant bounds."""
     T = p.T
     F = casadi_rk4(vp, p.T_s)
+
+    # ---- parameters: the target lane's center and the leader's predicted rear bumper --------------------
     y_ref = ca.SX.sym("y_ref")
-    lead = ca.SX.sym("leader_rear", T + 1)   # leader_pos - leader_length
-    active = ca.SX.sym("leader_active")
+    lead = ca.SX.sym("leader_rear", T + 1)   # leader_pos - leader_length at k = 0..T
+    active = ca.SX.sym("leader_active")      # 1 with a leader, 0 without (the hinge is then idle)
     par = ca.vertcat(y_ref, active, lead)
-    w, g, lbw, ubw, lbg, ubg = [], [], [], [], [], []
-    J = 0
-    xk = ca.SX.sym("x_0", NX)
-    w.append(xk)
-    lbw += [-np.inf] * NX
-    ubw += [np.inf] * NX
+
+    # ---- variables: augmented states x_0..x_T and stage controls w_0..w_{T-1} ----------------------------
+    xs = [ca.SX.sym(f"x_{k}", NX) for k in range(T + 1)]
+    ws = [ca.SX.sym(f"w_{k}", NW) for k in range(T)]
+
+    # ---- dynamics: X_{k+1} = F(X_k, U_k), one RK4 step per T_s; U_k becomes x_{k+1}'s previous input -----
+    X_next = [F(xs[k][STATE], ws[k][INPUT]) for k in range(T)]
+    dynamics = [xs[k + 1] - ca.vertcat(X_next[k], ws[k][INPUT]) for k in range(T)]
+
+    # ---- hinge and soft speed bounds, on the state each stage's input reaches ---------------------------
+    path = []
     for k in range(T):
-        wk = ca.SX.sym(f"w_{k}", NW)
-        w.append(wk)
-        lbw += [p.a_min, p.delta_min, 0.0, 0.0]
-        ubw += [p.a_max, p.delta_max, np.inf, np.inf]
-        a, delta, s_l, sigma = wk[0], wk[1], wk[2], wk[3]
-        a_prev, delta_prev = xk[N_STATE], xk[N_STATE + 1]
+        _, _, s_l, sigma = ca.vertsplit(ws[k])
+        x_next, _, _, u_next, _, _ = ca.vertsplit(X_next[k])
+        d_l = lead[k + 1] - x_next                                 # bumper-to-bumper gap to the leader
+        path.append(ca.vertcat(s_l - active * (p.d_safe - d_l),   # s_l >= d_safe - d_l (with a leader)
+                               u_next + sigma,                    # v_min <= u + sigma
+                               u_next - sigma))                   # u - sigma <= v_max
+
+    # ---- cost (paper, eq. J of Lane-change Control): inputs and their changes per stage, state from k = 1 -
+    def tracking(x_k: ca.SX) -> ca.SX:
+        _, y, _, u, _, _, _, _ = ca.vertsplit(x_k)
+        return p.lambda_v * (u - p.v_ref) ** 2 + p.lambda_y * (y - y_ref) ** 2
+
+    J = 0
+    for k in range(T):
+        a, delta, s_l, sigma = ca.vertsplit(ws[k])
+        a_prev, delta_prev = ca.vertsplit(xs[k][PREV_INPUT])
         J += (p.lambda_delta * delta ** 2 + p.lambda_a * a ** 2
               + p.lambda_ddelta * (delta - delta_prev) ** 2 + p.lambda_da * (a - a_prev) ** 2
               + p.lambda_l * s_l + p.w_v_soft * sigma)
         if k > 0:
-            J += p.lambda_v * (xk[3] - p.v_ref) ** 2 + p.lambda_y * (xk[1] - y_ref) ** 2
-        x_next = F(xk[:N_STATE], wk[:N_INPUT])
-        xk1 = ca.SX.sym(f"x_{k + 1}", NX)
-        w.append(xk1)
-        lbw += [-np.inf, y_min] + [-np.inf] * (NX - 2)
-        ubw += [np.inf, y_max] + [np.inf] * (NX - 2)
-        # gap-closing constraint first (fatrop's stage layout), then the stage's path constraints
-        g.append(xk1 - ca.vertcat(x_next, wk[:N_INPUT]))
-        lbg += [0.0] * NX
-        ubg += [0.0] * NX
-        d_l = lead[k + 1] - x_next[0]
-        g.append(ca.vertcat(s_l - active * (p.d_safe - d_l), x_next[3] + sigma, x_next[3] - sigma))
-        lbg += [0.0, p.v_min, -np.inf]
-        ubg += [np.inf, np.inf, p.v_max]
-        xk = xk1
-    J += p.lambda_v * (xk[3] - p.v_ref) ** 2 + p.lambda_y * (xk[1] - y_ref) ** 2
+            J += tracking(xs[k])
+    J += tracking(xs[T])
+
+    # ---- bounds: a and delta (paper, Constraints), slacks >= 0, the road's edges on y ---------------------
+    # x_0 is left free here: each call fixes it to the measurement (LaneChangeController.solve).
+    lb_x0, ub_x0 = np.full(NX, -np.inf), np.full(NX, np.inf)
+    lb_x, ub_x = np.full(NX, -np.inf), np.full(NX, np.inf)
+    lb_x[State.y], ub_x[State.y] = y_min, y_max
+    lb_w, ub_w = np.zeros(NW), np.full(NW, np.inf)
+    lb_w[Control.a], ub_w[Control.a] = p.a_min, p.a_max
+    lb_w[Control.delta], ub_w[Control.delta] = p.delta_min, p.delta_max
+    # per stage: dynamics (= 0), then hinge (>= 0), speed low (>= v_min), speed high (<= v_max)
+    lb_g = np.concatenate([np.zeros(NX), [0.0, p.v_min, -np.inf]])
+    ub_g = np.concatenate([np.zeros(NX), [np.inf, np.inf, p.v_max]])
+
+    # ---- the NLP, stage by stage: w = [x_0, w_0, x_1, ..., x_T], g = [dynamics_k, path_k for each k] -----
+    w = [xs[0]] + [v for k in range(T) for v in (ws[k], xs[k + 1])]
+    g = [c for k in range(T) for c in (dynamics[k], path[k])]
     nlp = {"x": ca.vertcat(*w), "f": J, "g": ca.vertcat(*g), "p": par}
-    bounds = {"lbx": np.array(lbw), "ubx": np.array(ubw), "lbg": np.array(lbg), "ubg": np.array(ubg)}
+    bounds = {"lbx": np.concatenate([lb_x0] + [lb_w, lb_x] * T),
+              "ubx": np.concatenate([ub_x0] + [ub_w, ub_x] * T),
+              "lbg": np.tile(lb_g, T), "ubg": np.tile(ub_g, T)}
     return nlp, bounds
 
 
@@ -189,36 +232,6 @@ def _solver_options(p: ControlParams, equality: list[bool], solver: str) -> dict
     return opts
 
 
-def _compiled_nlp(name: str, nlp: dict, p: ControlParams, opts: dict) -> str | None:
-    """Generate C for the NLP's functions, compile once into the cache, return the .so path (or None)."""
-    compiler = shutil.which(p.compiler)
-    if compiler is None:
-        log.warning("control: no C compiler %r found; running the NLP uncompiled", p.compiler)
-        return None
-    cache = Path(os.path.expanduser(p.cache_dir))
-    try:
-        cache.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory() as tmp:
-            # a solver of the same plugin emits exactly the functions it needs (nlp_f, nlp_jac_g, ...)
-            gen = ca.nlpsol(name, p.solver, nlp, opts)
-            with contextlib.chdir(tmp):  # CasADi writes the file into the working directory
-                c_path = Path(tmp) / gen.generate_dependencies(f"{name}.c", {"with_header": False})
-            code = c_path.read_bytes()
-            key = hashlib.sha256(code + " ".join(p.codegen_flags).encode() + ca.__version__.encode())
-            so = cache / f"{name}_{key.hexdigest()[:16]}.so"
-            if so.exists():
-                return str(so)
-            tmp_so = cache / f"{so.name}.{os.getpid()}.tmp"
-            log.info("control: compiling the NLP to %s (once)", so)
-            subprocess.run([compiler, *p.codegen_flags, "-shared", "-fPIC", str(c_path), "-o", str(tmp_so)],
-                           check=True, capture_output=True)
-            os.replace(tmp_so, so)
-            return str(so)
-    except (OSError, subprocess.CalledProcessError, RuntimeError) as exc:
-        log.warning("control: code generation failed (%s); running the NLP uncompiled", exc)
-        return None
-
-
 class LaneChangeController:
     """Lane-change NMPC (paper, Lane-change Control). Build once, then call :meth:`solve` each step."""
 
@@ -229,10 +242,12 @@ class LaneChangeController:
         self.n_fallbacks = 0
         self.n_solves = 0
         nlp, self._bounds = _build_nlp(vehicle, params, road.y_min, road.y_max)
-        self._equality = [bool(lo == hi) for lo, hi in zip(self._bounds["lbg"], self._bounds["ubg"])]
+        self._equality = [bool(lo == hi)
+                          for lo, hi in zip(self._bounds["lbg"], self._bounds["ubg"], strict=True)]
         opts = _solver_options(params, self._equality, params.solver)
         name = f"lanechange_nmpc_{params.solver}"
-        so = _compiled_nlp("lanechange_nmpc", nlp, params, opts) if params.codegen else None
+        so = (compiled_nlp("lanechange_nmpc", params.solver, nlp, opts, params.compiler, params.codegen_flags,
+                           params.cache_dir) if params.codegen else None)
         self.compiled = so is not None
         self.solver = ca.nlpsol(name, params.solver, so if so else nlp, opts)
         self.solver_name = params.solver + ("+codegen" if self.compiled else "")
@@ -243,7 +258,6 @@ class LaneChangeController:
         self.n_retries = 0
         self._w: np.ndarray | None = None
         self._lam_g: np.ndarray | None = None
-        self._last: ControlResult | None = None
 
     # ------------------------------------------------------------------ helpers
     def reset(self) -> None:
@@ -251,17 +265,16 @@ class LaneChangeController:
         self._w = self._lam_g = None
 
     def _initial_guess(self, X0: np.ndarray, U_prev: np.ndarray) -> np.ndarray:
+        """Straight ahead in the current lane at the measured speed, the previous input held at stage 0."""
         p, T = self.params, self.params.T
         w = np.zeros(NX + T * NSTAGE)
-        x = np.concatenate([X0, U_prev])
         for k in range(T + 1):
-            xk = x.copy()
-            xk[0] = X0[0] + X0[3] * p.T_s * k
-            xk[1:3] = X0[1:3] if k == 0 else (X0[1], 0.0)
-            xk[4:6] = X0[4:6] if k == 0 else 0.0
-            w[k * NSTAGE:k * NSTAGE + NX] = xk
-            if k < T:
-                w[k * NSTAGE + NX:k * NSTAGE + NX + N_INPUT] = U_prev if k == 0 else 0.0
+            xk = np.concatenate([X0, U_prev])
+            xk[State.x] = X0[State.x] + X0[State.u] * p.T_s * k
+            if k > 0:
+                xk[[State.phi, State.v, State.omega]] = 0.0
+            w[_x_at(k)] = xk
+        w[_w_at(0)][INPUT] = U_prev
         return w
 
     @staticmethod
@@ -274,7 +287,7 @@ class LaneChangeController:
     def safe_command(self, X0: np.ndarray) -> tuple[float, float]:
         """Keep-lane fallback: steer to the current lane's center, brake moderately; within bounds."""
         p = self.params
-        y, phi = float(X0[1]), float(X0[2])
+        y, phi = float(X0[State.y]), float(X0[State.phi])
         if not (math.isfinite(y) and math.isfinite(phi)):
             return max(p.a_min, -p.fallback_brake), 0.0
         y_c = float(self.road.lane_center(self.road.lane_of(y)))
@@ -316,13 +329,13 @@ class LaneChangeController:
                 active = 1.0
             x0_aug = np.concatenate([X0, U_prev])
             lbx, ubx = self._bounds["lbx"].copy(), self._bounds["ubx"].copy()
-            lbx[:NX] = ubx[:NX] = x0_aug
+            lbx[_x_at(0)] = ubx[_x_at(0)] = x0_aug
             if self._w is None:
                 w0 = self._initial_guess(X0, U_prev)
                 lam_g0 = np.zeros(T * NG)
             else:
                 w0 = self._shift(self._w, NSTAGE, NX)
-                w0[:NX] = x0_aug
+                w0[_x_at(0)] = x0_aug
                 lam_g0 = self._shift(self._lam_g, NG, 0)
             args = dict(x0=w0, lam_g0=lam_g0, p=np.concatenate([[y_ref, active], lead]),
                         lbx=lbx, ubx=ubx, lbg=self._bounds["lbg"], ubg=self._bounds["ubg"])
@@ -332,22 +345,21 @@ class LaneChangeController:
                 log.debug("control: %s returned %s, retrying with %s", self.params.solver, status,
                          self.params.retry_solver)
                 args.update(x0=self._initial_guess(X0, U_prev), lam_g0=np.zeros(T * NG))
-                args["x0"][:NX] = x0_aug
+                args["x0"][_x_at(0)] = x0_aug
                 sol, stats, status = self._call(self.retry, args)
             w = np.asarray(sol["x"]).reshape(-1)
             if not stats.get("success", False) or not np.all(np.isfinite(w)):
                 raise RuntimeError(f"solver returned {status}")
-            stages = w[:-NX].reshape(T, NSTAGE)
-            traj = np.vstack([stages[:, :N_STATE], w[-NX:][None, :N_STATE]])
-            inputs = stages[:, NX:NX + N_INPUT]
-            a = float(np.clip(inputs[0, 0], p.a_min, p.a_max))
-            delta = float(np.clip(inputs[0, 1], p.delta_min, p.delta_max))
-            gap = (lead - traj[:, 0]) if active else np.full(T + 1, np.inf)
+            stages = w[:-NX].reshape(T, NSTAGE)  # row k: [x_k, w_k]
+            traj = np.vstack([stages[:, STATE], w[_x_at(T)][STATE][None, :]])
+            inputs = stages[:, NX:][:, INPUT]
+            a = float(np.clip(inputs[0, Input.a], p.a_min, p.a_max))
+            delta = float(np.clip(inputs[0, Input.delta], p.delta_min, p.delta_max))
+            gap = (lead - traj[:, State.x]) if active else np.full(T + 1, np.inf)
             self._w = w
             self._lam_g = np.asarray(sol["lam_g"]).reshape(-1)
             res = ControlResult(a, delta, traj, inputs, gap, status, (time.perf_counter() - t0) * 1e3,
                                 False, int(stats.get("iter_count", -1)), float(sol["f"]))
-            self._last = res
             return res
         except Exception as exc:  # noqa: BLE001 - faults must not reach the closed loop
             self.n_fallbacks += 1

@@ -1,4 +1,4 @@
-"""Closed-loop perception: what the ego knows of its surroundings each 0.1 s step (SPEC, Closed loop).
+"""Closed-loop perception: what the ego knows of its surroundings each 0.1 s step (README, Closed loop).
 
 Every vehicle within ``perception_range`` of the ego, with its last ``history_frames`` + 1 positions in
 the recorder's coordinates (lateral y, longitudinal x of the front bumper), and per lane (left, own,
@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from controller.loop.scene import PerceivedScene
 from datagen.road import LEFT, Road
 
 
@@ -21,9 +22,9 @@ from datagen.road import LEFT, Road
 class PerceptionParams:
     """conf/evaluate.yaml ``perception``."""
 
-    perception_range: float = 110.0  # m, SPEC: every vehicle within 110 m
-    history_frames: int = 30  # frames before now (3 s at 10 Hz), SPEC
-    track_range: float = 160.0  # m: vehicles are tracked this far out so that they have history on entering
+    perception_range: float  # m: every vehicle this close to the ego is perceived (covers the social grid)
+    history_frames: int      # frames before now: the predictor's history (paper, Future State Prediction)
+    track_range: float       # m: vehicles are tracked this far out so that they have history on entering
 
 
 @dataclass(frozen=True)
@@ -81,7 +82,7 @@ class Perception:
         keep = np.abs(others.lon - ego_lon) <= self.params.track_range
         seen = {self.vid(ego_id)}
         self._push(self.vid(ego_id), frame, ego_lat, ego_lon, n)
-        for sid, y, x in zip(np.asarray(others.ids)[keep], others.lat[keep], others.lon[keep]):
+        for sid, y, x in zip(np.asarray(others.ids)[keep], others.lat[keep], others.lon[keep], strict=True):
             v = self.vid(str(sid))
             seen.add(v)
             self._push(v, frame, float(y), float(x), n)
@@ -134,17 +135,16 @@ class Perception:
         length = np.r_[self.ego_length, o.length[near]]
         return ids, self.road.lane_of(lat), lat, lon, speed, length
 
-    def scene(self):
-        """The :class:`controller.predictors.PerceivedScene` the predictors take (the ego included)."""
-        from controller.predictors import PerceivedScene
-
+    def scene(self) -> PerceivedScene:
+        """The :class:`PerceivedScene` the predictors take (the ego included)."""
         ids, lanes, lat, lon, speed, length = self.scene_members()
         return PerceivedScene(np.array(ids), lanes, self.history(ids), length)
 
     def neighbours(self) -> LaneNeighbours:
         """Leader and follower in the left, own and right lane of the ego (those lanes that exist)."""
         ids, lanes, lat, lon, speed, length = self.scene_members()
-        return lane_neighbours(self.road, lanes[0], lon[0], self.ego_length, ids[1:], lanes[1:], lat[1:], lon[1:], speed[1:], length[1:])
+        return lane_neighbours(self.road, lanes[0], lon[0], self.ego_length,
+                               ids[1:], lanes[1:], lat[1:], lon[1:], speed[1:], length[1:])
 
 
 def lane_neighbours(
@@ -160,7 +160,7 @@ def lane_neighbours(
     length: np.ndarray,
 ) -> LaneNeighbours:
     """Per lane offset, the nearest vehicle whose front is ahead of the ego's front (leader) and the
-    nearest whose front is behind it (follower); gaps bumper to bumper (SPEC, Coordinates)."""
+    nearest whose front is behind it (follower); gaps bumper to bumper."""
     out = LaneNeighbours()
     for off in (LEFT, 0, -LEFT):
         lane = ego_lane + off
@@ -174,10 +174,12 @@ def lane_neighbours(
         out.followers[off] = None
         if len(ahead):
             i = ahead[np.argmin(lon[ahead])]
-            out.leaders[off] = Neighbour(int(ids[i]), float(lon[i]), float(lat[i]), float(speed[i]), float(length[i]),
+            out.leaders[off] = Neighbour(int(ids[i]), float(lon[i]), float(lat[i]), float(speed[i]),
+                                         float(length[i]),
                                          gap=float(lon[i] - length[i] - ego_lon))
         if len(behind):
             i = behind[np.argmax(lon[behind])]
-            out.followers[off] = Neighbour(int(ids[i]), float(lon[i]), float(lat[i]), float(speed[i]), float(length[i]),
+            out.followers[off] = Neighbour(int(ids[i]), float(lon[i]), float(lat[i]), float(speed[i]),
+                                           float(length[i]),
                                            gap=float(ego_lon - ego_length - lon[i]))
     return out

@@ -20,99 +20,16 @@ from __future__ import annotations
 
 import os
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
 from cslstm.baselines import frozen_time
+from controller.loop.scene import PerceivedScene
 from datagen.dataset import UNIT_TO_M
 from datagen.grid import GridSpec, social_grid
-
-
-
-@dataclass
-class PerceivedScene:
-    """What the ego perceives at one step (SUMO coordinates, metres).
-
-    ``ids (n,)`` vehicle ids > 0 (unique; include the ego itself: it is a neighbour of the vehicles
-    around it). ``lane (n,)`` lane index as the recorder computes it, ``datagen.road.Road.lane_of`` of
-    the current lateral position (0 = rightmost; :meth:`from_histories` does this). ``history (n, T, 2)``
-    ``[localX (lateral y, left positive), localY (longitudinal x, front bumper)]``, oldest first, the
-    last row is now, 0.1 s apart, NaN where the vehicle was not observed (``T = 31``: 30 frames + now).
-    ``lengths (n,)`` vehicle lengths in m (for gaps; the predictors do not use them), optional.
-    """
-
-    ids: np.ndarray
-    lane: np.ndarray
-    history: np.ndarray
-    lengths: np.ndarray | None = None
-
-    def __post_init__(self) -> None:
-        self.ids = np.asarray(self.ids, dtype=np.int64).reshape(-1)
-        self.lane = np.asarray(self.lane, dtype=np.int64).reshape(-1)
-        self.history = np.asarray(self.history, dtype=np.float64)
-        n = len(self.ids)
-        if self.history.ndim != 3 or self.history.shape[0] != n or self.history.shape[2] != 2 or len(self.lane) != n:
-            raise ValueError(
-                f"PerceivedScene: need ids (n,), lane (n,), history (n, T, 2); got {self.ids.shape}, "
-                f"{self.lane.shape}, {self.history.shape}"
-            )
-        if n and (self.ids.min() <= 0 or len(np.unique(self.ids)) != n):
-            raise ValueError("PerceivedScene: ids must be unique and > 0")
-        if self.lengths is not None:
-            self.lengths = np.asarray(self.lengths, dtype=np.float64).reshape(-1)
-            if len(self.lengths) != n:
-                raise ValueError(f"PerceivedScene: lengths has {len(self.lengths)} entries for {n} vehicles")
-
-    @classmethod
-    def from_histories(cls, ids, history, road, lengths=None) -> "PerceivedScene":
-        """A scene whose lanes are ``road.lane_of(current lateral position)``, as the recorder's grids use."""
-        history = np.asarray(history, dtype=np.float64)
-        y = history[:, -1, 0]
-        lane = np.where(np.isfinite(y), road.lane_of(np.nan_to_num(y)), -1)
-        return cls(ids, np.atleast_1d(lane), history, lengths)
-
-    def __len__(self) -> int:
-        return len(self.ids)
-
-    @classmethod
-    def from_split(cls, split, ds_id: int, frame: int, road, history: int = 30) -> "PerceivedScene":
-        """The scene a perception would see at ``frame`` of dataset ``ds_id`` of a recorded split
-        (``datagen.dataset.SplitData``): every track observed then, with frames ``frame - history .. frame``
-        (NaN where a track has none). For tests and benchmarks on recorded traffic."""
-        tr = split.tracks
-        ids, hists = [], []
-        for k in np.flatnonzero(tr.keys[:, 0] == ds_id):
-            data = tr.data[:, tr.start[k] : tr.start[k] + tr.length[k]]
-            f = data[0].astype(np.int64)
-            if not f[0] <= frame <= f[-1]:
-                continue
-            want = np.arange(frame - history, frame + 1)
-            have = np.isin(want, f)
-            h = np.full((history + 1, 2), np.nan)
-            h[have] = data[1:3, np.searchsorted(f, want[have])].T
-            ids.append(int(tr.keys[k, 1]))
-            hists.append(h)
-        hist = np.stack(hists) if hists else np.zeros((0, history + 1, 2))
-        return cls.from_histories(np.array(ids, dtype=np.int64), hist, road)
-
-    def rows(self, targets) -> np.ndarray:
-        """Row of each target id; ``ValueError`` for an id that is not in the scene or not observed now."""
-        targets = np.asarray(targets, dtype=np.int64).reshape(-1)
-        order = np.argsort(self.ids)
-        pos = np.clip(np.searchsorted(self.ids[order], targets), 0, max(len(self.ids) - 1, 0))
-        if len(self.ids) == 0 and len(targets):
-            raise ValueError(f"targets {targets.tolist()} are not in the (empty) scene")
-        rows = order[pos] if len(targets) else np.zeros(0, dtype=np.int64)
-        bad = targets[self.ids[rows] != targets] if len(targets) else targets
-        if len(bad):
-            raise ValueError(f"targets {bad.tolist()} are not in the scene")
-        unseen = targets[~np.all(np.isfinite(self.history[rows, -1]), axis=1)]
-        if len(unseen):
-            raise ValueError(f"targets {unseen.tolist()} are not observed now (NaN current position)")
-        return rows
 
 
 @dataclass
@@ -129,8 +46,8 @@ class Predictor(ABC):
     """Positions of the asked-for vehicles over the next ``horizon`` frames of ``dt`` seconds."""
 
     name = "predictor"
-    horizon: int = 50
-    dt: float = 0.1
+    horizon: int  # frames predicted
+    dt: float  # s between frames
 
     @abstractmethod
     def predict(self, scene: PerceivedScene, targets: Sequence[int] | np.ndarray) -> PredictionResult: ...
@@ -141,7 +58,7 @@ class FrozenTimePredictor(Predictor):
 
     name = "frozen_time"
 
-    def __init__(self, horizon: int = 50, velocity_frames: int = 1, frame_rate_hz: float = 10.0) -> None:
+    def __init__(self, horizon: int, velocity_frames: int, frame_rate_hz: float) -> None:
         self.horizon = int(horizon)
         self.velocity_frames = int(velocity_frames)
         self.dt = 1.0 / float(frame_rate_hz)
@@ -166,20 +83,20 @@ class CSLSTMPredictor(Predictor):
 
     def __init__(
         self,
-        checkpoint: str | os.PathLike = "checkpoints/cslstm.pt",
-        grid: GridSpec | None = None,
-        history: int = 30,
-        horizon: int = 50,
-        frame_rate_hz: float = 10.0,
-        units: str = "m",
-        velocity_frames: int = 1,
-        num_threads: int | None = None,
+        checkpoint: str | os.PathLike,
+        grid: GridSpec,
+        history: int,
+        horizon: int,
+        frame_rate_hz: float,
+        units: str,
+        velocity_frames: int,
+        num_threads: int | None,
     ) -> None:
         import torch
 
         from cslstm.export import CheckpointError, load
 
-        self.grid = grid if grid is not None else GridSpec()
+        self.grid = grid
         self.history = int(history)
         self.horizon = int(horizon)
         self.dt = 1.0 / float(frame_rate_hz)
@@ -192,22 +109,28 @@ class CSLSTMPredictor(Predictor):
         if units not in UNIT_TO_M:
             raise CheckpointError(f"predictor units '{units}' unknown (known: {sorted(UNIT_TO_M)})")
         if model_units not in UNIT_TO_M:
-            raise CheckpointError(f"{where} works in unknown length units '{model_units}' (known: {sorted(UNIT_TO_M)})")
+            raise CheckpointError(f"{where} works in unknown length units '{model_units}' "
+                                  f"(known: {sorted(UNIT_TO_M)})")
         self.scale = UNIT_TO_M[units] / UNIT_TO_M[model_units]  # scene units -> model units
         g = m["grid"]
         cell_m = float(g["cell_length"]) * UNIT_TO_M[model_units]
         want_m = float(self.grid.cell_length) * UNIT_TO_M[units]
-        if int(g["cells"]) != self.grid.cells or int(g["lanes"]) != self.grid.lanes or abs(cell_m - want_m) > 1e-6 * max(1.0, want_m):
+        if (int(g["cells"]) != self.grid.cells or int(g["lanes"]) != self.grid.lanes
+                or abs(cell_m - want_m) > 1e-6 * max(1.0, want_m)):
             raise CheckpointError(
-                f"{where} was trained on a {g['lanes']} x {g['cells']} grid of {g['cell_length']} {model_units}, "
-                f"the predictor's grid is {self.grid.lanes} x {self.grid.cells} of {self.grid.cell_length} {units}"
+                f"{where} was trained on a {g['lanes']} x {g['cells']} grid of {g['cell_length']} "
+                f"{model_units}, the predictor's grid is {self.grid.lanes} x {self.grid.cells} of "
+                f"{self.grid.cell_length} {units}"
             )
         if int(m["t_h"]) != self.history:
-            raise CheckpointError(f"{where} takes t_h={m['t_h']} history frames, the predictor gives {self.history}")
+            raise CheckpointError(f"{where} takes t_h={m['t_h']} history frames, "
+                                  f"the predictor gives {self.history}")
         if int(m["t_f"]) < self.horizon:
-            raise CheckpointError(f"{where} predicts t_f={m['t_f']} frames, the predictor needs {self.horizon}")
+            raise CheckpointError(f"{where} predicts t_f={m['t_f']} frames, "
+                                  f"the predictor needs {self.horizon}")
         if abs(float(m["frame_rate_hz"]) - float(frame_rate_hz)) > 1e-6:
-            raise CheckpointError(f"{where} was trained at {m['frame_rate_hz']} Hz, the predictor runs at {frame_rate_hz} Hz")
+            raise CheckpointError(f"{where} was trained at {m['frame_rate_hz']} Hz, "
+                                  f"the predictor runs at {frame_rate_hz} Hz")
         self.d_s = int(m["d_s"])
         # The model's lateral axis grows towards its lane-id "left" direction (SUMO +1: left positive;
         # NGSIM -1: localX and lane ids grow to the right), the scene's likewise.

@@ -4,15 +4,15 @@ Model (paper, eqs. s(k+1) .. j(k+1), Table I): ``x = [s, v, a, j]``, ``u = a``::
 
     s(k+1) = s(k) + v(k) T_s,   v(k+1) = v(k) + a(k) T_s,   a(k+1) = u(k),   j(k+1) = (a(k+1) - a(k)) / T_s
 
-Lane cost (paper, eq. "cost function in MLACC"; SPEC "Decision": averaged over the T + 1 steps
-l = 0..T when ``average_over_horizon``)::
+Lane cost (paper, eq. "cost function in MLACC"; averaged over the T + 1 steps l = 0..T when
+``average_over_horizon``, the project's reading under which the paper's J_th = 0.3 is meaningful)::
 
     J = sum_l |v - v_ref| / v_ref + lambda_j |j| + lambda_1 m1 + lambda_2 m2
     m1 = max(0, (ds_d - ds) / ds_ref),        ds_d = d0 + t_h v
     m2 = max(0, (ds_df - ds_f) / ds_ref),     ds_df = d0 + t_h v_f,   m2 = 0 in the current lane
 
 with bumper-to-bumper gaps ``ds = leader_pos - leader_length - s`` and ``ds_f = s - b - follower_pos``
-(SPEC "Coordinates"; every position is a front bumper's).
+(every position is a front bumper's, as in the recorder's coordinates: README).
 
 Exact LP. ``|.|`` and ``max(0, .)`` are replaced by slack variables ``e >= +-(.)``, ``m >= (.)``,
 ``m >= 0`` that the minimisation pushes onto the kinks, so the optimum of the LP *is* the optimum of
@@ -23,7 +23,7 @@ bounds (the current state, the predicted leader/follower positions). Solved by H
 its own Python API ``highspy``, one persistent instance per lane slot and shape whose dual simplex
 restarts from the previous call's optimal basis (closed loop: nearly the same LP, 0.1 s later; about
 6 iterations instead of about 240 cold); else (config ``lp_solver``, or ``highspy`` missing) cold through
-``casadi.conic``. Either way the optimum of the same LP.
+``casadi.conic``. Either way the optimum of the same LP (the back-ends: :mod:`controller.mpc.lp`).
 
 Hard constraints (paper, Constraints): ``ds > 2b`` (``ds_min``) against the leader and, in a target lane,
 ``ds_f > 2b`` against the follower, imposed on the steps ``k >= 3`` up to T. ``s(1)`` and ``s(2)`` follow
@@ -46,15 +46,10 @@ import math
 import time
 from dataclasses import dataclass, field
 
-import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
-try:  # HiGHS's own Python API: persistent instance, bound updates, warm-started simplex
-    import highspy
-except ImportError:  # pragma: no cover - optional dependency, casadi.conic is the fallback
-    highspy = None
-
+from controller.mpc.lp import HIGHSPY, CasadiLP, HighspyLP, resolve_lp_solver
 from datagen.road import LEFT, Road
 
 log = logging.getLogger(__name__)
@@ -66,31 +61,29 @@ KEEP = 0
 class DecisionParams:
     """Decision MPC parameters (conf/controller/decision.yaml; paper Table I, Constraints, Algorithm 1)."""
 
-    v_ref: float = 27.0        # m/s, Table I
-    t_h: float = 1.5           # s, Table I
-    d0: float = 5.0            # m, Table I
-    lambda_j: float = 0.1      # Table I
-    lambda_1: float = 1.0      # Table I
-    lambda_2: float = 0.2      # Table I
-    ds_ref: float = 50.0       # m, Table I / cost function
-    J_th: float = 0.3          # Table I
-    k_p: float = 0.1           # Table I
-    T: int = 50                # steps, Table I
-    T_s: float = 0.1           # s, Modelling
-    b: float = 5.0             # m, ego length (Constraints)
-    ds_min: float = 10.0       # m, Constraints: ds > 2b, ds_f > 2b
-    d_safe: float = 15.0       # m, Optimal Lane Selection: d_safe = 3b
-    a_min: float = -4.5        # m/s^2, Constraints
-    a_max: float = 2.6         # m/s^2, Constraints
-    average_over_horizon: bool = True   # SPEC: divide the sums by T + 1 so that J_th = 0.3 applies
-    evaluate_all_lanes: bool = False    # project's choice: also solve neighbours Algorithm 1 does not need
-    lp_solver: str = "highspy"          # project's choice: "highspy" or a casadi.conic plugin ("highs")
-    lp_fallback_solver: str = "highs"   # project's choice: casadi.conic plugin if highspy is missing
-    lp_warm_start: bool = True          # project's choice: highspy keeps each lane slot's basis
-    lp_solver_options: dict = field(default_factory=lambda: {
-        "highs": {"simplex_strategy": 4, "presolve": "off", "threads": 1},
-        "highspy": {"simplex_strategy": 1, "presolve": "off"}})  # project's choice
-    feasibility_tol: float = 1e-6       # project's choice: slack on the recomputed constraints in checks
+    v_ref: float                # m/s, Table I
+    t_h: float                  # s, Table I
+    d0: float                   # m, Table I
+    lambda_j: float             # Table I
+    lambda_1: float             # Table I
+    lambda_2: float             # Table I
+    ds_ref: float               # m, Table I / cost function
+    J_th: float                 # Table I
+    k_p: float                  # Table I
+    T: int                      # steps, Table I
+    T_s: float                  # s, Modelling
+    b: float                    # m, ego length (Constraints)
+    ds_min: float               # m, Constraints: ds > 2b, ds_f > 2b
+    d_safe: float               # m, Optimal Lane Selection: d_safe = 3b
+    a_min: float                # m/s^2, Constraints
+    a_max: float                # m/s^2, Constraints
+    average_over_horizon: bool  # project's choice: divide the sums by T + 1 so that J_th = 0.3 applies
+    evaluate_all_lanes: bool    # project's choice: also solve neighbours Algorithm 1 does not need
+    lp_solver: str              # project's choice: "highspy" or a casadi.conic plugin ("highs")
+    lp_fallback_solver: str     # project's choice: casadi.conic plugin if highspy is missing
+    lp_warm_start: bool         # project's choice: highspy keeps each lane slot's basis
+    lp_solver_options: dict     # project's choice: options per back-end ("highs": casadi.conic, "highspy")
+    feasibility_tol: float      # project's choice: slack on the recomputed constraints in checks
 
     def __post_init__(self) -> None:
         if self.T < 3 or self.T_s <= 0 or self.v_ref <= 0 or self.ds_ref <= 0:
@@ -252,108 +245,6 @@ def select_lane(J_c: float, J_r: float, J_l: float, params: DecisionParams) -> i
 
 # ----------------------------------------------------------------------------- the LP
 
-HIGHSPY = "highspy"
-
-
-def resolve_lp_solver(name: str, fallback: str) -> str:
-    """The LP backend to use: ``name``, or ``fallback`` (a casadi.conic plugin) when ``name`` is
-    ``"highspy"`` and the ``highspy`` package is not installed."""
-    if name == HIGHSPY and highspy is None:
-        log.warning("decision: highspy is not installed; falling back to casadi.conic '%s'", fallback)
-        return fallback
-    return name
-
-
-@dataclass
-class _LPResult:
-    """One LP solve: ``ok`` = proven optimal, ``z`` the primal solution, ``objective`` = c^T z."""
-
-    ok: bool
-    status: str
-    z: np.ndarray | None
-    objective: float
-    iterations: int
-
-
-class _CasadiLP:
-    """The LP ``min c^T z, lba <= A z <= uba, lbx <= z <= ubx`` through ``casadi.conic`` (any plugin).
-
-    ``options``: nested plugin options under the plugin's name (e.g. ``{"highs": {...}}``), the other
-    keys are casadi.conic options. Every call is a cold solve (the plugins keep no basis).
-    """
-
-    def __init__(self, name: str, plugin: str, A: sp.csc_matrix, c: np.ndarray, lbx: np.ndarray,
-                 ubx: np.ndarray, options: dict) -> None:
-        opts: dict = {"error_on_fail": False}
-        user = dict(options)
-        if plugin == "highs":
-            opts["highs"] = {"output_flag": False, **user.pop("highs", {})}
-        opts.update(user)
-        n = A.shape[1]
-        self.A = ca.DM(ca.Sparsity(A.shape[0], n, A.indptr.tolist(), A.indices.tolist()), A.data.tolist())
-        self.c, self.lbx, self.ubx = ca.DM(c), ca.DM(lbx), ca.DM(ubx)
-        self.solver = ca.conic(name, plugin, {"a": self.A.sparsity(), "h": ca.Sparsity(n, n)}, opts)
-
-    def solve(self, lba: np.ndarray, uba: np.ndarray) -> _LPResult:
-        sol = self.solver(g=self.c, a=self.A, lba=lba, uba=uba, lbx=self.lbx, ubx=self.ubx)
-        stats = self.solver.stats()
-        z = np.asarray(sol["x"]).reshape(-1)
-        iters = stats.get("simplex_iteration_count", stats.get("iter_count", 0))
-        return _LPResult(bool(stats.get("success", False)), str(stats.get("return_status", "unknown")),
-                         z, float(sol["cost"]), int(iters or 0))
-
-
-class _HighspyLP:
-    """The same LP held in one persistent ``highspy.Highs`` instance; a call changes only the row bounds.
-
-    With ``warm_start`` the instance keeps the previous call's optimal basis: the matrix and the cost are
-    unchanged, so that basis stays *dual* feasible after the bound change and the dual simplex restarts
-    from it (the standard warm start for MPC re-solves, here the same lane 0.1 s later). After a failed
-    solve (infeasible lane, error) the basis is dropped and the next call starts cold.
-    """
-
-    def __init__(self, A: sp.csc_matrix, c: np.ndarray, lbx: np.ndarray, ubx: np.ndarray,
-                 options: dict, warm_start: bool) -> None:
-        assert highspy is not None
-        self.h = highspy.Highs()
-        self.h.setOptionValue("output_flag", False)
-        for key, value in options.items():
-            if self.h.setOptionValue(key, value) != highspy.HighsStatus.kOk:
-                raise ValueError(f"decision: bad highspy option {key}={value!r}")
-        lp = highspy.HighsLp()
-        lp.num_col_, lp.num_row_ = A.shape[1], A.shape[0]
-        lp.col_cost_ = np.asarray(c, dtype=float)
-        lp.col_lower_, lp.col_upper_ = np.asarray(lbx, dtype=float), np.asarray(ubx, dtype=float)
-        lp.row_lower_ = np.full(A.shape[0], -highspy.kHighsInf)
-        lp.row_upper_ = np.full(A.shape[0], highspy.kHighsInf)
-        lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
-        lp.a_matrix_.start_ = A.indptr.astype(np.int32)
-        lp.a_matrix_.index_ = A.indices.astype(np.int32)
-        lp.a_matrix_.value_ = A.data.astype(float)
-        lp.a_matrix_.num_col_, lp.a_matrix_.num_row_ = A.shape[1], A.shape[0]
-        if self.h.passModel(lp) != highspy.HighsStatus.kOk:
-            raise RuntimeError("decision: highspy rejected the LP")
-        self.rows = np.arange(A.shape[0], dtype=np.int32)
-        self.warm_start = warm_start
-
-    def solve(self, lba: np.ndarray, uba: np.ndarray) -> _LPResult:
-        h = self.h
-        if not self.warm_start:
-            h.clearSolver()
-        h.changeRowsBounds(len(self.rows), self.rows, lba, uba)
-        run_status = h.run()
-        status = h.getModelStatus()
-        info = h.getInfo()
-        ok = run_status != highspy.HighsStatus.kError and status == highspy.HighsModelStatus.kOptimal
-        if not ok:
-            h.clearSolver()
-            return _LPResult(False, h.modelStatusToString(status), None, math.inf,
-                             int(info.simplex_iteration_count))
-        z = np.asarray(h.getSolution().col_value)
-        return _LPResult(True, h.modelStatusToString(status), z, float(info.objective_function_value),
-                         int(info.simplex_iteration_count))
-
-
 class LaneLP:
     """The per-lane decision LP, condensed on the inputs and built once per lane shape.
 
@@ -367,8 +258,8 @@ class LaneLP:
         a_min <= a <= a_max,  e, m >= 0
 
     The matrix and cost are fixed per shape; a call only sets the row bounds. Solved by
-    :class:`_HighspyLP` (warm-started HiGHS dual simplex, one per lane slot and shape) or
-    :class:`_CasadiLP` (``casadi.conic``, cold), per ``lp_solver`` (:func:`resolve_lp_solver`).
+    :class:`HighspyLP` (warm-started HiGHS dual simplex, one per lane slot and shape) or
+    :class:`CasadiLP` (``casadi.conic``, cold), per ``lp_solver`` (:func:`resolve_lp_solver`).
     """
 
     def __init__(self, params: DecisionParams) -> None:
@@ -387,7 +278,7 @@ class LaneLP:
         self.D = (np.eye(T) - np.eye(T, k=-1)) / Ts
         self.backend = resolve_lp_solver(params.lp_solver, params.lp_fallback_solver)
         self._structures: dict[tuple[bool, bool], tuple[sp.csc_matrix, np.ndarray]] = {}
-        self._solvers: dict[tuple, _CasadiLP | _HighspyLP] = {}
+        self._solvers: dict[tuple, CasadiLP | HighspyLP] = {}
         self.n_solves = 0
         self.n_iterations = 0
 
@@ -400,7 +291,7 @@ class LaneLP:
         k0 = p.first_constrained_step
         nb = 3 + leader + follower
         n = nb * T
-        I = np.eye(T)
+        eye = np.eye(T)
 
         def row(blocks: dict[int, np.ndarray], nrows: int = T) -> np.ndarray:
             r = np.zeros((nrows, n))
@@ -408,14 +299,14 @@ class LaneLP:
                 r[:, b_idx * T:(b_idx + 1) * T] = blk
             return r
 
-        rows = [row({0: -self.Mv / p.v_ref, 1: I}), row({0: self.Mv / p.v_ref, 1: I}),
-                row({0: -self.D, 2: I}), row({0: self.D, 2: I})]
+        rows = [row({0: -self.Mv / p.v_ref, 1: eye}), row({0: self.Mv / p.v_ref, 1: eye}),
+                row({0: -self.D, 2: eye}), row({0: self.D, 2: eye})]
         ib = 3
         if leader:
-            rows.append(row({0: -(p.t_h * self.Mv + self.Ms), ib: p.ds_ref * I}))
+            rows.append(row({0: -(p.t_h * self.Mv + self.Ms), ib: p.ds_ref * eye}))
             ib += 1
         if follower:
-            rows.append(row({0: self.Ms, ib: p.ds_ref * I}))
+            rows.append(row({0: self.Ms, ib: p.ds_ref * eye}))
         if leader:
             rows.append(row({0: self.Ms[k0 - 1:]}, T - k0 + 1))
         if follower:
@@ -430,7 +321,7 @@ class LaneLP:
         self._structures[key] = (A, c)
         return A, c
 
-    def _solver(self, scene: LaneScene, current: bool, leader: bool, follower: bool) -> _CasadiLP | _HighspyLP:
+    def _solver(self, scene: LaneScene, current: bool, leader: bool, follower: bool) -> CasadiLP | HighspyLP:
         """One solver per lane shape and, for highspy, per lane slot (lane, current): that slot's previous
         solve is the closest LP to warm-start from (closed loop: the same lane, 0.1 s later)."""
         slot = (scene.lane, current) if self.backend == HIGHSPY else ()
@@ -442,11 +333,11 @@ class LaneLP:
             lbx = np.concatenate([np.full(T, p.a_min), np.zeros((nb - 1) * T)])
             ubx = np.concatenate([np.full(T, p.a_max), np.full((nb - 1) * T, np.inf)])
             if self.backend == HIGHSPY:
-                self._solvers[key] = _HighspyLP(A, c, lbx, ubx, dict(p.lp_solver_options.get(HIGHSPY, {})),
+                self._solvers[key] = HighspyLP(A, c, lbx, ubx, dict(p.lp_solver_options.get(HIGHSPY, {})),
                                                 p.lp_warm_start)
             else:
                 options = {k: v for k, v in p.lp_solver_options.items() if k != HIGHSPY}
-                self._solvers[key] = _CasadiLP(f"decision_lp_{int(leader)}{int(follower)}", self.backend,
+                self._solvers[key] = CasadiLP(f"decision_lp_{int(leader)}{int(follower)}", self.backend,
                                                A, c, lbx, ubx, options)
         return self._solvers[key]
 
@@ -549,7 +440,8 @@ class LaneChangeDecision:
         """A change is considered only when the current leader is closer than ds_ref."""
         if scene.leader_pos is None:
             return False
-        return bool(leader_gap(ego.s, np.asarray(scene.leader_pos)[0], scene.leader_length) < self.params.ds_ref)
+        gap = leader_gap(ego.s, np.asarray(scene.leader_pos)[0], scene.leader_length)
+        return bool(gap < self.params.ds_ref)
 
     def _plan(self, ego: EgoLongState, scene: LaneScene, current: bool) -> LanePlan:
         try:
@@ -578,7 +470,7 @@ class LaneChangeDecision:
                 if not self.admissible(ego, scene):
                     continue
                 plans[l_sw] = self._plan(ego, scene, current=False)
-        costs = {l: (plans[l].cost if l in plans else math.inf) for l in (RIGHT, KEEP, LEFT)}
+        costs = {k: (plans[k].cost if k in plans else math.inf) for k in (RIGHT, KEEP, LEFT)}
         l_sw = select_lane(costs[KEEP], costs[RIGHT], costs[LEFT], p) if need_neighbours else KEEP
         chosen = plans.get(l_sw)
         fallback = chosen is None or not chosen.feasible or not math.isfinite(chosen.u_d)

@@ -1,7 +1,7 @@
 """Dynamic bicycle model of the ego vehicle (paper, Dynamic Bicycle Model, eq. X' = f(X, U), Table II).
 
 State ``X = [x, y, phi, u, v, omega]`` with ``u`` the longitudinal and ``v`` the lateral speed (the
-paper's equations; its prose swaps the two names, SPEC "Vehicle"). Input ``U = [a, delta]``. With the
+paper's equations; its prose swaps the two names). Input ``U = [a, delta]``. With the
 small-angle simplification ``cos delta = 1, sin delta = 0``::
 
     x'     = u cos phi - v sin phi
@@ -24,27 +24,47 @@ from __future__ import annotations
 
 import math
 from dataclasses import astuple, dataclass
+from enum import IntEnum
 
 import casadi as ca
 import numpy as np
 
-N_STATE = 6
-N_INPUT = 2
+
+class State(IntEnum):
+    """Position of each bicycle state in ``X = [x, y, phi, u, v, omega]``."""
+
+    x = 0      # m, longitudinal position (the front bumper's)
+    y = 1      # m, lateral position (left positive)
+    phi = 2    # rad, yaw angle
+    u = 3      # m/s, longitudinal speed
+    v = 4      # m/s, lateral speed
+    omega = 5  # rad/s, yaw rate
+
+
+class Input(IntEnum):
+    """Position of each input in ``U = [a, delta]``."""
+
+    a = 0      # m/s^2, longitudinal acceleration
+    delta = 1  # rad, front steering angle
+
+
+N_STATE = len(State)
+N_INPUT = len(Input)
 
 
 @dataclass(frozen=True)
 class VehicleParams:
     """Ego vehicle parameters (conf/controller/vehicle.yaml; paper Table II and Lane-change Decision)."""
 
-    m: float = 1470.0          # kg, Table II
-    k_f: float = -100000.0     # N/rad, Table II (front axle equivalent sideslip stiffness)
-    k_r: float = -100000.0     # N/rad, Table II (rear)
-    l_f: float = 1.085         # m, Table II (C.m. to front axle)
-    l_r: float = 2.503         # m, Table II (C.m. to rear axle)
-    I_z: float = 2400.0        # kg m^2, Table II
-    b: float = 5.0             # m, ego body length (paper, Lane-change Decision, Constraints)
-    u_eps: float = 1.0         # m/s, project's choice: the tyre model divides by max(u, u_eps)
-    rk4_substeps: int = 2      # project's choice: RK4 sub-steps per plant step in rk4_step
+    m: float           # kg, Table II
+    k_f: float         # N/rad, Table II (front axle equivalent sideslip stiffness)
+    k_r: float         # N/rad, Table II (rear)
+    l_f: float         # m, Table II (C.m. to front axle)
+    l_r: float         # m, Table II (C.m. to rear axle)
+    I_z: float         # kg m^2, Table II
+    b: float           # m, ego body length (paper, Lane-change Decision, Constraints)
+    u_eps: float       # m/s, project's choice: the tyre model divides by max(u, u_eps)
+    rk4_substeps: int  # project's choice: RK4 sub-steps per plant step in rk4_step
 
     def __post_init__(self) -> None:
         if self.m <= 0 or self.I_z <= 0 or self.l_f <= 0 or self.l_r <= 0 or self.b <= 0:
@@ -77,9 +97,9 @@ class VehicleParams:
 class VehicleState:
     """Bicycle state ``X = [x, y, phi, u, v, omega]`` in SI units.
 
-    ``x`` is used as the ego's front-bumper longitudinal position (SPEC "Coordinates": a vehicle's
-    position is its front bumper's); for highway yaw angles the front bumper and the C.m. differ by a
-    constant offset that the dynamics do not see, so gaps stay bumper to bumper.
+    ``x`` is used as the ego's front-bumper longitudinal position (in the recorder's coordinates, README,
+    a vehicle's position is its front bumper's); for highway yaw angles the front bumper and the C.m.
+    differ by a constant offset that the dynamics do not see, so gaps stay bumper to bumper.
     """
 
     x: float = 0.0
@@ -93,7 +113,7 @@ class VehicleState:
         return np.array(astuple(self), dtype=float)
 
     @classmethod
-    def from_array(cls, X: np.ndarray | list[float]) -> "VehicleState":
+    def from_array(cls, X: np.ndarray | list[float]) -> VehicleState:
         X = np.asarray(X, dtype=float).reshape(-1)
         if X.size != N_STATE:
             raise ValueError(f"VehicleState needs {N_STATE} values, got {X.size}")
@@ -169,9 +189,30 @@ def rk4_step(params: VehicleParams, X: np.ndarray, U: np.ndarray, dt: float,
     x = tuple(float(v) for v in X)
     for _ in range(n):
         k1 = _f(params, x, a, delta)
-        k2 = _f(params, tuple(xi + h / 2 * ki for xi, ki in zip(x, k1)), a, delta)
-        k3 = _f(params, tuple(xi + h / 2 * ki for xi, ki in zip(x, k2)), a, delta)
-        k4 = _f(params, tuple(xi + h * ki for xi, ki in zip(x, k3)), a, delta)
+        k2 = _f(params, tuple(xi + h / 2 * ki for xi, ki in zip(x, k1, strict=True)), a, delta)
+        k3 = _f(params, tuple(xi + h / 2 * ki for xi, ki in zip(x, k2, strict=True)), a, delta)
+        k4 = _f(params, tuple(xi + h * ki for xi, ki in zip(x, k3, strict=True)), a, delta)
         x = tuple(xi + h / 6 * (q1 + 2 * q2 + 2 * q3 + q4)
-                  for xi, q1, q2, q3, q4 in zip(x, k1, k2, k3, k4))
+                  for xi, q1, q2, q3, q4 in zip(x, k1, k2, k3, k4, strict=True))
     return np.array(x)
+
+
+class BicyclePlant:
+    """The closed loop's plant: the bicycle model advanced by :func:`rk4_step`, ``dt`` per :meth:`step`.
+
+    Built once, :meth:`reset` to the measured state, then one :meth:`step` per applied input; ``X`` is
+    the current state.
+    """
+
+    def __init__(self, params: VehicleParams, dt: float) -> None:
+        self.params = params
+        self.dt = dt
+        self.X = np.zeros(N_STATE)
+
+    def reset(self, X0: np.ndarray) -> None:
+        self.X = np.asarray(X0, dtype=float).copy()
+
+    def step(self, U: np.ndarray) -> np.ndarray:
+        """Apply ``U = [a, delta]`` for ``dt``; returns the new state."""
+        self.X = rk4_step(self.params, self.X, U, self.dt)
+        return self.X

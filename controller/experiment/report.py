@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from controller.experiment.plots import paper_figures, top_down
 from datagen.files import atomic_write, atomic_write_text
+from datagen.road import Road
 
 SUMMARY_KEYS = (
     "mean_speed_mps", "distance_m", "lane_changes", "collisions", "min_gap_m", "min_ttc_s", "rms_jerk_mps3",
@@ -44,7 +47,8 @@ def _float(v) -> float:
 def summarize_policy(episodes: list[dict], traces: pd.DataFrame, policy: str) -> dict | None:
     """Pool one policy's finished episodes: totals for counts, minima for the safety margins,
     distance over time for the speed, pooled per-step figures for jerk and latency."""
-    done = [e["policies"][policy] for e in episodes if policy in e["policies"] and not e["policies"][policy].get("failed")]
+    done = [e["policies"][policy] for e in episodes
+            if policy in e["policies"] and not e["policies"][policy].get("failed")]
     if not done:
         return None
     tr = traces[traces["policy"] == policy] if len(traces) else traces
@@ -64,7 +68,8 @@ def summarize_policy(episodes: list[dict], traces: pd.DataFrame, policy: str) ->
         "prediction_fallbacks": int(sum(d["prediction_fallbacks"] for d in done)),
         "realtime_factor": float(np.mean([_float(d["realtime_factor"]) for d in done])),
     }
-    rmse_keys = {k for d in done for k in d if k.startswith(("prediction_rmse_", "baseline_prediction_rmse_"))}
+    rmse_keys = {k for d in done for k in d
+                 if k.startswith(("prediction_rmse_", "baseline_prediction_rmse_"))}
     for key in sorted(rmse_keys):  # pooled over episodes
         n_key = key.replace("prediction_rmse_", "prediction_samples_").removesuffix("_m")
         n = np.array([d.get(n_key, 0) for d in done], dtype=float)
@@ -90,8 +95,10 @@ def comparison_table(summary: dict) -> str:
             ("min_ttc_s", "min TTC s", "{:.1f}"), ("rms_jerk_mps3", "jerk rms", "{:.2f}"),
             ("gap_violation_s", "gap<2b s", "{:.1f}"), ("cut_in_gap_violation_s", "cut-in s", "{:.1f}"),
             ("solver_fallbacks", "solver fb", "{}"), ("prediction_fallbacks", "pred fb", "{}"),
-            ("prediction_rmse_1s_m", "pred 1 s m", "{:.2f}"), ("baseline_prediction_rmse_1s_m", "FT 1 s m", "{:.2f}"),
-            ("prediction_rmse_5s_m", "pred 5 s m", "{:.2f}"), ("baseline_prediction_rmse_5s_m", "FT 5 s m", "{:.2f}"),
+            ("prediction_rmse_1s_m", "pred 1 s m", "{:.2f}"),
+            ("baseline_prediction_rmse_1s_m", "FT 1 s m", "{:.2f}"),
+            ("prediction_rmse_5s_m", "pred 5 s m", "{:.2f}"),
+            ("baseline_prediction_rmse_5s_m", "FT 5 s m", "{:.2f}"),
             ("step_ms_median", "step ms", "{:.1f}"), ("step_ms_p99", "p99 ms", "{:.1f}"),
             ("realtime_factor", "RT x", "{:.1f}")]
     head = "| policy | episodes | " + " | ".join(c[1] for c in cols) + " |"
@@ -107,9 +114,13 @@ def comparison_table(summary: dict) -> str:
 
 
 def aggregate(out_dir: Path, policies: list[str], plots: bool = True, quiet: bool = False,
-              figures_dir: str | Path | None = None, road=None, ego_size: tuple[float, float] | None = None) -> dict:
-    """``road`` (datagen.road.Road) and ``ego_size`` (length, width) draw the plots (defaults: the
-    dataclasses' defaults)."""
+              figures_dir: str | Path | None = None, road: Road | None = None,
+              ego_size: tuple[float, float] | None = None) -> dict:
+    """Pool every finished episode of ``out_dir`` into ``results.json`` (and ``traces.csv``); with
+    ``plots``, draw the figures on ``road`` with the ego's ``ego_size`` (length, width), copied to
+    ``figures_dir`` when given; unless ``quiet``, print the comparison table."""
+    if plots and (road is None or ego_size is None):
+        raise ValueError("aggregate: plots=True needs the road and the ego's (length, width)")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     episodes = _load_episodes(out_dir)
@@ -124,16 +135,9 @@ def aggregate(out_dir: Path, policies: list[str], plots: bool = True, quiet: boo
     if len(traces):
         atomic_write(out_dir / "traces.csv", lambda tmp: traces.to_csv(tmp, index=False, float_format="%.6g"))
     if plots and len(traces):
-        from controller.plots import paper_figures, top_down
-
-        from controller.sumo_env import EgoParams
-
-        size = ego_size or (EgoParams.length, EgoParams.width)
         figs = paper_figures(traces, out_dir, road)
-        td = top_down(traces, out_dir, road, size)
+        td = top_down(traces, out_dir, road, ego_size)
         if figures_dir:  # the README's copies (suite=full)
-            import shutil
-
             fdir = Path(figures_dir)
             fdir.mkdir(parents=True, exist_ok=True)
             for p in [*figs, td]:
