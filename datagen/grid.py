@@ -54,13 +54,16 @@ def social_grid(
     veh_id: np.ndarray,
     spec: GridSpec,
     targets: np.ndarray | None = None,
+    priority: np.ndarray | None = None,
 ) -> np.ndarray:
     """Social grids of ``targets`` among the vehicles of one frame.
 
     ``lane``, ``pos`` (longitudinal position) and ``veh_id`` (ids > 0) describe every vehicle of the
     frame; ``targets`` indexes the rows to build grids for (default: all). Returns an int64 array
     ``(len(targets), 3 * cells)`` of neighbour ids. When two vehicles round into one cell, the one
-    nearer the cell's center wins (ties: the lower id), so the result does not depend on row order.
+    nearer the cell's center wins (ties: the lower id), so the result does not depend on row order;
+    with ``priority`` (one number per vehicle row) the one of higher priority wins instead (the reference
+    NGSIM preprocessing writes the cells in file order, so its later row wins).
     """
     lane = np.asarray(lane, dtype=np.int64)
     pos = np.asarray(pos, dtype=np.float64)
@@ -82,8 +85,11 @@ def social_grid(
     if len(rows) == 0:
         return grid
     flat = slot[rows, cols] * spec.cells + cell[rows, cols]
-    off_center = np.abs(scaled[rows, cols] - np.round(scaled[rows, cols]))
-    # Write the farthest-from-center first so that the nearest one is written last and wins.
-    order = np.lexsort((-veh_id[cols], -off_center))
+    if priority is None:
+        off_center = np.abs(scaled[rows, cols] - np.round(scaled[rows, cols]))
+        # Write the farthest-from-center first so that the nearest one is written last and wins.
+        order = np.lexsort((-veh_id[cols], -off_center))
+    else:
+        order = np.argsort(np.asarray(priority)[cols], kind="stable")
     grid[rows[order], flat[order]] = veh_id[cols[order]]
     return grid

@@ -7,7 +7,9 @@ frames of the row (a change between the row and ``lat_window`` frames later, or 
 ids grow to the right) a shrinking one is.
 
 Longitudinal: 2 braking if the mean speed over the next ``lon_future`` frames is below
-``brake_ratio`` x the mean speed over the past ``lon_past`` frames, else 1 (normal).
+``brake_ratio`` x the mean speed over the past ``lon_past`` frames, else 1 (normal). The reference
+states this as the ratio test ``v_fut / v_hist < brake_ratio``; the two differ only where the past
+speed is not positive (``speed_ratio``).
 """
 
 from __future__ import annotations
@@ -46,8 +48,14 @@ def lateral_labels(lane: np.ndarray, spec: LabelSpec, left_step: int = 1) -> np.
     return out
 
 
-def longitudinal_labels(lon_pos: np.ndarray, spec: LabelSpec) -> np.ndarray:
-    """Longitudinal maneuver class of every frame of one track (``lon_pos``: longitudinal position)."""
+def longitudinal_labels(lon_pos: np.ndarray, spec: LabelSpec, speed_ratio: bool = False) -> np.ndarray:
+    """Longitudinal maneuver class of every frame of one track (``lon_pos``: longitudinal position).
+
+    ``speed_ratio=False`` (the recorder): braking needs a positive past speed. ``speed_ratio=True`` (the
+    reference NGSIM preprocessing, taken literally in IEEE arithmetic): ``v_fut / v_hist < brake_ratio``,
+    which also labels braking where the past speed is negative and the future one above
+    ``brake_ratio`` x it (NGSIM's positions jitter backwards at standstill), or the past speed is 0 and the
+    future one negative."""
     y = np.asarray(lon_pos, dtype=np.float64)
     n = len(y)
     k = np.arange(n)
@@ -58,6 +66,9 @@ def longitudinal_labels(lon_pos: np.ndarray, spec: LabelSpec) -> np.ndarray:
     v_hist = (y[k[ok]] - y[lb[ok]]) / (k[ok] - lb[ok])
     v_fut = (y[ub[ok]] - y[k[ok]]) / (ub[ok] - k[ok])
     with np.errstate(divide="ignore", invalid="ignore"):
-        braking = (v_hist > 0) & (v_fut < spec.brake_ratio * v_hist)
+        if speed_ratio:
+            braking = v_fut / v_hist < spec.brake_ratio  # 0 / 0 is NaN: not braking, as in the reference
+        else:
+            braking = (v_hist > 0) & (v_fut < spec.brake_ratio * v_hist)
     out[k[ok][braking]] = BRAKING
     return out
