@@ -1,0 +1,302 @@
+"""The converter's job: check the config and the raw files, build the tables of one source (raw NGSIM:
+:mod:`datagen.ngsim`, highD: :mod:`datagen.highd`), and write the three splits and ``meta.json`` into a
+staged folder that replaces ``out_dir`` whole (:func:`datagen.files.replace_dir`)."""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+from datagen import highd, ngsim
+from datagen.dataset import FORMATS, META_FILE, SPLITS, TRAJ_COLUMNS, SplitData, meta_bytes, split_path, write_split
+from datagen.files import replace_dir
+from datagen.recorder_parts import ConfigError, SampleSpec, check_out_dir, class_counts
+
+SOURCES = ("ngsim", "highd")
+RUNTIME_KEYS = ("raw_dir", "out_dir", "progress")
+"""Config keys that do not change the data (left out of meta.json: the same raw files give the same bytes)."""
+UNITS = {"ngsim": {"length": "ft", "time": "s", "speed": "ft/s"}, "highd": {"length": "m", "time": "s", "speed": "m/s"}}
+"""The length units of each source's output: NGSIM's own feet (the reference keeps them), highD's metres."""
+
+
+class ConvertError(ValueError):
+    """Bad converter input, reported as one line; nothing is written."""
+
+
+@dataclass(frozen=True)
+class ConvertJob:
+    source: str
+    raw_dir: Path
+    out_dir: Path
+    fmt: str
+    progress: bool
+    rules: ngsim.ReferenceRules | highd.HighdRules
+    selection: tuple | None
+    """NGSIM: file names in raw_dir; highD: recording ids; None: everything in raw_dir."""
+
+
+def _fractions(value, name: str, n: int) -> tuple[float, ...]:
+    try:
+        f = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ConvertError(f"{name} must be a list of {n} numbers, got {value}") from None
+    if len(f) != n or min(f) < 0:
+        raise ConvertError(f"{name} must be a list of {n} non-negative numbers, got {list(f)}")
+    return f
+
+
+def parse_job(cfg: DictConfig) -> ConvertJob:
+    """Check every input before reading a raw file; ``ConvertError`` with one line on the first problem."""
+    src = cfg.source
+    name = str(src.get("name", ""))
+    if name not in SOURCES:
+        raise ConvertError(f"unknown source '{name}': use source=ngsim or source=highd (conf/source/*.yaml)")
+    if cfg.raw_dir in (None, "", "???"):
+        raise ConvertError(f"raw_dir is not set: python datagen/convert.py source={name} raw_dir=DIR (the raw files' folder)")
+    raw_dir = Path(str(cfg.raw_dir))
+    if not raw_dir.is_dir():
+        raise ConvertError(f"raw_dir '{raw_dir}' is not a folder: point raw_dir= at the folder of the raw {name} files")
+    if cfg.format not in FORMATS:
+        raise ConvertError(f"unknown format '{cfg.format}': use one of {list(FORMATS)}")
+    out_dir = Path(str(cfg.out_dir))
+    try:
+        check_out_dir(out_dir)
+    except ConfigError as exc:
+        raise ConvertError(str(exc)) from None
+    if raw_dir.resolve() == out_dir.resolve() or out_dir.resolve() in raw_dir.resolve().parents:
+        raise ConvertError(f"out_dir '{out_dir}' holds raw_dir '{raw_dir}': replacing it would delete the raw files")
+    try:
+        grid = instantiate(src.grid)
+        labels = instantiate(src.labels)
+    except ValueError as exc:
+        raise ConvertError(str(exc)) from None
+    if name == "ngsim":
+        ids = _fractions(src.split_ids, "source.split_ids", 2)
+        if not 0 < ids[0] <= ids[1] <= 1:
+            raise ConvertError(f"source.split_ids must be 0 < train <= val <= 1, got {list(ids)}")
+        rules = ngsim.ReferenceRules(
+            grid=grid,
+            labels=labels,
+            merged_lanes={str(k): int(v) for k, v in src.merged_lanes.items()},
+            history_frames=int(src.edge.history_frames),
+            future_frames=int(src.edge.future_frames),
+            split_ids=ids,
+        )
+        selection = None if src.files is None else tuple(str(f) for f in ([src.files] if isinstance(src.files, str) else src.files))
+    else:
+        split = _fractions(src.split.fractions, "source.split.fractions", 3)
+        if abs(sum(split) - 1.0) > 1e-9:
+            raise ConvertError(f"source.split.fractions must sum to 1, got {list(split)}")
+        if src.split.by not in ("time", "recording"):
+            raise ConvertError(f"source.split.by must be time or recording, got '{src.split.by}'")
+        s = src.samples
+        if int(s.anchor_stride) < 1 or int(s.history_frames) < 0 or int(s.min_future_frames) < 0:
+            raise ConvertError(f"source.samples: need anchor_stride >= 1 and non-negative frame counts, got {dict(s)}")
+        rate = int(src.frame_rate_hz)
+        if rate < 1:
+            raise ConvertError(f"source.frame_rate_hz must be a positive whole number, got {src.frame_rate_hz}")
+        rules = highd.HighdRules(
+            grid=grid,
+            labels=labels,
+            samples=SampleSpec(int(s.history_frames), int(s.min_future_frames), int(s.anchor_stride), split),
+            frame_rate_hz=rate,
+            split_by=str(src.split.by),
+            split=split,
+        )
+        recs = src.recordings
+        try:
+            selection = None if recs is None else tuple(int(r) for r in ([recs] if isinstance(recs, int | str) else recs))
+        except ValueError:
+            raise ConvertError(f"source.recordings must be recording ids, e.g. [1,2,3], got {recs}") from None
+    return ConvertJob(name, raw_dir, out_dir, str(cfg.format), bool(cfg.progress), rules, selection)
+
+
+# ------------------------------------------------------------------------------------- the sources
+def convert_ngsim(job: ConvertJob) -> tuple[dict[str, SplitData], dict]:
+    rules: ngsim.ReferenceRules = job.rules
+    files = ngsim.find_files(job.raw_dir, None if job.selection is None else list(job.selection))
+    parts, datasets = [], []
+    for period, path in files:
+        f = ngsim.read_file(period, path)
+        t = ngsim.period_tables(f, rules, progress=job.progress)
+        parts.append(ngsim.split_period(t, rules))
+        datasets.append(
+            {
+                "dsId": period.ds_id,
+                "period": period.key,
+                "road": period.road,
+                "file": path.name,
+                "sha256": f.sha256,
+                "rows": t.n_rows,
+                "vehicles": int(len(t.track_veh)),
+                "kept_rows": int(len(t.traj)),
+                "max_vehicle_id": t.max_id,
+                "split_ids": list(ngsim.split_ids(t.max_id, rules)),
+            }
+        )
+    splits = ngsim.concat_splits(parts)
+    source = {
+        "name": "ngsim",
+        "reference": "preprocess_data.m of Deo & Trivedi's conv-social-pooling (2018), rules in datagen/ngsim.py",
+        "rules": {
+            "merged_lanes": rules.merged_lanes,
+            "lateral": f"lane change within +-{rules.labels.lat_window} rows of the track (right change wins)",
+            "longitudinal": f"braking if v_fut / v_hist < {rules.labels.brake_ratio}, v over the next "
+            f"{rules.labels.lon_future} / past {rules.labels.lon_past} rows",
+            "edge_filter": f"track frame {rules.history_frames + 1} <= t and last frame > t + {rules.future_frames}",
+            "split": f"vehicle id <= round({rules.split_ids[0]} max id) train, <= round({rules.split_ids[1]} max id) "
+            "val, the rest test; tracks of the split's own vehicles",
+            "grid_collisions": "the later file row wins a shared cell",
+        },
+    }
+    coordinates = {
+        "localX": "Local_X: lateral position of the front centre (ft) from the section's left edge, growing to the right",
+        "localY": "Local_Y: longitudinal position of the front bumper (ft) from the section's entry",
+        "laneId": "Lane_ID: 1 = leftmost, growing to the right (US-101 ids >= 6 merged into 6)",
+    }
+    return splits, {"source": source, "coordinates": coordinates, "datasets": datasets, "frame_rate_hz": ngsim.FRAME_RATE_HZ}
+
+
+def convert_highd(job: ConvertJob) -> tuple[dict[str, SplitData], dict]:
+    from tqdm import tqdm
+
+    rules: highd.HighdRules = job.rules
+    found = highd.find_recordings(job.raw_dir, None if job.selection is None else list(job.selection))
+    tables, recordings = [], []
+    for rid, files in tqdm(found.items(), desc="recordings", unit="rec", disable=not job.progress):
+        rec = highd.read_recording(rid, files)
+        ways = []
+        for cw in highd.carriageways(rec, rules.frame_rate_hz):
+            t = highd.carriageway_tables(cw, rules)
+            tables.append(t)
+            ways.append(
+                {
+                    "dsId": cw.ds_id,
+                    "drivingDirection": cw.direction,
+                    "lanes": cw.road.n_lanes,
+                    "markings_m": [round(m, 3) for m in cw.road.markings],
+                    "vehicles": int(len(t.tracks)),
+                    "rows": int(len(t.traj)),
+                    "dropped_vehicles": t.dropped_vehicles,
+                }
+            )
+        recordings.append(
+            {
+                "id": rid,
+                "files": {k: {"name": rec.names[k], "sha256": rec.sha256[k]} for k in highd.PUBLISHED},
+                "frameRate": rec.frame_rate,
+                **rec.info,
+                "carriageways": ways,
+            }
+        )
+    splits, split_info = highd.split_tables(tables, rules)
+    source = {
+        "name": "highd",
+        "recordings": recordings,
+        "split": split_info,
+        "resampling": f"linear interpolation from each recording's frameRate to {rules.frame_rate_hz} Hz",
+        "samples": asdict(rules.samples) | {"split": list(rules.samples.split)},
+    }
+    coordinates = {
+        "localX": "lateral position of the box centre (m) from the carriageway's left edge (the median's marking), "
+        "left positive",
+        "localY": "longitudinal position of the front bumper (m) along the direction of travel, from where the "
+        "carriageway enters the image",
+        "laneId": "lane from the markings, 0 = rightmost, growing to the left",
+        "dsId": "2 (recording - 1) + drivingDirection (1: upper half, 2: lower half)",
+    }
+    datasets = [w | {"recording": r["id"]} for r in recordings for w in r["carriageways"]]
+    return splits, {"source": source, "coordinates": coordinates, "datasets": datasets,
+                    "frame_rate_hz": float(rules.frame_rate_hz)}
+
+
+# ---------------------------------------------------------------------------------------- writing
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def write_dataset(job: ConvertJob, cfg: DictConfig, splits: dict[str, SplitData], part: dict) -> dict:
+    """Write the splits and meta.json into a staged folder that then replaces ``out_dir`` whole."""
+    config = OmegaConf.to_container(cfg, resolve=True)
+    for k in RUNTIME_KEYS:
+        config.pop(k, None)
+    grid = job.rules.grid
+
+    def fill(stage: Path) -> dict:
+        digests = {}
+        for name, data in splits.items():
+            path = split_path(stage, name, job.fmt)
+            write_split(path, data, job.fmt)
+            digests[name] = _sha256(path)
+        meta = {
+            "format": job.fmt,
+            "files": {s: split_path(".", s, job.fmt).name for s in SPLITS},
+            "sha256": digests,
+            "digest": hashlib.sha256("".join(digests[s] for s in sorted(digests)).encode()).hexdigest(),
+            "units": UNITS[job.source],
+            "frame_rate_hz": part["frame_rate_hz"],
+            "coordinates": part["coordinates"],
+            "traj_columns": list(TRAJ_COLUMNS) + [f"grid_{k}" for k in range(grid.size)],
+            "grid": asdict(grid),
+            "labels": asdict(job.rules.labels),
+            "source": part["source"],
+            "datasets": part["datasets"],
+            "counts": {
+                s: {
+                    "rows": int(len(d.traj)),
+                    "vehicles": int(len(np.unique(d.traj[:, :2], axis=0))) if len(d.traj) else 0,
+                    "tracks": len(d.tracks),
+                    "maneuvers": class_counts(d.traj),
+                }
+                for s, d in splits.items()
+            },
+            "config": config,
+        }
+        (stage / META_FILE).write_bytes(meta_bytes(meta))
+        return meta
+
+    return replace_dir(job.out_dir, fill)
+
+
+def summary(meta: dict, out_dir: Path, wall_s: float) -> str:
+    src = meta["source"]["name"]
+    lines = [f"converted {len(meta['datasets'])} {src} dataset(s) into {out_dir}/ ({meta['format']}) in {wall_s:.1f} s"]
+    lines.append(f"  {'split':>6} {'rows':>9} {'vehicles':>9} {'keep':>8} {'left':>7} {'right':>7} {'normal':>8} {'brake':>7}")
+    for s, c in meta["counts"].items():
+        m = c["maneuvers"]
+        lines.append(
+            f"  {s:>6} {c['rows']:>9} {c['vehicles']:>9} {m['lat']['keep']:>8} {m['lat']['left']:>7} "
+            f"{m['lat']['right']:>7} {m['lon']['normal']:>8} {m['lon']['braking']:>7}"
+        )
+    lines.append(f"  digest {meta['digest'][:16]}")
+    return "\n".join(lines)
+
+
+def convert(cfg: DictConfig) -> dict:
+    """The whole job; returns meta.json's content."""
+    job = parse_job(cfg)
+    t0 = time.perf_counter()
+    splits, part = convert_ngsim(job) if job.source == "ngsim" else convert_highd(job)
+    for name, data in splits.items():
+        if len(data.traj) == 0:
+            if job.source == "ngsim":
+                inputs = "files " + ", ".join(d["file"] for d in part["datasets"])
+            else:
+                inputs = "recordings " + ", ".join(f"{r['id']:02d}" for r in part["source"]["recordings"])
+            raise ConvertError(
+                f"the {name} split has no samples ({inputs}): convert more data, or change the split "
+                f"(source.{'split_ids' if job.source == 'ngsim' else 'split'})"
+            )
+    meta = write_dataset(job, cfg, splits, part)
+    print(summary(meta, job.out_dir, time.perf_counter() - t0))
+    return meta

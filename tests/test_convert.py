@@ -1,0 +1,430 @@
+"""Raw NGSIM / highD converters (datagen/convert.py): hand-placed vehicles in small raw files written in the
+published formats, checked against the reference preprocessing's rules (NGSIM) and the recorder's frame
+(highD); bad input; a converted set trains and evaluates."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.io import loadmat
+
+from conftest import ROOT, compose_config
+from datagen import highd
+from datagen.conversion import ConvertError, convert
+from datagen.dataset import N_TRAJ_META, load_meta, load_split
+from datagen.grid import GridSpec, social_grid
+from datagen.highd import HighdError
+from datagen.labels import BRAKING, KEEP, LEFT_CHANGE, NORMAL, RIGHT_CHANGE, LabelSpec, longitudinal_labels
+from datagen.ngsim import NgsimError
+from raw_formats import (
+    HighdRecording,
+    HighdVehicle,
+    NgsimVehicle,
+    ngsim_rows,
+    synthetic_highd_recording,
+    write_highd,
+    write_ngsim,
+)
+
+NGSIM_GRID = 13
+
+
+def run_convert(source: str, raw: Path, out: Path, *extra: str) -> dict:
+    return convert(compose_config("convert", [f"source={source}", f"raw_dir={raw}", f"out_dir={out}", "progress=false",
+                                              *extra]))
+
+
+def vehicle(vid: int, lane, y, f0: int = 100, n: int | None = None) -> NgsimVehicle:
+    """A vehicle on the NGSIM section: ``lane`` and ``y`` (ft) per frame (or constant), 12 ft lanes."""
+    y = np.asarray(y, dtype=np.float64)
+    n = n or len(y)
+    lane = np.broadcast_to(np.asarray(lane), (n,)).astype(np.int64)
+    return NgsimVehicle(vid, f0 + np.arange(n), (lane - 0.5) * 12.0, np.broadcast_to(y, (n,)), lane)
+
+
+def rows_of(split, veh: int, ds: int | None = None) -> np.ndarray:
+    t = split.traj
+    sel = t[:, 1] == veh
+    if ds is not None:
+        sel &= t[:, 0] == ds
+    return t[sel]
+
+
+# ---------------------------------------------------------------------------------------------- NGSIM
+@pytest.fixture(scope="module")
+def ngsim_labels(tmp_path_factory):
+    """US-101 07:50: vehicle 1 changes lane 2 -> 1 (a LEFT change: ids grow to the right) at its row 100
+    (frame 200), vehicle 2 drops from 4 to 2 ft per frame at row 120 (frame 220), vehicle 3 rolls back
+    0.1 ft per frame over rows 60..100 and then drives on; vehicles 4..10 keep lane and speed."""
+    tmp = tmp_path_factory.mktemp("ngsim_labels")
+    k = np.arange(200)
+    vs = [
+        vehicle(1, np.where(k < 100, 2, 1), 100 + 3.0 * k),
+        vehicle(2, 3, 300 + np.where(k <= 120, 4.0 * k, 480 + 2.0 * (k - 120))),
+        vehicle(3, 4, 200 + np.where(k < 60, 2.0 * k, np.where(k < 100, 120 - 0.1 * (k - 60), 116 + 2.0 * (k - 100)))),
+    ]
+    vs += [vehicle(v, 1 + v % 5, 50.0 * v + 3.0 * k) for v in range(4, 11)]
+    rows = ngsim_rows(vs)
+    raw = tmp / "raw"
+    write_ngsim(raw / "trajectories-0750am-0805am.txt", rows)
+    out = tmp / "out"
+    meta = run_convert("ngsim", raw, out)
+    return out, meta, vs
+
+
+def test_ngsim_lane_change_labels_the_4s_window(ngsim_labels):
+    out, _, _ = ngsim_labels
+    r = rows_of(load_split(out, "train"), 1)
+    frames, lat = r[:, 2], r[:, 6]
+    # edge filter: the track's 31st frame (130) <= t and its last frame (299) > t + 1
+    np.testing.assert_array_equal(frames, np.arange(130, 298))
+    expected = np.where((frames >= 200 - 40) & (frames < 200 + 40), LEFT_CHANGE, KEEP)
+    np.testing.assert_array_equal(lat, expected)
+    assert set(r[:, 5]) == {1, 2}
+
+
+def test_ngsim_braking_by_the_reference_ratio_rule(ngsim_labels):
+    out, _, vs = ngsim_labels
+    train = load_split(out, "train")
+    r = rows_of(train, 2)
+    # v_fut / v_hist < 0.8: before the drop at row B = 120, v_fut = (4 (B - k) + 2 (k + 50 - B)) / 50 over
+    # v_hist = 4 is below 0.8 when B - k < 30; after it, 2 over v_hist = (4 (30 - (k - B)) + 2 (k - B)) / 30
+    # is below 0.8 when k - B < 22.5. Rows 91..142, frames 191..242.
+    expected = np.where((r[:, 2] >= 191) & (r[:, 2] <= 242), BRAKING, NORMAL)
+    np.testing.assert_array_equal(r[:, 7], expected)
+    # The reference's literal ratio also calls braking a past speed below 0 (NGSIM's standstill jitter)
+    # followed by driving on; the recorder's rule (a positive past speed) does not.
+    r3 = rows_of(train, 3)
+    at = r3[r3[:, 2] == 200][0]
+    assert at[7] == BRAKING
+    assert longitudinal_labels(vs[2].y, LabelSpec())[100] == NORMAL
+    assert longitudinal_labels(vs[2].y, LabelSpec(), speed_ratio=True)[100] == BRAKING
+
+
+def test_ngsim_neighbours_land_in_the_reference_cells(tmp_path):
+    # I-80 16:00 (dsId 4); everyone at 3 ft per frame, so the offsets hold over the whole track.
+    k = np.arange(100)
+    place = {1: (3, 500.0), 2: (2, 530.0), 3: (3, 455.0), 4: (4, 507.4), 5: (2, 589.9), 6: (2, 591.0),
+             7: (5, 500.0), 8: (2, 440.0), 9: (2, 442.0), 10: (7, 600.0)}
+    vs = [vehicle(v, lane, y0 + 3.0 * k) for v, (lane, y0) in place.items()]
+    raw = tmp_path / "raw"
+    write_ngsim(raw / "i80-1600-1615.txt", ngsim_rows(vs))
+    run_convert("ngsim", raw, tmp_path / "out", "format=npz")
+    row = rows_of(load_split(tmp_path / "out", "train"), 1)
+    row = row[row[:, 2] == 150][0]
+    assert row[0] == 4
+    grid = row[N_TRAJ_META:].astype(int)
+    expected = np.zeros(3 * NGSIM_GRID, dtype=int)
+    # the reference's 1 + round((y + 90) / 15) within +-90 ft: left lane (id 2) cells 1..13, own 14..26, right 27..39
+    expected[0 + 8] = 2  # 30 ft ahead, left
+    expected[0 + 12] = 5  # 89.9 ft ahead, left (591 ft, 91 ahead, is outside)
+    expected[0 + 2] = 9  # 60 and 58 ft behind, left: both round into one cell, the later file row (9) wins
+    expected[NGSIM_GRID + 3] = 3  # 45 ft behind, own lane
+    expected[2 * NGSIM_GRID + 6] = 4  # 7.4 ft ahead, right
+    np.testing.assert_array_equal(grid, expected)
+    # the recorder's rule (no priority) would keep vehicle 8, exactly at its cell's center
+    assert social_grid(np.array([3, 2, 2]), np.array([500.0, 440.0, 442.0]), np.array([1, 8, 9]),
+                       GridSpec(13, 15.0, 3, -1), np.array([0]))[0, 2] == 8
+    # I-80 keeps lane 7 (its on-ramp)
+    assert set(rows_of(load_split(tmp_path / "out", "test"), 10)[:, 5]) == {7}
+
+
+def test_ngsim_lanes_split_and_tracks_follow_the_reference(tmp_path):
+    k = np.arange(60)
+    vs = [vehicle(v, 1 + v % 8, 20.0 * v + 2.0 * k) for v in range(1, 16)]  # lanes 1..8 on US-101
+    raw = tmp_path / "raw"
+    write_ngsim(raw / "us101-0805-0820.txt", ngsim_rows(vs))
+    meta = run_convert("ngsim", raw, tmp_path / "out")
+    splits = {s: load_split(tmp_path / "out", s) for s in ("train", "val", "test")}
+    ids = {s: set(d.traj[:, 1].astype(int)) for s, d in splits.items()}
+    # max id 15: round(0.7 * 15) = round(10.5) = 11 (half away from zero), round(0.8 * 15) = 12
+    assert ids == {"train": set(range(1, 12)), "val": {12}, "test": {13, 14, 15}}
+    assert meta["datasets"][0]["split_ids"] == [11, 12] and meta["datasets"][0]["dsId"] == 2
+    for s, d in splits.items():
+        assert set(d.tracks.keys[:, 1]) == ids[s] and set(d.tracks.keys[:, 0]) == {2}  # own vehicles only
+        assert set(d.traj[:, 5]) <= {1, 2, 3, 4, 5, 6}  # US-101: 7 and 8 merged into 6
+        # edge filter: frames 130..157 of tracks 100..159
+        assert d.traj[:, 2].min() == 130 and d.traj[:, 2].max() == 157
+    lanes_in = {v.vid: int(v.lane[0]) for v in vs}
+    for v, lane in lanes_in.items():
+        s = next(s for s in ids if v in ids[s])
+        assert set(rows_of(splits[s], v)[:, 5]) == {min(lane, 6)}
+    # the reference's .mat layout: traj (N, 8 + 39), tracks a (dsId, vehId) cell array of [frame; X; Y]
+    m = loadmat(tmp_path / "out" / "TrainSet.mat")
+    assert m["traj"].shape[1] == 47 and m["tracks"].shape == (2, 11)
+    t = m["tracks"][1, 4]
+    np.testing.assert_allclose(t, np.vstack([100 + k, vs[4].x, vs[4].y]))
+    assert m["tracks"][0, 0].size == 0
+
+
+def test_ngsim_conversion_is_byte_deterministic(tmp_path, ngsim_labels):
+    out, meta, _ = ngsim_labels
+    again = run_convert("ngsim", out.parent / "raw", tmp_path / "again")
+    assert again["digest"] == meta["digest"]
+    assert meta["source"]["name"] == "ngsim" and meta["units"]["length"] == "ft" and meta["frame_rate_hz"] == 10
+    assert meta["datasets"][0]["file"] == "trajectories-0750am-0805am.txt" and len(meta["datasets"][0]["sha256"]) == 64
+
+
+def test_ngsim_bad_inputs_are_one_line_errors_and_write_nothing(tmp_path):
+    k = np.arange(60)
+    good = ngsim_rows([vehicle(v, 1 + v % 3, 20.0 * v + 2.0 * k) for v in range(1, 11)])
+    out = tmp_path / "out"
+
+    def fails(raw: Path, match: str, exc=NgsimError, *extra):
+        with pytest.raises(exc, match=match) as e:
+            run_convert("ngsim", raw, out, *extra)
+        assert "\n" not in str(e.value)
+        assert not out.exists()
+
+    a = tmp_path / "a"
+    write_ngsim(a / "us101-0750-0805.txt", good)
+    write_ngsim(a / "trajectories-0400.txt", good)
+    fails(a, r"trajectories-0400.txt': not an NGSIM .* expected .*trajectories-0750am-0805am.txt or us101-0750-0805.txt"
+             r".*trajectories-0515-0530.txt or i80-1715-1730.txt")
+    b = tmp_path / "b"
+    write_ngsim(b / "us101-0750-0805.txt", good)
+    write_ngsim(b / "trajectories-0750am-0805am.txt", good)
+    fails(b, "are both period us101-0750-0805")
+    c = tmp_path / "c"
+    c.mkdir()
+    lines = (write_ngsim(tmp_path / "x.txt", good)).read_text().splitlines()
+    lines[2] = " ".join(lines[2].split()[:17])
+    (c / "i80-1700-1715.txt").write_text("\n".join(lines) + "\n")
+    fails(c, r"i80-1700-1715.txt': line 3 has fewer than the 18 columns")
+    d = tmp_path / "d"
+    d.mkdir()
+    (d / "i80-1700-1715.txt").write_text("Vehicle_ID,Frame_ID,Local_X\n1,2,3\n")
+    fails(d, r"i80-1700-1715.txt': line 1 is neither NGSIM trajectory data nor its header")
+    e = tmp_path / "e"
+    metres = good.copy()
+    metres[:, [4, 5, 8, 9]] *= 0.3048
+    write_ngsim(e / "i80-1700-1715.txt", metres)
+    fails(e, r"i80-1700-1715.txt': median vehicle length 4.6\d looks like metres")
+    fails(tmp_path / "nothing", "raw_dir .* is not a folder", ConvertError)
+    # a failed run leaves an older dataset as it was
+    write_ngsim(tmp_path / "ok" / "us101-0750-0805.txt", good)
+    run_convert("ngsim", tmp_path / "ok", out)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    with pytest.raises(NgsimError):
+        run_convert("ngsim", e, out)
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    # the command line: one line on stderr, non-zero exit
+    p = subprocess.run([sys.executable, "datagen/convert.py", "source=ngsim", f"raw_dir={c}", f"out_dir={tmp_path / 'cli'}"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert p.returncode != 0 and not (tmp_path / "cli").exists()
+    assert p.stderr.strip().splitlines() == [
+        f"error: '{c / 'i80-1700-1715.txt'}': line 3 has fewer than the 18 columns of NGSIM (1 such lines)"
+    ]
+
+
+# ---------------------------------------------------------------------------------------------- highD
+MARK_UP = (4.0, 8.0, 12.0, 16.0)  # upper half: lane centres 6, 10, 14 (14 next to the median)
+MARK_LO = (20.0, 24.0, 28.0, 32.0)  # lower half: lane centres 22 (next to the median), 26, 30
+
+
+def hd_vehicle(vid: int, direction: int, y_center, x_front0: float, speed: float = 30.0, seconds: float = 20.0,
+               width: float = 4.5, height: float = 2.0) -> HighdVehicle:
+    """A vehicle at 25 Hz from frame 1 (t = frame / 25 s), its front bumper at ``x_front0`` at frame 0."""
+    frames = np.arange(1, int(seconds * 25) + 1)
+    t = frames / 25.0
+    yc = y_center(t) if callable(y_center) else np.full(len(t), float(y_center))
+    if direction == 2:
+        x = x_front0 + speed * t - width  # driving right: the front is the box's right edge
+    else:
+        x = x_front0 - speed * t  # driving left: the front is the box's left edge
+    return HighdVehicle(vid, frames, x, yc - height / 2, direction, width, height)
+
+
+def carriageways(raw: Path, rid: int = 1, stride: int = 1) -> dict[int, highd.CarriagewayTables]:
+    rec = highd.read_recording(rid, highd.find_recordings(raw)[rid])
+    cfg = compose_config("convert", ["source=highd", f"source.samples.anchor_stride={stride}"]).source
+    rules = highd.HighdRules(GridSpec(), LabelSpec(**{k: v for k, v in cfg.labels.items() if k != "_target_"}),
+                             highd.SampleSpec(30, 1, stride), 10)
+    return {cw.direction: highd.carriageway_tables(cw, rules) for cw in highd.carriageways(rec, 10)}
+
+
+def test_highd_both_directions_map_to_forward_and_left_positive(tmp_path):
+    vs = [
+        hd_vehicle(1, 2, 22.0, 20.0),  # lower half, lane next to the median
+        hd_vehicle(2, 2, 30.0, 20.0),  # lower half, outer lane
+        hd_vehicle(3, 1, 14.0, 700.0),  # upper half, lane next to the median
+        hd_vehicle(4, 1, 6.0, 700.0),  # upper half, outer lane
+    ]
+    write_highd(tmp_path, HighdRecording(1, vs, upper=MARK_UP, lower=MARK_LO))
+    cw = carriageways(tmp_path)
+    x_max = max(float(np.max(v.x + v.width)) for v in vs)
+    for v, lateral, lane in ((vs[0], -2.0, 2), (vs[1], -10.0, 0), (vs[2], -2.0, 2), (vs[3], -10.0, 0)):
+        t = cw[v.direction]
+        assert t.cw.ds_id == v.direction  # recording 1: dsId 2 (1 - 1) + drivingDirection
+        trk = t.tracks[(v.direction, v.vid)]
+        frame, lat, lon = trk
+        assert np.all(np.diff(frame) == 1)
+        # 10 Hz: 30 m/s is 3 m per frame, forwards in both directions (positions in the csv are to 1 cm)
+        np.testing.assert_allclose(np.diff(lon), 3.0, atol=0.011)
+        np.testing.assert_allclose(lat, lateral, atol=0.006)  # left of the carriageway's left edge: negative
+        # the front bumper: lower half x + width, upper half (the image's extent) - x
+        x_front = 20.0 + 30.0 * frame / 10.0 if v.direction == 2 else x_max - (700.0 - 30.0 * frame / 10.0)
+        np.testing.assert_allclose(lon, x_front, atol=0.006)
+        r = t.traj[t.traj[:, 1] == v.vid]
+        assert len(r) and set(r[:, 5]) == {lane}  # lanes from the markings, 0 the rightmost
+    assert [round(m, 6) for m in cw[1].cw.road.markings] == [-12.0, -8.0, -4.0, 0.0]
+    assert [round(m, 6) for m in cw[2].cw.road.markings] == [-12.0, -8.0, -4.0, 0.0]
+
+
+def test_highd_lane_change_and_neighbours_by_the_recorder_rules(tmp_path):
+    # Lower half at 15 m/s for 30 s. Vehicle 1 moves from the outer lane (centre 30) to the middle one
+    # (26) between 18.05 s and 22.05 s, crossing the marking at 28 m at 20.05 s: its first 10 Hz frame in
+    # the middle lane is 201. Vehicle 2 is 18 m ahead in the outer lane, 3 is 9 m behind in the middle
+    # lane, 4 beside in the lane next to the median (two lanes left), 5 on the other carriageway.
+    def a_path(t):
+        return 30.0 - 4.0 * np.clip((t - 18.05) / 4.0, 0.0, 1.0)
+
+    vs = [
+        hd_vehicle(1, 2, a_path, 20.0, 15.0, 30.0),
+        hd_vehicle(2, 2, 30.0, 38.0, 15.0, 30.0),
+        hd_vehicle(3, 2, 26.0, 11.0, 15.0, 30.0),
+        hd_vehicle(4, 2, 22.0, 20.0, 15.0, 30.0),
+        hd_vehicle(5, 1, 14.0, 500.0, 15.0, 30.0),
+    ]
+    write_highd(tmp_path, HighdRecording(1, vs, upper=MARK_UP, lower=MARK_LO))
+    t = carriageways(tmp_path)[2]
+    r = t.traj[t.traj[:, 1] == 1]
+    frames = r[:, 2]
+    assert frames.min() == 31  # 3 s of history (the track starts at frame 1)
+    np.testing.assert_array_equal(r[:, 5], np.where(frames >= 201, 1, 0))
+    np.testing.assert_array_equal(r[:, 6], np.where((frames >= 161) & (frames <= 240), LEFT_CHANGE, KEEP))
+    g = GridSpec()
+    row = r[frames == 100][0, N_TRAJ_META:].astype(int)
+    expected = np.zeros(g.size, dtype=int)
+    expected[g.cell_index(0, 18.0)] = 2  # own lane, 4 cells of 4.5 m ahead: flat 49 + 24 + 4
+    expected[g.cell_index(+1, -9.0)] = 3  # left lane, 2 cells behind: flat 24 - 2
+    assert g.cell_index(0, 18.0) == 77 and g.cell_index(+1, -9.0) == 22
+    np.testing.assert_array_equal(row, expected)
+    # after the change vehicle 3 is in its own lane, 9 m behind, and 4 is in the left lane
+    row = r[frames == 260][0, N_TRAJ_META:].astype(int)
+    assert row[g.cell_index(0, -9.0)] == 3 and row[g.cell_index(+1, 0.0)] == 4 and row[g.cell_index(-1, 18.0)] == 2
+    assert np.all(t.traj[:, 0] == 2) and 5 not in t.traj[:, N_TRAJ_META:]  # the other carriageway is not a neighbour
+    assert RIGHT_CHANGE not in r[:, 6]
+
+
+@pytest.fixture(scope="module")
+def highd_raw(tmp_path_factory) -> Path:
+    raw = tmp_path_factory.mktemp("highd_raw")
+    for rid in (1, 2, 3):
+        write_highd(raw, synthetic_highd_recording(rid, duration_s=160.0 if rid == 1 else 40.0, seed=rid))
+    return raw
+
+
+def test_highd_splits_are_disjoint_by_time_and_by_recording(tmp_path, highd_raw):
+    meta = run_convert("highd", highd_raw, tmp_path / "time", "source.recordings=[1]",
+                       "source.split.fractions=[0.5,0.25,0.25]")
+    splits = {s: load_split(tmp_path / "time", s) for s in ("train", "val", "test")}
+    c1, c2 = meta["source"]["split"]["frame_cuts"]["01"]
+    owners: dict = {}
+    for s, d in splits.items():
+        targets = {tuple(k) for k in d.traj[:, :2].astype(int)}
+        for key in targets:
+            assert key not in owners, (key, s, owners.get(key))
+            owners[key] = s
+            trk = d.tracks.get(*key)
+            lo, hi = {"train": (-np.inf, c1), "val": (c1, c2), "test": (c2, np.inf)}[s]
+            assert lo <= trk[0, 0] and trk[0, -1] < hi  # the whole track inside its split's time
+        # every neighbour a grid names has its track in the split
+        ids = np.unique(d.traj[:, N_TRAJ_META:])
+        assert len(ids) > 1
+        for ds in np.unique(d.traj[:, 0]).astype(int):
+            named = np.unique(d.traj[d.traj[:, 0] == ds, N_TRAJ_META:])
+            assert np.all(d.tracks.find(np.full(len(named[named > 0]), ds), named[named > 0]) >= 0)
+    assert meta["source"]["split"]["vehicles_in_no_split"] > 0 and set(owners.values()) == {"train", "val", "test"}
+    meta = run_convert("highd", highd_raw, tmp_path / "rec", "source.split.by=recording",
+                       "source.split.fractions=[0.4,0.3,0.3]")
+    assert meta["source"]["split"]["recordings"] == {"train": [1], "val": [2], "test": [3]}
+    for s, rid in (("train", 1), ("val", 2), ("test", 3)):
+        d = load_split(tmp_path / "rec", s)
+        assert set(np.unique(d.traj[:, 0]).astype(int)) == {2 * (rid - 1) + 1, 2 * (rid - 1) + 2}
+        assert set(d.tracks.keys[:, 0]) == {2 * (rid - 1) + 1, 2 * (rid - 1) + 2}
+    with pytest.raises(HighdError, match=r"split.by=recording: 2 recording\(s\) leave the test split empty; convert at least 6 recordings"):
+        run_convert("highd", highd_raw, tmp_path / "two", "source.split.by=recording", "source.recordings=[1,2]")
+    assert not (tmp_path / "two").exists()
+
+
+def test_highd_bad_inputs_are_one_line_errors_and_write_nothing(tmp_path):
+    rec = synthetic_highd_recording(1, duration_s=20.0, seed=0)
+    out = tmp_path / "out"
+
+    def fails(raw: Path, match: str, exc=HighdError):
+        with pytest.raises(exc, match=match) as e:
+            run_convert("highd", raw, out)
+        assert "\n" not in str(e.value) and not out.exists()
+
+    a = tmp_path / "a"
+    write_highd(a, rec)
+    write_highd(a, synthetic_highd_recording(2, duration_s=20.0), drop=("recordingMeta",))
+    fails(a, r"02_tracks.csv': recording 02 has no 02_recordingMeta.csv")
+    b = tmp_path / "b"
+    p = write_highd(b, rec)["tracks"]
+    import pandas as pd
+
+    pd.read_csv(p).drop(columns=["y"]).to_csv(p, index=False)
+    fails(b, r"01_tracks.csv': no column y: not a highD tracks file \(its columns: frame, id, x, y, width")
+    c = tmp_path / "c"
+    p = write_highd(c, rec)["tracksMeta"]
+    p.write_bytes(b"\x00\x01garbage\xff\n\x00")
+    fails(c, r"01_tracksMeta.csv': not a highD tracksMeta file \('utf-8' codec can't decode")
+    p.write_text("1 13 437 1118846980200 16.467 35.381\n2 13 437 1118846980200 16.467 35.381\n")  # NGSIM rows
+    fails(c, r"01_tracksMeta.csv': no column id, drivingDirection, class: not a highD tracksMeta file")
+    d = tmp_path / "d"
+    p = write_highd(d, rec)["tracks"]
+    df = pd.read_csv(p)
+    df[["x", "y", "width", "height"]] /= 0.3048
+    df.to_csv(p, index=False)
+    fails(d, r"01_tracks.csv': median vehicle length \d+\.\d+ is not metres \(feet\?\)")
+    e = tmp_path / "e"
+    p = write_highd(e, rec)["tracks"]
+    df = pd.read_csv(p)
+    df["y"] /= 0.3048  # lateral positions in feet, markings in metres
+    df.to_csv(p, index=False)
+    fails(e, r"01_tracks.csv': \d+% of the positions lie off their drivingDirection's lane markings")
+    f = tmp_path / "f"
+    write_highd(f, rec)
+    fails(f, r"the val split has no samples \(recordings 01\): convert more data", ConvertError)  # 20 s of traffic: no vehicle lies inside the val window
+    with pytest.raises(HighdError, match=r"has no recording 07: it holds \[1\]"):
+        run_convert("highd", f, out, "source.recordings=[7]")
+
+
+# ------------------------------------------------------------------------------------- training on it
+def test_converted_sets_train_one_tiny_epoch_and_evaluate(tmp_path, ngsim_labels, highd_raw):
+    from cslstm.evaluate import run as evaluate
+    from cslstm.train import run as train
+    from test_cslstm_train import tiny_cfg
+
+    hd = tmp_path / "hd"
+    run_convert("highd", highd_raw, hd, "source.recordings=[1]", "source.split.fractions=[0.5,0.25,0.25]")
+    for data, root in (("ngsim", ngsim_labels[0]), ("highd", hd)):
+        work = tmp_path / data
+        side = train(tiny_cfg(work, root, f"data={data}", "trainer.max_epochs=1", "pretrain_epochs=0"))
+        assert side["dataset"]["digest"] == load_meta(root)["digest"]
+        assert side["units"]["length"] == {"ngsim": "ft", "highd": "m"}[data]
+        assert np.isfinite(side["test_metrics"]["rmse_m"]["cslstm"]).all()
+        res = evaluate(compose_config("cslstm_evaluate", [f"checkpoint={work / 'ck' / 'cslstm.pt'}", f"data={data}",
+                                                          f"data.root={root}", f"out_dir={work / 'ev'}", "plot=false"]))
+        assert json.loads((work / "ev" / "metrics.json").read_text())["rmse_m"] == res["rmse_m"]
+        assert res["n_samples"] > 0 and np.isfinite(res["rmse_m"]["frozen_time"]).all()
+
+
+def test_highd_from_the_command_line(tmp_path, highd_raw):
+    p = subprocess.run([sys.executable, "datagen/convert.py", "source=highd", f"raw_dir={highd_raw}",
+                        f"out_dir={tmp_path / 'hd'}", "source.recordings=[1]", "source.split.fractions=[0.5,0.25,0.25]",
+                        "progress=false"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert "converted 2 highd dataset(s)" in p.stdout
+    meta = load_meta(tmp_path / "hd")
+    assert meta["grid"] == {"cells": 49, "cell_length": 4.5, "lanes": 3, "left_step": 1}
+    assert meta["units"]["length"] == "m" and meta["frame_rate_hz"] == 10.0 and meta["format"] == "npz"
+    assert [r["id"] for r in meta["source"]["recordings"]] == [1]
+    assert len(meta["source"]["recordings"][0]["files"]["tracks"]["sha256"]) == 64
