@@ -14,14 +14,26 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from datagen import highd, ngsim
-from datagen.dataset import FORMATS, META_FILE, SPLITS, TRAJ_COLUMNS, SplitData, meta_bytes, split_path, write_split
+from datagen.dataset import (
+    FORMATS,
+    META_FILE,
+    SPLITS,
+    TRAJ_COLUMNS,
+    SplitData,
+    meta_bytes,
+    split_path,
+    write_split,
+)
 from datagen.files import replace_dir
 from datagen.recorder_parts import ConfigError, SampleSpec, check_out_dir, class_counts
 
 SOURCES = ("ngsim", "highd")
 RUNTIME_KEYS = ("raw_dir", "out_dir", "progress")
 """Config keys that do not change the data (left out of meta.json: the same raw files give the same bytes)."""
-UNITS = {"ngsim": {"length": "ft", "time": "s", "speed": "ft/s"}, "highd": {"length": "m", "time": "s", "speed": "m/s"}}
+UNITS = {
+    "ngsim": {"length": "ft", "time": "s", "speed": "ft/s"},
+    "highd": {"length": "m", "time": "s", "speed": "m/s"},
+}
 """The length units of each source's output: NGSIM's own feet (the reference keeps them), highD's metres."""
 
 
@@ -58,10 +70,14 @@ def parse_job(cfg: DictConfig) -> ConvertJob:
     if name not in SOURCES:
         raise ConvertError(f"unknown source '{name}': use source=ngsim or source=highd (conf/source/*.yaml)")
     if cfg.raw_dir in (None, "", "???"):
-        raise ConvertError(f"raw_dir is not set: python datagen/convert.py source={name} raw_dir=DIR (the raw files' folder)")
+        raise ConvertError(
+            f"raw_dir is not set: python datagen/convert.py source={name} raw_dir=DIR (the raw files' folder)"
+        )
     raw_dir = Path(str(cfg.raw_dir))
     if not raw_dir.is_dir():
-        raise ConvertError(f"raw_dir '{raw_dir}' is not a folder: point raw_dir= at the folder of the raw {name} files")
+        raise ConvertError(
+            f"raw_dir '{raw_dir}' is not a folder: point raw_dir= at the folder of the raw {name} files"
+        )
     if cfg.format not in FORMATS:
         raise ConvertError(f"unknown format '{cfg.format}': use one of {list(FORMATS)}")
     out_dir = Path(str(cfg.out_dir))
@@ -70,7 +86,9 @@ def parse_job(cfg: DictConfig) -> ConvertJob:
     except ConfigError as exc:
         raise ConvertError(str(exc)) from None
     if raw_dir.resolve() == out_dir.resolve() or out_dir.resolve() in raw_dir.resolve().parents:
-        raise ConvertError(f"out_dir '{out_dir}' holds raw_dir '{raw_dir}': replacing it would delete the raw files")
+        raise ConvertError(
+            f"out_dir '{out_dir}' holds raw_dir '{raw_dir}': replacing it would delete the raw files"
+        )
     try:
         grid = instantiate(src.grid)
         labels = instantiate(src.labels)
@@ -88,7 +106,11 @@ def parse_job(cfg: DictConfig) -> ConvertJob:
             future_frames=int(src.edge.future_frames),
             split_ids=ids,
         )
-        selection = None if src.files is None else tuple(str(f) for f in ([src.files] if isinstance(src.files, str) else src.files))
+        selection = (
+            None
+            if src.files is None
+            else tuple(str(f) for f in ([src.files] if isinstance(src.files, str) else src.files))
+        )
     else:
         split = _fractions(src.split.fractions, "source.split.fractions", 3)
         if abs(sum(split) - 1.0) > 1e-9:
@@ -97,10 +119,14 @@ def parse_job(cfg: DictConfig) -> ConvertJob:
             raise ConvertError(f"source.split.by must be time or recording, got '{src.split.by}'")
         s = src.samples
         if int(s.anchor_stride) < 1 or int(s.history_frames) < 0 or int(s.min_future_frames) < 0:
-            raise ConvertError(f"source.samples: need anchor_stride >= 1 and non-negative frame counts, got {dict(s)}")
+            raise ConvertError(
+                f"source.samples: need anchor_stride >= 1 and non-negative frame counts, got {dict(s)}"
+            )
         rate = int(src.frame_rate_hz)
         if rate < 1:
-            raise ConvertError(f"source.frame_rate_hz must be a positive whole number, got {src.frame_rate_hz}")
+            raise ConvertError(
+                f"source.frame_rate_hz must be a positive whole number, got {src.frame_rate_hz}"
+            )
         rules = highd.HighdRules(
             grid=grid,
             labels=labels,
@@ -111,7 +137,11 @@ def parse_job(cfg: DictConfig) -> ConvertJob:
         )
         recs = src.recordings
         try:
-            selection = None if recs is None else tuple(int(r) for r in ([recs] if isinstance(recs, int | str) else recs))
+            selection = (
+                None
+                if recs is None
+                else tuple(int(r) for r in ([recs] if isinstance(recs, int | str) else recs))
+            )
         except ValueError:
             raise ConvertError(f"source.recordings must be recording ids, e.g. [1,2,3], got {recs}") from None
     return ConvertJob(name, raw_dir, out_dir, str(cfg.format), bool(cfg.progress), rules, selection)
@@ -143,24 +173,33 @@ def convert_ngsim(job: ConvertJob) -> tuple[dict[str, SplitData], dict]:
     splits = ngsim.concat_splits(parts)
     source = {
         "name": "ngsim",
-        "reference": "preprocess_data.m of Deo & Trivedi's conv-social-pooling (2018), rules in datagen/ngsim.py",
+        "reference": "preprocess_data.m of Deo & Trivedi's conv-social-pooling (2018); the rules: "
+        "datagen/ngsim.py",
         "rules": {
             "merged_lanes": rules.merged_lanes,
-            "lateral": f"lane change within +-{rules.labels.lat_window} rows of the track (right change wins)",
+            "lateral": f"lane change within +-{rules.labels.lat_window} rows of the track "
+            "(a right change wins)",
             "longitudinal": f"braking if v_fut / v_hist < {rules.labels.brake_ratio}, v over the next "
             f"{rules.labels.lon_future} / past {rules.labels.lon_past} rows",
-            "edge_filter": f"track frame {rules.history_frames + 1} <= t and last frame > t + {rules.future_frames}",
-            "split": f"vehicle id <= round({rules.split_ids[0]} max id) train, <= round({rules.split_ids[1]} max id) "
-            "val, the rest test; tracks of the split's own vehicles",
+            "edge_filter": f"track frame {rules.history_frames + 1} <= t and last frame > t + "
+            f"{rules.future_frames}",
+            "split": f"vehicle id <= round({rules.split_ids[0]} max id) train, <= round({rules.split_ids[1]} "
+            "max id) val, the rest test; tracks of the split's own vehicles",
             "grid_collisions": "the later file row wins a shared cell",
         },
     }
     coordinates = {
-        "localX": "Local_X: lateral position of the front centre (ft) from the section's left edge, growing to the right",
+        "localX": "Local_X: lateral position of the front centre (ft) from the section's left edge, growing "
+        "to the right",
         "localY": "Local_Y: longitudinal position of the front bumper (ft) from the section's entry",
         "laneId": "Lane_ID: 1 = leftmost, growing to the right (US-101 ids >= 6 merged into 6)",
     }
-    return splits, {"source": source, "coordinates": coordinates, "datasets": datasets, "frame_rate_hz": ngsim.FRAME_RATE_HZ}
+    return splits, {
+        "source": source,
+        "coordinates": coordinates,
+        "datasets": datasets,
+        "frame_rate_hz": ngsim.FRAME_RATE_HZ,
+    }
 
 
 def convert_highd(job: ConvertJob) -> tuple[dict[str, SplitData], dict]:
@@ -204,16 +243,20 @@ def convert_highd(job: ConvertJob) -> tuple[dict[str, SplitData], dict]:
         "samples": asdict(rules.samples) | {"split": list(rules.samples.split)},
     }
     coordinates = {
-        "localX": "lateral position of the box centre (m) from the carriageway's left edge (the median's marking), "
-        "left positive",
-        "localY": "longitudinal position of the front bumper (m) along the direction of travel, from where the "
-        "carriageway enters the image",
+        "localX": "lateral position of the box centre (m) from the carriageway's left edge (the median's "
+        "marking), left positive",
+        "localY": "longitudinal position of the front bumper (m) along the direction of travel, from where "
+        "the carriageway enters the image",
         "laneId": "lane from the markings, 0 = rightmost, growing to the left",
         "dsId": "2 (recording - 1) + drivingDirection (1: upper half, 2: lower half)",
     }
     datasets = [w | {"recording": r["id"]} for r in recordings for w in r["carriageways"]]
-    return splits, {"source": source, "coordinates": coordinates, "datasets": datasets,
-                    "frame_rate_hz": float(rules.frame_rate_hz)}
+    return splits, {
+        "source": source,
+        "coordinates": coordinates,
+        "datasets": datasets,
+        "frame_rate_hz": float(rules.frame_rate_hz),
+    }
 
 
 # ---------------------------------------------------------------------------------------- writing
@@ -270,8 +313,10 @@ def write_dataset(job: ConvertJob, cfg: DictConfig, splits: dict[str, SplitData]
 
 def summary(meta: dict, out_dir: Path, wall_s: float) -> str:
     src = meta["source"]["name"]
-    lines = [f"converted {len(meta['datasets'])} {src} dataset(s) into {out_dir}/ ({meta['format']}) in {wall_s:.1f} s"]
-    lines.append(f"  {'split':>6} {'rows':>9} {'vehicles':>9} {'keep':>8} {'left':>7} {'right':>7} {'normal':>8} {'brake':>7}")
+    n = len(meta["datasets"])
+    lines = [f"converted {n} {src} dataset(s) into {out_dir}/ ({meta['format']}) in {wall_s:.1f} s"]
+    head = ("split", "rows", "vehicles", "keep", "left", "right", "normal", "brake")
+    lines.append("  " + " ".join(f"{h:>{w}}" for h, w in zip(head, (6, 9, 9, 8, 7, 7, 8, 7), strict=True)))
     for s, c in meta["counts"].items():
         m = c["maneuvers"]
         lines.append(

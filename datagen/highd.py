@@ -60,7 +60,11 @@ RECORDING_META_COLUMNS = (
     "totalDrivenDistance", "totalDrivenTime", "numVehicles", "numCars", "numTrucks", "upperLaneMarkings",
     "lowerLaneMarkings",
 )  # fmt: skip
-PUBLISHED = {"tracks": TRACKS_COLUMNS, "tracksMeta": TRACKS_META_COLUMNS, "recordingMeta": RECORDING_META_COLUMNS}
+PUBLISHED = {
+    "tracks": TRACKS_COLUMNS,
+    "tracksMeta": TRACKS_META_COLUMNS,
+    "recordingMeta": RECORDING_META_COLUMNS,
+}
 """The published LevelX columns of each file."""
 USED = {
     "tracks": ("frame", "id", "x", "y", "width", "height"),
@@ -98,15 +102,17 @@ def find_recordings(raw_dir: Path, ids: list[int] | None = None) -> dict[int, di
     if ids is not None:
         missing = sorted(set(ids) - set(found))
         if missing:
-            raise HighdError(f"raw_dir '{raw_dir}' has no recording {missing[0]:02d}: it holds {sorted(found)}")
+            raise HighdError(
+                f"raw_dir '{raw_dir}' has no recording {missing[0]:02d}: it holds {sorted(found)}"
+            )
         found = {k: found[k] for k in sorted(set(ids))}
     for rid, files in found.items():
         for kind in PUBLISHED:
             if kind not in files:
                 have = next(iter(files.values()))
                 raise HighdError(
-                    f"'{have}': recording {rid:02d} has no {rid:02d}_{kind}.csv in '{raw_dir}' (every recording "
-                    "needs its tracks, tracksMeta and recordingMeta files)"
+                    f"'{have}': recording {rid:02d} has no {rid:02d}_{kind}.csv in '{raw_dir}' (every "
+                    "recording needs its tracks, tracksMeta and recordingMeta files)"
                 )
     return found
 
@@ -154,7 +160,9 @@ def _read_csv(path: Path, kind: str, numeric: tuple[str, ...]):
         raise HighdError(f"'{path}': no rows")
     for c in numeric:
         if not pd.api.types.is_numeric_dtype(df[c]) or df[c].isna().any():
-            raise HighdError(f"'{path}': column {c} holds values that are not numbers: not a highD {kind} file")
+            raise HighdError(
+                f"'{path}': column {c} holds values that are not numbers: not a highD {kind} file"
+            )
     return df, hashlib.sha256(data).hexdigest()
 
 
@@ -164,7 +172,9 @@ def _markings(path: Path, text, name: str) -> np.ndarray:
     except ValueError:
         m = np.zeros(0)
     if len(m) < 2 or np.any(np.diff(m) <= 0) or not np.all(np.isfinite(m)):
-        raise HighdError(f"'{path}': {name} '{text}' is not a list of at least 2 increasing positions 'y1;y2;...'")
+        raise HighdError(
+            f"'{path}': {name} '{text}' is not a list of at least 2 increasing positions 'y1;y2;...'"
+        )
     return m
 
 
@@ -182,8 +192,12 @@ def read_recording(rid: int, files: dict[str, Path]) -> Recording:
     upper = _markings(p, rm["upperLaneMarkings"].iloc[0], "upperLaneMarkings")
     lower = _markings(p, rm["lowerLaneMarkings"].iloc[0], "lowerLaneMarkings")
     if upper[-1] > lower[0]:
-        raise HighdError(f"'{p}': the upper half's markings reach below the lower half's ({upper[-1]} > {lower[0]})")
-    info = {k: (v.item() if hasattr(v, "item") else v) for k in RECORDING_INFO if k in rm for v in [rm[k].iloc[0]]}
+        raise HighdError(
+            f"'{p}': the upper half's markings reach below the lower half's ({upper[-1]} > {lower[0]})"
+        )
+    info = {
+        k: (v.item() if hasattr(v, "item") else v) for k in RECORDING_INFO if k in rm for v in [rm[k].iloc[0]]
+    }
 
     pm = files["tracksMeta"]
     meta_id = tm["id"].to_numpy(np.int64)
@@ -197,7 +211,9 @@ def read_recording(rid: int, files: dict[str, Path]) -> Recording:
     a = {c: tr[c].to_numpy(np.float64) for c in USED["tracks"]}
     for c in ("frame", "id"):
         if np.any(a[c] != np.round(a[c])):
-            raise HighdError(f"'{pt}': column {c} holds values that are not whole numbers: not a highD tracks file")
+            raise HighdError(
+                f"'{pt}': column {c} holds values that are not whole numbers: not a highD tracks file"
+            )
     veh, frame = a["id"].astype(np.int64), a["frame"].astype(np.int64)
     order = np.lexsort((frame, veh))
     veh, frame = veh[order], frame[order]
@@ -228,7 +244,7 @@ def read_recording(rid: int, files: dict[str, Path]) -> Recording:
         width=a["width"][order],
         height=a["height"][order],
         direction=direction,
-        classes={int(i): str(c) for i, c in zip(meta_id, tm["class"])},
+        classes={int(i): str(c) for i, c in zip(meta_id, tm["class"], strict=True)},
     )
     _check_units(rec, pt)
     return rec
@@ -239,7 +255,9 @@ def _check_units(rec: Recording, path: Path) -> None:
     first = np.r_[True, rec.veh[1:] != rec.veh[:-1]]
     length = float(np.median(rec.width[first]))
     if length > MAX_M_VEHICLE_LENGTH:
-        raise HighdError(f"'{path}': median vehicle length {length:.2f} is not metres (feet?): highD is in metres")
+        raise HighdError(
+            f"'{path}': median vehicle length {length:.2f} is not metres (feet?): highD is in metres"
+        )
     yc = rec.y + rec.height / 2
     off = np.zeros(len(yc), dtype=bool)
     for d, m in ((UPPER, rec.upper), (LOWER, rec.lower)):
@@ -269,8 +287,14 @@ class MarkedRoad(Road):
     @classmethod
     def from_markings(cls, markings: np.ndarray, length: float, speed_limit: float) -> MarkedRoad:
         m = tuple(float(v) for v in markings)
-        return cls(n_lanes=len(m) - 1, lane_width=(m[-1] - m[0]) / (len(m) - 1), length=length, warmup=0.0,
-                   speed_limit=speed_limit, markings=m)
+        return cls(
+            n_lanes=len(m) - 1,
+            lane_width=(m[-1] - m[0]) / (len(m) - 1),
+            length=length,
+            warmup=0.0,
+            speed_limit=speed_limit,
+            markings=m,
+        )
 
     @property
     def y_min(self) -> float:
@@ -347,13 +371,15 @@ def carriageways(rec: Recording, target_hz: int) -> list[Carriageway]:
     length = float(np.max(lon)) + 1.0
     speed_limit = float(rec.info.get("speedLimit", -1.0))
     first = np.r_[True, rec.veh[1:] != rec.veh[:-1]]
-    length_of = dict(zip(rec.veh[first].tolist(), rec.width[first].tolist()))
+    length_of = dict(zip(rec.veh[first].tolist(), rec.width[first].tolist(), strict=True))
     out = []
     for d in (UPPER, LOWER):
         sel = rec.direction == d
         if not sel.any():
             continue
-        veh, frame, (lo, la) = resample(rec.veh[sel], rec.frame[sel], [lon[sel], lat[sel]], rec.frame_rate, target_hz)
+        veh, frame, (lo, la) = resample(
+            rec.veh[sel], rec.frame[sel], [lon[sel], lat[sel]], rec.frame_rate, target_hz
+        )
         if len(veh) == 0:
             continue
         ids = np.unique(veh)
@@ -367,7 +393,9 @@ def carriageways(rec: Recording, target_hz: int) -> list[Carriageway]:
             vtypes=[rec.classes.get(int(i), "") for i in ids],
             lengths=np.array([length_of[int(i)] for i in ids]),
         )
-        road = MarkedRoad.from_markings(marks[d], length=length, speed_limit=speed_limit if speed_limit > 0 else 0.0)
+        road = MarkedRoad.from_markings(
+            marks[d], length=length, speed_limit=speed_limit if speed_limit > 0 else 0.0
+        )
         out.append(Carriageway(rec.rid, d, ds_id(rec.rid, d), road, flow))
     return out
 

@@ -99,7 +99,9 @@ def find_files(raw_dir: Path, names: list[str] | None = None) -> list[tuple[Peri
     if names is None:
         paths = sorted(p for p in raw_dir.iterdir() if p.suffix.lower() == ".txt" and p.is_file())
         if not paths:
-            raise NgsimError(f"raw_dir '{raw_dir}' holds no NGSIM trajectory file (*.txt): expected {expected_names()}")
+            raise NgsimError(
+                f"raw_dir '{raw_dir}' holds no NGSIM trajectory file (*.txt): expected {expected_names()}"
+            )
     else:
         paths = [raw_dir / n for n in names]
         for p in paths:
@@ -109,9 +111,13 @@ def find_files(raw_dir: Path, names: list[str] | None = None) -> list[tuple[Peri
     for path in paths:
         period = period_of(path.name)
         if period is None:
-            raise NgsimError(f"'{path}': not an NGSIM US-101 / I-80 trajectory file name; expected {expected_names()}")
+            raise NgsimError(
+                f"'{path}': not an NGSIM US-101 / I-80 trajectory file name; expected {expected_names()}"
+            )
         if period.ds_id in found:
-            raise NgsimError(f"'{path}' and '{found[period.ds_id][1]}' are both period {period.key}: keep one")
+            raise NgsimError(
+                f"'{path}' and '{found[period.ds_id][1]}' are both period {period.key}: keep one"
+            )
         found[period.ds_id] = (period, path)
     return [found[k] for k in sorted(found)]
 
@@ -145,19 +151,28 @@ def read_file(period: Period, path: Path) -> NgsimFile:
     digest = hashlib.sha256(data).hexdigest()
     first = data[: data.find(b"\n") if b"\n" in data else len(data)].split()
     if not first:
-        raise NgsimError(f"'{path}': empty first line, not an NGSIM trajectory file (18 columns {', '.join(COLUMNS)})")
+        raise NgsimError(
+            f"'{path}': empty first line, not an NGSIM trajectory file (18 columns {', '.join(COLUMNS)})"
+        )
     header = not all(_NUMBER.match(t) for t in first)
     if header and [t.decode(errors="replace").lower() for t in first] != [c.lower() for c in COLUMNS]:
         raise NgsimError(
-            f"'{path}': line 1 is neither NGSIM trajectory data nor its header: expected 18 whitespace-separated "
-            f"numbers ({' '.join(COLUMNS)})"
+            f"'{path}': line 1 is neither NGSIM trajectory data nor its header: expected 18 "
+            f"whitespace-separated numbers ({' '.join(COLUMNS)})"
         )
     if not header and len(first) != len(COLUMNS):
-        raise NgsimError(f"'{path}': line 1 has {len(first)} columns, expected the 18 of NGSIM ({' '.join(COLUMNS)})")
+        raise NgsimError(
+            f"'{path}': line 1 has {len(first)} columns, expected the 18 of NGSIM ({' '.join(COLUMNS)})"
+        )
     try:
         df = pd.read_csv(
-            io.BytesIO(data), sep=r"\s+", header=None, names=list(COLUMNS), skiprows=int(header),
-            dtype=np.float64, engine="c",
+            io.BytesIO(data),
+            sep=r"\s+",
+            header=None,
+            names=list(COLUMNS),
+            skiprows=int(header),
+            dtype=np.float64,
+            engine="c",
         )
     except pd.errors.ParserError as exc:
         raise NgsimError(f"'{path}': not the NGSIM format: {str(exc).strip().splitlines()[-1]}") from None
@@ -176,12 +191,14 @@ def read_file(period: Period, path: Path) -> NgsimFile:
     for c in ("Vehicle_ID", "Frame_ID", "Lane_ID"):
         v = cols[c]
         if np.any(v != np.round(v)) or v.min() < 0:
-            raise NgsimError(f"'{path}': {c} holds values that are not whole non-negative numbers: not NGSIM data")
+            raise NgsimError(
+                f"'{path}': {c} holds values that are not whole non-negative numbers: not NGSIM data"
+            )
     length = float(np.median(cols["v_Length"]))
     if length < MIN_FT_VEHICLE_LENGTH:
         raise NgsimError(
-            f"'{path}': median vehicle length {length:.2f} looks like metres; the raw NGSIM files are in feet "
-            "(convert them back, or leave this file out)"
+            f"'{path}': median vehicle length {length:.2f} looks like metres; the raw NGSIM files are in "
+            "feet (convert them back, or leave this file out)"
         )
     return NgsimFile(
         period=period,
@@ -252,7 +269,7 @@ def period_tables(f: NgsimFile, rules: ReferenceRules, progress: bool = False) -
     first_pos = first[inverse.reshape(-1)]
     lat_s = np.empty(n, dtype=np.int64)
     lon_s = np.empty(n, dtype=np.int64)
-    for s, e in zip(starts, ends):
+    for s, e in zip(starts, ends, strict=True):
         lat_s[s:e] = lateral_labels(lane_s[s:e], rules.labels, left_step=rules.grid.left_step)
         lon_s[s:e] = longitudinal_labels(y_s[s:e], rules.labels, speed_ratio=True)
     length = ends - starts
@@ -270,16 +287,32 @@ def period_tables(f: NgsimFile, rules: ReferenceRules, progress: bool = False) -
     rows = np.flatnonzero(keep)
     traj = np.zeros((len(rows), N_TRAJ_META + rules.grid.size))
     traj[:, :N_TRAJ_META] = np.column_stack(
-        [np.full(len(rows), f.period.ds_id), veh[rows], frame[rows], x[rows], y[rows], lane[rows], lat[rows], lon[rows]]
+        [
+            np.full(len(rows), f.period.ds_id),
+            veh[rows],
+            frame[rows],
+            x[rows],
+            y[rows],
+            lane[rows],
+            lat[rows],
+            lon[rows],
+        ]
     )
     out_row = np.full(n, -1, dtype=np.int64)
     out_row[rows] = np.arange(len(rows))
     # Social grids frame by frame, among every row of the frame; the later file row wins a shared cell.
     by_frame = np.argsort(frame, kind="stable")
     fcut = np.flatnonzero(np.diff(frame[by_frame])) + 1
-    bounds = zip(np.r_[0, fcut], np.r_[fcut, n])
-    for s, e in tqdm(bounds, total=len(fcut) + 1, desc=f"{f.period.key:>15}", unit="frame", disable=not progress,
-                     leave=True, mininterval=0.5):
+    bounds = zip(np.r_[0, fcut], np.r_[fcut, n], strict=True)
+    for s, e in tqdm(
+        bounds,
+        total=len(fcut) + 1,
+        desc=f"{f.period.key:>15}",
+        unit="frame",
+        disable=not progress,
+        leave=True,
+        mininterval=0.5,
+    ):
         members = by_frame[s:e]
         targets = np.flatnonzero(keep[members])
         if len(targets) == 0:
@@ -314,7 +347,9 @@ def split_period(p: PeriodTables, rules: ReferenceRules) -> dict[str, SplitData]
         sel = (p.track_veh > lo) & (p.track_veh <= hi)
         length = p.track_length[sel]
         tracks = Tracks(
-            keys=np.column_stack([np.full(int(sel.sum()), p.ds_id), p.track_veh[sel]]).astype(np.int64).reshape(-1, 2),
+            keys=np.column_stack([np.full(int(sel.sum()), p.ds_id), p.track_veh[sel]])
+            .astype(np.int64)
+            .reshape(-1, 2),
             start=np.concatenate([[0], np.cumsum(length)[:-1]]).astype(np.int64),
             length=length,
             data=p.track_data[:, sel[col_track]],

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from datagen import highd, ngsim
+from datagen import highd
 
 NGSIM_FMT = "%d %d %d %d %.3f %.3f %.3f %.3f %.1f %.1f %d %.2f %.2f %d %d %d %.2f %.2f"
 
@@ -43,10 +43,24 @@ def ngsim_rows(vehicles: list[NgsimVehicle]) -> np.ndarray:
         out.append(
             np.column_stack(
                 [
-                    np.full(n, v.vid), frames, np.full(n, n), 1118846980200 + frames * 100,
-                    np.broadcast_to(v.x, (n,)), y, 6451137.641 + y, 1873344.622 + np.broadcast_to(v.x, (n,)),
-                    np.full(n, v.length), np.full(n, v.width), np.full(n, 2), vel, acc,
-                    np.broadcast_to(v.lane, (n,)), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n),
+                    np.full(n, v.vid),
+                    frames,
+                    np.full(n, n),
+                    1118846980200 + frames * 100,
+                    np.broadcast_to(v.x, (n,)),
+                    y,
+                    6451137.641 + y,
+                    1873344.622 + np.broadcast_to(v.x, (n,)),
+                    np.full(n, v.length),
+                    np.full(n, v.width),
+                    np.full(n, 2),
+                    vel,
+                    acc,
+                    np.broadcast_to(v.lane, (n,)),
+                    np.zeros(n),
+                    np.zeros(n),
+                    np.zeros(n),
+                    np.zeros(n),
                 ]
             )
         )
@@ -78,7 +92,12 @@ class HighdVehicle:
 class HighdRecording:
     rid: int
     vehicles: list[HighdVehicle]
-    upper: tuple[float, ...] = (4.40, 8.20, 11.90, 15.70)  # the upper half's lane markings (image y, m): 3 lanes
+    upper: tuple[float, ...] = (
+        4.40,
+        8.20,
+        11.90,
+        15.70,
+    )  # the upper half's lane markings (image y, m): 3 lanes
     lower: tuple[float, ...] = (20.10, 23.90, 27.60, 31.50)
     frame_rate: int = 25
     meta_extra: dict = field(default_factory=dict)
@@ -104,8 +123,14 @@ def write_highd(raw_dir: Path, rec: HighdRecording, drop: tuple[str, ...] = ()) 
         xv = np.gradient(x, dt) if n > 1 else np.zeros(n)
         yv = np.gradient(y, dt) if n > 1 else np.zeros(n)
         given = {
-            "frame": np.asarray(v.frames, dtype=np.int64), "id": np.full(n, v.vid), "x": x, "y": y,
-            "width": np.full(n, v.width), "height": np.full(n, v.height), "xVelocity": xv, "yVelocity": yv,
+            "frame": np.asarray(v.frames, dtype=np.int64),
+            "id": np.full(n, v.vid),
+            "x": x,
+            "y": y,
+            "width": np.full(n, v.width),
+            "height": np.full(n, v.height),
+            "xVelocity": xv,
+            "yVelocity": yv,
             "xAcceleration": np.gradient(xv, dt) if n > 1 else np.zeros(n),
             "laneId": _lane_id(y + v.height / 2, rec),
         }
@@ -114,10 +139,22 @@ def write_highd(raw_dir: Path, rec: HighdRecording, drop: tuple[str, ...] = ()) 
         speed = np.abs(xv)
         meta.append(
             {
-                "id": v.vid, "width": v.width, "height": v.height, "initialFrame": int(v.frames[0]),
-                "finalFrame": int(v.frames[-1]), "numFrames": n, "class": v.cls, "drivingDirection": v.direction,
-                "traveledDistance": float(abs(x[-1] - x[0])), "minXVelocity": speed.min(), "maxXVelocity": speed.max(),
-                "meanXVelocity": speed.mean(), "minDHW": -1, "minTHW": -1, "minTTC": -1, "numLaneChanges": 0,
+                "id": v.vid,
+                "width": v.width,
+                "height": v.height,
+                "initialFrame": int(v.frames[0]),
+                "finalFrame": int(v.frames[-1]),
+                "numFrames": n,
+                "class": v.cls,
+                "drivingDirection": v.direction,
+                "traveledDistance": float(abs(x[-1] - x[0])),
+                "minXVelocity": speed.min(),
+                "maxXVelocity": speed.max(),
+                "meanXVelocity": speed.mean(),
+                "minDHW": -1,
+                "minTHW": -1,
+                "minTTC": -1,
+                "numLaneChanges": 0,
             }
         )
     tracks = pd.DataFrame({c: np.concatenate(v) for c, v in cols.items()})
@@ -129,10 +166,19 @@ def write_highd(raw_dir: Path, rec: HighdRecording, drop: tuple[str, ...] = ()) 
         "recordingMeta": raw_dir / f"{rec.rid:02d}_recordingMeta.csv",
     }
     recording = {
-        "id": rec.rid, "frameRate": rec.frame_rate, "locationId": 2, "speedLimit": -1.0, "month": "09.2017",
-        "weekDay": "Wed", "startTime": "08:38", "duration": float(tracks["frame"].max()) / rec.frame_rate,
-        "totalDrivenDistance": 0.0, "totalDrivenTime": 0.0, "numVehicles": len(rec.vehicles),
-        "numCars": sum(v.cls == "Car" for v in rec.vehicles), "numTrucks": sum(v.cls == "Truck" for v in rec.vehicles),
+        "id": rec.rid,
+        "frameRate": rec.frame_rate,
+        "locationId": 2,
+        "speedLimit": -1.0,
+        "month": "09.2017",
+        "weekDay": "Wed",
+        "startTime": "08:38",
+        "duration": float(tracks["frame"].max()) / rec.frame_rate,
+        "totalDrivenDistance": 0.0,
+        "totalDrivenTime": 0.0,
+        "numVehicles": len(rec.vehicles),
+        "numCars": sum(v.cls == "Car" for v in rec.vehicles),
+        "numTrucks": sum(v.cls == "Truck" for v in rec.vehicles),
         "upperLaneMarkings": ";".join(f"{m:.2f}" for m in rec.upper),
         "lowerLaneMarkings": ";".join(f"{m:.2f}" for m in rec.lower),
         **rec.meta_extra,
@@ -140,9 +186,13 @@ def write_highd(raw_dir: Path, rec: HighdRecording, drop: tuple[str, ...] = ()) 
     if "tracks" not in drop:
         tracks[list(highd.TRACKS_COLUMNS)].to_csv(paths["tracks"], index=False, float_format="%.2f")
     if "tracksMeta" not in drop:
-        pd.DataFrame(meta)[list(highd.TRACKS_META_COLUMNS)].to_csv(paths["tracksMeta"], index=False, float_format="%.2f")
+        pd.DataFrame(meta)[list(highd.TRACKS_META_COLUMNS)].to_csv(
+            paths["tracksMeta"], index=False, float_format="%.2f"
+        )
     if "recordingMeta" not in drop:
-        pd.DataFrame([recording])[list(highd.RECORDING_META_COLUMNS)].to_csv(paths["recordingMeta"], index=False)
+        pd.DataFrame([recording])[list(highd.RECORDING_META_COLUMNS)].to_csv(
+            paths["recordingMeta"], index=False
+        )
     return paths
 
 
@@ -174,8 +224,9 @@ def synthetic_ngsim_period(n_vehicles: int = 2200, seed: int = 0, road: str = "u
     return ngsim_rows(out)
 
 
-def synthetic_highd_recording(rid: int = 1, duration_s: float = 120.0, headway_s: float = 2.5, seed: int = 0,
-                              frame_rate: int = 25) -> HighdRecording:
+def synthetic_highd_recording(
+    rid: int = 1, duration_s: float = 120.0, headway_s: float = 2.5, seed: int = 0, frame_rate: int = 25
+) -> HighdRecording:
     """Both halves of a 420 m highD scene with 3 lanes each: vehicles entering every ``headway_s`` per lane
     (on average) at 22-38 m/s, some changing lanes over 4 s or braking; trucks 15 %."""
     rng = np.random.default_rng(seed)
@@ -206,7 +257,11 @@ def synthetic_highd_recording(rid: int = 1, duration_s: float = 120.0, headway_s
                     ramp = np.clip((tau - c0) / 4.0, 0, 1)
                     yc = centers[lane] + (centers[to] - centers[lane]) * 0.5 * (1 - np.cos(np.pi * ramp))
                 frames = int(round(t * frame_rate)) + 1 + np.arange(n)
-                x = length - s if direction == 1 else s - w  # the box's left edge; the front is x (upper) or x + w
-                rec.vehicles.append(HighdVehicle(vid, frames, x, yc - h / 2, direction, w, h, "Truck" if truck else "Car"))
+                x = (
+                    length - s if direction == 1 else s - w
+                )  # the box's left edge; the front is x (upper) or x + w
+                rec.vehicles.append(
+                    HighdVehicle(vid, frames, x, yc - h / 2, direction, w, h, "Truck" if truck else "Car")
+                )
                 t += rng.exponential(headway_s) + 0.8
     return rec

@@ -11,16 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.io import loadmat
-
 from conftest import ROOT, compose_config
-from datagen import highd
-from datagen.conversion import ConvertError, convert
-from datagen.dataset import N_TRAJ_META, load_meta, load_split
-from datagen.grid import GridSpec, social_grid
-from datagen.highd import HighdError
-from datagen.labels import BRAKING, KEEP, LEFT_CHANGE, NORMAL, RIGHT_CHANGE, LabelSpec, longitudinal_labels
-from datagen.ngsim import NgsimError
 from raw_formats import (
     HighdRecording,
     HighdVehicle,
@@ -30,13 +21,25 @@ from raw_formats import (
     write_highd,
     write_ngsim,
 )
+from scipy.io import loadmat
+
+from datagen import highd
+from datagen.conversion import ConvertError, convert
+from datagen.dataset import N_TRAJ_META, load_meta, load_split
+from datagen.grid import GridSpec, social_grid
+from datagen.highd import HighdError
+from datagen.labels import BRAKING, KEEP, LEFT_CHANGE, NORMAL, RIGHT_CHANGE, LabelSpec, longitudinal_labels
+from datagen.ngsim import NgsimError
 
 NGSIM_GRID = 13
 
 
 def run_convert(source: str, raw: Path, out: Path, *extra: str) -> dict:
-    return convert(compose_config("convert", [f"source={source}", f"raw_dir={raw}", f"out_dir={out}", "progress=false",
-                                              *extra]))
+    return convert(
+        compose_config(
+            "convert", [f"source={source}", f"raw_dir={raw}", f"out_dir={out}", "progress=false", *extra]
+        )
+    )
 
 
 def vehicle(vid: int, lane, y, f0: int = 100, n: int | None = None) -> NgsimVehicle:
@@ -66,7 +69,11 @@ def ngsim_labels(tmp_path_factory):
     vs = [
         vehicle(1, np.where(k < 100, 2, 1), 100 + 3.0 * k),
         vehicle(2, 3, 300 + np.where(k <= 120, 4.0 * k, 480 + 2.0 * (k - 120))),
-        vehicle(3, 4, 200 + np.where(k < 60, 2.0 * k, np.where(k < 100, 120 - 0.1 * (k - 60), 116 + 2.0 * (k - 100)))),
+        vehicle(
+            3,
+            4,
+            200 + np.where(k < 60, 2.0 * k, np.where(k < 100, 120 - 0.1 * (k - 60), 116 + 2.0 * (k - 100))),
+        ),
     ]
     vs += [vehicle(v, 1 + v % 5, 50.0 * v + 3.0 * k) for v in range(4, 11)]
     rows = ngsim_rows(vs)
@@ -109,8 +116,18 @@ def test_ngsim_braking_by_the_reference_ratio_rule(ngsim_labels):
 def test_ngsim_neighbours_land_in_the_reference_cells(tmp_path):
     # I-80 16:00 (dsId 4); everyone at 3 ft per frame, so the offsets hold over the whole track.
     k = np.arange(100)
-    place = {1: (3, 500.0), 2: (2, 530.0), 3: (3, 455.0), 4: (4, 507.4), 5: (2, 589.9), 6: (2, 591.0),
-             7: (5, 500.0), 8: (2, 440.0), 9: (2, 442.0), 10: (7, 600.0)}
+    place = {
+        1: (3, 500.0),
+        2: (2, 530.0),
+        3: (3, 455.0),
+        4: (4, 507.4),
+        5: (2, 589.9),
+        6: (2, 591.0),
+        7: (5, 500.0),
+        8: (2, 440.0),
+        9: (2, 442.0),
+        10: (7, 600.0),
+    }
     vs = [vehicle(v, lane, y0 + 3.0 * k) for v, (lane, y0) in place.items()]
     raw = tmp_path / "raw"
     write_ngsim(raw / "i80-1600-1615.txt", ngsim_rows(vs))
@@ -120,7 +137,8 @@ def test_ngsim_neighbours_land_in_the_reference_cells(tmp_path):
     assert row[0] == 4
     grid = row[N_TRAJ_META:].astype(int)
     expected = np.zeros(3 * NGSIM_GRID, dtype=int)
-    # the reference's 1 + round((y + 90) / 15) within +-90 ft: left lane (id 2) cells 1..13, own 14..26, right 27..39
+    # the reference's 1 + round((y + 90) / 15) within +-90 ft: left lane (id 2) cells 1..13, own 14..26,
+    # right 27..39 (here from 0)
     expected[0 + 8] = 2  # 30 ft ahead, left
     expected[0 + 12] = 5  # 89.9 ft ahead, left (591 ft, 91 ahead, is outside)
     expected[0 + 2] = 9  # 60 and 58 ft behind, left: both round into one cell, the later file row (9) wins
@@ -128,8 +146,16 @@ def test_ngsim_neighbours_land_in_the_reference_cells(tmp_path):
     expected[2 * NGSIM_GRID + 6] = 4  # 7.4 ft ahead, right
     np.testing.assert_array_equal(grid, expected)
     # the recorder's rule (no priority) would keep vehicle 8, exactly at its cell's center
-    assert social_grid(np.array([3, 2, 2]), np.array([500.0, 440.0, 442.0]), np.array([1, 8, 9]),
-                       GridSpec(13, 15.0, 3, -1), np.array([0]))[0, 2] == 8
+    assert (
+        social_grid(
+            np.array([3, 2, 2]),
+            np.array([500.0, 440.0, 442.0]),
+            np.array([1, 8, 9]),
+            GridSpec(13, 15.0, 3, -1),
+            np.array([0]),
+        )[0, 2]
+        == 8
+    )
     # I-80 keeps lane 7 (its on-ramp)
     assert set(rows_of(load_split(tmp_path / "out", "test"), 10)[:, 5]) == {7}
 
@@ -166,8 +192,13 @@ def test_ngsim_conversion_is_byte_deterministic(tmp_path, ngsim_labels):
     out, meta, _ = ngsim_labels
     again = run_convert("ngsim", out.parent / "raw", tmp_path / "again")
     assert again["digest"] == meta["digest"]
-    assert meta["source"]["name"] == "ngsim" and meta["units"]["length"] == "ft" and meta["frame_rate_hz"] == 10
-    assert meta["datasets"][0]["file"] == "trajectories-0750am-0805am.txt" and len(meta["datasets"][0]["sha256"]) == 64
+    assert (
+        meta["source"]["name"] == "ngsim" and meta["units"]["length"] == "ft" and meta["frame_rate_hz"] == 10
+    )
+    assert (
+        meta["datasets"][0]["file"] == "trajectories-0750am-0805am.txt"
+        and len(meta["datasets"][0]["sha256"]) == 64
+    )
 
 
 def test_ngsim_bad_inputs_are_one_line_errors_and_write_nothing(tmp_path):
@@ -184,8 +215,11 @@ def test_ngsim_bad_inputs_are_one_line_errors_and_write_nothing(tmp_path):
     a = tmp_path / "a"
     write_ngsim(a / "us101-0750-0805.txt", good)
     write_ngsim(a / "trajectories-0400.txt", good)
-    fails(a, r"trajectories-0400.txt': not an NGSIM .* expected .*trajectories-0750am-0805am.txt or us101-0750-0805.txt"
-             r".*trajectories-0515-0530.txt or i80-1715-1730.txt")
+    fails(
+        a,
+        r"trajectories-0400.txt': not an NGSIM .* expected .*trajectories-0750am-0805am.txt or "
+        r"us101-0750-0805.txt.*trajectories-0515-0530.txt or i80-1715-1730.txt",
+    )
     b = tmp_path / "b"
     write_ngsim(b / "us101-0750-0805.txt", good)
     write_ngsim(b / "trajectories-0750am-0805am.txt", good)
@@ -214,8 +248,13 @@ def test_ngsim_bad_inputs_are_one_line_errors_and_write_nothing(tmp_path):
         run_convert("ngsim", e, out)
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     # the command line: one line on stderr, non-zero exit
-    p = subprocess.run([sys.executable, "datagen/convert.py", "source=ngsim", f"raw_dir={c}", f"out_dir={tmp_path / 'cli'}"],
-                       cwd=ROOT, capture_output=True, text=True, timeout=120)
+    p = subprocess.run(
+        [sys.executable, "datagen/convert.py", "source=ngsim", f"raw_dir={c}", f"out_dir={tmp_path / 'cli'}"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert p.returncode != 0 and not (tmp_path / "cli").exists()
     assert p.stderr.strip().splitlines() == [
         f"error: '{c / 'i80-1700-1715.txt'}': line 3 has fewer than the 18 columns of NGSIM (1 such lines)"
@@ -227,8 +266,16 @@ MARK_UP = (4.0, 8.0, 12.0, 16.0)  # upper half: lane centres 6, 10, 14 (14 next 
 MARK_LO = (20.0, 24.0, 28.0, 32.0)  # lower half: lane centres 22 (next to the median), 26, 30
 
 
-def hd_vehicle(vid: int, direction: int, y_center, x_front0: float, speed: float = 30.0, seconds: float = 20.0,
-               width: float = 4.5, height: float = 2.0) -> HighdVehicle:
+def hd_vehicle(
+    vid: int,
+    direction: int,
+    y_center,
+    x_front0: float,
+    speed: float = 30.0,
+    seconds: float = 20.0,
+    width: float = 4.5,
+    height: float = 2.0,
+) -> HighdVehicle:
     """A vehicle at 25 Hz from frame 1 (t = frame / 25 s), its front bumper at ``x_front0`` at frame 0."""
     frames = np.arange(1, int(seconds * 25) + 1)
     t = frames / 25.0
@@ -243,8 +290,12 @@ def hd_vehicle(vid: int, direction: int, y_center, x_front0: float, speed: float
 def carriageways(raw: Path, rid: int = 1, stride: int = 1) -> dict[int, highd.CarriagewayTables]:
     rec = highd.read_recording(rid, highd.find_recordings(raw)[rid])
     cfg = compose_config("convert", ["source=highd", f"source.samples.anchor_stride={stride}"]).source
-    rules = highd.HighdRules(GridSpec(), LabelSpec(**{k: v for k, v in cfg.labels.items() if k != "_target_"}),
-                             highd.SampleSpec(30, 1, stride), 10)
+    rules = highd.HighdRules(
+        GridSpec(),
+        LabelSpec(**{k: v for k, v in cfg.labels.items() if k != "_target_"}),
+        highd.SampleSpec(30, 1, stride),
+        10,
+    )
     return {cw.direction: highd.carriageway_tables(cw, rules) for cw in highd.carriageways(rec, 10)}
 
 
@@ -307,8 +358,14 @@ def test_highd_lane_change_and_neighbours_by_the_recorder_rules(tmp_path):
     np.testing.assert_array_equal(row, expected)
     # after the change vehicle 3 is in its own lane, 9 m behind, and 4 is in the left lane
     row = r[frames == 260][0, N_TRAJ_META:].astype(int)
-    assert row[g.cell_index(0, -9.0)] == 3 and row[g.cell_index(+1, 0.0)] == 4 and row[g.cell_index(-1, 18.0)] == 2
-    assert np.all(t.traj[:, 0] == 2) and 5 not in t.traj[:, N_TRAJ_META:]  # the other carriageway is not a neighbour
+    assert (
+        row[g.cell_index(0, -9.0)] == 3
+        and row[g.cell_index(+1, 0.0)] == 4
+        and row[g.cell_index(-1, 18.0)] == 2
+    )
+    assert (
+        np.all(t.traj[:, 0] == 2) and 5 not in t.traj[:, N_TRAJ_META:]
+    )  # the other carriageway is not a neighbour
     assert RIGHT_CHANGE not in r[:, 6]
 
 
@@ -321,8 +378,13 @@ def highd_raw(tmp_path_factory) -> Path:
 
 
 def test_highd_splits_are_disjoint_by_time_and_by_recording(tmp_path, highd_raw):
-    meta = run_convert("highd", highd_raw, tmp_path / "time", "source.recordings=[1]",
-                       "source.split.fractions=[0.5,0.25,0.25]")
+    meta = run_convert(
+        "highd",
+        highd_raw,
+        tmp_path / "time",
+        "source.recordings=[1]",
+        "source.split.fractions=[0.5,0.25,0.25]",
+    )
     splits = {s: load_split(tmp_path / "time", s) for s in ("train", "val", "test")}
     c1, c2 = meta["source"]["split"]["frame_cuts"]["01"]
     owners: dict = {}
@@ -340,16 +402,31 @@ def test_highd_splits_are_disjoint_by_time_and_by_recording(tmp_path, highd_raw)
         for ds in np.unique(d.traj[:, 0]).astype(int):
             named = np.unique(d.traj[d.traj[:, 0] == ds, N_TRAJ_META:])
             assert np.all(d.tracks.find(np.full(len(named[named > 0]), ds), named[named > 0]) >= 0)
-    assert meta["source"]["split"]["vehicles_in_no_split"] > 0 and set(owners.values()) == {"train", "val", "test"}
-    meta = run_convert("highd", highd_raw, tmp_path / "rec", "source.split.by=recording",
-                       "source.split.fractions=[0.4,0.3,0.3]")
+    assert meta["source"]["split"]["vehicles_in_no_split"] > 0 and set(owners.values()) == {
+        "train",
+        "val",
+        "test",
+    }
+    meta = run_convert(
+        "highd",
+        highd_raw,
+        tmp_path / "rec",
+        "source.split.by=recording",
+        "source.split.fractions=[0.4,0.3,0.3]",
+    )
     assert meta["source"]["split"]["recordings"] == {"train": [1], "val": [2], "test": [3]}
     for s, rid in (("train", 1), ("val", 2), ("test", 3)):
         d = load_split(tmp_path / "rec", s)
         assert set(np.unique(d.traj[:, 0]).astype(int)) == {2 * (rid - 1) + 1, 2 * (rid - 1) + 2}
         assert set(d.tracks.keys[:, 0]) == {2 * (rid - 1) + 1, 2 * (rid - 1) + 2}
-    with pytest.raises(HighdError, match=r"split.by=recording: 2 recording\(s\) leave the test split empty; convert at least 6 recordings"):
-        run_convert("highd", highd_raw, tmp_path / "two", "source.split.by=recording", "source.recordings=[1,2]")
+    with pytest.raises(
+        HighdError,
+        match=r"split.by=recording: 2 recording\(s\) leave the test split empty; convert at least 6 "
+        r"recordings",
+    ):
+        run_convert(
+            "highd", highd_raw, tmp_path / "two", "source.split.by=recording", "source.recordings=[1,2]"
+        )
     assert not (tmp_path / "two").exists()
 
 
@@ -392,16 +469,19 @@ def test_highd_bad_inputs_are_one_line_errors_and_write_nothing(tmp_path):
     fails(e, r"01_tracks.csv': \d+% of the positions lie off their drivingDirection's lane markings")
     f = tmp_path / "f"
     write_highd(f, rec)
-    fails(f, r"the val split has no samples \(recordings 01\): convert more data", ConvertError)  # 20 s of traffic: no vehicle lies inside the val window
+    fails(
+        f, r"the val split has no samples \(recordings 01\): convert more data", ConvertError
+    )  # 20 s of traffic: no vehicle lies inside the val window
     with pytest.raises(HighdError, match=r"has no recording 07: it holds \[1\]"):
         run_convert("highd", f, out, "source.recordings=[7]")
 
 
 # ------------------------------------------------------------------------------------- training on it
 def test_converted_sets_train_one_tiny_epoch_and_evaluate(tmp_path, ngsim_labels, highd_raw):
+    from test_cslstm_train import tiny_cfg
+
     from cslstm.evaluate import run as evaluate
     from cslstm.train import run as train
-    from test_cslstm_train import tiny_cfg
 
     hd = tmp_path / "hd"
     run_convert("highd", highd_raw, hd, "source.recordings=[1]", "source.split.fractions=[0.5,0.25,0.25]")
@@ -411,16 +491,39 @@ def test_converted_sets_train_one_tiny_epoch_and_evaluate(tmp_path, ngsim_labels
         assert side["dataset"]["digest"] == load_meta(root)["digest"]
         assert side["units"]["length"] == {"ngsim": "ft", "highd": "m"}[data]
         assert np.isfinite(side["test_metrics"]["rmse_m"]["cslstm"]).all()
-        res = evaluate(compose_config("cslstm_evaluate", [f"checkpoint={work / 'ck' / 'cslstm.pt'}", f"data={data}",
-                                                          f"data.root={root}", f"out_dir={work / 'ev'}", "plot=false"]))
+        res = evaluate(
+            compose_config(
+                "cslstm_evaluate",
+                [
+                    f"checkpoint={work / 'ck' / 'cslstm.pt'}",
+                    f"data={data}",
+                    f"data.root={root}",
+                    f"out_dir={work / 'ev'}",
+                    "plot=false",
+                ],
+            )
+        )
         assert json.loads((work / "ev" / "metrics.json").read_text())["rmse_m"] == res["rmse_m"]
         assert res["n_samples"] > 0 and np.isfinite(res["rmse_m"]["frozen_time"]).all()
 
 
 def test_highd_from_the_command_line(tmp_path, highd_raw):
-    p = subprocess.run([sys.executable, "datagen/convert.py", "source=highd", f"raw_dir={highd_raw}",
-                        f"out_dir={tmp_path / 'hd'}", "source.recordings=[1]", "source.split.fractions=[0.5,0.25,0.25]",
-                        "progress=false"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "datagen/convert.py",
+            "source=highd",
+            f"raw_dir={highd_raw}",
+            f"out_dir={tmp_path / 'hd'}",
+            "source.recordings=[1]",
+            "source.split.fractions=[0.5,0.25,0.25]",
+            "progress=false",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert p.returncode == 0, p.stderr[-2000:]
     assert "converted 2 highd dataset(s)" in p.stdout
     meta = load_meta(tmp_path / "hd")
