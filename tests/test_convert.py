@@ -5,6 +5,7 @@ published formats, checked against the reference preprocessing's rules (NGSIM) a
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -188,6 +189,21 @@ def test_ngsim_lanes_split_and_tracks_follow_the_reference(tmp_path):
     assert m["tracks"][0, 0].size == 0
 
 
+def test_ngsim_a_repeated_frame_takes_the_labels_of_its_first_row(tmp_path):
+    # Frame 150 appears twice (rows 50 and 51 of the track); the lane changes 2 -> 1 at row 91, so row 51
+    # is the first of the +-40-row window. The reference labels each row at its frame's first row (50).
+    frames = np.r_[np.arange(100, 151), 150, np.arange(151, 300)]
+    k = np.arange(len(frames))
+    v = NgsimVehicle(1, frames, np.full(len(k), 18.0), 100 + 3.0 * k, np.where(k < 91, 2, 1))
+    others = [vehicle(i, 3, 50.0 * i + 3.0 * np.arange(200)) for i in range(2, 11)]
+    raw = tmp_path / "raw"
+    write_ngsim(raw / "us101-0820-0835.txt", ngsim_rows([v, *others]))
+    run_convert("ngsim", raw, tmp_path / "out", "format=npz")
+    r = rows_of(load_split(tmp_path / "out", "train"), 1)
+    assert list(r[r[:, 2] == 150][:, 6]) == [KEEP, KEEP]
+    assert r[r[:, 2] == 151][0, 6] == LEFT_CHANGE and r[r[:, 2] == 149][0, 6] == KEEP
+
+
 def test_ngsim_conversion_is_byte_deterministic(tmp_path, ngsim_labels):
     out, meta, _ = ngsim_labels
     again = run_convert("ngsim", out.parent / "raw", tmp_path / "again")
@@ -240,6 +256,14 @@ def test_ngsim_bad_inputs_are_one_line_errors_and_write_nothing(tmp_path):
     write_ngsim(e / "i80-1700-1715.txt", metres)
     fails(e, r"i80-1700-1715.txt': median vehicle length 4.6\d looks like metres")
     fails(tmp_path / "nothing", "raw_dir .* is not a folder", ConvertError)
+    with pytest.raises(
+        ConvertError, match=r"raw_dir is not set: python datagen/convert.py source=ngsim raw_dir=DIR"
+    ):
+        convert(compose_config("convert", [f"out_dir={out}"]))
+    # source.files picks files in raw_dir, past ones it does not recognise
+    meta = run_convert("ngsim", a, out, "source.files=[us101-0750-0805.txt]")
+    assert [d["file"] for d in meta["datasets"]] == ["us101-0750-0805.txt"]
+    shutil.rmtree(out)
     # a failed run leaves an older dataset as it was
     write_ngsim(tmp_path / "ok" / "us101-0750-0805.txt", good)
     run_convert("ngsim", tmp_path / "ok", out)
