@@ -63,6 +63,16 @@ def _fractions(value, name: str, n: int) -> tuple[float, ...]:
     return f
 
 
+def _int(value, name: str, low: int) -> int:
+    try:
+        v = int(value)
+    except (TypeError, ValueError):
+        v = None
+    if v is None or v != value or v < low:
+        raise ConvertError(f"{name} must be a whole number >= {low}, got {value}")
+    return v
+
+
 def parse_job(cfg: DictConfig) -> ConvertJob:
     """Check every input before reading a raw file; ``ConvertError`` with one line on the first problem."""
     src = cfg.source
@@ -102,8 +112,8 @@ def parse_job(cfg: DictConfig) -> ConvertJob:
             grid=grid,
             labels=labels,
             merged_lanes={str(k): int(v) for k, v in src.merged_lanes.items()},
-            history_frames=int(src.edge.history_frames),
-            future_frames=int(src.edge.future_frames),
+            history_frames=_int(src.edge.history_frames, "source.edge.history_frames", 0),
+            future_frames=_int(src.edge.future_frames, "source.edge.future_frames", 0),
             split_ids=ids,
         )
         selection = (
@@ -118,19 +128,17 @@ def parse_job(cfg: DictConfig) -> ConvertJob:
         if src.split.by not in ("time", "recording"):
             raise ConvertError(f"source.split.by must be time or recording, got '{src.split.by}'")
         s = src.samples
-        if int(s.anchor_stride) < 1 or int(s.history_frames) < 0 or int(s.min_future_frames) < 0:
-            raise ConvertError(
-                f"source.samples: need anchor_stride >= 1 and non-negative frame counts, got {dict(s)}"
-            )
-        rate = int(src.frame_rate_hz)
-        if rate < 1:
-            raise ConvertError(
-                f"source.frame_rate_hz must be a positive whole number, got {src.frame_rate_hz}"
-            )
+        samples = SampleSpec(
+            _int(s.history_frames, "source.samples.history_frames", 0),
+            _int(s.min_future_frames, "source.samples.min_future_frames", 0),
+            _int(s.anchor_stride, "source.samples.anchor_stride", 1),
+            split,
+        )
+        rate = _int(src.frame_rate_hz, "source.frame_rate_hz", 1)
         rules = highd.HighdRules(
             grid=grid,
             labels=labels,
-            samples=SampleSpec(int(s.history_frames), int(s.min_future_frames), int(s.anchor_stride), split),
+            samples=samples,
             frame_rate_hz=rate,
             split_by=str(src.split.by),
             split=split,

@@ -260,6 +260,10 @@ def test_ngsim_bad_inputs_are_one_line_errors_and_write_nothing(tmp_path):
         ConvertError, match=r"raw_dir is not set: python datagen/convert.py source=ngsim raw_dir=DIR"
     ):
         convert(compose_config("convert", [f"out_dir={out}"]))
+    with pytest.raises(
+        ConvertError, match=r"source.edge.history_frames must be a whole number >= 0, got 2.5"
+    ):
+        run_convert("ngsim", a, out, "source.edge.history_frames=2.5")
     # source.files picks files in raw_dir, past ones it does not recognise
     meta = run_convert("ngsim", a, out, "source.files=[us101-0750-0805.txt]")
     assert [d["file"] for d in meta["datasets"]] == ["us101-0750-0805.txt"]
