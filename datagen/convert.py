@@ -19,7 +19,7 @@ from datagen.ngsim import NgsimError
 def main(cfg: DictConfig) -> None:
     try:
         convert(cfg)
-    except (ConvertError, NgsimError, HighdError, DatasetError) as exc:
+    except (ConvertError, NgsimError, HighdError, DatasetError, OSError) as exc:
         sys.exit(f"error: {exc}")
 
 
