@@ -48,8 +48,16 @@ def main() -> None:
             t0 = time.perf_counter()
             ngsim.read_file(ngsim.PERIODS[0], path)
             read_s = time.perf_counter() - t0
-            cfg = compose("convert", ["source=ngsim", f"raw_dir={raw}", f"out_dir={tmp / 'ngsim_out'}",
-                                      f"format={args.format}", "progress=false"])
+            cfg = compose(
+                "convert",
+                [
+                    "source=ngsim",
+                    f"raw_dir={raw}",
+                    f"out_dir={tmp / 'ngsim_out'}",
+                    f"format={args.format}",
+                    "progress=false",
+                ],
+            )
             t0 = time.perf_counter()
             meta = convert(cfg)
             wall = time.perf_counter() - t0
@@ -68,8 +76,15 @@ def main() -> None:
                 rec = rf.synthetic_highd_recording(1, duration_s=args.highd_seconds, seed=0)
                 files = rf.write_highd(tmp / "highd", rec)
                 n_rows = sum(len(v.frames) for v in rec.vehicles)
-                cfg = compose("convert", ["source=highd", f"raw_dir={tmp / 'highd'}", f"out_dir={tmp / 'highd_out'}",
-                                          "progress=false"])
+                cfg = compose(
+                    "convert",
+                    [
+                        "source=highd",
+                        f"raw_dir={tmp / 'highd'}",
+                        f"out_dir={tmp / 'highd_out'}",
+                        "progress=false",
+                    ],
+                )
                 t0 = time.perf_counter()
                 meta = convert(cfg)
                 wall = time.perf_counter() - t0
