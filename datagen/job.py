@@ -76,7 +76,7 @@ def parse_job(cfg: DictConfig) -> RecordJob:
     if cfg.format not in FORMATS:
         raise ConfigError(f"unknown format '{cfg.format}': use one of {list(FORMATS)}")
     out_dir = Path(str(cfg.out_dir))
-    _check_out_dir(out_dir)
+    check_out_dir(out_dir)
     try:
         road = instantiate(cfg.road)
         grid = instantiate(cfg.grid)
@@ -110,7 +110,7 @@ def parse_job(cfg: DictConfig) -> RecordJob:
     )
 
 
-def _check_out_dir(out_dir: Path) -> None:
+def check_out_dir(out_dir: Path) -> None:
     if out_dir.exists():
         if not out_dir.is_dir():
             raise ConfigError(f"out_dir '{out_dir}' exists and is not a directory: choose another out_dir=")
