@@ -50,7 +50,9 @@ class Windows:
 
     def __post_init__(self) -> None:
         if self.d_s < 1 or self.t_h < self.d_s or self.t_f < self.d_s:
-            raise ValueError(f"need d_s >= 1 and t_h, t_f >= d_s, got t_h={self.t_h} t_f={self.t_f} d_s={self.d_s}")
+            raise ValueError(
+                f"need d_s >= 1 and t_h, t_f >= d_s, got t_h={self.t_h} t_f={self.t_f} d_s={self.d_s}"
+            )
         if self.t_h % self.d_s or self.t_f % self.d_s:
             raise ValueError(f"t_h={self.t_h} and t_f={self.t_f} must be multiples of d_s={self.d_s}")
 
@@ -253,7 +255,9 @@ class BatchSampler(Sampler):
     (so a resumed epoch sees the same batches), sharded over DDP ranks (training: every rank the same
     count of batches; evaluation: every sample once)."""
 
-    def __init__(self, n: int, batch_size: int, shuffle: bool, seed: int = 0, drop_last: bool = False) -> None:
+    def __init__(
+        self, n: int, batch_size: int, shuffle: bool, seed: int = 0, drop_last: bool = False
+    ) -> None:
         self.n = n
         self.batch_size = batch_size
         self.shuffle = shuffle
@@ -277,7 +281,9 @@ class BatchSampler(Sampler):
         """Evaluation (no shuffle) under DDP: rank ``r`` takes the contiguous samples ``[lo, hi)``, so
         every sample is evaluated exactly once and every rank has some (the sums are reduced)."""
         if self.n < world:
-            raise ValueError(f"{self.n} evaluation samples cannot be shared by {world} DDP ranks: use fewer devices")
+            raise ValueError(
+                f"{self.n} evaluation samples cannot be shared by {world} DDP ranks: use fewer devices"
+            )
         return rank * self.n // world, (rank + 1) * self.n // world
 
     def __len__(self) -> int:
@@ -295,7 +301,11 @@ class BatchSampler(Sampler):
                 yield np.arange(k, min(k + self.batch_size, hi))
             return
         # Training: every rank the same number of whole batches of one shared permutation.
-        order = np.random.default_rng(self.seed + self.epoch).permutation(self.n) if self.shuffle else np.arange(self.n)
+        order = (
+            np.random.default_rng(self.seed + self.epoch).permutation(self.n)
+            if self.shuffle
+            else np.arange(self.n)
+        )
         nb = self._n_batches()
         mine = range(rank, (nb // world) * world, world) if world > 1 else range(nb)
         for k in mine:
@@ -326,7 +336,9 @@ def check_meta(root: str, cfg) -> dict | None:
         raise DatasetError(f"{where}: dataset length units '{units}', data config expects '{cfg.units}'")
     rate = meta.get("frame_rate_hz")
     if rate is None or abs(float(rate) - float(cfg.frame_rate_hz)) > 1e-6:
-        raise DatasetError(f"{where}: dataset frame rate {rate} Hz, data config expects {cfg.frame_rate_hz} Hz")
+        raise DatasetError(
+            f"{where}: dataset frame rate {rate} Hz, data config expects {cfg.frame_rate_hz} Hz"
+        )
     g = meta.get("grid") or {}
     want = {k: cfg.grid[k] for k in ("cells", "cell_length", "lanes", "left_step")}
     got = {k: g.get(k) for k in want}
@@ -358,10 +370,18 @@ def load_batches(cfg, split: str) -> TrajectoryBatches:
     ds = TrajectoryBatches(data, windows_from_cfg(cfg), int(cfg.grid.cells), str(path))
     ix = ds.index
     if len(ds) == 0:
-        raise DatasetError(f"'{path}': no usable samples ({len(data.traj)} rows, none with {cfg.t_h} frames of history)")
+        raise DatasetError(
+            f"'{path}': no usable samples ({len(data.traj)} rows, none with {cfg.t_h} frames of history)"
+        )
     log.info(
-        "%s: %d samples (%d rows skipped), %.2f neighbours/sample (%d named but without track, %d without full history)",
-        path, len(ds), ix.n_dropped_rows, len(ix.nbr_col) / len(ds), ix.n_missing_nbrs, ix.n_short_nbrs,
+        "%s: %d samples (%d rows skipped), %.2f neighbours/sample "
+        "(%d named but without track, %d without full history)",
+        path,
+        len(ds),
+        ix.n_dropped_rows,
+        len(ix.nbr_col) / len(ds),
+        ix.n_missing_nbrs,
+        ix.n_short_nbrs,
     )
     return ds
 
@@ -405,7 +425,13 @@ class CSLSTMDataModule(L.LightningDataModule):
         }
 
     def setup(self, stage: str | None = None) -> None:
-        self.prepare(*({"fit": ("train", "val"), "validate": ("val",), "test": ("test",)}.get(stage or "fit", ("train", "val"))))
+        self.prepare(
+            *(
+                {"fit": ("train", "val"), "validate": ("val",), "test": ("test",)}.get(
+                    stage or "fit", ("train", "val")
+                )
+            )
+        )
 
     def train_dataloader(self) -> DataLoader:
         ds = self.splits["train"]
@@ -414,7 +440,9 @@ class CSLSTMDataModule(L.LightningDataModule):
 
     def _eval_loader(self, split: str) -> DataLoader:
         ds = self.splits[split]
-        return _loader(ds, BatchSampler(len(ds), int(self.cfg.eval_batch_size), shuffle=False), int(self.cfg.num_workers))
+        return _loader(
+            ds, BatchSampler(len(ds), int(self.cfg.eval_batch_size), shuffle=False), int(self.cfg.num_workers)
+        )
 
     def val_dataloader(self) -> DataLoader:
         return self._eval_loader("val")

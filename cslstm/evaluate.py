@@ -35,12 +35,18 @@ def run(cfg: DictConfig) -> dict:
     root = str(cfg.data.root)
     units = str(cfg.data.units)
     to_m = length_to_m(units)
-    ex.check_against(side, cfg.checkpoint, grid=cfg.data.grid, frame_rate_hz=float(cfg.data.frame_rate_hz), units=units)
+    ex.check_against(
+        side, cfg.checkpoint, grid=cfg.data.grid, frame_rate_hz=float(cfg.data.frame_rate_hz), units=units
+    )
     meta = check_meta(root, cfg.data)
     digest = (meta or {}).get("digest")
     if digest and side.get("dataset", {}).get("digest") not in (None, digest):
-        log.info("note: %s was trained on dataset %s..., evaluating on %s...", cfg.checkpoint,
-                 str(side["dataset"]["digest"])[:12], digest[:12])
+        log.info(
+            "note: %s was trained on dataset %s..., evaluating on %s...",
+            cfg.checkpoint,
+            str(side["dataset"]["digest"])[:12],
+            digest[:12],
+        )
     win = Windows(int(side["t_h"]), int(side["t_f"]), int(side["d_s"]))
     fmt = cfg.data.get("format") or detect_format(root)
     path = split_path(root, str(cfg.split), fmt)
@@ -50,8 +56,16 @@ def run(cfg: DictConfig) -> dict:
     rate = float(side["frame_rate_hz"])
     vf = int(cfg.frozen_time.velocity_frames)
     res = metrics.evaluate_split(
-        model, ds, horizons_s=tuple(cfg.horizons_s), frame_rate_hz=rate, t_h=win.t_h, t_f=win.t_f, d_s=win.d_s,
-        length_to_m=to_m, velocity_frames=vf, batch_size=int(cfg.data.eval_batch_size),
+        model,
+        ds,
+        horizons_s=tuple(cfg.horizons_s),
+        frame_rate_hz=rate,
+        t_h=win.t_h,
+        t_f=win.t_f,
+        d_s=win.d_s,
+        length_to_m=to_m,
+        velocity_frames=vf,
+        batch_size=int(cfg.data.eval_batch_size),
     )
     res["checkpoint"] = str(cfg.checkpoint)
     res["dataset"] = {"root": root, "split": str(cfg.split), "digest": digest}
@@ -100,7 +114,10 @@ def plot_cases(model, ds, win, rate: float, velocity_frames: int, n: int, to_m: 
         ax.plot(t_fut, fut[i, :, 1] * to_m, "k", label="truth")
         ax.plot(t_fut, ft[i, :, 1] * to_m, "--", color="tab:orange", label="frozen time")
         ax.plot(t_pred, (y0 + mu[i]) * to_m, color="tab:blue", label="CS-LSTM")
-        ax.set_title(f"case {int(pick[i])}: frozen time {err[order][int(qs[i] * (len(order) - 1))] * to_m:.2f} m at {win.t_f / rate:g} s")
+        ax.set_title(
+            f"case {int(pick[i])}: frozen time {err[order][int(qs[i] * (len(order) - 1))] * to_m:.2f} m "
+            f"at {win.t_f / rate:g} s"
+        )
         ax.grid(alpha=0.3)
         if i == 0:
             ax.set_ylabel("longitudinal position (m)")

@@ -157,13 +157,18 @@ def export(net: torch.nn.Module, path: str | os.PathLike, sidecar: dict) -> Path
 def read_sidecar(path: str | os.PathLike) -> dict:
     side = sidecar_path(path)
     if not side.exists():
-        raise CheckpointError(f"missing sidecar '{side}' beside checkpoint '{path}' (export with cslstm/train.py)")
+        raise CheckpointError(
+            f"missing sidecar '{side}' beside checkpoint '{path}' (export with cslstm/train.py)"
+        )
     try:
         meta = json.loads(side.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise CheckpointError(f"corrupt sidecar '{side}': {exc}") from None
     if not isinstance(meta, dict) or meta.get("format") != SIDECAR_FORMAT:
-        raise CheckpointError(f"sidecar '{side}' is not a {SIDECAR_FORMAT} sidecar (format {meta.get('format') if isinstance(meta, dict) else None!r})")
+        raise CheckpointError(
+            f"sidecar '{side}' is not a {SIDECAR_FORMAT} sidecar "
+            f"(format {meta.get('format') if isinstance(meta, dict) else None!r})"
+        )
     for key in ("grid", "t_h", "t_f", "d_s", "frame_rate_hz", "units", "model"):
         if key not in meta:
             raise CheckpointError(f"sidecar '{side}' lacks '{key}'")
@@ -175,13 +180,17 @@ def load(path: str | os.PathLike) -> tuple[torch.jit.ScriptModule, dict]:
     Raises :class:`CheckpointError` (one line naming the file) on anything wrong."""
     path = Path(path)
     if not path.exists():
-        raise CheckpointError(f"missing checkpoint '{path}' (train one with cslstm/train.py, or use the bundled checkpoints/cslstm.pt)")
+        raise CheckpointError(
+            f"missing checkpoint '{path}' (train one with cslstm/train.py, or use the bundled checkpoints/cslstm.pt)"
+        )
     meta = read_sidecar(path)
     try:
         with quiet_jit():
             model = torch.jit.load(str(path), map_location="cpu")
     except Exception as exc:  # zip / pickle / TorchScript errors
-        raise CheckpointError(f"corrupt checkpoint '{path}': {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from None
+        raise CheckpointError(
+            f"corrupt checkpoint '{path}': {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+        ) from None
     model.eval()
     hist_len = int(meta["t_h"]) // int(meta["d_s"]) + 1
     fut_len = int(meta["t_f"]) // int(meta["d_s"])
@@ -191,7 +200,9 @@ def load(path: str | os.PathLike) -> tuple[torch.jit.ScriptModule, dict]:
     nbrs = hist.clone()
     try:
         with torch.no_grad():
-            fut, lat, lon = model(hist, nbrs, torch.zeros(1, dtype=torch.long), torch.tensor([int(g["cells"]) * 3 // 2]))
+            fut, lat, lon = model(
+                hist, nbrs, torch.zeros(1, dtype=torch.long), torch.tensor([int(g["cells"]) * 3 // 2])
+            )
     except Exception as exc:
         raise CheckpointError(
             f"checkpoint '{path}' does not run with its sidecar's shapes (grid {g['cells']} cells, "
@@ -204,9 +215,17 @@ def load(path: str | os.PathLike) -> tuple[torch.jit.ScriptModule, dict]:
     return model, meta
 
 
-def check_against(meta: dict, path: str | os.PathLike, *, grid: dict | None = None, t_h: int | None = None,
-                  t_f: int | None = None, d_s: int | None = None, frame_rate_hz: float | None = None,
-                  units: str | None = None) -> None:
+def check_against(
+    meta: dict,
+    path: str | os.PathLike,
+    *,
+    grid: dict | None = None,
+    t_h: int | None = None,
+    t_f: int | None = None,
+    d_s: int | None = None,
+    frame_rate_hz: float | None = None,
+    units: str | None = None,
+) -> None:
     """Raise :class:`CheckpointError` naming ``path`` if the sidecar differs from the given expectations."""
     where = f"checkpoint '{path}'"
     if grid is not None:
@@ -216,8 +235,12 @@ def check_against(meta: dict, path: str | os.PathLike, *, grid: dict | None = No
             raise CheckpointError(f"{where} was trained on grid {got}, the data config's grid is {want}")
     for name, want in (("t_h", t_h), ("t_f", t_f), ("d_s", d_s)):
         if want is not None and int(meta[name]) != int(want):
-            raise CheckpointError(f"{where} has {name}={meta[name]} frames, the data config has {name}={want}")
+            raise CheckpointError(
+                f"{where} has {name}={meta[name]} frames, the data config has {name}={want}"
+            )
     if frame_rate_hz is not None and abs(float(meta["frame_rate_hz"]) - float(frame_rate_hz)) > 1e-6:
-        raise CheckpointError(f"{where} was trained at {meta['frame_rate_hz']} Hz, the data is {frame_rate_hz} Hz")
+        raise CheckpointError(
+            f"{where} was trained at {meta['frame_rate_hz']} Hz, the data is {frame_rate_hz} Hz"
+        )
     if units is not None and meta["units"].get("length") != units:
         raise CheckpointError(f"{where} works in '{meta['units'].get('length')}', the data is in '{units}'")

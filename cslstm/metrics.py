@@ -21,7 +21,9 @@ HORIZONS_S = (1, 2, 3, 4, 5)
 
 @torch.no_grad()
 def batch_sums(net, batch: dict) -> dict[str, torch.Tensor]:
-    modes, lat_p, lon_p = net.predict_modes(batch["hist"], batch["nbrs"], batch["nbr_batch"], batch["nbr_cell"])
+    modes, lat_p, lon_p = net.predict_modes(
+        batch["hist"], batch["nbrs"], batch["nbr_batch"], batch["nbr_cell"]
+    )
     fut, mask = batch["fut"], batch["fut_mask"]
     n_lat = lat_p.shape[1]
     lat_hat = lat_p.argmax(1)
@@ -60,7 +62,9 @@ def horizon_steps(horizons_s, frame_rate_hz: float, d_s: int, fut_len: int) -> l
     for h in horizons_s:
         frames = h * frame_rate_hz
         if abs(frames - round(frames)) > 1e-6 or round(frames) % d_s or round(frames) // d_s > fut_len:
-            raise ValueError(f"horizon {h} s ({frames} frames) is not a future sample with d_s={d_s}, t_f={fut_len * d_s}")
+            raise ValueError(
+                f"horizon {h} s ({frames} frames) is not a future sample with d_s={d_s}, t_f={fut_len * d_s}"
+            )
         out.append(int(round(frames)) // d_s - 1)
     return out
 
@@ -95,8 +99,19 @@ def finish(total: dict, steps: list[int], length_to_m: float = 1.0) -> dict:
     }
 
 
-def evaluate_split(model, ds, *, horizons_s=HORIZONS_S, frame_rate_hz: float = 10.0, t_h: int = 30, t_f: int = 50,
-                   d_s: int = 2, length_to_m: float = 1.0, velocity_frames: int = 1, batch_size: int = 512) -> dict:
+def evaluate_split(
+    model,
+    ds,
+    *,
+    horizons_s=HORIZONS_S,
+    frame_rate_hz: float = 10.0,
+    t_h: int = 30,
+    t_f: int = 50,
+    d_s: int = 2,
+    length_to_m: float = 1.0,
+    velocity_frames: int = 1,
+    batch_size: int = 512,
+) -> dict:
     """CS-LSTM (``model``: eager or TorchScript) against frozen time on every sample of ``ds``
     (a :class:`cslstm.data.TrajectoryBatches`): the metrics.json layout of cslstm/evaluate.py."""
     steps = horizon_steps(horizons_s, frame_rate_hz, d_s, t_f // d_s)

@@ -86,7 +86,9 @@ class CSLSTM(nn.Module):
     ) -> None:
         super().__init__()
         if lanes != 3:
-            raise ValueError(f"CS-LSTM needs a 3-lane grid (the 3x3 convolution spans the lanes), got {lanes}")
+            raise ValueError(
+                f"CS-LSTM needs a 3-lane grid (the 3x3 convolution spans the lanes), got {lanes}"
+            )
         if cells < 5:
             raise ValueError(f"CS-LSTM needs at least 5 grid cells per lane, got {cells}")
         self.cells = cells
@@ -121,10 +123,14 @@ class CSLSTM(nn.Module):
         self.register_buffer("output_scale", torch.tensor(list(output_scale), dtype=torch.float32))
         self.register_buffer("velocity_scale", torch.tensor(list(velocity_scale), dtype=torch.float32))
         # Future step k (1-based) is k * d_s frames ahead; the history's last step is d_s frames long.
-        self.register_buffer("fut_steps", torch.arange(1, fut_len + 1, dtype=torch.float32).view(fut_len, 1, 1))
+        self.register_buffer(
+            "fut_steps", torch.arange(1, fut_len + 1, dtype=torch.float32).view(fut_len, 1, 1)
+        )
 
     # ------------------------------------------------------------------------------------ encoder
-    def encode(self, hist: Tensor, nbrs: Tensor, nbr_batch: Tensor, nbr_cell: Tensor) -> Tuple[Tensor, Tensor, Tensor]:
+    def encode(
+        self, hist: Tensor, nbrs: Tensor, nbr_batch: Tensor, nbr_cell: Tensor
+    ) -> Tuple[Tensor, Tensor, Tensor]:
         """Trajectory encodings ``(B, enc_dim)`` and the maneuver logits ``(B, 3)``, ``(B, 2)``."""
         b = hist.shape[1]
         pos = torch.cat([hist, nbrs], dim=1)
@@ -172,7 +178,9 @@ class CSLSTM(nn.Module):
         """The literal social tensor ``(B, C, cells, lanes)`` of the reference (for tests and inspection)."""
         lane = torch.div(nbr_cell, self.cells, rounding_mode="floor")
         cell = nbr_cell - lane * self.cells
-        soc = torch.zeros(batch_size, nbr_enc.shape[1], self.cells, self.lanes, dtype=nbr_enc.dtype, device=nbr_enc.device)
+        soc = torch.zeros(
+            batch_size, nbr_enc.shape[1], self.cells, self.lanes, dtype=nbr_enc.dtype, device=nbr_enc.device
+        )
         soc[nbr_batch, :, cell, lane] = nbr_enc
         return soc
 
@@ -206,7 +214,9 @@ class CSLSTM(nn.Module):
 
     def _input_gates(self, enc: Tensor) -> Tensor:
         w_ih = self.dec_lstm.weight_ih_l0
-        return torch.addmm(self.dec_lstm.bias_ih_l0 + self.dec_lstm.bias_hh_l0, enc, w_ih[:, : self.enc_dim].t())
+        return torch.addmm(
+            self.dec_lstm.bias_ih_l0 + self.dec_lstm.bias_hh_l0, enc, w_ih[:, : self.enc_dim].t()
+        )
 
     def decode(self, enc: Tensor, lat_enc: Tensor, lon_enc: Tensor, hist: Tensor) -> Tensor:
         """Future ``(T_f, B, 5)`` for the given maneuver one-hots (teacher forcing)."""
@@ -227,20 +237,30 @@ class CSLSTM(nn.Module):
 
     # ------------------------------------------------------------------------------------ entry points
     def teacher_forced(
-        self, hist: Tensor, nbrs: Tensor, nbr_batch: Tensor, nbr_cell: Tensor, lat_enc: Tensor, lon_enc: Tensor
+        self,
+        hist: Tensor,
+        nbrs: Tensor,
+        nbr_batch: Tensor,
+        nbr_cell: Tensor,
+        lat_enc: Tensor,
+        lon_enc: Tensor,
     ) -> Tuple[Tensor, Tensor, Tensor]:
         """Training: the future of the true maneuver ``(T_f, B, 5)`` and the maneuver logits."""
         enc, lat_logit, lon_logit = self.encode(hist, nbrs, nbr_batch, nbr_cell)
         return self.decode(enc, lat_enc, lon_enc, hist), lat_logit, lon_logit
 
     @torch.jit.export
-    def predict_modes(self, hist: Tensor, nbrs: Tensor, nbr_batch: Tensor, nbr_cell: Tensor) -> Tuple[Tensor, Tensor, Tensor]:
+    def predict_modes(
+        self, hist: Tensor, nbrs: Tensor, nbr_batch: Tensor, nbr_cell: Tensor
+    ) -> Tuple[Tensor, Tensor, Tensor]:
         """All six maneuver modes ``(6, T_f, B, 5)`` (mode = lon * 3 + lat) and probabilities ``(B, 3)``, ``(B, 2)``."""
         enc, lat_logit, lon_logit = self.encode(hist, nbrs, nbr_batch, nbr_cell)
         modes = torch.arange(self.num_modes, device=hist.device)
         return self.decode_modes(enc, modes, hist), torch.softmax(lat_logit, 1), torch.softmax(lon_logit, 1)
 
-    def forward(self, hist: Tensor, nbrs: Tensor, nbr_batch: Tensor, nbr_cell: Tensor) -> Tuple[Tensor, Tensor, Tensor]:
+    def forward(
+        self, hist: Tensor, nbrs: Tensor, nbr_batch: Tensor, nbr_cell: Tensor
+    ) -> Tuple[Tensor, Tensor, Tensor]:
         """Inference as the MPC uses it: the most likely maneuver's future ``(T_f, B, 5)`` (only that mode is
         decoded) and the maneuver probabilities ``(B, 3)``, ``(B, 2)``."""
         enc, lat_logit, lon_logit = self.encode(hist, nbrs, nbr_batch, nbr_cell)
@@ -248,7 +268,11 @@ class CSLSTM(nn.Module):
         lon = torch.argmax(lon_logit, 1)
         lat_enc = F.one_hot(lat, self.num_lat_classes).to(enc.dtype)
         lon_enc = F.one_hot(lon, self.num_lon_classes).to(enc.dtype)
-        return self.decode(enc, lat_enc, lon_enc, hist), torch.softmax(lat_logit, 1), torch.softmax(lon_logit, 1)
+        return (
+            self.decode(enc, lat_enc, lon_enc, hist),
+            torch.softmax(lat_logit, 1),
+            torch.softmax(lon_logit, 1),
+        )
 
 
 # ---------------------------------------------------------------------------------------- losses

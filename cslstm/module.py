@@ -18,6 +18,7 @@ from conf/ through ``hydra.utils.instantiate`` in cslstm/train.py.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Iterable
 
@@ -36,7 +37,9 @@ class NonFiniteLossError(RuntimeError):
     """Training produced a NaN/inf loss or gradient."""
 
 
-def training_loss(net: CSLSTM, b: dict, pretraining: bool, mean_loss: str = "nll", beta_nll: float = 0.0) -> dict:
+def training_loss(
+    net: CSLSTM, b: dict, pretraining: bool, mean_loss: str = "nll", beta_nll: float = 0.0
+) -> dict:
     """The training objective of one batch (teacher forcing of the true maneuver): ``{"loss": ..., parts}``.
 
     Pre-training: the masked MSE of the means. After: the fit of the Gaussians plus the lateral and
@@ -45,7 +48,9 @@ def training_loss(net: CSLSTM, b: dict, pretraining: bool, mean_loss: str = "nll
     (sigma, rho) around the means held fixed (so the rare large errors keep their weight in the means)."""
     lat_enc = F.one_hot(b["lat"], net.num_lat_classes).float()
     lon_enc = F.one_hot(b["lon"], net.num_lon_classes).float()
-    pred, lat_logit, lon_logit = net.teacher_forced(b["hist"], b["nbrs"], b["nbr_batch"], b["nbr_cell"], lat_enc, lon_enc)
+    pred, lat_logit, lon_logit = net.teacher_forced(
+        b["hist"], b["nbrs"], b["nbr_batch"], b["nbr_cell"], lat_enc, lon_enc
+    )
     fut, mask = b["fut"], b["fut_mask"]
     if pretraining:
         mse = masked_mse(pred, fut, mask)
@@ -114,7 +119,15 @@ class CSLSTMModule(L.LightningModule):
         n = batch["hist"].shape[1]
         ddp = self.trainer.world_size > 1
         for name, value in parts.items():
-            self.log(f"train/{name}", value, on_step=True, on_epoch=True, prog_bar=name == "loss", batch_size=n, sync_dist=ddp)
+            self.log(
+                f"train/{name}",
+                value,
+                on_step=True,
+                on_epoch=True,
+                prog_bar=name == "loss",
+                batch_size=n,
+                sync_dist=ddp,
+            )
         loss = parts["loss"]
         self._bad = None if torch.isfinite(loss) else f"loss {float(loss.detach())}"
         return loss
@@ -149,13 +162,17 @@ class CSLSTMModule(L.LightningModule):
         if self.trainer.world_size > 1:
             total = {k: self.trainer.strategy.reduce(v, reduce_op="sum") for k, v in total.items()}
         m = metrics.finish(total, self.steps, self.length_to_m)
-        for h, r in zip(self.hparams.horizons_s, m["rmse_ml"]):
+        for h, r in zip(self.hparams.horizons_s, m["rmse_ml"], strict=True):
             self.log(f"val/rmse_{h}s", r, sync_dist=False)
         self.log("val/rmse_mean", m["rmse_mean"], prog_bar=True)
         self.log("val/nll", m["nll_mean"])
         self.log("val/lat_acc", m["lat_acc"])
         self.log("val/lon_acc", m["lon_acc"])
-        penalty = PRETRAIN_PENALTY if self.in_pretraining() and self.trainer.max_epochs > self.pretrain_epochs else 0.0
+        penalty = (
+            PRETRAIN_PENALTY
+            if self.in_pretraining() and self.trainer.max_epochs > self.pretrain_epochs
+            else 0.0
+        )
         self.log("val/score", m["rmse_mean"] + penalty)
         self.val_metrics = m
 
@@ -165,9 +182,14 @@ class CSLSTMModule(L.LightningModule):
     def on_train_epoch_end(self) -> None:
         m = getattr(self, "val_metrics", None)
         loss = self.trainer.callback_metrics.get("train/loss_epoch")
-        msg = f"epoch {self.current_epoch}: {'MSE' if self.in_pretraining() else 'NLL+CE'} loss {float(loss) if loss is not None else float('nan'):.4f}"
+        phase = "MSE" if self.in_pretraining() else "NLL+CE"
+        msg = f"epoch {self.current_epoch}: {phase} loss {float(loss) if loss is not None else math.nan:.4f}"
         if m is not None:
-            msg += ", val RMSE 1..5 s " + " ".join(f"{r:.3f}" for r in m["rmse_ml"]) + f" m, val NLL {m['nll_mean']:.3f}"
+            msg += (
+                ", val RMSE 1..5 s "
+                + " ".join(f"{r:.3f}" for r in m["rmse_ml"])
+                + f" m, val NLL {m['nll_mean']:.3f}"
+            )
         msg += f" ({time.perf_counter() - getattr(self, '_t0', time.perf_counter()):.0f} s)"
         if self.trainer.is_global_zero:
             print(msg, flush=True)

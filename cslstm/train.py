@@ -85,8 +85,14 @@ def evaluate_test(cfg: DictConfig, dm, net) -> dict:
     dm.prepare("test")
     d = cfg.data
     return metrics.evaluate_split(
-        net, dm.splits["test"], horizons_s=tuple(cfg.horizons_s), frame_rate_hz=float(d.frame_rate_hz),
-        t_h=int(d.t_h), t_f=int(d.t_f), d_s=int(d.d_s), length_to_m=dm.length_to_m,
+        net,
+        dm.splits["test"],
+        horizons_s=tuple(cfg.horizons_s),
+        frame_rate_hz=float(d.frame_rate_hz),
+        t_h=int(d.t_h),
+        t_f=int(d.t_f),
+        d_s=int(d.d_s),
+        length_to_m=dm.length_to_m,
         batch_size=int(d.eval_batch_size),
     )
 

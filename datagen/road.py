@@ -34,9 +34,7 @@ class Road:
 
     def __post_init__(self) -> None:
         if self.n_lanes < 1 or self.lane_width <= 0 or self.length <= self.warmup or self.warmup < 0:
-            raise ValueError(
-                f"road: need n_lanes >= 1, lane_width > 0 and 0 <= warmup < length, got {self}"
-            )
+            raise ValueError(f"road: need n_lanes >= 1, lane_width > 0 and 0 <= warmup < length, got {self}")
 
     @property
     def y_min(self) -> float:

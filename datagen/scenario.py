@@ -108,11 +108,16 @@ def build_network(road: Road, workdir: Path) -> Path:
     net = workdir / "highway.net.xml"
     cmd = [
         sumo_binary("netconvert"),
-        "--node-files", str(workdir / "highway.nod.xml"),
-        "--edge-files", str(workdir / "highway.edg.xml"),
-        "--output-file", str(net),
-        "--no-turnarounds", "true",
-        "--no-warnings", "true",
+        "--node-files",
+        str(workdir / "highway.nod.xml"),
+        "--edge-files",
+        str(workdir / "highway.edg.xml"),
+        "--output-file",
+        str(net),
+        "--no-turnarounds",
+        "true",
+        "--no-warnings",
+        "true",
     ]
     res = subprocess.run(cmd, capture_output=True, text=True)
     if res.returncode != 0:
@@ -163,16 +168,26 @@ def sumo_command(
     """SUMO's command line for ``net`` and ``routes``, from time 0 to ``end`` (s)."""
     return [
         sumo_binary("sumo-gui" if gui else "sumo"),
-        "--net-file", str(net),
-        "--route-files", str(routes),
-        "--step-length", f"{opts.step_length}",
-        "--seed", str(int(seed)),
-        "--begin", "0",
-        "--end", f"{end:.1f}",
-        "--lanechange.duration", f"{opts.lanechange_duration}",
-        "--no-step-log", "true",
-        "--no-warnings", "true",
-        "--duration-log.disable", "true",
+        "--net-file",
+        str(net),
+        "--route-files",
+        str(routes),
+        "--step-length",
+        f"{opts.step_length}",
+        "--seed",
+        str(int(seed)),
+        "--begin",
+        "0",
+        "--end",
+        f"{end:.1f}",
+        "--lanechange.duration",
+        f"{opts.lanechange_duration}",
+        "--no-step-log",
+        "true",
+        "--no-warnings",
+        "true",
+        "--duration-log.disable",
+        "true",
         *opts.extra_args,
     ]
 

@@ -15,12 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
-from datagen.tables import FlowTables, SampleSpec, flow_tables, split_tables
 from datagen.dataset import UNIT_TO_M, SplitData, meta_bytes, split_path, write_split
 from datagen.grid import GridSpec, social_grid
 from datagen.labels import LabelSpec, lateral_labels, longitudinal_labels
-from datagen.simulate import FlowRecording
 from datagen.road import Road
+from datagen.simulate import FlowRecording
+from datagen.tables import FlowTables, SampleSpec, flow_tables, split_tables
 
 FT = UNIT_TO_M["ft"]
 
@@ -51,7 +51,9 @@ def _motion(n_per_lane: int, duration_s: float, seed: int, lane_width: float):
     return out
 
 
-def sumo_like(n_per_lane: int = 6, duration_s: float = 40.0, seed: int = 0, anchor_stride: int = 5) -> dict[str, SplitData]:
+def sumo_like(
+    n_per_lane: int = 6, duration_s: float = 40.0, seed: int = 0, anchor_stride: int = 5
+) -> dict[str, SplitData]:
     road = Road(n_lanes=3, lane_width=3.2, length=3000.0, warmup=0.0)
     veh, frame, lat, lon = [], [], [], []
     for i, (t, y, x) in enumerate(_motion(n_per_lane, duration_s, seed, 3.2), start=1):
@@ -61,14 +63,24 @@ def sumo_like(n_per_lane: int = 6, duration_s: float = 40.0, seed: int = 0, anch
         lon.append(x)
     veh, frame, lat, lon = (np.concatenate(a) for a in (veh, frame, lat, lon))
     n = int(veh.max())
-    rec = FlowRecording("synthetic", frame.astype(np.int64), veh.astype(np.int64), lat, lon,
-                        [f"v{i}" for i in range(1, n + 1)], ["car"] * n, np.full(n, 5.0))
+    rec = FlowRecording(
+        "synthetic",
+        frame.astype(np.int64),
+        veh.astype(np.int64),
+        lat,
+        lon,
+        [f"v{i}" for i in range(1, n + 1)],
+        ["car"] * n,
+        np.full(n, 5.0),
+    )
     samples = SampleSpec(history_frames=30, min_future_frames=1, anchor_stride=anchor_stride)
     ft = flow_tables(rec, 1, road, GridSpec(), LabelSpec(), samples)
     return split_tables([ft], samples, seed)
 
 
-def ngsim_like(n_per_lane: int = 6, duration_s: float = 40.0, seed: int = 0, anchor_stride: int = 5) -> dict[str, SplitData]:
+def ngsim_like(
+    n_per_lane: int = 6, duration_s: float = 40.0, seed: int = 0, anchor_stride: int = 5
+) -> dict[str, SplitData]:
     lane_w_ft = 12.0
     grid = GridSpec(cells=13, cell_length=15.0, lanes=3, left_step=-1)
     motion = _motion(n_per_lane, duration_s, seed, lane_w_ft * FT)
@@ -83,7 +95,9 @@ def ngsim_like(n_per_lane: int = 6, duration_s: float = 40.0, seed: int = 0, anc
         lat_lab = lateral_labels(lane_id, LabelSpec(), left_step=-1)
         lon_lab = longitudinal_labels(loc_y, LabelSpec())
         for j, f in enumerate(t):
-            frames_all.setdefault(int(f), []).append((i, lane_id[j], loc_x[j], loc_y[j], lat_lab[j], lon_lab[j], j, len(t)))
+            frames_all.setdefault(int(f), []).append(
+                (i, lane_id[j], loc_x[j], loc_y[j], lat_lab[j], lon_lab[j], j, len(t))
+            )
     for f in sorted(frames_all):
         if f % anchor_stride:
             continue
@@ -93,7 +107,18 @@ def ngsim_like(n_per_lane: int = 6, duration_s: float = 40.0, seed: int = 0, anc
             continue
         g = social_grid(m[:, 1].astype(np.int64), m[:, 3], m[:, 0].astype(np.int64), grid, targets)
         mt = m[targets]
-        meta = np.column_stack([np.ones(len(mt)), mt[:, 0], np.full(len(mt), f), mt[:, 2], mt[:, 3], mt[:, 1], mt[:, 4], mt[:, 5]])
+        meta = np.column_stack(
+            [
+                np.ones(len(mt)),
+                mt[:, 0],
+                np.full(len(mt), f),
+                mt[:, 2],
+                mt[:, 3],
+                mt[:, 1],
+                mt[:, 4],
+                mt[:, 5],
+            ]
+        )
         rows.append(np.hstack([meta, g]))
     traj = np.vstack(rows)
     traj = traj[np.lexsort((traj[:, 2], traj[:, 1]))]
@@ -101,7 +126,9 @@ def ngsim_like(n_per_lane: int = 6, duration_s: float = 40.0, seed: int = 0, anc
     return split_tables([ft], SampleSpec(anchor_stride=anchor_stride), seed)
 
 
-def write_dataset(root: str | Path, kind: str = "sumo", fmt: str | None = None, meta: bool | None = None, **kw) -> Path:
+def write_dataset(
+    root: str | Path, kind: str = "sumo", fmt: str | None = None, meta: bool | None = None, **kw
+) -> Path:
     """Write a synthetic dataset (all three splits; meta.json for ``kind="sumo"``) into ``root``."""
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
@@ -119,7 +146,12 @@ def write_dataset(root: str | Path, kind: str = "sumo", fmt: str | None = None, 
             "digest": hashlib.sha256("".join(digests[s] for s in sorted(digests)).encode()).hexdigest(),
             "units": {"length": "m" if kind == "sumo" else "ft", "time": "s"},
             "frame_rate_hz": 10.0,
-            "grid": {"cells": g.cells, "cell_length": g.cell_length, "lanes": g.lanes, "left_step": g.left_step},
+            "grid": {
+                "cells": g.cells,
+                "cell_length": g.cell_length,
+                "lanes": g.lanes,
+                "left_step": g.left_step,
+            },
             "synthetic": True,
         }
         (root / "meta.json").write_bytes(meta_bytes(m))

@@ -2,21 +2,20 @@
 
 import json
 import os
-from dataclasses import dataclass
-from pathlib import Path
 import subprocess
 import sys
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import ROOT, compose_config
+from hydra.utils import instantiate
 
 from controller.experiment.config import ego_params, evaluation_road, make_driver_factory
 from controller.loop.episode import EpisodeSpec, PredictionScore, run_episode
 from datagen.perturbations import Perturbations
 from datagen.scenario import Flow, VehicleType
-from hydra.utils import instantiate
-
-from conftest import ROOT, compose_config
 
 CKPT = ROOT / "checkpoints" / "cslstm.pt"
 
@@ -37,10 +36,21 @@ def _episode(cfg, policy, flow, duration, scripted=(), warmup=5.0):
     road = evaluation_road(cfg)
     ego = ego_params(cfg)
     return run_episode(
-        EpisodeSpec(flow=flow, seed=7, duration=duration, policy=policy, warmup_time=warmup,
-                    traffic_tail_s=float(cfg.evaluation.traffic_tail_s), scripted=scripted),
-        road, instantiate(cfg.sumo, extra_args=()), Perturbations.from_config(cfg.perturbations), ego,
-        instantiate(cfg.loop), instantiate(cfg.perception),
+        EpisodeSpec(
+            flow=flow,
+            seed=7,
+            duration=duration,
+            policy=policy,
+            warmup_time=warmup,
+            traffic_tail_s=float(cfg.evaluation.traffic_tail_s),
+            scripted=scripted,
+        ),
+        road,
+        instantiate(cfg.sumo, extra_args=()),
+        Perturbations.from_config(cfg.perturbations),
+        ego,
+        instantiate(cfg.loop),
+        instantiate(cfg.perception),
         make_driver=None if policy == "sumo" else make_driver_factory(cfg, policy, road),
     )
 
@@ -74,26 +84,54 @@ def test_short_episode_of_each_policy_completes_safely(policy):
 def test_evaluate_cli_writes_results_traces_and_plots(tmp_path):
     out = tmp_path / "ev"
     res = subprocess.run(
-        [sys.executable, str(ROOT / "controller" / "evaluate.py"), "flows=[medium]", "duration=12",
-         f"checkpoint={CKPT}", f"out_dir={out}", "progress=false", "hydra.launcher.n_jobs=1"],
-        capture_output=True, text=True, cwd=ROOT,
+        [
+            sys.executable,
+            str(ROOT / "controller" / "evaluate.py"),
+            "flows=[medium]",
+            "duration=12",
+            f"checkpoint={CKPT}",
+            f"out_dir={out}",
+            "progress=false",
+            "hydra.launcher.n_jobs=1",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
     )
     assert res.returncode == 0, res.stderr[-2000:]
     results = json.loads((out / "results.json").read_text())
     assert set(results["summary"]) == {"sumo", "frozen_time", "cslstm"}
     for pol, s in results["summary"].items():
         assert s["episodes"] == 1 and s["collisions"] == 0, pol
-        for key in ("mean_speed_mps", "distance_m", "lane_changes", "min_gap_m", "min_ttc_s", "rms_jerk_mps3",
-                    "gap_violation_s", "solver_fallbacks", "prediction_fallbacks", "step_ms_median",
-                    "step_ms_p99", "realtime_factor"):
+        for key in (
+            "mean_speed_mps",
+            "distance_m",
+            "lane_changes",
+            "min_gap_m",
+            "min_ttc_s",
+            "rms_jerk_mps3",
+            "gap_violation_s",
+            "solver_fallbacks",
+            "prediction_fallbacks",
+            "step_ms_median",
+            "step_ms_p99",
+            "realtime_factor",
+        ):
             assert key in s
         if pol != "sumo":  # the predictor scored in the loop, and frozen time on the same targets
             for h in ("1s", "5s"):
                 assert s[f"prediction_samples_{h}"] > 0 and s[f"baseline_prediction_samples_{h}"] > 0
-                assert np.isfinite(s[f"prediction_rmse_{h}_m"]) and np.isfinite(s[f"baseline_prediction_rmse_{h}_m"])
+                assert np.isfinite(s[f"prediction_rmse_{h}_m"]) and np.isfinite(
+                    s[f"baseline_prediction_rmse_{h}_m"]
+                )
     ft = results["summary"]["frozen_time"]
     assert ft["prediction_rmse_1s_m"] == pytest.approx(ft["baseline_prediction_rmse_1s_m"])
-    for png in ("fig4_lateral_position.png", "fig5_velocity.png", "fig6_acceleration.png", "fig7_leader_distance.png"):
+    for png in (
+        "fig4_lateral_position.png",
+        "fig5_velocity.png",
+        "fig6_acceleration.png",
+        "fig7_leader_distance.png",
+    ):
         assert (out / png).stat().st_size > 1000
     assert (out / "traces.csv").exists()
     assert "| cslstm |" in res.stdout
@@ -112,8 +150,17 @@ def test_bad_input_refused_before_sumo_starts(tmp_path, override, message):
     out = tmp_path / "never"
     env = {k: v for k, v in os.environ.items() if k != "DISPLAY"}
     res = subprocess.run(
-        [sys.executable, str(ROOT / "controller" / "evaluate.py"), override, f"out_dir={out}", "progress=false"],
-        capture_output=True, text=True, cwd=ROOT, env=env,
+        [
+            sys.executable,
+            str(ROOT / "controller" / "evaluate.py"),
+            override,
+            f"out_dir={out}",
+            "progress=false",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        env=env,
     )
     assert res.returncode != 0
     err = res.stderr.strip()
@@ -124,23 +171,46 @@ def test_bad_input_refused_before_sumo_starts(tmp_path, override, message):
 def test_corrupt_checkpoint_refused(tmp_path):
     bad = tmp_path / "cslstm.pt"
     bad.write_bytes(b"not a torchscript file")
-    bad.with_suffix(".json").write_text(Path(CKPT).with_suffix(".json").read_text())  # a valid sidecar beside it
+    bad.with_suffix(".json").write_text(
+        Path(CKPT).with_suffix(".json").read_text()
+    )  # a valid sidecar beside it
     res = subprocess.run(
-        [sys.executable, str(ROOT / "controller" / "evaluate.py"), f"checkpoint={bad}", f"out_dir={tmp_path / 'o'}"],
-        capture_output=True, text=True, cwd=ROOT,
+        [
+            sys.executable,
+            str(ROOT / "controller" / "evaluate.py"),
+            f"checkpoint={bad}",
+            f"out_dir={tmp_path / 'o'}",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
     )
-    assert res.returncode != 0 and f"corrupt checkpoint '{bad}'" in res.stderr and res.stderr.strip().count("\n") == 0
+    assert (
+        res.returncode != 0
+        and f"corrupt checkpoint '{bad}'" in res.stderr
+        and res.stderr.strip().count("\n") == 0
+    )
 
 
 def test_prediction_score_compares_with_what_is_seen_later():
     score = PredictionScore((10, 50), dt=0.1)
-    pos = lambda k: {1: np.array([-4.8, 25.0 * k * 0.1]), 2: np.array([-1.6, 100.0 + 20.0 * k * 0.1])}
+
+    def pos(k):
+        return {1: np.array([-4.8, 25.0 * k * 0.1]), 2: np.array([-1.6, 100.0 + 20.0 * k * 0.1])}
+
     for k in range(60):
         score.resolve(k, pos(k) if k < 55 else {1: pos(k)[1]})  # vehicle 2 leaves the perception at 5.5 s
         # vehicle 1 predicted exactly; vehicle 2 predicted 1 m too far ahead at every horizon
-        pred = {1: np.stack([pos(k + j)[1] for j in range(1, 51)]), 2: np.stack([pos(k + j)[2] + [0, 1.0] for j in range(1, 51)])}
+        pred = {
+            1: np.stack([pos(k + j)[1] for j in range(1, 51)]),
+            2: np.stack([pos(k + j)[2] + [0, 1.0] for j in range(1, 51)]),
+        }
         score.add(k, pred)
     out = score.summary()
     # 1 s: 50 resolved steps (10..59) of vehicle 1 and 45 (10..54) of vehicle 2, the latter 1 m off
-    assert out["prediction_samples_1s"] == 95 and out["prediction_rmse_1s_m"] == pytest.approx((45 / 95) ** 0.5)
-    assert out["prediction_samples_5s"] == 15 and out["prediction_rmse_5s_m"] == pytest.approx((5 / 15) ** 0.5)
+    assert out["prediction_samples_1s"] == 95 and out["prediction_rmse_1s_m"] == pytest.approx(
+        (45 / 95) ** 0.5
+    )
+    assert out["prediction_samples_5s"] == 15 and out["prediction_rmse_5s_m"] == pytest.approx(
+        (5 / 15) ** 0.5
+    )

@@ -5,10 +5,10 @@ import math
 
 import numpy as np
 import pytest
+from conftest import evaluate_params
+
 from controller.mpc.control import ControlParams, LaneChangeController
 from controller.mpc.vehicle import VehicleParams, rk4_step
-
-from conftest import evaluate_params
 
 ROAD = evaluate_params("road")
 
@@ -56,7 +56,9 @@ def test_lane_change_settles(ctrl, vp, cp):
         assert cp.delta_min - 1e-9 <= u[1] <= cp.delta_max + 1e-9
         assert ROAD.y_min <= x[1] <= ROAD.y_max
         assert cp.v_min - 1e-6 <= x[3] <= cp.v_max + 1e-6
-        assert np.all(r.trajectory[:, 1] >= ROAD.y_min - 1e-6) and np.all(r.trajectory[:, 1] <= ROAD.y_max + 1e-6)
+        assert np.all(r.trajectory[:, 1] >= ROAD.y_min - 1e-6) and np.all(
+            r.trajectory[:, 1] <= ROAD.y_max + 1e-6
+        )
     assert ctrl.n_fallbacks == 0
 
 

@@ -17,7 +17,14 @@ from cslstm.model import CSLSTM, bivariate_nll, masked_nll, mixture_nll, soc_emb
 from datagen.dataset import SplitData, Tracks
 from datagen.grid import GridSpec, social_grid
 
-TINY = dict(input_embedding_size=8, encoder_size=16, decoder_size=16, soc_conv_depth=8, conv_3x1_depth=4, dyn_embedding_size=8)
+TINY = dict(
+    input_embedding_size=8,
+    encoder_size=16,
+    decoder_size=16,
+    soc_conv_depth=8,
+    conv_3x1_depth=4,
+    dyn_embedding_size=8,
+)
 
 
 def tiny(cells=13, **kw) -> CSLSTM:
@@ -65,7 +72,9 @@ def test_sparse_social_conv_equals_the_dense_convolution():
     assert sparse.shape == dense.shape == (7, 8, 47, 1)
     torch.testing.assert_close(sparse, dense, atol=1e-5, rtol=1e-5)
     # no neighbours at all: the bias only
-    empty = net.social_conv(torch.zeros(0, 16), torch.zeros(0, dtype=torch.long), torch.zeros(0, dtype=torch.long), 2)
+    empty = net.social_conv(
+        torch.zeros(0, 16), torch.zeros(0, dtype=torch.long), torch.zeros(0, dtype=torch.long), 2
+    )
     torch.testing.assert_close(empty, net.soc_conv(torch.zeros(2, 16, 49, 3)))
 
 
@@ -128,12 +137,22 @@ def test_beta_nll_gives_the_means_the_squared_error_gradient():
     torch.testing.assert_close(grad, -(fut - mu.detach()) * mask.unsqueeze(-1) / mask.sum())
     weighted = (bivariate_nll(pred, fut) * (s[..., 0] ** 2) * mask).sum() / mask.sum()
     torch.testing.assert_close(loss, weighted)
-    torch.testing.assert_close(masked_nll(pred, fut, mask), (bivariate_nll(pred, fut) * mask).sum() / mask.sum())
+    torch.testing.assert_close(
+        masked_nll(pred, fut, mask), (bivariate_nll(pred, fut) * mask).sum() / mask.sum()
+    )
 
 
 def test_velocity_input_feeds_positions_and_step_displacements():
-    net = CSLSTM(cells=13, hist_len=16, fut_len=25, d_s=2, velocity_input=True, input_scale=(2.0, 40.0),
-                 velocity_scale=(0.1, 5.0), **TINY).eval()
+    net = CSLSTM(
+        cells=13,
+        hist_len=16,
+        fut_len=25,
+        d_s=2,
+        velocity_input=True,
+        input_scale=(2.0, 40.0),
+        velocity_scale=(0.1, 5.0),
+        **TINY,
+    ).eval()
     assert net.ip_emb.in_features == 4
     hist, nbrs, nb, cell = inputs()
     seen = []
@@ -155,7 +174,9 @@ def test_mixture_nll_is_the_log_of_the_weighted_density_sum():
     from scipy.stats import multivariate_normal
 
     torch.manual_seed(1)
-    modes = torch.cat([torch.randn(6, 1, 1, 2), torch.rand(6, 1, 1, 2) + 0.5, torch.rand(6, 1, 1, 1) - 0.5], -1).double()
+    modes = torch.cat(
+        [torch.randn(6, 1, 1, 2), torch.rand(6, 1, 1, 2) + 0.5, torch.rand(6, 1, 1, 1) - 0.5], -1
+    ).double()
     lat = torch.softmax(torch.randn(1, 3), 1).double()
     lon = torch.softmax(torch.randn(1, 2), 1).double()
     fut = torch.randn(1, 1, 2).double()
@@ -163,7 +184,9 @@ def test_mixture_nll_is_the_log_of_the_weighted_density_sum():
     for m in range(6):
         mx, my, sx, sy, r = modes[m, 0, 0].tolist()
         cov = [[sx * sx, r * sx * sy], [r * sx * sy, sy * sy]]
-        dens += float(lat[0, m % 3] * lon[0, m // 3]) * multivariate_normal([mx, my], cov).pdf(fut[0, 0].numpy())
+        dens += float(lat[0, m % 3] * lon[0, m // 3]) * multivariate_normal([mx, my], cov).pdf(
+            fut[0, 0].numpy()
+        )
     assert math.isclose(float(mixture_nll(modes, lat, lon, fut)), -math.log(dens), rel_tol=1e-9)
 
 
@@ -196,7 +219,12 @@ def _split_with_neighbours() -> SplitData:
 def test_neighbours_land_where_the_grid_says():
     split = _split_with_neighbours()
     grid = split.traj[0, 8:].astype(int)
-    assert grid[0 * 49 + 26] == 2 and grid[2 * 49 + 20] == 3 and grid[1 * 49 + 31] == 4 and grid[0 * 49 + 15] == 5
+    assert (
+        grid[0 * 49 + 26] == 2
+        and grid[2 * 49 + 20] == 3
+        and grid[1 * 49 + 31] == 4
+        and grid[0 * 49 + 15] == 5
+    )
     ds = TrajectoryBatches(split, Windows(30, 50, 2), 49)
     assert ds.index.n_short_nbrs == 1  # vehicle 4: only 20 frames of history
     b = ds[np.array([0])]
@@ -220,16 +248,28 @@ def test_neighbours_land_where_the_grid_says():
 
 def test_torchscript_export_and_reload_give_the_eager_outputs(tmp_path):
     net = tiny()
-    path = ex.export(net, tmp_path / "m.pt", {"grid": {"cells": 13, "cell_length": 15.0, "lanes": 3, "left_step": -1},
-                                              "t_h": 30, "t_f": 50, "d_s": 2, "frame_rate_hz": 10.0,
-                                              "units": {"length": "ft"}, "model": {}})
+    path = ex.export(
+        net,
+        tmp_path / "m.pt",
+        {
+            "grid": {"cells": 13, "cell_length": 15.0, "lanes": 3, "left_step": -1},
+            "t_h": 30,
+            "t_f": 50,
+            "d_s": 2,
+            "frame_rate_hz": 10.0,
+            "units": {"length": "ft"},
+            "model": {},
+        },
+    )
     model, meta = ex.load(path)
     assert meta["format"] == ex.SIDECAR_FORMAT
     hist, nbrs, nb, cell = inputs()
     with torch.no_grad():
-        for a, b in zip(model(hist, nbrs, nb, cell), net(hist, nbrs, nb, cell)):
+        for a, b in zip(model(hist, nbrs, nb, cell), net(hist, nbrs, nb, cell), strict=True):
             torch.testing.assert_close(a, b)
-        for a, b in zip(model.predict_modes(hist, nbrs, nb, cell), net.predict_modes(hist, nbrs, nb, cell)):
+        for a, b in zip(
+            model.predict_modes(hist, nbrs, nb, cell), net.predict_modes(hist, nbrs, nb, cell), strict=True
+        ):
             torch.testing.assert_close(a, b)
         # no neighbours at all
         e = torch.zeros(16, 0, 2), torch.zeros(0, dtype=torch.long), torch.zeros(0, dtype=torch.long)
@@ -243,8 +283,15 @@ def test_exported_checkpoint_errors_name_the_file(tmp_path):
     bad.write_bytes(b"not a zip")
     with pytest.raises(ex.CheckpointError, match="missing sidecar"):
         ex.load(bad)
-    side = {"grid": {"cells": 13, "cell_length": 15.0, "lanes": 3, "left_step": -1}, "t_h": 30, "t_f": 50,
-            "d_s": 2, "frame_rate_hz": 10.0, "units": {"length": "ft"}, "model": {}}
+    side = {
+        "grid": {"cells": 13, "cell_length": 15.0, "lanes": 3, "left_step": -1},
+        "t_h": 30,
+        "t_f": 50,
+        "d_s": 2,
+        "frame_rate_hz": 10.0,
+        "units": {"length": "ft"},
+        "model": {},
+    }
     bad.with_suffix(".json").write_text(json.dumps({"format": ex.SIDECAR_FORMAT, **side}))
     with pytest.raises(ex.CheckpointError, match="corrupt checkpoint .*bad.pt"):
         ex.load(bad)
@@ -264,7 +311,16 @@ def test_exported_checkpoint_errors_name_the_file(tmp_path):
 def test_bare_lstm_layers_keep_reference_names():
     net = CSLSTM()
     names = {n for n, _ in net.named_parameters()}
-    for k in ("ip_emb.weight", "enc_lstm.weight_ih_l0", "dyn_emb.weight", "soc_conv.weight", "conv_3x1.weight",
-              "dec_lstm.weight_hh_l0", "op.weight", "op_lat.weight", "op_lon.weight"):
+    for k in (
+        "ip_emb.weight",
+        "enc_lstm.weight_ih_l0",
+        "dyn_emb.weight",
+        "soc_conv.weight",
+        "conv_3x1.weight",
+        "dec_lstm.weight_hh_l0",
+        "op.weight",
+        "op_lat.weight",
+        "op_lon.weight",
+    ):
         assert k in names
     assert isinstance(net.enc_lstm, nn.LSTM)

@@ -11,11 +11,11 @@ from pathlib import Path
 import lightning.pytorch as L
 import numpy as np
 import pytest
+import synthetic
 import torch
+from conftest import ROOT, compose_config
 from torch.nn import functional as F
 
-import synthetic
-from conftest import ROOT, compose_config
 from cslstm.data import BatchSampler, TrajectoryBatches, Windows, load_batches
 from cslstm.export import CheckpointError
 from cslstm.model import CSLSTM, masked_mse
@@ -70,8 +70,8 @@ def test_batch_sampler_is_seeded_per_epoch_and_sharded():
     s.set_epoch(1)
     b = [x.copy() for x in s]
     s.set_epoch(0)
-    assert all(np.array_equal(x, y) for x, y in zip(a, list(s)))
-    assert not all(np.array_equal(x, y) for x, y in zip(a, b))
+    assert all(np.array_equal(x, y) for x, y in zip(a, list(s), strict=True))
+    assert not all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
     assert len(a) == 11 and sorted(np.concatenate(a).tolist()) == list(range(103))
     assert len(BatchSampler(103, 10, shuffle=True, drop_last=True)) == 10
 
@@ -93,16 +93,33 @@ def test_training_loss_fits_the_means_by_squared_error_in_mse_mode(synth):
 
     ds = TrajectoryBatches(load_split(synth, "train"), Windows(30, 50, 2), 49)
     torch.manual_seed(0)
-    net = CSLSTM(cells=49, hist_len=16, fut_len=25, d_s=2, input_embedding_size=8, encoder_size=16, decoder_size=16,
-                 soc_conv_depth=8, conv_3x1_depth=4, dyn_embedding_size=8, velocity_input=True)
+    net = CSLSTM(
+        cells=49,
+        hist_len=16,
+        fut_len=25,
+        d_s=2,
+        input_embedding_size=8,
+        encoder_size=16,
+        decoder_size=16,
+        soc_conv_depth=8,
+        conv_3x1_depth=4,
+        dyn_embedding_size=8,
+        velocity_input=True,
+    )
     b = ds[np.arange(32)]
     head = net.op.weight  # rows 0:2 give the means, 2:5 the spreads and correlation
     parts = training_loss(net, b, pretraining=False, mean_loss="mse")
     assert set(parts) == {"loss", "nll", "mse", "ce"}
     (g,) = torch.autograd.grad(parts["loss"], head)
     net.zero_grad()
-    pred, _, _ = net.teacher_forced(b["hist"], b["nbrs"], b["nbr_batch"], b["nbr_cell"],
-                                    F.one_hot(b["lat"], 3).float(), F.one_hot(b["lon"], 2).float())
+    pred, _, _ = net.teacher_forced(
+        b["hist"],
+        b["nbrs"],
+        b["nbr_batch"],
+        b["nbr_cell"],
+        F.one_hot(b["lat"], 3).float(),
+        F.one_hot(b["lon"], 2).float(),
+    )
     (g_mse,) = torch.autograd.grad(masked_mse(pred, b["fut"], b["fut_mask"]), head)
     torch.testing.assert_close(g[0:2], g_mse[0:2])  # the NLL does not reach the means
     assert g[2:].abs().sum() > 0  # ... but does fit the spreads
@@ -140,12 +157,25 @@ def test_loss_decreases_on_a_tiny_recorded_set(recorded_dataset):
     ds = load_batches(cfg.data, "train")
     norm = ds.normalisation()
     torch.manual_seed(0)
-    net = CSLSTM(cells=49, hist_len=16, fut_len=25, d_s=2, input_embedding_size=16, encoder_size=32, decoder_size=32,
-                 soc_conv_depth=16, conv_3x1_depth=8, dyn_embedding_size=16, input_scale=norm["input_scale"],
-                 output_scale=norm["output_scale_residual"], velocity_input=True, velocity_scale=norm["velocity_scale"])
+    net = CSLSTM(
+        cells=49,
+        hist_len=16,
+        fut_len=25,
+        d_s=2,
+        input_embedding_size=16,
+        encoder_size=32,
+        decoder_size=32,
+        soc_conv_depth=16,
+        conv_3x1_depth=8,
+        dyn_embedding_size=16,
+        input_scale=norm["input_scale"],
+        output_scale=norm["output_scale_residual"],
+        velocity_input=True,
+        velocity_scale=norm["velocity_scale"],
+    )
     opt = torch.optim.Adam(net.parameters(), lr=3e-3)
     sampler = BatchSampler(len(ds), 64, shuffle=True, seed=0)
-    batches = [ds[i] for _, i in zip(range(6), sampler)]
+    batches = [ds[i] for _, i in zip(range(6), sampler, strict=False)]
 
     def loss_on(b):
         lat = F.one_hot(b["lat"], 3).float()
@@ -212,7 +242,12 @@ def test_train_exports_a_sidecar_with_test_metrics(tmp_path, synth):
     # the evaluation script on that export
     from cslstm.evaluate import run as evaluate
 
-    res = evaluate(compose_config("cslstm_evaluate", [f"checkpoint={pt}", f"data.root={synth}", f"out_dir={tmp_path / 'ev'}", "n_plot=2"]))
+    res = evaluate(
+        compose_config(
+            "cslstm_evaluate",
+            [f"checkpoint={pt}", f"data.root={synth}", f"out_dir={tmp_path / 'ev'}", "n_plot=2"],
+        )
+    )
     assert json.loads((tmp_path / "ev" / "metrics.json").read_text())["rmse_m"] == res["rmse_m"]
     assert res["rmse_m"]["cslstm"] == pytest.approx(t["rmse_m"]["cslstm"], rel=1e-4)
     assert (tmp_path / "ev" / "fig3_longitudinal.png").exists()
@@ -226,8 +261,15 @@ def test_train_exports_a_sidecar_with_test_metrics(tmp_path, synth):
 
 def test_ngsim_mat_files_train(tmp_path, synth_ngsim):
     # the reference's loss and input (the SUMO runs of this file use the project's defaults)
-    cfg = tiny_cfg(tmp_path, synth_ngsim, "data=ngsim", "trainer.max_epochs=1", "module.pretrain_epochs=0", "module.mean_loss=nll",
-                   "model.velocity_input=false")
+    cfg = tiny_cfg(
+        tmp_path,
+        synth_ngsim,
+        "data=ngsim",
+        "trainer.max_epochs=1",
+        "module.pretrain_epochs=0",
+        "module.mean_loss=nll",
+        "model.velocity_input=false",
+    )
     assert cfg.data.grid.cells == 13 and cfg.data.units == "ft"
     ds = load_batches(cfg.data, "train")
     b = ds[np.arange(len(ds))]
@@ -237,8 +279,13 @@ def test_ngsim_mat_files_train(tmp_path, synth_ngsim):
     assert left.any() and right.any()
     assert torch.all(b["nbrs"][-1, left, 0] < 0) and torch.all(b["nbrs"][-1, right, 0] > 0)
     side = run(cfg)
-    assert side["grid"]["cells"] == 13 and side["units"]["length"] == "ft" and side["dataset"]["digest"] is None
-    assert side["model"]["velocity_input"] is False and np.isfinite(side["test_metrics"]["rmse_m"]["cslstm"]).all()
+    assert (
+        side["grid"]["cells"] == 13 and side["units"]["length"] == "ft" and side["dataset"]["digest"] is None
+    )
+    assert (
+        side["model"]["velocity_input"] is False
+        and np.isfinite(side["test_metrics"]["rmse_m"]["cslstm"]).all()
+    )
 
 
 def test_recorder_mat_output_reads_with_the_same_loader(tmp_path):
@@ -286,24 +333,41 @@ def test_bad_inputs_are_one_line_errors(tmp_path, synth, synth_ngsim):
         run(tiny_cfg(tmp_path, bad))
     with pytest.raises(CheckpointError, match="no checkpoint"):
         run(tiny_cfg(tmp_path / "fresh", synth, "ckpt_path=last"))
-    proc = subprocess.run([sys.executable, "cslstm/train.py", f"data.root={tmp_path / 'nothing'}"], cwd=ROOT,
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "cslstm/train.py", f"data.root={tmp_path / 'nothing'}"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode != 0
-    assert proc.stderr.strip().splitlines() == [f"error: no dataset in '{tmp_path / 'nothing'}': expected TrainSet.npz or TrainSet.mat (run datagen/record.py)"]
+    assert proc.stderr.strip().splitlines() == [
+        f"error: no dataset in '{tmp_path / 'nothing'}': expected TrainSet.npz or TrainSet.mat (run datagen/record.py)"
+    ]
 
 
 def test_ddp_on_two_cpu_processes_runs_from_the_command_line(tmp_path, synth):
     """``trainer.accelerator=cpu trainer.devices=2 trainer.strategy=ddp``: Lightning's own DDP, the path to
     many GPUs and nodes, through the real script (Lightning relaunches it per rank)."""
 
-
     ov = [o for o in TINY_MODEL] + [
-        f"data.root={synth}", "data.batch_size=32", f"ckpt_dir={tmp_path / 'ck'}", f"log_dir={tmp_path / 'logs'}",
-        f"export_path={tmp_path / 'ck' / 'cslstm.pt'}", "trainer.enable_progress_bar=false", "trainer.max_epochs=2",
-        "module.pretrain_epochs=1", "trainer.limit_train_batches=3", "trainer.limit_val_batches=2",
-        "trainer.accelerator=cpu", "trainer.devices=2", "trainer.strategy=ddp",
+        f"data.root={synth}",
+        "data.batch_size=32",
+        f"ckpt_dir={tmp_path / 'ck'}",
+        f"log_dir={tmp_path / 'logs'}",
+        f"export_path={tmp_path / 'ck' / 'cslstm.pt'}",
+        "trainer.enable_progress_bar=false",
+        "trainer.max_epochs=2",
+        "module.pretrain_epochs=1",
+        "trainer.limit_train_batches=3",
+        "trainer.limit_val_batches=2",
+        "trainer.accelerator=cpu",
+        "trainer.devices=2",
+        "trainer.strategy=ddp",
     ]
-    p = subprocess.run([sys.executable, "cslstm/train.py", *ov], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    p = subprocess.run(
+        [sys.executable, "cslstm/train.py", *ov], cwd=ROOT, capture_output=True, text=True, timeout=600
+    )
     assert p.returncode == 0, p.stderr[-2000:]
     assert "GLOBAL_RANK: 1" in p.stdout + p.stderr
     side = json.loads((tmp_path / "ck" / "cslstm.json").read_text())

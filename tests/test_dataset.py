@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 from scipy.io import loadmat
 
-from datagen.tables import split_tables, split_vehicles, SampleSpec, FlowTables
 from datagen.dataset import DatasetError, SplitData, Tracks, load_split, split_path, write_split
+from datagen.tables import FlowTables, SampleSpec, split_tables, split_vehicles
 
 
 def _tiny_split(grid_cells=3):
@@ -74,7 +74,7 @@ def test_split_is_disjoint_and_keeps_cross_split_neighbours():
     ft = FlowTables(1, traj, tracks, n_vehicles=n, dropped_vehicles=0)
     splits = split_tables([ft], SampleSpec(), seed=3)
     seen = set()
-    for name, data in splits.items():
+    for data in splits.values():
         own = set(data.traj[:, 1].astype(int))
         assert not own & seen
         seen |= own

@@ -7,11 +7,20 @@ import sys
 
 import numpy as np
 import pytest
-import controller.mpc.lp as lp
-from controller.mpc.decision import (Decision, DecisionParams, EgoLongState, LaneChangeDecision, LaneScene,
-                                     lane_constraints_met, lane_cost, point_mass_rollout, select_lane)
-
 from conftest import ROOT, evaluate_params
+
+import controller.mpc.lp as lp
+from controller.mpc.decision import (
+    Decision,
+    DecisionParams,
+    EgoLongState,
+    LaneChangeDecision,
+    LaneScene,
+    lane_constraints_met,
+    lane_cost,
+    point_mass_rollout,
+    select_lane,
+)
 
 S0, V0 = 500.0, 25.0
 ROAD = evaluate_params("road")
@@ -82,10 +91,10 @@ def test_both_sides_free_picks_the_cheaper(decider, params, slow_side):
 
 
 def test_algorithm_1_branches(params):
-    assert select_lane(0.2, 0.0, 0.0, params) == 0                 # J_c <= J_th keeps
-    assert select_lane(0.5, 0.3, 0.3, params) == -1                # tie: right (J_r <= J_l)
+    assert select_lane(0.2, 0.0, 0.0, params) == 0  # J_c <= J_th keeps
+    assert select_lane(0.5, 0.3, 0.3, params) == -1  # tie: right (J_r <= J_l)
     assert select_lane(0.5, 0.4, 0.3, params) == 1
-    assert select_lane(0.5, 0.46, 0.47, params) == 0               # (1 + k_p) J > J_c: not worth it
+    assert select_lane(0.5, 0.46, 0.47, params) == 0  # (1 + k_p) J > J_c: not worth it
     assert select_lane(math.inf, math.inf, 0.3, params) == 1
     assert select_lane(math.inf, math.inf, math.inf, params) == 0
 
@@ -156,7 +165,9 @@ def test_highspy_matches_casadi_highs(params, warm_start):
     bad = hp.lp.solve(EgoLongState(S0, 30.0), leader(params, 2, 10.5, 15.0), current=True)
     assert bad.cost == math.inf and not bad.feasible
     state, scene = next(_sequence(params, 1))
-    assert hp.lp.solve(state, scene, True).cost == pytest.approx(ref.lp.solve(state, scene, True).cost, abs=1e-9)
+    assert hp.lp.solve(state, scene, True).cost == pytest.approx(
+        ref.lp.solve(state, scene, True).cost, abs=1e-9
+    )
 
 
 def test_missing_highspy_falls_back_to_casadi(params, monkeypatch):

@@ -9,7 +9,9 @@ NGSIM = GridSpec(cells=13, cell_length=15.0, left_step=-1)
 
 def test_neighbour_12m_ahead_in_left_lane_lands_in_the_right_cell():
     # Target in SUMO lane 1 at x = 500; neighbour in lane 2 (its left) at x = 512.
-    grid = social_grid(np.array([1, 2]), np.array([500.0, 512.0]), np.array([7, 9]), SUMO, targets=np.array([0]))
+    grid = social_grid(
+        np.array([1, 2]), np.array([500.0, 512.0]), np.array([7, 9]), SUMO, targets=np.array([0])
+    )
     # 12 / 4.5 = 2.67 rounds to 3 cells ahead of the center cell 24, in the left-lane block [0, 49).
     assert grid.shape == (1, 147)
     assert grid[0, 24 + 3] == 9
@@ -43,7 +45,9 @@ def test_ngsim_orientation_matches_reference_preprocessing():
 
 def test_nearest_to_cell_center_wins_regardless_of_order():
     lane = np.array([1, 1, 1])
-    pos = np.array([0.0, 9.0, 10.0])  # both round into cell +2; 9.0 (2.0 cells) is nearer the center than 10.0 (2.22)
+    pos = np.array(
+        [0.0, 9.0, 10.0]
+    )  # both round into cell +2; 9.0 (2.0 cells) is nearer the center than 10.0 (2.22)
     a = social_grid(lane, pos, np.array([1, 2, 3]), SUMO, targets=np.array([0]))
     b = social_grid(lane[[0, 2, 1]], pos[[0, 2, 1]], np.array([1, 3, 2]), SUMO, targets=np.array([0]))
     assert a[0, 49 + 26] == 2 and b[0, 49 + 26] == 2

@@ -1,6 +1,15 @@
 import numpy as np
 
-from datagen.labels import BRAKING, KEEP, LEFT_CHANGE, NORMAL, RIGHT_CHANGE, LabelSpec, lateral_labels, longitudinal_labels
+from datagen.labels import (
+    BRAKING,
+    KEEP,
+    LEFT_CHANGE,
+    NORMAL,
+    RIGHT_CHANGE,
+    LabelSpec,
+    lateral_labels,
+    longitudinal_labels,
+)
 
 LABELS = LabelSpec()
 

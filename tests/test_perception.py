@@ -1,8 +1,7 @@
 import numpy as np
+from conftest import evaluate_params
 
 from controller.loop.perception import Observation, Perception, PerceptionParams, lane_neighbours
-
-from conftest import evaluate_params
 
 ROAD = evaluate_params("road")
 
@@ -26,7 +25,9 @@ def test_hand_placed_scene_lists_the_right_leaders_and_followers():
 
 
 def test_edge_lanes_have_no_neighbour_lane_beyond_the_road():
-    nb = lane_neighbours(ROAD, 2, 0.0, 5.0, [], np.zeros(0, int), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0))
+    nb = lane_neighbours(
+        ROAD, 2, 0.0, 5.0, [], np.zeros(0, int), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0)
+    )
     assert sorted(nb.lanes) == [-1, 0]
     assert nb.leaders[0] is None and nb.followers[-1] is None
 

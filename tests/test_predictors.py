@@ -5,19 +5,26 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from conftest import compose_config, evaluate_params
 from hydra.utils import instantiate
 
+from controller.loop.predictors import CSLSTMPredictor, frozen_time
+from controller.loop.scene import PerceivedScene
 from cslstm import export as ex
 from cslstm.data import TrajectoryBatches, Windows
 from cslstm.model import CSLSTM
-from controller.loop.predictors import CSLSTMPredictor, frozen_time
-from controller.loop.scene import PerceivedScene
 from datagen.dataset import load_split
 from datagen.grid import GridSpec
 from datagen.road import Road
-from conftest import compose_config, evaluate_params
 
-TINY = dict(input_embedding_size=8, encoder_size=16, decoder_size=16, soc_conv_depth=8, conv_3x1_depth=4, dyn_embedding_size=8)
+TINY = dict(
+    input_embedding_size=8,
+    encoder_size=16,
+    decoder_size=16,
+    soc_conv_depth=8,
+    conv_3x1_depth=4,
+    dyn_embedding_size=8,
+)
 SUMO_GRID = {"cells": 49, "cell_length": 4.5, "lanes": 3, "left_step": 1}
 
 
@@ -28,7 +35,15 @@ def export_tiny(path, grid=SUMO_GRID, poison: bool = False):
         with torch.no_grad():
             for p in net.parameters():
                 p.fill_(float("nan"))
-    side = {"grid": grid, "t_h": 30, "t_f": 50, "d_s": 2, "frame_rate_hz": 10.0, "units": {"length": "m"}, "model": TINY}
+    side = {
+        "grid": grid,
+        "t_h": 30,
+        "t_f": 50,
+        "d_s": 2,
+        "frame_rate_hz": 10.0,
+        "units": {"length": "m"},
+        "model": TINY,
+    }
     return ex.export(net, path, side), net
 
 
@@ -44,7 +59,12 @@ def road() -> Road:
 
 def test_frozen_time_extrapolates_the_last_velocity():
     t = np.arange(31, dtype=float)
-    hist = np.stack([np.stack([-4.8 + 0.01 * t, 100.0 + 2.5 * t], axis=1), np.stack([-1.6 + 0 * t, 50.0 + 3.0 * t], axis=1)])
+    hist = np.stack(
+        [
+            np.stack([-4.8 + 0.01 * t, 100.0 + 2.5 * t], axis=1),
+            np.stack([-1.6 + 0 * t, 50.0 + 3.0 * t], axis=1),
+        ]
+    )
     hist[1, -2] = np.nan  # a missed frame: the velocity spans the gap
     out = frozen_time(hist, horizon=50)
     k = np.arange(1, 51)
@@ -119,7 +139,9 @@ def test_non_finite_predictions_and_short_histories_fall_back_to_frozen_time(rec
 
 
 def test_a_sidecar_of_another_grid_or_rate_is_refused(tmp_path):
-    path, _ = export_tiny(tmp_path / "ngsim.pt", grid={"cells": 13, "cell_length": 15.0, "lanes": 3, "left_step": -1})
+    path, _ = export_tiny(
+        tmp_path / "ngsim.pt", grid={"cells": 13, "cell_length": 15.0, "lanes": 3, "left_step": -1}
+    )
     with pytest.raises(ex.CheckpointError, match=r"ngsim.pt' was trained on a 3 x 13 grid"):
         cslstm_predictor(path, grid=GridSpec(**SUMO_GRID))
     path, _ = export_tiny(tmp_path / "ok.pt")

@@ -6,6 +6,7 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import ROOT, SHORT_RECORDING, compose_config
 from hydra.utils import instantiate
 from scipy.io import loadmat
 
@@ -16,8 +17,6 @@ from datagen.labels import LabelSpec
 from datagen.road import Road
 from datagen.scenario import Flow
 from datagen.tables import SampleSpec
-
-from conftest import ROOT, SHORT_RECORDING, compose_config
 
 ROAD = instantiate(compose_config("record").road)
 
@@ -37,7 +36,9 @@ def test_short_recording_has_sane_values(recorded_dataset):
     off_center = np.abs(lat - ROAD.lane_center(lanes))
     assert np.mean(off_center < 0.05) > 0.9
     # Speeds from the tracks: positive, plausible for a 25 m/s highway.
-    v = np.concatenate([np.diff(tracks.data[2, s : s + n]) / 0.1 for s, n in zip(tracks.start, tracks.length)])
+    v = np.concatenate(
+        [np.diff(tracks.data[2, s : s + n]) / 0.1 for s, n in zip(tracks.start, tracks.length, strict=True)]
+    )
     assert v.min() >= 0 and 15 < np.median(v) < 33
     # Anchor rows: in the recorded section, with 3 s of history.
     assert traj[:, 4].min() >= ROAD.warmup
@@ -52,13 +53,16 @@ def test_short_recording_has_sane_values(recorded_dataset):
     ids = traj[:, 8:]
     assert np.all(ids[:, :] != traj[:, 1:2])
     rows, cols = np.nonzero(ids)
-    for r, c in list(zip(rows, cols))[:100]:
+    for r, c in list(zip(rows, cols, strict=True))[:100]:
         nb = tracks.get(int(traj[r, 0]), int(ids[r, c]))
         assert nb is not None and np.any(nb[0] == traj[r, 2])
 
 
 def test_splits_disjoint_by_vehicle(recorded_dataset):
-    own = {s: {tuple(k) for k in load_split(recorded_dataset, s).traj[:, :2].astype(int)} for s in ("train", "val", "test")}
+    own = {
+        s: {tuple(k) for k in load_split(recorded_dataset, s).traj[:, :2].astype(int)}
+        for s in ("train", "val", "test")
+    }
     assert not own["train"] & own["val"] and not own["train"] & own["test"] and not own["val"] & own["test"]
 
 
@@ -76,8 +80,33 @@ def test_same_seed_same_bytes_and_mat_format(tmp_path, recorded_dataset):
 
 def test_rerun_replaces_an_old_dataset_whole(tmp_path):
     out = tmp_path / "d"
-    record(compose_config("record", ["flows=[light]", "duration=10", "warmup_time=40", "workers=1", "progress=false", f"out_dir={out}"]))
-    record(compose_config("record", ["flows=[light]", "duration=10", "warmup_time=40", "workers=1", "progress=false", f"out_dir={out}", "format=mat"]))
+    record(
+        compose_config(
+            "record",
+            [
+                "flows=[light]",
+                "duration=10",
+                "warmup_time=40",
+                "workers=1",
+                "progress=false",
+                f"out_dir={out}",
+            ],
+        )
+    )
+    record(
+        compose_config(
+            "record",
+            [
+                "flows=[light]",
+                "duration=10",
+                "warmup_time=40",
+                "workers=1",
+                "progress=false",
+                f"out_dir={out}",
+                "format=mat",
+            ],
+        )
+    )
     assert sorted(p.name for p in out.iterdir()) == ["TestSet.mat", "TrainSet.mat", "ValSet.mat", "meta.json"]
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no staging folders left
 
@@ -114,8 +143,16 @@ def test_dataclass_defaults_are_the_composed_config():
 def test_bad_input_cli_one_line_nonzero_exit_nothing_written(tmp_path):
     out = tmp_path / "never"
     res = subprocess.run(
-        [sys.executable, str(ROOT / "datagen" / "record.py"), "flows=[rush]", f"out_dir={out}", "progress=false"],
-        capture_output=True, text=True, cwd=tmp_path,
+        [
+            sys.executable,
+            str(ROOT / "datagen" / "record.py"),
+            "flows=[rush]",
+            f"out_dir={out}",
+            "progress=false",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
     )
     assert res.returncode != 0
     assert res.stderr.strip().count("\n") == 0 and "unknown flow 'rush'" in res.stderr
@@ -123,8 +160,15 @@ def test_bad_input_cli_one_line_nonzero_exit_nothing_written(tmp_path):
     # Unwritable out_dir (a file in the way) and a non-dataset folder are refused too.
     (tmp_path / "file").write_text("x")
     res = subprocess.run(
-        [sys.executable, str(ROOT / "datagen" / "record.py"), f"out_dir={tmp_path / 'file'}", "progress=false"],
-        capture_output=True, text=True, cwd=tmp_path,
+        [
+            sys.executable,
+            str(ROOT / "datagen" / "record.py"),
+            f"out_dir={tmp_path / 'file'}",
+            "progress=false",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
     )
     assert res.returncode != 0 and "not a directory" in res.stderr
     (tmp_path / "busy").mkdir()

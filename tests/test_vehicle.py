@@ -4,10 +4,16 @@ import math
 
 import numpy as np
 import pytest
-from controller.mpc.vehicle import (VehicleParams, VehicleState, casadi_dynamics, casadi_rk4, dynamics,
-                                rk4_step)
-
 from conftest import evaluate_params
+
+from controller.mpc.vehicle import (
+    VehicleParams,
+    VehicleState,
+    casadi_dynamics,
+    casadi_rk4,
+    dynamics,
+    rk4_step,
+)
 
 DT = 0.1
 
@@ -61,11 +67,21 @@ def test_casadi_and_numpy_agree(vp):
     f = casadi_dynamics(vp)
     F = casadi_rk4(vp, DT, vp.rk4_substeps)
     for _ in range(20):
-        X = np.array([rng.uniform(0, 100), rng.uniform(-9, 0), rng.uniform(-0.1, 0.1),
-                      rng.uniform(15, 32), rng.uniform(-1, 1), rng.uniform(-0.3, 0.3)])
+        X = np.array(
+            [
+                rng.uniform(0, 100),
+                rng.uniform(-9, 0),
+                rng.uniform(-0.1, 0.1),
+                rng.uniform(15, 32),
+                rng.uniform(-1, 1),
+                rng.uniform(-0.3, 0.3),
+            ]
+        )
         U = np.array([rng.uniform(-4.5, 2.6), rng.uniform(-0.087, 0.087)])
         np.testing.assert_allclose(np.asarray(f(X, U)).ravel(), dynamics(vp, X, U), rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(np.asarray(F(X, U)).ravel(), rk4_step(vp, X, U, DT), rtol=1e-12, atol=1e-10)
+        np.testing.assert_allclose(
+            np.asarray(F(X, U)).ravel(), rk4_step(vp, X, U, DT), rtol=1e-12, atol=1e-10
+        )
 
 
 def test_low_speed_is_guarded(vp):

@@ -34,6 +34,12 @@ class ReportCallback(Callback):
                     p.unlink()
 
     def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
-        aggregate(Path(config.out_dir), list(config.policies), plots=True, quiet=False,
-                  figures_dir=config.get("figures_dir"), road=evaluation_road(config),
-                  ego_size=(float(config.ego.length), float(config.ego.width)))
+        aggregate(
+            Path(config.out_dir),
+            list(config.policies),
+            plots=True,
+            quiet=False,
+            figures_dir=config.get("figures_dir"),
+            road=evaluation_road(config),
+            ego_size=(float(config.ego.length), float(config.ego.width)),
+        )

@@ -69,7 +69,10 @@ def check_consistency(cfg: DictConfig) -> None:
     keys where they do not). Shared values (T, T_s, b, the frame rate, the history) are interpolated from
     one place in conf/, and the CS-LSTM checks its sidecar against them when it loads."""
     if float(cfg.loop.context_range) < float(cfg.perception.track_range):
-        raise EvaluationError(f"loop.context_range={cfg.loop.context_range} must cover perception.track_range={cfg.perception.track_range}")
+        raise EvaluationError(
+            f"loop.context_range={cfg.loop.context_range} must cover "
+            f"perception.track_range={cfg.perception.track_range}"
+        )
 
 
 def make_predictor(cfg: DictConfig, policy: str):
@@ -91,7 +94,11 @@ def evaluation_road(cfg: DictConfig) -> Road:
 
 def warmup_time(cfg: DictConfig, road: Road) -> float:
     """Traffic time before the ego enters: long enough that traffic is ahead of the ego all episode."""
-    ahead = cfg.ego.depart_x + (cfg.control.v_max - road.speed_limit) * float(cfg.duration) + cfg.evaluation.traffic_ahead_m
+    ahead = (
+        cfg.ego.depart_x
+        + (cfg.control.v_max - road.speed_limit) * float(cfg.duration)
+        + cfg.evaluation.traffic_ahead_m
+    )
     return ahead / road.speed_limit + cfg.evaluation.warmup_margin_s
 
 
@@ -106,7 +113,9 @@ def make_driver_factory(cfg: DictConfig, policy: str, road: Road):
             predictor=predictor,
             decision=LaneChangeDecision(instantiate(cfg.decision), road),
             controller=LaneChangeController(instantiate(cfg.control), vehicle, road),
-            vehicle=vehicle, road=road, ego=ego_params(cfg, sumo_drives=False),
+            vehicle=vehicle,
+            road=road,
+            ego=ego_params(cfg, sumo_drives=False),
             settle_tol_y=float(cfg.loop.settle_tol_y),
             baseline=baseline,  # frozen time, scored beside the policy's predictor on the same scenes
         )

@@ -46,15 +46,25 @@ def run_job(cfg: DictConfig) -> dict:
     perturb = Perturbations.from_config(cfg.perturbations)
     ego = ego_params(cfg)
     loop: LoopParams = instantiate(cfg.loop)
-    spec_kw = dict(flow=flow, seed=seed, duration=float(cfg.duration), warmup_time=warmup_time(cfg, road),
-                   traffic_tail_s=float(cfg.evaluation.traffic_tail_s))
+    spec_kw = dict(
+        flow=flow,
+        seed=seed,
+        duration=float(cfg.duration),
+        warmup_time=warmup_time(cfg, road),
+        traffic_tail_s=float(cfg.evaluation.traffic_tail_s),
+    )
     record = {"flow": flow_name, "seed": seed, "duration_s": float(cfg.duration), "policies": {}}
     traces = []
     # Per-step bars only when episodes run one at a time; in parallel each finished episode prints a line.
     bars = bool(cfg.progress) and parallel_jobs() == 1
     for policy in cfg.policies:
-        bar = tqdm(total=int(round(float(cfg.duration))), desc=f"{name} {policy:>11}", unit="s",
-                   disable=not bars, leave=False)
+        bar = tqdm(
+            total=int(round(float(cfg.duration))),
+            desc=f"{name} {policy:>11}",
+            unit="s",
+            disable=not bars,
+            leave=False,
+        )
         steps = [0]
 
         def tick(bar=bar, steps=steps):
@@ -64,16 +74,28 @@ def run_job(cfg: DictConfig) -> dict:
 
         try:
             summary, trace = run_episode(
-                EpisodeSpec(policy=policy, **spec_kw), road, opts, perturb, ego, loop,
+                EpisodeSpec(policy=policy, **spec_kw),
+                road,
+                opts,
+                perturb,
+                ego,
+                loop,
                 instantiate(cfg.perception),
                 make_driver=None if policy == SUMO_POLICY else make_driver_factory(cfg, policy, road),
-                gui=bool(cfg.gui), progress=tick,
+                gui=bool(cfg.gui),
+                progress=tick,
             )
             trace.insert(0, "policy", policy)
             traces.append(trace)
             record["policies"][policy] = summary
-            log.info("%s %s: %.2f m/s, %d lane changes, %d collisions", name, policy,
-                     summary["mean_speed_mps"], summary["lane_changes"], summary["collisions"])
+            log.info(
+                "%s %s: %.2f m/s, %d lane changes, %d collisions",
+                name,
+                policy,
+                summary["mean_speed_mps"],
+                summary["lane_changes"],
+                summary["collisions"],
+            )
         except Exception as exc:  # an episode that fails is recorded with its reason; the others go on
             record["policies"][policy] = failed_episode(exc)
             log.error("%s %s failed: %s", name, policy, exc)
@@ -82,8 +104,9 @@ def run_job(cfg: DictConfig) -> dict:
     if traces:
         data = pd.concat(traces, ignore_index=True).to_csv(index=False, float_format="%.6g").encode()
         atomic_write_bytes(out_dir / "traces" / f"{name}.csv", data)
-    atomic_write_text(out_dir / "episodes" / f"{name}.json",
-                      json.dumps(record, indent=2, default=_json) + "\n")
+    atomic_write_text(
+        out_dir / "episodes" / f"{name}.json", json.dumps(record, indent=2, default=_json) + "\n"
+    )
     if cfg.progress:
         done = len(list((out_dir / "episodes").glob("*.json")))
         total = len(cfg.flows) * len(cfg.seeds)

@@ -28,7 +28,8 @@ def representative_episode(traces: pd.DataFrame) -> str:
     if not len(mpc):
         return str(traces["episode"].iloc[0])
     per_policy = mpc.groupby(["episode", "policy"], sort=False)["lane"].apply(
-        lambda s: int(np.count_nonzero(np.diff(s.to_numpy()))))
+        lambda s: int(np.count_nonzero(np.diff(s.to_numpy())))
+    )
     return str(per_policy.groupby(level="episode", sort=False).sum().idxmax())
 
 
@@ -37,10 +38,12 @@ def paper_figures(traces: pd.DataFrame, out_dir: Path, road: Road, episode: str 
     plt = _plt()
     episode = episode or representative_episode(traces)
     ep = traces[traces["episode"] == episode]
-    panels = [("y", "lateral position y (m)", "fig4_lateral_position"),
-              ("speed", "velocity (m/s)", "fig5_velocity"),
-              ("accel", "acceleration (m/s$^2$)", "fig6_acceleration"),
-              ("leader_gap", "leader distance (m)", "fig7_leader_distance")]
+    panels = [
+        ("y", "lateral position y (m)", "fig4_lateral_position"),
+        ("speed", "velocity (m/s)", "fig5_velocity"),
+        ("accel", "acceleration (m/s$^2$)", "fig6_acceleration"),
+        ("leader_gap", "leader distance (m)", "fig7_leader_distance"),
+    ]
     paths = []
     for col, label, stem in panels:
         fig, ax = plt.subplots(figsize=(6.4, 2.6), dpi=100)
@@ -62,8 +65,14 @@ def paper_figures(traces: pd.DataFrame, out_dir: Path, road: Road, episode: str 
     return paths
 
 
-def top_down(traces: pd.DataFrame, out_dir: Path, road: Road, ego_size: tuple[float, float],
-             policy: str = "cslstm", window_s: float = 8.0) -> Path | None:
+def top_down(
+    traces: pd.DataFrame,
+    out_dir: Path,
+    road: Road,
+    ego_size: tuple[float, float],
+    policy: str = "cslstm",
+    window_s: float = 8.0,
+) -> Path | None:
     """The ego's footprint every 2 s through its first lane change, with its leader (outlined at the
     ego's size in its lane's center: the trace keeps only its gap), over the lanes."""
     plt = _plt()
@@ -91,10 +100,17 @@ def top_down(traces: pd.DataFrame, out_dir: Path, road: Road, ego_size: tuple[fl
     right = float(w["x"].max())
     for i, (_, r) in enumerate(snaps.iterrows()):
         c = cmap(i / max(len(snaps) - 1, 1))
-        ax.add_patch(plt.Rectangle((r["x"] - length, r["y"] - width / 2), length, width,
-                                   fc=c, alpha=0.7, ec=c))
-        ax.annotate(f"{r['t'] - t_c:+.0f} s", (r["x"] - length / 2, r["y"] - width / 2 - 0.3), fontsize=7,
-                    ha="center", va="top", color=c)
+        ax.add_patch(
+            plt.Rectangle((r["x"] - length, r["y"] - width / 2), length, width, fc=c, alpha=0.7, ec=c)
+        )
+        ax.annotate(
+            f"{r['t'] - t_c:+.0f} s",
+            (r["x"] - length / 2, r["y"] - width / 2 - 0.3),
+            fontsize=7,
+            ha="center",
+            va="top",
+            color=c,
+        )
         if np.isfinite(r["leader_gap"]):
             lx = r["x"] + r["leader_gap"]
             ly = float(road.lane_center(road.lane_of(r["y"])))
@@ -105,8 +121,11 @@ def top_down(traces: pd.DataFrame, out_dir: Path, road: Road, ego_size: tuple[fl
     ax.set_ylim(road.y_min - 0.3 * road.lane_width, road.y_max + 0.3 * road.lane_width)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_title(f"{episode} {d['policy'].iloc[0]}: lane change at t = {t_c:.1f} s "
-                 "(ego filled, its leader outlined, every 2 s)", fontsize=9)
+    ax.set_title(
+        f"{episode} {d['policy'].iloc[0]}: lane change at t = {t_c:.1f} s "
+        "(ego filled, its leader outlined, every 2 s)",
+        fontsize=9,
+    )
     fig.tight_layout()
     p = Path(out_dir) / "lane_change_top_down.png"
     fig.savefig(p)

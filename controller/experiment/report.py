@@ -15,9 +15,20 @@ from datagen.files import atomic_write, atomic_write_text
 from datagen.road import Road
 
 SUMMARY_KEYS = (
-    "mean_speed_mps", "distance_m", "lane_changes", "collisions", "min_gap_m", "min_ttc_s", "rms_jerk_mps3",
-    "gap_violation_s", "cut_in_gap_violation_s", "solver_fallbacks", "prediction_fallbacks",
-    "step_ms_median", "step_ms_p99", "realtime_factor",
+    "mean_speed_mps",
+    "distance_m",
+    "lane_changes",
+    "collisions",
+    "min_gap_m",
+    "min_ttc_s",
+    "rms_jerk_mps3",
+    "gap_violation_s",
+    "cut_in_gap_violation_s",
+    "solver_fallbacks",
+    "prediction_fallbacks",
+    "step_ms_median",
+    "step_ms_p99",
+    "realtime_factor",
 )
 
 
@@ -47,8 +58,11 @@ def _float(v) -> float:
 def summarize_policy(episodes: list[dict], traces: pd.DataFrame, policy: str) -> dict | None:
     """Pool one policy's finished episodes: totals for counts, minima for the safety margins,
     distance over time for the speed, pooled per-step figures for jerk and latency."""
-    done = [e["policies"][policy] for e in episodes
-            if policy in e["policies"] and not e["policies"][policy].get("failed")]
+    done = [
+        e["policies"][policy]
+        for e in episodes
+        if policy in e["policies"] and not e["policies"][policy].get("failed")
+    ]
     if not done:
         return None
     tr = traces[traces["policy"] == policy] if len(traces) else traces
@@ -68,8 +82,9 @@ def summarize_policy(episodes: list[dict], traces: pd.DataFrame, policy: str) ->
         "prediction_fallbacks": int(sum(d["prediction_fallbacks"] for d in done)),
         "realtime_factor": float(np.mean([_float(d["realtime_factor"]) for d in done])),
     }
-    rmse_keys = {k for d in done for k in d
-                 if k.startswith(("prediction_rmse_", "baseline_prediction_rmse_"))}
+    rmse_keys = {
+        k for d in done for k in d if k.startswith(("prediction_rmse_", "baseline_prediction_rmse_"))
+    }
     for key in sorted(rmse_keys):  # pooled over episodes
         n_key = key.replace("prediction_rmse_", "prediction_samples_").removesuffix("_m")
         n = np.array([d.get(n_key, 0) for d in done], dtype=float)
@@ -90,17 +105,26 @@ def summarize_policy(episodes: list[dict], traces: pd.DataFrame, policy: str) ->
 
 
 def comparison_table(summary: dict) -> str:
-    cols = [("mean_speed_mps", "speed m/s", "{:.2f}"), ("distance_m", "dist m", "{:.0f}"),
-            ("lane_changes", "LC", "{}"), ("collisions", "coll", "{}"), ("min_gap_m", "min gap m", "{:.1f}"),
-            ("min_ttc_s", "min TTC s", "{:.1f}"), ("rms_jerk_mps3", "jerk rms", "{:.2f}"),
-            ("gap_violation_s", "gap<2b s", "{:.1f}"), ("cut_in_gap_violation_s", "cut-in s", "{:.1f}"),
-            ("solver_fallbacks", "solver fb", "{}"), ("prediction_fallbacks", "pred fb", "{}"),
-            ("prediction_rmse_1s_m", "pred 1 s m", "{:.2f}"),
-            ("baseline_prediction_rmse_1s_m", "FT 1 s m", "{:.2f}"),
-            ("prediction_rmse_5s_m", "pred 5 s m", "{:.2f}"),
-            ("baseline_prediction_rmse_5s_m", "FT 5 s m", "{:.2f}"),
-            ("step_ms_median", "step ms", "{:.1f}"), ("step_ms_p99", "p99 ms", "{:.1f}"),
-            ("realtime_factor", "RT x", "{:.1f}")]
+    cols = [
+        ("mean_speed_mps", "speed m/s", "{:.2f}"),
+        ("distance_m", "dist m", "{:.0f}"),
+        ("lane_changes", "LC", "{}"),
+        ("collisions", "coll", "{}"),
+        ("min_gap_m", "min gap m", "{:.1f}"),
+        ("min_ttc_s", "min TTC s", "{:.1f}"),
+        ("rms_jerk_mps3", "jerk rms", "{:.2f}"),
+        ("gap_violation_s", "gap<2b s", "{:.1f}"),
+        ("cut_in_gap_violation_s", "cut-in s", "{:.1f}"),
+        ("solver_fallbacks", "solver fb", "{}"),
+        ("prediction_fallbacks", "pred fb", "{}"),
+        ("prediction_rmse_1s_m", "pred 1 s m", "{:.2f}"),
+        ("baseline_prediction_rmse_1s_m", "FT 1 s m", "{:.2f}"),
+        ("prediction_rmse_5s_m", "pred 5 s m", "{:.2f}"),
+        ("baseline_prediction_rmse_5s_m", "FT 5 s m", "{:.2f}"),
+        ("step_ms_median", "step ms", "{:.1f}"),
+        ("step_ms_p99", "p99 ms", "{:.1f}"),
+        ("realtime_factor", "RT x", "{:.1f}"),
+    ]
     head = "| policy | episodes | " + " | ".join(c[1] for c in cols) + " |"
     sep = "|" + "---|" * (len(cols) + 2)
     lines = [head, sep]
@@ -113,9 +137,15 @@ def comparison_table(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def aggregate(out_dir: Path, policies: list[str], plots: bool = True, quiet: bool = False,
-              figures_dir: str | Path | None = None, road: Road | None = None,
-              ego_size: tuple[float, float] | None = None) -> dict:
+def aggregate(
+    out_dir: Path,
+    policies: list[str],
+    plots: bool = True,
+    quiet: bool = False,
+    figures_dir: str | Path | None = None,
+    road: Road | None = None,
+    ego_size: tuple[float, float] | None = None,
+) -> dict:
     """Pool every finished episode of ``out_dir`` into ``results.json`` (and ``traces.csv``); with
     ``plots``, draw the figures on ``road`` with the ego's ``ego_size`` (length, width), copied to
     ``figures_dir`` when given; unless ``quiet``, print the comparison table."""
@@ -128,7 +158,9 @@ def aggregate(out_dir: Path, policies: list[str], plots: bool = True, quiet: boo
     summary = {p: summarize_policy(episodes, traces, p) for p in policies}
     failed = [
         {"flow": e["flow"], "seed": e["seed"], "policy": p, "reason": r["reason"]}
-        for e in episodes for p, r in e["policies"].items() if r.get("failed")
+        for e in episodes
+        for p, r in e["policies"].items()
+        if r.get("failed")
     ]
     results = {"summary": summary, "episodes": episodes, "failed": failed}
     atomic_write_text(out_dir / "results.json", json.dumps(results, indent=2, default=str) + "\n")

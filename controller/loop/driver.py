@@ -38,9 +38,17 @@ class MPCDriver:
     :meth:`step` per 0.1 s. ``X`` is the plant's state, ``u_prev`` the input applied last.
     """
 
-    def __init__(self, predictor, decision: LaneChangeDecision, controller: LaneChangeController,
-                 vehicle: VehicleParams, road: Road, ego: EgoParams, settle_tol_y: float,
-                 baseline=None) -> None:
+    def __init__(
+        self,
+        predictor,
+        decision: LaneChangeDecision,
+        controller: LaneChangeController,
+        vehicle: VehicleParams,
+        road: Road,
+        ego: EgoParams,
+        settle_tol_y: float,
+        baseline=None,
+    ) -> None:
         """``baseline``: a second predictor run on the same targets for the record only (the loop scores
         it beside ``predictor``: frozen time on the very same scenes); it does not drive. Passing the
         predictor itself scores it twice without predicting twice. ``settle_tol_y``: decisions are taken
@@ -106,8 +114,9 @@ class MPCDriver:
                     follower_length=foll.length if foll else self.ego.length,
                 )
             a_now = self.u_prev[Input.a]
-            ego_long = EgoLongState(s=self.X[State.x], v=self.X[State.u], a=a_now,
-                                    j=(a_now - self.a_prev2) / self.dt)
+            ego_long = EgoLongState(
+                s=self.X[State.x], v=self.X[State.u], a=a_now, j=(a_now - self.a_prev2) / self.dt
+            )
             d = self.decision.decide(ego_long, lane, scenes)
             info.l_sw, info.costs, info.decision_fallback = d.l_sw, d.costs, d.fallback
             if d.l_sw != 0:
@@ -119,8 +128,10 @@ class MPCDriver:
         leaders = [nb for nb in leaders if nb is not None]
         lead = min(leaders, key=lambda nb: nb.gap) if leaders else None
         res = self.controller.solve(
-            self.X, float(self.road.lane_center(self.target_lane)),
-            leader_pos=self._long(predictions, lead), leader_length=lead.length if lead else self.ego.length,
+            self.X,
+            float(self.road.lane_center(self.target_lane)),
+            leader_pos=self._long(predictions, lead),
+            leader_length=lead.length if lead else self.ego.length,
             u_prev=self.u_prev,
         )
         info.control_fallback = res.fallback

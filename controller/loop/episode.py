@@ -28,10 +28,10 @@ SUMO_POLICY = "sumo"
 class LoopParams:
     """conf/evaluate.yaml ``loop``."""
 
-    settle_tol_y: float           # m: the ego "maintains a straight course" (paper) within this of y_ref
-    min_gap: float                # m, 2b: gap violations are counted below this (paper, Constraints)
-    cut_in_window_s: float        # s: a leader that entered the ego's lane this recently is a cut-in
-    context_range: float          # m, SUMO context subscription around the ego
+    settle_tol_y: float  # m: the ego "maintains a straight course" (paper) within this of y_ref
+    min_gap: float  # m, 2b: gap violations are counted below this (paper, Constraints)
+    cut_in_window_s: float  # s: a leader that entered the ego's lane this recently is a cut-in
+    context_range: float  # m, SUMO context subscription around the ego
     score_horizons_frames: tuple  # the predictor's in-loop error is scored 1 s and 5 s ahead
 
 
@@ -84,17 +84,34 @@ def _cut_in(prev_lanes: dict[int, int], leader: Neighbour | None, ego_lane: int,
     return prev_lanes.get(leader.vid, ego_lane) != ego_lane
 
 
-def run_episode(spec: EpisodeSpec, road: Road, opts: SumoOptions, perturbations: Perturbations,
-                ego: EgoParams, loop: LoopParams, perception_params: PerceptionParams,
-                make_driver=None, gui: bool = False, progress=None) -> tuple[dict, pd.DataFrame]:
+def run_episode(
+    spec: EpisodeSpec,
+    road: Road,
+    opts: SumoOptions,
+    perturbations: Perturbations,
+    ego: EgoParams,
+    loop: LoopParams,
+    perception_params: PerceptionParams,
+    make_driver=None,
+    gui: bool = False,
+    progress=None,
+) -> tuple[dict, pd.DataFrame]:
     """Run one policy on one flow and seed; returns (summary, per-step trace). ``make_driver()`` builds
     the :class:`MPCDriver` (None for the ``sumo`` policy)."""
     dt = opts.step_length
     n_steps = int(round(spec.duration / dt))
-    env = SumoEpisode(road, spec.flow, spec.seed, opts, perturbations, ego,
-                      warmup_time=spec.warmup_time,
-                      end_time=spec.warmup_time + spec.duration + spec.traffic_tail_s,
-                      context_range=loop.context_range, gui=gui)
+    env = SumoEpisode(
+        road,
+        spec.flow,
+        spec.seed,
+        opts,
+        perturbations,
+        ego,
+        warmup_time=spec.warmup_time,
+        end_time=spec.warmup_time + spec.duration + spec.traffic_tail_s,
+        context_range=loop.context_range,
+        gui=gui,
+    )
     rows = []
     wall0 = time.perf_counter()
     try:
@@ -154,19 +171,34 @@ def run_episode(spec: EpisodeSpec, road: Road, opts: SumoOptions, perturbations:
             collision = bool(np.any(overlap))
             closing = speed - lead.speed if lead is not None else 0.0
             ttc = lead.gap / closing if lead is not None and closing > 1e-6 and lead.gap > 0 else math.inf
-            rows.append({
-                "t": t, "x": x, "y": y, "yaw": yaw, "speed": speed, "accel": accel,
-                "jerk": (accel - prev_accel) / dt if k else 0.0, "delta": info.delta,
-                "lane": ego_lane, "target_lane": info.target_lane if driver is not None else ego_lane,
-                "leader_id": lead.vid if lead else -1, "leader_gap": lead.gap if lead else math.inf,
-                "leader_speed": lead.speed if lead else math.nan, "ttc": ttc,
-                "cut_in": t <= cut_in_until, "collision": collision,
-                "l_sw": info.l_sw, "J_right": info.costs.get(-1, math.nan),
-                "J_keep": info.costs.get(0, math.nan), "J_left": info.costs.get(1, math.nan),
-                "control_fallback": info.control_fallback, "decision_fallback": info.decision_fallback,
-                "prediction_fallbacks": info.prediction_fallbacks,
-                "step_ms": step_ms,
-            })
+            rows.append(
+                {
+                    "t": t,
+                    "x": x,
+                    "y": y,
+                    "yaw": yaw,
+                    "speed": speed,
+                    "accel": accel,
+                    "jerk": (accel - prev_accel) / dt if k else 0.0,
+                    "delta": info.delta,
+                    "lane": ego_lane,
+                    "target_lane": info.target_lane if driver is not None else ego_lane,
+                    "leader_id": lead.vid if lead else -1,
+                    "leader_gap": lead.gap if lead else math.inf,
+                    "leader_speed": lead.speed if lead else math.nan,
+                    "ttc": ttc,
+                    "cut_in": t <= cut_in_until,
+                    "collision": collision,
+                    "l_sw": info.l_sw,
+                    "J_right": info.costs.get(-1, math.nan),
+                    "J_keep": info.costs.get(0, math.nan),
+                    "J_left": info.costs.get(1, math.nan),
+                    "control_fallback": info.control_fallback,
+                    "decision_fallback": info.decision_fallback,
+                    "prediction_fallbacks": info.prediction_fallbacks,
+                    "step_ms": step_ms,
+                }
+            )
             prev_accel = accel
             prev_ego_lane = ego_lane
             ids, lanes, *_ = perception.scene_members()
@@ -182,8 +214,9 @@ def run_episode(spec: EpisodeSpec, road: Road, opts: SumoOptions, perturbations:
     finally:
         env.close()
     trace = pd.DataFrame(rows)
-    baseline = {k.replace("prediction_", "baseline_prediction_"): v
-                for k, v in baseline_score.summary().items()}
+    baseline = {
+        k.replace("prediction_", "baseline_prediction_"): v for k, v in baseline_score.summary().items()
+    }
     return summarize(trace, dt, loop, wall) | score.summary() | baseline, trace
 
 
@@ -219,5 +252,8 @@ def summarize(trace: pd.DataFrame, dt: float, loop: LoopParams, wall_s: float) -
 
 
 def failed_episode(exc: BaseException) -> dict:
-    return {"failed": True, "reason": f"{type(exc).__name__}: {exc}",
-            "traceback": traceback.format_exc(limit=5)}
+    return {
+        "failed": True,
+        "reason": f"{type(exc).__name__}: {exc}",
+        "traceback": traceback.format_exc(limit=5),
+    }

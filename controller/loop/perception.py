@@ -23,8 +23,8 @@ class PerceptionParams:
     """conf/evaluate.yaml ``perception``."""
 
     perception_range: float  # m: every vehicle this close to the ego is perceived (covers the social grid)
-    history_frames: int      # frames before now: the predictor's history (paper, Future State Prediction)
-    track_range: float       # m: vehicles are tracked this far out so that they have history on entering
+    history_frames: int  # frames before now: the predictor's history (paper, Future State Prediction)
+    track_range: float  # m: vehicles are tracked this far out so that they have history on entering
 
 
 @dataclass(frozen=True)
@@ -143,8 +143,18 @@ class Perception:
     def neighbours(self) -> LaneNeighbours:
         """Leader and follower in the left, own and right lane of the ego (those lanes that exist)."""
         ids, lanes, lat, lon, speed, length = self.scene_members()
-        return lane_neighbours(self.road, lanes[0], lon[0], self.ego_length,
-                               ids[1:], lanes[1:], lat[1:], lon[1:], speed[1:], length[1:])
+        return lane_neighbours(
+            self.road,
+            lanes[0],
+            lon[0],
+            self.ego_length,
+            ids[1:],
+            lanes[1:],
+            lat[1:],
+            lon[1:],
+            speed[1:],
+            length[1:],
+        )
 
 
 def lane_neighbours(
@@ -174,12 +184,22 @@ def lane_neighbours(
         out.followers[off] = None
         if len(ahead):
             i = ahead[np.argmin(lon[ahead])]
-            out.leaders[off] = Neighbour(int(ids[i]), float(lon[i]), float(lat[i]), float(speed[i]),
-                                         float(length[i]),
-                                         gap=float(lon[i] - length[i] - ego_lon))
+            out.leaders[off] = Neighbour(
+                int(ids[i]),
+                float(lon[i]),
+                float(lat[i]),
+                float(speed[i]),
+                float(length[i]),
+                gap=float(lon[i] - length[i] - ego_lon),
+            )
         if len(behind):
             i = behind[np.argmax(lon[behind])]
-            out.followers[off] = Neighbour(int(ids[i]), float(lon[i]), float(lat[i]), float(speed[i]),
-                                           float(length[i]),
-                                           gap=float(ego_lon - ego_length - lon[i]))
+            out.followers[off] = Neighbour(
+                int(ids[i]),
+                float(lon[i]),
+                float(lat[i]),
+                float(speed[i]),
+                float(length[i]),
+                gap=float(ego_lon - ego_length - lon[i]),
+            )
     return out

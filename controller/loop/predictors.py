@@ -26,8 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cslstm.baselines import frozen_time
 from controller.loop.scene import PerceivedScene
+from cslstm.baselines import frozen_time
 from datagen.dataset import UNIT_TO_M
 from datagen.grid import GridSpec, social_grid
 
@@ -109,28 +109,35 @@ class CSLSTMPredictor(Predictor):
         if units not in UNIT_TO_M:
             raise CheckpointError(f"predictor units '{units}' unknown (known: {sorted(UNIT_TO_M)})")
         if model_units not in UNIT_TO_M:
-            raise CheckpointError(f"{where} works in unknown length units '{model_units}' "
-                                  f"(known: {sorted(UNIT_TO_M)})")
+            raise CheckpointError(
+                f"{where} works in unknown length units '{model_units}' (known: {sorted(UNIT_TO_M)})"
+            )
         self.scale = UNIT_TO_M[units] / UNIT_TO_M[model_units]  # scene units -> model units
         g = m["grid"]
         cell_m = float(g["cell_length"]) * UNIT_TO_M[model_units]
         want_m = float(self.grid.cell_length) * UNIT_TO_M[units]
-        if (int(g["cells"]) != self.grid.cells or int(g["lanes"]) != self.grid.lanes
-                or abs(cell_m - want_m) > 1e-6 * max(1.0, want_m)):
+        if (
+            int(g["cells"]) != self.grid.cells
+            or int(g["lanes"]) != self.grid.lanes
+            or abs(cell_m - want_m) > 1e-6 * max(1.0, want_m)
+        ):
             raise CheckpointError(
                 f"{where} was trained on a {g['lanes']} x {g['cells']} grid of {g['cell_length']} "
                 f"{model_units}, the predictor's grid is {self.grid.lanes} x {self.grid.cells} of "
                 f"{self.grid.cell_length} {units}"
             )
         if int(m["t_h"]) != self.history:
-            raise CheckpointError(f"{where} takes t_h={m['t_h']} history frames, "
-                                  f"the predictor gives {self.history}")
+            raise CheckpointError(
+                f"{where} takes t_h={m['t_h']} history frames, the predictor gives {self.history}"
+            )
         if int(m["t_f"]) < self.horizon:
-            raise CheckpointError(f"{where} predicts t_f={m['t_f']} frames, "
-                                  f"the predictor needs {self.horizon}")
+            raise CheckpointError(
+                f"{where} predicts t_f={m['t_f']} frames, the predictor needs {self.horizon}"
+            )
         if abs(float(m["frame_rate_hz"]) - float(frame_rate_hz)) > 1e-6:
-            raise CheckpointError(f"{where} was trained at {m['frame_rate_hz']} Hz, "
-                                  f"the predictor runs at {frame_rate_hz} Hz")
+            raise CheckpointError(
+                f"{where} was trained at {m['frame_rate_hz']} Hz, the predictor runs at {frame_rate_hz} Hz"
+            )
         self.d_s = int(m["d_s"])
         # The model's lateral axis grows towards its lane-id "left" direction (SUMO +1: left positive;
         # NGSIM -1: localX and lane ids grow to the right), the scene's likewise.
@@ -179,7 +186,9 @@ class CSLSTMPredictor(Predictor):
     def predict(self, scene: PerceivedScene, targets) -> PredictionResult:
         rows = scene.rows(targets)
         if scene.history.shape[1] < self.history + 1:
-            raise ValueError(f"scene history has {scene.history.shape[1]} frames, the predictor needs {self.history + 1}")
+            raise ValueError(
+                f"scene history has {scene.history.shape[1]} frames, the predictor needs {self.history + 1}"
+            )
         out = frozen_time(scene.history[rows], self.horizon, self.velocity_frames)
         h = scene.history[rows, -(self.history + 1) :]
         usable = np.all(np.isfinite(h), axis=(1, 2))

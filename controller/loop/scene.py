@@ -34,8 +34,12 @@ class PerceivedScene:
         self.lane = np.asarray(self.lane, dtype=np.int64).reshape(-1)
         self.history = np.asarray(self.history, dtype=np.float64)
         n = len(self.ids)
-        if (self.history.ndim != 3 or self.history.shape[0] != n or self.history.shape[2] != 2
-                or len(self.lane) != n):
+        if (
+            self.history.ndim != 3
+            or self.history.shape[0] != n
+            or self.history.shape[2] != 2
+            or len(self.lane) != n
+        ):
             raise ValueError(
                 f"PerceivedScene: need ids (n,), lane (n,), history (n, T, 2); got {self.ids.shape}, "
                 f"{self.lane.shape}, {self.history.shape}"

@@ -41,12 +41,12 @@ EGO_ID = "ego"
 class EgoParams:
     """The ego vehicle (conf/evaluate.yaml ``ego``)."""
 
-    length: float           # m, b (paper, Table II set-up)
-    width: float            # m
-    v_ref: float            # m/s, desired speed (paper, Table I v_ref)
-    depart_x: float         # m, where the ego enters (after the road's warm-up section)
-    depart_lane: int        # lane index (0 = rightmost)
-    depart_speed: float     # m/s
+    length: float  # m, b (paper, Table II set-up)
+    width: float  # m
+    v_ref: float  # m/s, desired speed (paper, Table I v_ref)
+    depart_x: float  # m, where the ego enters (after the road's warm-up section)
+    depart_lane: int  # lane index (0 = rightmost)
+    depart_speed: float  # m/s
     sumo_attributes: tuple  # vType attributes of the ego under the ``sumo`` policy (IDM, LC2013, ...)
 
 
@@ -101,9 +101,12 @@ class SumoEpisode:
         routes = tmp / "flows.rou.xml"
         routes.write_text(routes_xml([flow], begin=0.0, end=end_time, extra_vtypes=ego_vtype))
         cmd = sumo_command(net, routes, seed, end_time + 10.0, opts, gui) + [
-            "--collision.action", "warn",
-            "--collision.mingap-factor", "0",
-            "--time-to-teleport", "-1",
+            "--collision.action",
+            "warn",
+            "--collision.mingap-factor",
+            "0",
+            "--time-to-teleport",
+            "-1",
         ]
         self.api = start_sumo(cmd, gui)
         self.step_index = 0
@@ -126,8 +129,13 @@ class SumoEpisode:
         its surroundings."""
         api, e = self.api, self.ego
         api.vehicle.add(
-            EGO_ID, ROUTE_ID, typeID="ego", depart="now", departPos=f"{e.depart_x:.2f}",
-            departLane=str(e.depart_lane), departSpeed=f"{e.depart_speed:.2f}",
+            EGO_ID,
+            ROUTE_ID,
+            typeID="ego",
+            depart="now",
+            departPos=f"{e.depart_x:.2f}",
+            departLane=str(e.depart_lane),
+            departSpeed=f"{e.depart_speed:.2f}",
         )
         for _ in range(600):
             self.step()
@@ -137,7 +145,9 @@ class SumoEpisode:
             raise RuntimeError("SUMO could not insert the ego within 60 s")
         api.vehicle.subscribe(EGO_ID, [tc.VAR_POSITION, tc.VAR_SPEED, tc.VAR_ACCELERATION, tc.VAR_ANGLE])
         api.vehicle.subscribeContext(
-            EGO_ID, tc.CMD_GET_VEHICLE_VARIABLE, self.context_range,
+            EGO_ID,
+            tc.CMD_GET_VEHICLE_VARIABLE,
+            self.context_range,
             [tc.VAR_POSITION, tc.VAR_SPEED, tc.VAR_LENGTH, tc.VAR_WIDTH],
         )
 
@@ -149,8 +159,15 @@ class SumoEpisode:
             api.vehicletype.copy("DEFAULT_VEHTYPE", vtype)
             api.vehicletype.setLength(vtype, v.length)
             api.vehicletype.setMaxSpeed(vtype, v.speed)
-            api.vehicle.add(v.id, ROUTE_ID, typeID=vtype, depart="now", departPos=f"{v.depart_x:.2f}",
-                            departLane=str(v.lane), departSpeed=f"{v.speed:.2f}")
+            api.vehicle.add(
+                v.id,
+                ROUTE_ID,
+                typeID=vtype,
+                depart="now",
+                departPos=f"{v.depart_x:.2f}",
+                departLane=str(v.lane),
+                departSpeed=f"{v.speed:.2f}",
+            )
             api.vehicle.setLaneChangeMode(v.id, 0)
 
     def take_over_ego(self) -> None:
@@ -161,8 +178,9 @@ class SumoEpisode:
     def ego_truth(self) -> EgoTruth:
         r = self.api.vehicle.getSubscriptionResults(EGO_ID)
         x, y = r[tc.VAR_POSITION]
-        return EgoTruth(lat=y, lon=x, speed=r[tc.VAR_SPEED], accel=r[tc.VAR_ACCELERATION],
-                        angle_deg=r[tc.VAR_ANGLE])
+        return EgoTruth(
+            lat=y, lon=x, speed=r[tc.VAR_SPEED], accel=r[tc.VAR_ACCELERATION], angle_deg=r[tc.VAR_ANGLE]
+        )
 
     def surroundings(self) -> tuple[Observation, np.ndarray]:
         """The vehicles within ``context_range`` of the ego (ego excluded) and their widths."""
@@ -199,8 +217,16 @@ class SumoEpisode:
             self._tmp.cleanup()
 
 
-def rectangles_overlap(ego_lon: float, ego_lat: float, ego_length: float, ego_width: float,
-                       lon: np.ndarray, lat: np.ndarray, length: np.ndarray, width: np.ndarray) -> np.ndarray:
+def rectangles_overlap(
+    ego_lon: float,
+    ego_lat: float,
+    ego_length: float,
+    ego_width: float,
+    lon: np.ndarray,
+    lat: np.ndarray,
+    length: np.ndarray,
+    width: np.ndarray,
+) -> np.ndarray:
     """Axis-aligned overlap of the ego's footprint with each other vehicle's (front-bumper positions)."""
     lon_overlap = (lon > ego_lon - ego_length) & (lon - length < ego_lon)
     lat_overlap = np.abs(lat - ego_lat) < (width + ego_width) / 2.0

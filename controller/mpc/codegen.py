@@ -24,8 +24,9 @@ import casadi as ca
 log = logging.getLogger(__name__)
 
 
-def compiled_nlp(name: str, plugin: str, nlp: dict, opts: dict, compiler: str, flags: Sequence[str],
-                 cache_dir: str) -> str | None:
+def compiled_nlp(
+    name: str, plugin: str, nlp: dict, opts: dict, compiler: str, flags: Sequence[str], cache_dir: str
+) -> str | None:
     """The path of a shared library with the C code of ``nlp``'s functions, or None (run uncompiled).
 
     ``plugin`` and ``opts``: the ``casadi.nlpsol`` solver that will load the library; ``compiler`` (found
@@ -51,8 +52,11 @@ def compiled_nlp(name: str, plugin: str, nlp: dict, opts: dict, compiler: str, f
                 return str(so)
             tmp_so = cache / f"{so.name}.{os.getpid()}.tmp"
             log.info("control: compiling the NLP to %s (once)", so)
-            subprocess.run([path, *flags, "-shared", "-fPIC", str(c_path), "-o", str(tmp_so)],
-                           check=True, capture_output=True)
+            subprocess.run(
+                [path, *flags, "-shared", "-fPIC", str(c_path), "-o", str(tmp_so)],
+                check=True,
+                capture_output=True,
+            )
             os.replace(tmp_so, so)
             return str(so)
     except (OSError, subprocess.CalledProcessError, RuntimeError) as exc:

@@ -53,22 +53,22 @@ log = logging.getLogger(__name__)
 #                                                       then the input applied one step before
 #   w_k = [a, delta, s_l, sigma]                        stage controls: the input U_k (Input), then the
 #                                                       slacks of the leader hinge and the speed bounds
-NX = N_STATE + N_INPUT     # augmented state
-NW = N_INPUT + 2           # stage controls
-NG = NX + 3                # per-stage constraints: dynamics (NX), hinge, speed low, speed high
+NX = N_STATE + N_INPUT  # augmented state
+NW = N_INPUT + 2  # stage controls
+NG = NX + 3  # per-stage constraints: dynamics (NX), hinge, speed low, speed high
 NSTAGE = NX + NW
-STATE = slice(0, N_STATE)       # X_k in x_k
+STATE = slice(0, N_STATE)  # X_k in x_k
 PREV_INPUT = slice(N_STATE, NX)  # [a_prev, delta_prev] in x_k
-INPUT = slice(0, N_INPUT)       # U_k = [a, delta] in w_k
+INPUT = slice(0, N_INPUT)  # U_k = [a, delta] in w_k
 
 
 class Control(IntEnum):
     """Position of each stage control in ``w_k``."""
 
-    a = Input.a          # m/s^2
+    a = Input.a  # m/s^2
     delta = Input.delta  # rad
-    s_l = 2              # m, leader-distance hinge slack: s_l >= max(0, d_safe - d_l)
-    sigma = 3            # m/s, speed-bound slack: v_min - sigma <= u <= v_max + sigma
+    s_l = 2  # m, leader-distance hinge slack: s_l >= max(0, d_safe - d_l)
+    sigma = 3  # m/s, speed-bound slack: v_min - sigma <= u <= v_max + sigma
 
 
 def _x_at(k: int) -> slice:
@@ -85,42 +85,45 @@ def _w_at(k: int) -> slice:
 class ControlParams:
     """NMPC parameters (conf/controller/control.yaml; paper Table III, Constraints)."""
 
-    T: int                          # steps (project choice, as the decision's Table I horizon)
-    T_s: float                      # s
-    v_ref: float                    # m/s, Table I (reference speed, shared with the decision)
-    lambda_v: float                 # Table III
-    lambda_y: float                 # Table III
-    lambda_delta: float             # Table III
-    lambda_ddelta: float            # Table III
-    lambda_a: float                 # Table III
-    lambda_da: float                # Table III
-    lambda_l: float                 # Table III
-    d_safe: float                   # m, paper: d_safe = 3b
-    v_min: float                    # m/s, Constraints
-    v_max: float                    # m/s, Constraints
-    delta_min_deg: float            # deg, Constraints
-    delta_max_deg: float            # deg, Constraints
-    a_min: float                    # m/s^2, Constraints
-    a_max: float                    # m/s^2, Constraints
-    w_v_soft: float                 # project's choice: speed-slack weight (< lambda_l: the gap wins)
-    solver: str                     # project's choice: "fatrop" (structure exploiting) or "ipopt"
-    max_iter: int                   # project's choice: solver iteration cap per call
-    tol: float                      # project's choice: solver tolerance
-    codegen: bool                   # project's choice: compile the NLP functions to C (cached on disk)
-    codegen_flags: list[str]        # project's choice: C compiler flags
-    cache_dir: str                  # project's choice: where compiled NLPs are kept
-    compiler: str                   # project's choice: C compiler used for codegen
-    fallback_k_y: float             # rad/m, project's choice: keep-lane law delta = k_y e_y - k_phi phi
-    fallback_k_phi: float           # rad/rad, project's choice
-    fallback_brake: float           # m/s^2, project's choice: the fallback brakes with max(a_min, -this)
-    solver_options: dict            # extra plugin options (e.g. {"fatrop.mu_init": 0.1})
-    retry_solver: str | None        # project's choice: second try (cold) when the first solver fails
+    T: int  # steps (project choice, as the decision's Table I horizon)
+    T_s: float  # s
+    v_ref: float  # m/s, Table I (reference speed, shared with the decision)
+    lambda_v: float  # Table III
+    lambda_y: float  # Table III
+    lambda_delta: float  # Table III
+    lambda_ddelta: float  # Table III
+    lambda_a: float  # Table III
+    lambda_da: float  # Table III
+    lambda_l: float  # Table III
+    d_safe: float  # m, paper: d_safe = 3b
+    v_min: float  # m/s, Constraints
+    v_max: float  # m/s, Constraints
+    delta_min_deg: float  # deg, Constraints
+    delta_max_deg: float  # deg, Constraints
+    a_min: float  # m/s^2, Constraints
+    a_max: float  # m/s^2, Constraints
+    w_v_soft: float  # project's choice: speed-slack weight (< lambda_l: the gap wins)
+    solver: str  # project's choice: "fatrop" (structure exploiting) or "ipopt"
+    max_iter: int  # project's choice: solver iteration cap per call
+    tol: float  # project's choice: solver tolerance
+    codegen: bool  # project's choice: compile the NLP functions to C (cached on disk)
+    codegen_flags: list[str]  # project's choice: C compiler flags
+    cache_dir: str  # project's choice: where compiled NLPs are kept
+    compiler: str  # project's choice: C compiler used for codegen
+    fallback_k_y: float  # rad/m, project's choice: keep-lane law delta = k_y e_y - k_phi phi
+    fallback_k_phi: float  # rad/rad, project's choice
+    fallback_brake: float  # m/s^2, project's choice: the fallback brakes with max(a_min, -this)
+    solver_options: dict  # extra plugin options (e.g. {"fatrop.mu_init": 0.1})
+    retry_solver: str | None  # project's choice: second try (cold) when the first solver fails
 
     def __post_init__(self) -> None:
         if self.T < 2 or self.T_s <= 0 or self.v_min >= self.v_max or self.a_min >= self.a_max:
             raise ValueError(f"control: inconsistent parameters {self}")
-        if self.delta_min_deg >= self.delta_max_deg or self.solver not in ("fatrop", "ipopt") \
-                or self.retry_solver not in (None, "fatrop", "ipopt"):
+        if (
+            self.delta_min_deg >= self.delta_max_deg
+            or self.solver not in ("fatrop", "ipopt")
+            or self.retry_solver not in (None, "fatrop", "ipopt")
+        ):
             raise ValueError(f"control: bad steering bounds or solver in {self}")
 
     @property
@@ -160,8 +163,8 @@ def _build_nlp(vp: VehicleParams, p: ControlParams, y_min: float, y_max: float) 
 
     # ---- parameters: the target lane's center and the leader's predicted rear bumper --------------------
     y_ref = ca.SX.sym("y_ref")
-    lead = ca.SX.sym("leader_rear", T + 1)   # leader_pos - leader_length at k = 0..T
-    active = ca.SX.sym("leader_active")      # 1 with a leader, 0 without (the hinge is then idle)
+    lead = ca.SX.sym("leader_rear", T + 1)  # leader_pos - leader_length at k = 0..T
+    active = ca.SX.sym("leader_active")  # 1 with a leader, 0 without (the hinge is then idle)
     par = ca.vertcat(y_ref, active, lead)
 
     # ---- variables: augmented states x_0..x_T and stage controls w_0..w_{T-1} ----------------------------
@@ -177,10 +180,14 @@ def _build_nlp(vp: VehicleParams, p: ControlParams, y_min: float, y_max: float) 
     for k in range(T):
         _, _, s_l, sigma = ca.vertsplit(ws[k])
         x_next, _, _, u_next, _, _ = ca.vertsplit(X_next[k])
-        d_l = lead[k + 1] - x_next                                 # bumper-to-bumper gap to the leader
-        path.append(ca.vertcat(s_l - active * (p.d_safe - d_l),   # s_l >= d_safe - d_l (with a leader)
-                               u_next + sigma,                    # v_min <= u + sigma
-                               u_next - sigma))                   # u - sigma <= v_max
+        d_l = lead[k + 1] - x_next  # bumper-to-bumper gap to the leader
+        path.append(
+            ca.vertcat(
+                s_l - active * (p.d_safe - d_l),  # s_l >= d_safe - d_l (with a leader)
+                u_next + sigma,  # v_min <= u + sigma
+                u_next - sigma,
+            )
+        )  # u - sigma <= v_max
 
     # ---- cost (paper, eq. J of Lane-change Control): inputs and their changes per stage, state from k = 1 -
     def tracking(x_k: ca.SX) -> ca.SX:
@@ -191,9 +198,14 @@ def _build_nlp(vp: VehicleParams, p: ControlParams, y_min: float, y_max: float) 
     for k in range(T):
         a, delta, s_l, sigma = ca.vertsplit(ws[k])
         a_prev, delta_prev = ca.vertsplit(xs[k][PREV_INPUT])
-        J += (p.lambda_delta * delta ** 2 + p.lambda_a * a ** 2
-              + p.lambda_ddelta * (delta - delta_prev) ** 2 + p.lambda_da * (a - a_prev) ** 2
-              + p.lambda_l * s_l + p.w_v_soft * sigma)
+        J += (
+            p.lambda_delta * delta**2
+            + p.lambda_a * a**2
+            + p.lambda_ddelta * (delta - delta_prev) ** 2
+            + p.lambda_da * (a - a_prev) ** 2
+            + p.lambda_l * s_l
+            + p.w_v_soft * sigma
+        )
         if k > 0:
             J += tracking(xs[k])
     J += tracking(xs[T])
@@ -214,19 +226,34 @@ def _build_nlp(vp: VehicleParams, p: ControlParams, y_min: float, y_max: float) 
     w = [xs[0]] + [v for k in range(T) for v in (ws[k], xs[k + 1])]
     g = [c for k in range(T) for c in (dynamics[k], path[k])]
     nlp = {"x": ca.vertcat(*w), "f": J, "g": ca.vertcat(*g), "p": par}
-    bounds = {"lbx": np.concatenate([lb_x0] + [lb_w, lb_x] * T),
-              "ubx": np.concatenate([ub_x0] + [ub_w, ub_x] * T),
-              "lbg": np.tile(lb_g, T), "ubg": np.tile(ub_g, T)}
+    bounds = {
+        "lbx": np.concatenate([lb_x0] + [lb_w, lb_x] * T),
+        "ubx": np.concatenate([ub_x0] + [ub_w, ub_x] * T),
+        "lbg": np.tile(lb_g, T),
+        "ubg": np.tile(ub_g, T),
+    }
     return nlp, bounds
 
 
 def _solver_options(p: ControlParams, equality: list[bool], solver: str) -> dict:
     if solver == "fatrop":
-        opts = {"structure_detection": "auto", "equality": equality, "print_time": False,
-                "fatrop.print_level": 0, "fatrop.max_iter": p.max_iter, "fatrop.tol": p.tol}
+        opts = {
+            "structure_detection": "auto",
+            "equality": equality,
+            "print_time": False,
+            "fatrop.print_level": 0,
+            "fatrop.max_iter": p.max_iter,
+            "fatrop.tol": p.tol,
+        }
     else:
-        opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
-                "ipopt.max_iter": p.max_iter, "ipopt.tol": p.tol, "ipopt.warm_start_init_point": "yes"}
+        opts = {
+            "print_time": False,
+            "ipopt.print_level": 0,
+            "ipopt.sb": "yes",
+            "ipopt.max_iter": p.max_iter,
+            "ipopt.tol": p.tol,
+            "ipopt.warm_start_init_point": "yes",
+        }
     if solver == p.solver:
         opts.update(p.solver_options)
     return opts
@@ -242,19 +269,35 @@ class LaneChangeController:
         self.n_fallbacks = 0
         self.n_solves = 0
         nlp, self._bounds = _build_nlp(vehicle, params, road.y_min, road.y_max)
-        self._equality = [bool(lo == hi)
-                          for lo, hi in zip(self._bounds["lbg"], self._bounds["ubg"], strict=True)]
+        self._equality = [
+            bool(lo == hi) for lo, hi in zip(self._bounds["lbg"], self._bounds["ubg"], strict=True)
+        ]
         opts = _solver_options(params, self._equality, params.solver)
         name = f"lanechange_nmpc_{params.solver}"
-        so = (compiled_nlp("lanechange_nmpc", params.solver, nlp, opts, params.compiler, params.codegen_flags,
-                           params.cache_dir) if params.codegen else None)
+        so = (
+            compiled_nlp(
+                "lanechange_nmpc",
+                params.solver,
+                nlp,
+                opts,
+                params.compiler,
+                params.codegen_flags,
+                params.cache_dir,
+            )
+            if params.codegen
+            else None
+        )
         self.compiled = so is not None
         self.solver = ca.nlpsol(name, params.solver, so if so else nlp, opts)
         self.solver_name = params.solver + ("+codegen" if self.compiled else "")
         self.retry = None
         if params.retry_solver is not None and params.retry_solver != params.solver:
-            self.retry = ca.nlpsol(f"lanechange_nmpc_retry_{params.retry_solver}", params.retry_solver, nlp,
-                                   _solver_options(params, self._equality, params.retry_solver))
+            self.retry = ca.nlpsol(
+                f"lanechange_nmpc_retry_{params.retry_solver}",
+                params.retry_solver,
+                nlp,
+                _solver_options(params, self._equality, params.retry_solver),
+            )
         self.n_retries = 0
         self._w: np.ndarray | None = None
         self._lam_g: np.ndarray | None = None
@@ -281,7 +324,7 @@ class LaneChangeController:
     def _shift(v: np.ndarray, block: int, head: int) -> np.ndarray:
         """Shift a stage-ordered vector by one stage, repeating the last stage."""
         out = v.copy()
-        out[head:-block] = v[head + block:]
+        out[head:-block] = v[head + block :]
         return out
 
     def safe_command(self, X0: np.ndarray) -> tuple[float, float]:
@@ -301,9 +344,14 @@ class LaneChangeController:
         return sol, stats, str(stats.get("return_status", "unknown"))
 
     # ------------------------------------------------------------------ main call
-    def solve(self, state: VehicleState | np.ndarray, y_ref: float,
-              leader_pos: np.ndarray | None = None, leader_length: float = 5.0,
-              u_prev: tuple[float, float] | np.ndarray = (0.0, 0.0)) -> ControlResult:
+    def solve(
+        self,
+        state: VehicleState | np.ndarray,
+        y_ref: float,
+        leader_pos: np.ndarray | None = None,
+        leader_length: float = 5.0,
+        u_prev: tuple[float, float] | np.ndarray = (0.0, 0.0),
+    ) -> ControlResult:
         """One NMPC step.
 
         ``state``: the measured bicycle state; ``y_ref``: the target lane's center
@@ -337,13 +385,24 @@ class LaneChangeController:
                 w0 = self._shift(self._w, NSTAGE, NX)
                 w0[_x_at(0)] = x0_aug
                 lam_g0 = self._shift(self._lam_g, NG, 0)
-            args = dict(x0=w0, lam_g0=lam_g0, p=np.concatenate([[y_ref, active], lead]),
-                        lbx=lbx, ubx=ubx, lbg=self._bounds["lbg"], ubg=self._bounds["ubg"])
+            args = dict(
+                x0=w0,
+                lam_g0=lam_g0,
+                p=np.concatenate([[y_ref, active], lead]),
+                lbx=lbx,
+                ubx=ubx,
+                lbg=self._bounds["lbg"],
+                ubg=self._bounds["ubg"],
+            )
             sol, stats, status = self._call(self.solver, args)
             if not stats.get("success", False) and self.retry is not None:
                 self.n_retries += 1
-                log.debug("control: %s returned %s, retrying with %s", self.params.solver, status,
-                         self.params.retry_solver)
+                log.debug(
+                    "control: %s returned %s, retrying with %s",
+                    self.params.solver,
+                    status,
+                    self.params.retry_solver,
+                )
                 args.update(x0=self._initial_guess(X0, U_prev), lam_g0=np.zeros(T * NG))
                 args["x0"][_x_at(0)] = x0_aug
                 sol, stats, status = self._call(self.retry, args)
@@ -358,8 +417,18 @@ class LaneChangeController:
             gap = (lead - traj[:, State.x]) if active else np.full(T + 1, np.inf)
             self._w = w
             self._lam_g = np.asarray(sol["lam_g"]).reshape(-1)
-            res = ControlResult(a, delta, traj, inputs, gap, status, (time.perf_counter() - t0) * 1e3,
-                                False, int(stats.get("iter_count", -1)), float(sol["f"]))
+            res = ControlResult(
+                a,
+                delta,
+                traj,
+                inputs,
+                gap,
+                status,
+                (time.perf_counter() - t0) * 1e3,
+                False,
+                int(stats.get("iter_count", -1)),
+                float(sol["f"]),
+            )
             return res
         except Exception as exc:  # noqa: BLE001 - faults must not reach the closed loop
             self.n_fallbacks += 1
@@ -367,5 +436,13 @@ class LaneChangeController:
             log.warning("control fallback (%s): keep lane, brake", exc)
             a, delta = self.safe_command(X0 if X0.size == N_STATE else np.full(N_STATE, np.nan))
             nan_traj = np.full((T + 1, N_STATE), np.nan)
-            return ControlResult(a, delta, nan_traj, np.full((T, N_INPUT), np.nan), np.full(T + 1, np.nan),
-                                 f"fallback: {exc}", (time.perf_counter() - t0) * 1e3, True)
+            return ControlResult(
+                a,
+                delta,
+                nan_traj,
+                np.full((T, N_INPUT), np.nan),
+                np.full(T + 1, np.nan),
+                f"fallback: {exc}",
+                (time.perf_counter() - t0) * 1e3,
+                True,
+            )

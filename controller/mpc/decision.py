@@ -57,33 +57,34 @@ log = logging.getLogger(__name__)
 RIGHT = -LEFT
 KEEP = 0
 
+
 @dataclass(frozen=True)
 class DecisionParams:
     """Decision MPC parameters (conf/controller/decision.yaml; paper Table I, Constraints, Algorithm 1)."""
 
-    v_ref: float                # m/s, Table I
-    t_h: float                  # s, Table I
-    d0: float                   # m, Table I
-    lambda_j: float             # Table I
-    lambda_1: float             # Table I
-    lambda_2: float             # Table I
-    ds_ref: float               # m, Table I / cost function
-    J_th: float                 # Table I
-    k_p: float                  # Table I
-    T: int                      # steps, Table I
-    T_s: float                  # s, Modelling
-    b: float                    # m, ego length (Constraints)
-    ds_min: float               # m, Constraints: ds > 2b, ds_f > 2b
-    d_safe: float               # m, Optimal Lane Selection: d_safe = 3b
-    a_min: float                # m/s^2, Constraints
-    a_max: float                # m/s^2, Constraints
+    v_ref: float  # m/s, Table I
+    t_h: float  # s, Table I
+    d0: float  # m, Table I
+    lambda_j: float  # Table I
+    lambda_1: float  # Table I
+    lambda_2: float  # Table I
+    ds_ref: float  # m, Table I / cost function
+    J_th: float  # Table I
+    k_p: float  # Table I
+    T: int  # steps, Table I
+    T_s: float  # s, Modelling
+    b: float  # m, ego length (Constraints)
+    ds_min: float  # m, Constraints: ds > 2b, ds_f > 2b
+    d_safe: float  # m, Optimal Lane Selection: d_safe = 3b
+    a_min: float  # m/s^2, Constraints
+    a_max: float  # m/s^2, Constraints
     average_over_horizon: bool  # project's choice: divide the sums by T + 1 so that J_th = 0.3 applies
-    evaluate_all_lanes: bool    # project's choice: also solve neighbours Algorithm 1 does not need
-    lp_solver: str              # project's choice: "highspy" or a casadi.conic plugin ("highs")
-    lp_fallback_solver: str     # project's choice: casadi.conic plugin if highspy is missing
-    lp_warm_start: bool         # project's choice: highspy keeps each lane slot's basis
-    lp_solver_options: dict     # project's choice: options per back-end ("highs": casadi.conic, "highspy")
-    feasibility_tol: float      # project's choice: slack on the recomputed constraints in checks
+    evaluate_all_lanes: bool  # project's choice: also solve neighbours Algorithm 1 does not need
+    lp_solver: str  # project's choice: "highspy" or a casadi.conic plugin ("highs")
+    lp_fallback_solver: str  # project's choice: casadi.conic plugin if highspy is missing
+    lp_warm_start: bool  # project's choice: highspy keeps each lane slot's basis
+    lp_solver_options: dict  # project's choice: options per back-end ("highs": casadi.conic, "highspy")
+    feasibility_tol: float  # project's choice: slack on the recomputed constraints in checks
 
     def __post_init__(self) -> None:
         if self.T < 3 or self.T_s <= 0 or self.v_ref <= 0 or self.ds_ref <= 0:
@@ -169,6 +170,7 @@ class Decision:
 
 # ----------------------------------------------------------------------------- pure maths
 
+
 def leader_gap(s: np.ndarray | float, leader_pos: np.ndarray | float, leader_length: float) -> np.ndarray:
     """Bumper-to-bumper gap to the leader, ``ds = leader_pos - leader_length - s``."""
     return np.asarray(leader_pos, dtype=float) - leader_length - np.asarray(s, dtype=float)
@@ -218,8 +220,9 @@ def lane_cost(trajectory: np.ndarray, scene: LaneScene, params: DecisionParams, 
     return float(params.weight * terms.sum())
 
 
-def lane_constraints_met(trajectory: np.ndarray, scene: LaneScene, params: DecisionParams,
-                         current: bool) -> bool:
+def lane_constraints_met(
+    trajectory: np.ndarray, scene: LaneScene, params: DecisionParams, current: bool
+) -> bool:
     """Whether a trajectory satisfies the hard constraints the LP imposes (for checks and tests)."""
     k0 = params.first_constrained_step
     s, _, a, _ = trajectory.T
@@ -244,6 +247,7 @@ def select_lane(J_c: float, J_r: float, J_l: float, params: DecisionParams) -> i
 
 
 # ----------------------------------------------------------------------------- the LP
+
 
 class LaneLP:
     """The per-lane decision LP, condensed on the inputs and built once per lane shape.
@@ -296,11 +300,15 @@ class LaneLP:
         def row(blocks: dict[int, np.ndarray], nrows: int = T) -> np.ndarray:
             r = np.zeros((nrows, n))
             for b_idx, blk in blocks.items():
-                r[:, b_idx * T:(b_idx + 1) * T] = blk
+                r[:, b_idx * T : (b_idx + 1) * T] = blk
             return r
 
-        rows = [row({0: -self.Mv / p.v_ref, 1: eye}), row({0: self.Mv / p.v_ref, 1: eye}),
-                row({0: -self.D, 2: eye}), row({0: self.D, 2: eye})]
+        rows = [
+            row({0: -self.Mv / p.v_ref, 1: eye}),
+            row({0: self.Mv / p.v_ref, 1: eye}),
+            row({0: -self.D, 2: eye}),
+            row({0: self.D, 2: eye}),
+        ]
         ib = 3
         if leader:
             rows.append(row({0: -(p.t_h * self.Mv + self.Ms), ib: p.ds_ref * eye}))
@@ -308,16 +316,18 @@ class LaneLP:
         if follower:
             rows.append(row({0: self.Ms, ib: p.ds_ref * eye}))
         if leader:
-            rows.append(row({0: self.Ms[k0 - 1:]}, T - k0 + 1))
+            rows.append(row({0: self.Ms[k0 - 1 :]}, T - k0 + 1))
         if follower:
-            rows.append(row({0: self.Ms[k0 - 1:]}, T - k0 + 1))
+            rows.append(row({0: self.Ms[k0 - 1 :]}, T - k0 + 1))
         A = sp.csc_matrix(np.vstack(rows))
         A.eliminate_zeros()
         A.sort_indices()
         w = p.weight
-        c = np.concatenate([np.zeros(T), np.full(T, w), np.full(T, w * p.lambda_j)]
-                           + ([np.full(T, w * p.lambda_1)] if leader else [])
-                           + ([np.full(T, w * p.lambda_2)] if follower else []))
+        c = np.concatenate(
+            [np.zeros(T), np.full(T, w), np.full(T, w * p.lambda_j)]
+            + ([np.full(T, w * p.lambda_1)] if leader else [])
+            + ([np.full(T, w * p.lambda_2)] if follower else [])
+        )
         self._structures[key] = (A, c)
         return A, c
 
@@ -333,16 +343,19 @@ class LaneLP:
             lbx = np.concatenate([np.full(T, p.a_min), np.zeros((nb - 1) * T)])
             ubx = np.concatenate([np.full(T, p.a_max), np.full((nb - 1) * T, np.inf)])
             if self.backend == HIGHSPY:
-                self._solvers[key] = HighspyLP(A, c, lbx, ubx, dict(p.lp_solver_options.get(HIGHSPY, {})),
-                                                p.lp_warm_start)
+                self._solvers[key] = HighspyLP(
+                    A, c, lbx, ubx, dict(p.lp_solver_options.get(HIGHSPY, {})), p.lp_warm_start
+                )
             else:
                 options = {k: v for k, v in p.lp_solver_options.items() if k != HIGHSPY}
-                self._solvers[key] = CasadiLP(f"decision_lp_{int(leader)}{int(follower)}", self.backend,
-                                               A, c, lbx, ubx, options)
+                self._solvers[key] = CasadiLP(
+                    f"decision_lp_{int(leader)}{int(follower)}", self.backend, A, c, lbx, ubx, options
+                )
         return self._solvers[key]
 
-    def row_bounds(self, ego: EgoLongState, scene: LaneScene, leader: bool,
-                   follower: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def row_bounds(
+        self, ego: EgoLongState, scene: LaneScene, leader: bool, follower: bool
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Row bounds ``lba <= A z <= uba`` of one call, and the free responses ``c_v``, ``c_s`` (s0 = 0)."""
         p, T = self.p, self.p.T
         k0 = p.first_constrained_step
@@ -359,13 +372,13 @@ class LaneLP:
             lba.append(p.d0 - lead[1:] + p.t_h * cv + cs)
             uba.append(np.full(T, np.inf))
             gap_lb.append(np.full(T - k0 + 1, -np.inf))
-            gap_ub.append(lead[k0:] - p.ds_min - cs[k0 - 1:])
+            gap_ub.append(lead[k0:] - p.ds_min - cs[k0 - 1 :])
         if follower:
             fol = _horizon(scene.follower_pos, T) - ego.s
             v_f = _horizon(follower_speed_of(scene, p.T_s), T)
             lba.append(p.d0 + p.t_h * v_f[1:] + p.b + fol[1:] - cs)
             uba.append(np.full(T, np.inf))
-            gap_lb.append(fol[k0:] + p.b + p.ds_min - cs[k0 - 1:])
+            gap_lb.append(fol[k0:] + p.b + p.ds_min - cs[k0 - 1 :])
             gap_ub.append(np.full(T - k0 + 1, np.inf))
         return np.concatenate(lba + gap_lb), np.concatenate(uba + gap_ub), cv, cs
 
@@ -415,6 +428,7 @@ def _horizon(a: np.ndarray, T: int) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- Algorithm 1
 
+
 class LaneChangeDecision:
     """Algorithm 1 over the per-lane LPs. ``decide`` never raises on solver trouble; see :class:`Decision`."""
 
@@ -450,8 +464,7 @@ class LaneChangeDecision:
             log.warning("decision LP for lane %d failed: %s", scene.lane, exc)
             return LanePlan(scene.lane, math.inf, math.nan, False, f"error: {exc}")
 
-    def decide(self, ego: EgoLongState, current_lane: int,
-               scenes: dict[int, LaneScene]) -> Decision:
+    def decide(self, ego: EgoLongState, current_lane: int, scenes: dict[int, LaneScene]) -> Decision:
         """Algorithm 1. ``scenes`` maps lane index -> :class:`LaneScene` (a lane without vehicles may be
         missing: it is then free). Returns a :class:`Decision`."""
         t0 = time.perf_counter()
@@ -477,9 +490,18 @@ class LaneChangeDecision:
         if fallback:
             self.n_fallbacks += 1
             l_sw, u_d = KEEP, p.a_min
-            log.info("decision fallback: no finite plan (statuses %s); keep lane, brake",
-                     {k: v.status for k, v in plans.items()})
+            log.info(
+                "decision fallback: no finite plan (statuses %s); keep lane, brake",
+                {k: v.status for k, v in plans.items()},
+            )
         else:
             u_d = float(np.clip(chosen.u_d, p.a_min, p.a_max))
-        return Decision(l_sw=l_sw, u_d=u_d, costs=costs, considered=considered, fallback=fallback,
-                        solve_ms=(time.perf_counter() - t0) * 1e3, plans=plans)
+        return Decision(
+            l_sw=l_sw,
+            u_d=u_d,
+            costs=costs,
+            considered=considered,
+            fallback=fallback,
+            solve_ms=(time.perf_counter() - t0) * 1e3,
+            plans=plans,
+        )

@@ -75,8 +75,16 @@ class CasadiLP:
     keys are casadi.conic options. Every call is a cold solve (the plugins keep no basis).
     """
 
-    def __init__(self, name: str, plugin: str, A: sp.csc_matrix, c: np.ndarray, lbx: np.ndarray,
-                 ubx: np.ndarray, options: dict) -> None:
+    def __init__(
+        self,
+        name: str,
+        plugin: str,
+        A: sp.csc_matrix,
+        c: np.ndarray,
+        lbx: np.ndarray,
+        ubx: np.ndarray,
+        options: dict,
+    ) -> None:
         opts: dict = {"error_on_fail": False}
         user = dict(options)
         if plugin == "highs":
@@ -92,8 +100,13 @@ class CasadiLP:
         stats = self.solver.stats()
         z = np.asarray(sol["x"]).reshape(-1)
         iters = stats.get("simplex_iteration_count", stats.get("iter_count", 0))
-        return LPResult(bool(stats.get("success", False)), str(stats.get("return_status", "unknown")),
-                         z, float(sol["cost"]), int(iters or 0))
+        return LPResult(
+            bool(stats.get("success", False)),
+            str(stats.get("return_status", "unknown")),
+            z,
+            float(sol["cost"]),
+            int(iters or 0),
+        )
 
 
 class HighspyLP:
@@ -105,8 +118,15 @@ class HighspyLP:
     solve (infeasible lane, error) the basis is dropped and the next call starts cold.
     """
 
-    def __init__(self, A: sp.csc_matrix, c: np.ndarray, lbx: np.ndarray, ubx: np.ndarray,
-                 options: dict, warm_start: bool) -> None:
+    def __init__(
+        self,
+        A: sp.csc_matrix,
+        c: np.ndarray,
+        lbx: np.ndarray,
+        ubx: np.ndarray,
+        options: dict,
+        warm_start: bool,
+    ) -> None:
         assert highspy is not None
         self.h = _QuietHighs()
         self.h.setOptionValue("output_flag", False)
@@ -140,8 +160,14 @@ class HighspyLP:
         ok = run_status != highspy.HighsStatus.kError and status == highspy.HighsModelStatus.kOptimal
         if not ok:
             h.clearSolver()
-            return LPResult(False, h.modelStatusToString(status), None, math.inf,
-                             int(info.simplex_iteration_count))
+            return LPResult(
+                False, h.modelStatusToString(status), None, math.inf, int(info.simplex_iteration_count)
+            )
         z = np.asarray(h.getSolution().col_value)
-        return LPResult(True, h.modelStatusToString(status), z, float(info.objective_function_value),
-                         int(info.simplex_iteration_count))
+        return LPResult(
+            True,
+            h.modelStatusToString(status),
+            z,
+            float(info.objective_function_value),
+            int(info.simplex_iteration_count),
+        )

@@ -33,18 +33,18 @@ import numpy as np
 class State(IntEnum):
     """Position of each bicycle state in ``X = [x, y, phi, u, v, omega]``."""
 
-    x = 0      # m, longitudinal position (the front bumper's)
-    y = 1      # m, lateral position (left positive)
-    phi = 2    # rad, yaw angle
-    u = 3      # m/s, longitudinal speed
-    v = 4      # m/s, lateral speed
+    x = 0  # m, longitudinal position (the front bumper's)
+    y = 1  # m, lateral position (left positive)
+    phi = 2  # rad, yaw angle
+    u = 3  # m/s, longitudinal speed
+    v = 4  # m/s, lateral speed
     omega = 5  # rad/s, yaw rate
 
 
 class Input(IntEnum):
     """Position of each input in ``U = [a, delta]``."""
 
-    a = 0      # m/s^2, longitudinal acceleration
+    a = 0  # m/s^2, longitudinal acceleration
     delta = 1  # rad, front steering angle
 
 
@@ -56,14 +56,14 @@ N_INPUT = len(Input)
 class VehicleParams:
     """Ego vehicle parameters (conf/controller/vehicle.yaml; paper Table II and Lane-change Decision)."""
 
-    m: float           # kg, Table II
-    k_f: float         # N/rad, Table II (front axle equivalent sideslip stiffness)
-    k_r: float         # N/rad, Table II (rear)
-    l_f: float         # m, Table II (C.m. to front axle)
-    l_r: float         # m, Table II (C.m. to rear axle)
-    I_z: float         # kg m^2, Table II
-    b: float           # m, ego body length (paper, Lane-change Decision, Constraints)
-    u_eps: float       # m/s, project's choice: the tyre model divides by max(u, u_eps)
+    m: float  # kg, Table II
+    k_f: float  # N/rad, Table II (front axle equivalent sideslip stiffness)
+    k_r: float  # N/rad, Table II (rear)
+    l_f: float  # m, Table II (C.m. to front axle)
+    l_r: float  # m, Table II (C.m. to rear axle)
+    I_z: float  # kg m^2, Table II
+    b: float  # m, ego body length (paper, Lane-change Decision, Constraints)
+    u_eps: float  # m/s, project's choice: the tyre model divides by max(u, u_eps)
     rk4_substeps: int  # project's choice: RK4 sub-steps per plant step in rk4_step
 
     def __post_init__(self) -> None:
@@ -177,8 +177,9 @@ def dynamics(params: VehicleParams, X: np.ndarray, U: np.ndarray) -> np.ndarray:
     return np.array(_f(params, tuple(float(v) for v in X), float(U[0]), float(U[1])))
 
 
-def rk4_step(params: VehicleParams, X: np.ndarray, U: np.ndarray, dt: float,
-             n_sub: int | None = None) -> np.ndarray:
+def rk4_step(
+    params: VehicleParams, X: np.ndarray, U: np.ndarray, dt: float, n_sub: int | None = None
+) -> np.ndarray:
     """Advance the plant by ``dt`` with classic RK4 (``params.rk4_substeps`` sub-steps by default).
 
     Plain-float arithmetic (no numpy per stage): about 10 us per step. Returns the new state array.
@@ -192,8 +193,10 @@ def rk4_step(params: VehicleParams, X: np.ndarray, U: np.ndarray, dt: float,
         k2 = _f(params, tuple(xi + h / 2 * ki for xi, ki in zip(x, k1, strict=True)), a, delta)
         k3 = _f(params, tuple(xi + h / 2 * ki for xi, ki in zip(x, k2, strict=True)), a, delta)
         k4 = _f(params, tuple(xi + h * ki for xi, ki in zip(x, k3, strict=True)), a, delta)
-        x = tuple(xi + h / 6 * (q1 + 2 * q2 + 2 * q3 + q4)
-                  for xi, q1, q2, q3, q4 in zip(x, k1, k2, k3, k4, strict=True))
+        x = tuple(
+            xi + h / 6 * (q1 + 2 * q2 + 2 * q3 + q4)
+            for xi, q1, q2, q3, q4 in zip(x, k1, k2, k3, k4, strict=True)
+        )
     return np.array(x)
 
 

@@ -42,7 +42,7 @@ def random_scenes(rng: np.random.Generator, T: int, T_s: float, s0: float) -> di
     for lane in range(3):
         gap_l = rng.uniform(12.0, 49.0) if lane == 1 else rng.uniform(16.0, 90.0)
         v_l = rng.uniform(18.0, 30.0)
-        sc = LaneScene(lane, leader_pos=s0 + gap_l + 5.0 + v_l * t + 0.5 * rng.uniform(-0.5, 0.5) * t ** 2)
+        sc = LaneScene(lane, leader_pos=s0 + gap_l + 5.0 + v_l * t + 0.5 * rng.uniform(-0.5, 0.5) * t**2)
         if rng.random() < 0.8:
             gap_f, v_f = rng.uniform(16.0, 60.0), rng.uniform(18.0, 30.0)
             sc.follower_pos = s0 - 5.0 - gap_f + v_f * t
@@ -57,8 +57,9 @@ class DecisionSequence:
     revised by a small random acceleration, as a re-run predictor would) and the ego follows the
     decision's ``u_d`` on the paper's point mass."""
 
-    def __init__(self, rng: np.random.Generator, T: int, T_s: float, reset: int = 40,
-                 revision_std: float = 0.05) -> None:
+    def __init__(
+        self, rng: np.random.Generator, T: int, T_s: float, reset: int = 40, revision_std: float = 0.05
+    ) -> None:
         self.rng, self.T, self.T_s, self.reset, self.revision_std = rng, T, T_s, reset, revision_std
         self.t = np.arange(T + 1) * T_s
         self.k = 0
@@ -67,7 +68,7 @@ class DecisionSequence:
 
     def _shift(self, x: np.ndarray) -> np.ndarray:
         end = x[-1] + (x[-1] - x[-2])
-        return np.append(x[1:], end) + 0.5 * self.rng.normal(0.0, self.revision_std) * self.t ** 2
+        return np.append(x[1:], end) + 0.5 * self.rng.normal(0.0, self.revision_std) * self.t**2
 
     def next(self, u_d: float) -> tuple[EgoLongState, dict[int, LaneScene]]:
         rng, Ts = self.rng, self.T_s
@@ -120,17 +121,20 @@ def bench_decision(n: int, rng: np.random.Generator, closed_loop: bool) -> dict:
             times_ref.append(dr.solve_ms)
             n_lanes.append(len(d.plans))
     tag = "" if closed_loop else "_iid"
-    out = {f"decision{tag}_ms_median": float(np.median(times)),
-           f"decision{tag}_ms_p99": float(np.percentile(times, 99)),
-           f"decision{tag}_lanes_solved_mean": float(np.mean(n_lanes)),
-           f"decision{tag}_algorithm1_ms_median": float(np.median(times_lazy)),
-           f"decision{tag}_algorithm1_ms_p99": float(np.percentile(times_lazy, 99)),
-           f"decision{tag}_lp_iterations_mean": dec.lp.n_iterations / max(dec.lp.n_solves, 1),
-           f"decision{tag}_casadi_highs_ms_median": float(np.median(times_ref)),
-           f"decision{tag}_casadi_highs_ms_p99": float(np.percentile(times_ref, 99)),
-           f"decision{tag}_casadi_highs_lp_iterations_mean": ref.lp.n_iterations / max(ref.lp.n_solves, 1),
-           f"decision{tag}_max_cost_diff_vs_casadi": max_cost_diff,
-           f"decision{tag}_fallbacks": dec.n_fallbacks, f"decision{tag}_n_solves": len(times)}
+    out = {
+        f"decision{tag}_ms_median": float(np.median(times)),
+        f"decision{tag}_ms_p99": float(np.percentile(times, 99)),
+        f"decision{tag}_lanes_solved_mean": float(np.mean(n_lanes)),
+        f"decision{tag}_algorithm1_ms_median": float(np.median(times_lazy)),
+        f"decision{tag}_algorithm1_ms_p99": float(np.percentile(times_lazy, 99)),
+        f"decision{tag}_lp_iterations_mean": dec.lp.n_iterations / max(dec.lp.n_solves, 1),
+        f"decision{tag}_casadi_highs_ms_median": float(np.median(times_ref)),
+        f"decision{tag}_casadi_highs_ms_p99": float(np.percentile(times_ref, 99)),
+        f"decision{tag}_casadi_highs_lp_iterations_mean": ref.lp.n_iterations / max(ref.lp.n_solves, 1),
+        f"decision{tag}_max_cost_diff_vs_casadi": max_cost_diff,
+        f"decision{tag}_fallbacks": dec.n_fallbacks,
+        f"decision{tag}_n_solves": len(times),
+    }
     if closed_loop:
         out["decision_solver"] = dec.lp.backend
     return out
@@ -170,10 +174,17 @@ def bench_control(n: int, rng: np.random.Generator) -> dict:
         if k > 0:
             times.append(r.solve_ms)
             iters.append(r.iterations)
-    return {"control_ms_median": float(np.median(times)), "control_ms_p99": float(np.percentile(times, 99)),
-            "control_ms_max": float(np.max(times)), "control_iters_median": float(np.median(iters)),
-            "n_solves": len(times), "control_fallbacks": ctrl.n_fallbacks, "control_retries": ctrl.n_retries,
-            "solver": ctrl.solver_name, "control_build_s": build_s}
+    return {
+        "control_ms_median": float(np.median(times)),
+        "control_ms_p99": float(np.percentile(times, 99)),
+        "control_ms_max": float(np.max(times)),
+        "control_iters_median": float(np.median(iters)),
+        "n_solves": len(times),
+        "control_fallbacks": ctrl.n_fallbacks,
+        "control_retries": ctrl.n_retries,
+        "solver": ctrl.solver_name,
+        "control_build_s": build_s,
+    }
 
 
 def opti_ipopt_baseline(n: int, rng: np.random.Generator) -> dict:
@@ -192,9 +203,16 @@ def opti_ipopt_baseline(n: int, rng: np.random.Generator) -> dict:
     J = 0
     for k in range(T):
         up = Uprev if k == 0 else U[:, k - 1]
-        J += (p.lambda_delta * U[1, k] ** 2 + p.lambda_a * U[0, k] ** 2 + p.lambda_ddelta * (U[1, k] - up[1]) ** 2
-              + p.lambda_da * (U[0, k] - up[0]) ** 2 + p.lambda_l * S[k] + p.w_v_soft * Sig[k]
-              + p.lambda_v * (X[3, k + 1] - p.v_ref) ** 2 + p.lambda_y * (X[1, k + 1] - yref) ** 2)
+        J += (
+            p.lambda_delta * U[1, k] ** 2
+            + p.lambda_a * U[0, k] ** 2
+            + p.lambda_ddelta * (U[1, k] - up[1]) ** 2
+            + p.lambda_da * (U[0, k] - up[0]) ** 2
+            + p.lambda_l * S[k]
+            + p.w_v_soft * Sig[k]
+            + p.lambda_v * (X[3, k + 1] - p.v_ref) ** 2
+            + p.lambda_y * (X[1, k + 1] - yref) ** 2
+        )
         opti.subject_to(X[:, k + 1] == F(X[:, k], U[:, k]))
         opti.subject_to(S[k] >= p.d_safe - (lead[k + 1] - X[0, k + 1]))
         opti.subject_to(opti.bounded(p.v_min, X[3, k + 1] + Sig[k], ca.inf))
@@ -211,8 +229,19 @@ def opti_ipopt_baseline(n: int, rng: np.random.Generator) -> dict:
     u = np.zeros(2)
     times = []
     sol = None
-    opti.set_initial(X, np.vstack([x[0] + x[3] * p.T_s * np.arange(T + 1), np.full(T + 1, x[1]),
-                                   np.zeros(T + 1), np.full(T + 1, x[3]), np.zeros(T + 1), np.zeros(T + 1)]))
+    opti.set_initial(
+        X,
+        np.vstack(
+            [
+                x[0] + x[3] * p.T_s * np.arange(T + 1),
+                np.full(T + 1, x[1]),
+                np.zeros(T + 1),
+                np.full(T + 1, x[3]),
+                np.zeros(T + 1),
+                np.zeros(T + 1),
+            ]
+        ),
+    )
     for k, (y_ref, lp) in enumerate(closed_loop_inputs(n + 1, T, p.T_s, rng)):
         opti.set_value(X0, x)
         opti.set_value(Uprev, u)

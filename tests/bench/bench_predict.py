@@ -40,11 +40,27 @@ def checkpoint_path(path: Path, cfg) -> Path:
     out = Path(tempfile.mkdtemp(prefix="bench-predict-")) / "cslstm.pt"
     print(f"{path} missing; exporting an untrained model of the configured shape to {out}", file=sys.stderr)
     d = cfg.data
-    net = CSLSTM(cells=int(d.grid.cells), hist_len=d.t_h // d.d_s + 1, fut_len=d.t_f // d.d_s, d_s=int(d.d_s),
-                 **{k: v for k, v in cfg.model.items() if k != "_target_"})
+    net = CSLSTM(
+        cells=int(d.grid.cells),
+        hist_len=d.t_h // d.d_s + 1,
+        fut_len=d.t_f // d.d_s,
+        d_s=int(d.d_s),
+        **{k: v for k, v in cfg.model.items() if k != "_target_"},
+    )
     grid = {k: d.grid[k] for k in ("cells", "cell_length", "lanes", "left_step")}
-    ex.export(net, out, {"grid": grid, "t_h": int(d.t_h), "t_f": int(d.t_f), "d_s": int(d.d_s),
-                         "frame_rate_hz": float(d.frame_rate_hz), "units": {"length": str(d.units)}, "model": {}})
+    ex.export(
+        net,
+        out,
+        {
+            "grid": grid,
+            "t_h": int(d.t_h),
+            "t_f": int(d.t_f),
+            "d_s": int(d.d_s),
+            "frame_rate_hz": float(d.frame_rate_hz),
+            "units": {"length": str(d.units)},
+            "model": {},
+        },
+    )
     return out
 
 
@@ -113,6 +129,7 @@ def main() -> None:
         def run():
             with torch.inference_mode():
                 pred.model(*xs[next(k) % len(xs)])
+
         return run
 
     def whole():
@@ -121,12 +138,24 @@ def main() -> None:
 
     for fn in (call(inputs), call(singles), whole):
         timed(fn, 20)  # warm-up (TorchScript profiles and optimises its first calls)
-    res = {"model_call": stats(timed(call(inputs), args.calls)), "predict": stats(timed(whole, args.calls)),
-           "model_call_1": stats(timed(call(singles), args.calls))}
-    print(json.dumps({
-        "checkpoint": str(ckpt), "targets": 5, "neighbours_median": float(np.median(n_nbrs)), "scenes": len(scenes),
-        "torch_threads": torch.get_num_threads(), **res, "target_median_ms": 3.0,
-    }))
+    res = {
+        "model_call": stats(timed(call(inputs), args.calls)),
+        "predict": stats(timed(whole, args.calls)),
+        "model_call_1": stats(timed(call(singles), args.calls)),
+    }
+    print(
+        json.dumps(
+            {
+                "checkpoint": str(ckpt),
+                "targets": 5,
+                "neighbours_median": float(np.median(n_nbrs)),
+                "scenes": len(scenes),
+                "torch_threads": torch.get_num_threads(),
+                **res,
+                "target_median_ms": 3.0,
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

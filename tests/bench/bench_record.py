@@ -38,13 +38,25 @@ def main() -> None:
         tmp = Path(tempfile.mkdtemp(prefix="bench-record-"))
         cfg = compose(
             "record",
-            [f"flows=[{args.flow}]", f"duration={args.duration}", "workers=1", "progress=false", f"out_dir={tmp / 'd'}"],
+            [
+                f"flows=[{args.flow}]",
+                f"duration={args.duration}",
+                "workers=1",
+                "progress=false",
+                f"out_dir={tmp / 'd'}",
+            ],
         )
         job = parse_job(cfg)
         flow = job.flows[0]
         kw = dict(
-            flow=flow, road=job.road, seed=job.seed, duration=job.duration, warmup_time=job.warmup_time,
-            min_lon=job.road.warmup - job.grid.half_range, opts=job.sumo, perturbations=job.perturbations,
+            flow=flow,
+            road=job.road,
+            seed=job.seed,
+            duration=job.duration,
+            warmup_time=job.warmup_time,
+            min_lon=job.road.warmup - job.grid.half_range,
+            opts=job.sumo,
+            perturbations=job.perturbations,
         )
         plain, sim, full = [], [], []
         rows = 0
@@ -66,8 +78,8 @@ def main() -> None:
             "plain_sumo_s": round(statistics.median(plain), 3),
             "record_sim_s": round(statistics.median(sim), 3),
             "record_total_s": round(statistics.median(full), 3),
-            "ratio_sim": round(statistics.median(s / p for s, p in zip(sim, plain)), 3),
-            "ratio_total": round(statistics.median(f / p for f, p in zip(full, plain)), 3),
+            "ratio_sim": round(statistics.median(s / p for s, p in zip(sim, plain, strict=True)), 3),
+            "ratio_total": round(statistics.median(f / p for f, p in zip(full, plain, strict=True)), 3),
             "rows": rows,
             "target_ratio": 1.5,
         }

@@ -9,8 +9,9 @@ d_s = 2, batch 128, the model sizes of conf/model/cslstm.yaml), interleaved so m
   gather of ``cslstm/data.py``, the sparse social convolution and the precomputed decoder projection,
   ``cslstm.module.training_loss`` of the NLL phase, backward, Adam);
 - ``reference``: the model step alone (batch already gathered) as Deo & Trivedi's code computes it, with
-  the same sizes and the reference's positions-only input: target and neighbour histories through the encoder separately, the dense social
-  tensor, ``nn.LSTM`` decoding the repeated encoding, the same loss, backward and Adam.
+  the same sizes and the reference's positions-only input: target and neighbour histories through the
+  encoder separately, the dense social tensor, ``nn.LSTM`` decoding the repeated encoding, the same loss,
+  backward and Adam.
 
 Without ``data/sumo`` (``python datagen/record.py``) it records a short dataset first. Target:
 ``ours`` at least 2x the reference's samples/s (the reference code: ~550-620 samples/s here), aim 3x.
@@ -37,12 +38,17 @@ sys.path.insert(0, str(ROOT))
 def dataset_root(root: Path) -> Path:
     if (root / "TrainSet.npz").exists() or (root / "TrainSet.mat").exists():
         return root
-    from tests.conftest import SHORT_RECORDING, compose_config
     from datagen.job import record
+    from tests.conftest import SHORT_RECORDING, compose_config
 
     out = Path(tempfile.mkdtemp(prefix="bench-train-")) / "sumo"
     print(f"{root} has no dataset; recording a short one into {out}", file=sys.stderr)
-    record(compose_config("record", [o for o in SHORT_RECORDING if not o.startswith("duration")] + ["duration=200", f"out_dir={out}"]))
+    record(
+        compose_config(
+            "record",
+            [o for o in SHORT_RECORDING if not o.startswith("duration")] + ["duration=200", f"out_dir={out}"],
+        )
+    )
     return out
 
 
@@ -62,7 +68,11 @@ def reference_step(net, b, opt) -> float:
     man = torch.cat([enc, F.one_hot(b["lat"], 3).float(), F.one_hot(b["lon"], 2).float()], 1)
     h_dec, _ = net.dec_lstm(man.repeat(net.fut_len, 1, 1))
     pred = net._output(h_dec, b["hist"], 1)
-    loss = masked_nll(pred, b["fut"], b["fut_mask"]) + F.cross_entropy(lat_logit, b["lat"]) + F.cross_entropy(lon_logit, b["lon"])
+    loss = (
+        masked_nll(pred, b["fut"], b["fut_mask"])
+        + F.cross_entropy(lat_logit, b["lat"])
+        + F.cross_entropy(lon_logit, b["lon"])
+    )
     opt.zero_grad()
     loss.backward()
     opt.step()
@@ -95,11 +105,20 @@ def main() -> None:
     ds = load_batches(cfg.data, "train")
     norm = ds.normalisation()
     model_kw = {k: v for k, v in cfg.model.items() if k != "_target_"}
+
     def make(**kw):
         torch.manual_seed(0)
-        net = CSLSTM(cells=int(cfg.data.grid.cells), hist_len=ds.win.hist_len, fut_len=ds.win.fut_len, d_s=ds.win.d_s,
-                     sigma_min=float(cfg.data.sigma_min), input_scale=norm["input_scale"],
-                     output_scale=norm["output_scale_residual"], velocity_scale=norm["velocity_scale"], **{**model_kw, **kw})
+        net = CSLSTM(
+            cells=int(cfg.data.grid.cells),
+            hist_len=ds.win.hist_len,
+            fut_len=ds.win.fut_len,
+            d_s=ds.win.d_s,
+            sigma_min=float(cfg.data.sigma_min),
+            input_scale=norm["input_scale"],
+            output_scale=norm["output_scale_residual"],
+            velocity_scale=norm["velocity_scale"],
+            **{**model_kw, **kw},
+        )
         return net, torch.optim.Adam(net.parameters(), lr=1e-4, fused=True)  # as conf/module/cslstm.yaml
 
     net, opt = make()  # the project's configuration (conf/model/cslstm.yaml, conf/train.yaml)
@@ -122,13 +141,25 @@ def main() -> None:
             reference_step(ref_net, b, ref_opt)
         ref.append(args.steps * bs / (time.perf_counter() - t0))
     o, r = statistics.median(ours), statistics.median(ref)
-    print(json.dumps({
-        "batch_size": bs, "grid": f"3x{int(cfg.data.grid.cells)}", "t_h": ds.win.t_h, "t_f": ds.win.t_f, "d_s": ds.win.d_s,
-        "torch_threads": torch.get_num_threads(), "train_samples": len(ds),
-        "ours_samples_per_s": round(o, 1), "reference_model_step_samples_per_s": round(r, 1),
-        "speedup": round(o / r, 2), "target_speedup": 2.0, "mean_loss": str(cfg.module.mean_loss),
-        "velocity_input": bool(cfg.model.velocity_input),
-    }))
+    print(
+        json.dumps(
+            {
+                "batch_size": bs,
+                "grid": f"3x{int(cfg.data.grid.cells)}",
+                "t_h": ds.win.t_h,
+                "t_f": ds.win.t_f,
+                "d_s": ds.win.d_s,
+                "torch_threads": torch.get_num_threads(),
+                "train_samples": len(ds),
+                "ours_samples_per_s": round(o, 1),
+                "reference_model_step_samples_per_s": round(r, 1),
+                "speedup": round(o / r, 2),
+                "target_speedup": 2.0,
+                "mean_loss": str(cfg.module.mean_loss),
+                "velocity_input": bool(cfg.model.velocity_input),
+            }
+        )
+    )
 
 
 if __name__ == "__main__":
