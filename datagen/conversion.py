@@ -1,10 +1,9 @@
 """The converter's job: check the config and the raw files, build the tables of one source (raw NGSIM:
 :mod:`datagen.ngsim`, highD: :mod:`datagen.highd`), and write the three splits and ``meta.json`` into a
-staged folder that replaces ``out_dir`` whole (:func:`datagen.files.replace_dir`)."""
+staged folder that replaces ``out_dir`` whole (:func:`datagen.writer.write_dataset`)."""
 
 from __future__ import annotations
 
-import hashlib
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -13,18 +12,8 @@ import numpy as np
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from datagen import highd, ngsim
-from datagen.dataset import (
-    FORMATS,
-    META_FILE,
-    SPLITS,
-    TRAJ_COLUMNS,
-    SplitData,
-    meta_bytes,
-    split_path,
-    write_split,
-)
-from datagen.files import replace_dir
+from datagen import highd, ngsim, writer
+from datagen.dataset import FORMATS, TRAJ_COLUMNS, SplitData
 from datagen.job import ConfigError, check_out_dir, class_counts
 from datagen.tables import SampleSpec
 
@@ -269,55 +258,37 @@ def convert_highd(job: ConvertJob) -> tuple[dict[str, SplitData], dict]:
 
 
 # ---------------------------------------------------------------------------------------- writing
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def write_dataset(job: ConvertJob, cfg: DictConfig, splits: dict[str, SplitData], part: dict) -> dict:
-    """Write the splits and meta.json into a staged folder that then replaces ``out_dir`` whole."""
+    """Write the splits and meta.json into a staged folder that then replaces ``out_dir`` whole (the
+    recorder's writer, :func:`datagen.writer.write_dataset`, which adds the file entries)."""
     config = OmegaConf.to_container(cfg, resolve=True)
     for k in RUNTIME_KEYS:
         config.pop(k, None)
     grid = job.rules.grid
-
-    def fill(stage: Path) -> dict:
-        digests = {}
-        for name, data in splits.items():
-            path = split_path(stage, name, job.fmt)
-            write_split(path, data, job.fmt)
-            digests[name] = _sha256(path)
-        meta = {
-            "format": job.fmt,
-            "files": {s: split_path(".", s, job.fmt).name for s in SPLITS},
-            "sha256": digests,
-            "digest": hashlib.sha256("".join(digests[s] for s in sorted(digests)).encode()).hexdigest(),
-            "units": UNITS[job.source],
-            "frame_rate_hz": part["frame_rate_hz"],
-            "coordinates": part["coordinates"],
-            "traj_columns": list(TRAJ_COLUMNS) + [f"grid_{k}" for k in range(grid.size)],
-            "grid": asdict(grid),
-            "labels": asdict(job.rules.labels),
-            "source": part["source"],
-            "datasets": part["datasets"],
-            "counts": {
-                s: {
-                    "rows": int(len(d.traj)),
-                    "vehicles": int(len(np.unique(d.traj[:, :2], axis=0))) if len(d.traj) else 0,
-                    "tracks": len(d.tracks),
-                    "maneuvers": class_counts(d.traj),
-                }
-                for s, d in splits.items()
-            },
-            "config": config,
-        }
-        (stage / META_FILE).write_bytes(meta_bytes(meta))
-        return meta
-
-    return replace_dir(job.out_dir, fill)
+    meta = {
+        "units": UNITS[job.source],
+        "frame_rate_hz": part["frame_rate_hz"],
+        "coordinates": part["coordinates"],
+        "traj_columns": list(TRAJ_COLUMNS) + [f"grid_{k}" for k in range(grid.size)],
+        "grid": asdict(grid),
+        "labels": asdict(job.rules.labels),
+        "source": part["source"],
+        "datasets": part["datasets"],
+        "counts": {
+            s: {
+                "rows": int(len(d.traj)),
+                "vehicles": int(len(np.unique(d.traj[:, :2], axis=0))) if len(d.traj) else 0,
+                "tracks": len(d.tracks),
+                "maneuvers": class_counts(d.traj),
+            }
+            for s, d in splits.items()
+        },
+        "config": config,
+    }
+    try:
+        return writer.write_dataset(job.out_dir, job.fmt, splits, meta)
+    except writer.ForeignFilesError as exc:
+        raise ConvertError(str(exc)) from None
 
 
 def summary(meta: dict, out_dir: Path, wall_s: float) -> str:

@@ -1,9 +1,11 @@
 """The recording job behind ``datagen/record.py``: every input checked into one :class:`RecordJob` before
-SUMO starts, the flows simulated in parallel processes (each into its tables), the tables split by
-vehicle, and the dataset written whole with its ``meta.json`` (:mod:`datagen.writer`)."""
+SUMO starts, the flows simulated in parallel processes (each into its tables; the workers end with the
+recorder, :func:`datagen.workers.watch_parent`), the tables split by vehicle, and the dataset written
+whole with its ``meta.json`` (:mod:`datagen.writer`)."""
 
 from __future__ import annotations
 
+import math
 import multiprocessing as mp
 import os
 import time
@@ -15,15 +17,17 @@ import numpy as np
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from datagen.dataset import FORMATS, META_FILE, TRAJ_COLUMNS, SplitData
+from datagen.dataset import FORMATS, TRAJ_COLUMNS, SplitData
+from datagen.files import clean_stale_stages, output_dir_problem
 from datagen.grid import GridSpec
 from datagen.labels import BRAKING, KEEP, LEFT_CHANGE, NORMAL, RIGHT_CHANGE, LabelSpec
 from datagen.perturbations import Perturbations
 from datagen.road import Road
-from datagen.scenario import Flow, SumoOptions, sumo_version
+from datagen.scenario import MAX_SEED, Flow, SumoOptions, sumo_version
 from datagen.simulate import record_flow
 from datagen.tables import FlowTables, SampleSpec, flow_tables, split_tables
-from datagen.writer import write_dataset
+from datagen.workers import watch_parent
+from datagen.writer import ForeignFilesError, foreign_files_problem, write_dataset
 
 RUNTIME_KEYS = ("out_dir", "gui", "workers", "progress")
 """Config keys that do not change the data (left out of meta.json, so output stays byte-identical)."""
@@ -31,6 +35,10 @@ RUNTIME_KEYS = ("out_dir", "gui", "workers", "progress")
 
 class ConfigError(ValueError):
     """Bad recorder input, reported as one line before SUMO starts."""
+
+
+class RecordError(ValueError):
+    """A recording that ran but cannot become a dataset (no samples, the disk full), in one line."""
 
 
 @dataclass(frozen=True)
@@ -60,10 +68,16 @@ def parse_job(cfg: DictConfig) -> RecordJob:
         duration = float(cfg.duration)
     except (TypeError, ValueError):
         raise ConfigError(f"duration must be a number of seconds, got '{cfg.duration}'") from None
-    if not duration > 0:
-        raise ConfigError(f"duration must be positive, got {cfg.duration}: e.g. duration=1000")
-    if cfg.warmup_time < 0:
-        raise ConfigError(f"warmup_time must be >= 0, got {cfg.warmup_time}")
+    if not duration > 0 or not math.isfinite(duration):
+        raise ConfigError(
+            f"duration must be a positive number of seconds, got {cfg.duration}: e.g. duration=1000"
+        )
+    try:
+        warmup = float(cfg.warmup_time)
+    except (TypeError, ValueError):
+        raise ConfigError(f"warmup_time must be a number of seconds, got '{cfg.warmup_time}'") from None
+    if not warmup >= 0 or not math.isfinite(warmup):
+        raise ConfigError(f"warmup_time must be >= 0 and finite, got {cfg.warmup_time}")
     names = list(cfg.flows) if not isinstance(cfg.flows, str) else [cfg.flows]
     known = sorted(cfg.flow_defs)
     if not names:
@@ -73,6 +87,12 @@ def parse_job(cfg: DictConfig) -> RecordJob:
             raise ConfigError(f"unknown flow '{n}': choose from {known} (conf/flow/*.yaml)")
     if len(set(names)) != len(names):
         raise ConfigError(f"flows lists a flow twice: {names}")
+    seed = cfg.seed
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED - (len(names) - 1):
+        raise ConfigError(
+            f"seed must be a whole number from 0 to {MAX_SEED - (len(names) - 1)} (flow i gets seed + i), "
+            f"got {seed}: e.g. seed=42"
+        )
     if cfg.format not in FORMATS:
         raise ConfigError(f"unknown format '{cfg.format}': use one of {list(FORMATS)}")
     out_dir = Path(str(cfg.out_dir))
@@ -91,17 +111,25 @@ def parse_job(cfg: DictConfig) -> RecordJob:
         )
     if samples.anchor_stride < 1:
         raise ConfigError(f"samples.anchor_stride must be >= 1, got {samples.anchor_stride}")
+    sumo = instantiate(cfg.sumo, extra_args=tuple(cfg.sumo.extra_args))
+    sample_frames = samples.history_frames + samples.min_future_frames + 1
+    if round(duration / sumo.step_length) < sample_frames:
+        raise ConfigError(
+            f"duration={cfg.duration} s is shorter than one sample ({samples.history_frames} frames of "
+            f"history + {samples.min_future_frames} of future + the anchor = "
+            f"{sample_frames * sumo.step_length:g} s): e.g. duration=1000"
+        )
     return RecordJob(
         road=road,
         grid=grid,
         labels=instantiate(cfg.labels),
         samples=samples,
-        sumo=instantiate(cfg.sumo, extra_args=tuple(cfg.sumo.extra_args)),
+        sumo=sumo,
         perturbations=perturbations,
         flows=flows,
         duration=duration,
-        warmup_time=float(cfg.warmup_time),
-        seed=int(cfg.seed),
+        warmup_time=warmup,
+        seed=int(seed),
         out_dir=out_dir,
         fmt=str(cfg.format),
         gui=bool(cfg.gui),
@@ -111,21 +139,15 @@ def parse_job(cfg: DictConfig) -> RecordJob:
 
 
 def check_out_dir(out_dir: Path) -> None:
-    if out_dir.exists():
-        if not out_dir.is_dir():
-            raise ConfigError(f"out_dir '{out_dir}' exists and is not a directory: choose another out_dir=")
-        if any(out_dir.iterdir()) and not (out_dir / META_FILE).exists():
-            raise ConfigError(
-                f"out_dir '{out_dir}' is not empty and holds no dataset (no {META_FILE}): "
-                "refusing to replace it, choose another out_dir="
-            )
-        parent = out_dir.resolve().parent
-    else:
-        parent = out_dir.resolve().parent
-        while not parent.exists():
-            parent = parent.parent
-    if not os.access(parent, os.W_OK | os.X_OK) or (out_dir.exists() and not os.access(out_dir, os.W_OK)):
-        raise ConfigError(f"out_dir '{out_dir}' is not writable: choose another out_dir=")
+    """A dataset can replace ``out_dir``: it and the folder above it are writable, and it holds nothing
+    but a dataset's files (:func:`datagen.writer.foreign_files_problem`). ConfigError with one line."""
+    problem = output_dir_problem(out_dir, "out_dir")
+    if problem is None and out_dir.is_dir():
+        problem = output_dir_problem(out_dir.absolute().parent, "out_dir's folder") or foreign_files_problem(
+            out_dir
+        )
+    if problem is not None:
+        raise ConfigError(problem)
 
 
 # ------------------------------------------------------------------------------------- the work
@@ -148,6 +170,11 @@ def _simulate(args) -> tuple[FlowTables, dict]:
         on_second=tick,
     )
     t1 = time.perf_counter()
+    if len(rec.veh) == 0:
+        raise RecordError(
+            f"flow '{flow.name}' recorded no vehicle on the recorded section in duration={job.duration:g} s "
+            f"after warmup_time={job.warmup_time:g} s: record longer (duration=, warmup_time=)"
+        )
     tables = flow_tables(rec, i + 1, job.road, job.grid, job.labels, job.samples)
     stats = {
         "vehicles": int(len(np.unique(rec.veh))),
@@ -182,18 +209,38 @@ def simulate_flows(job: RecordJob) -> tuple[list[FlowTables], list[dict]]:
                 results.append(_simulate_inline(job, i, bars[i]))
         else:
             ctx = mp.get_context("spawn")
-            with ctx.Manager() as manager:
-                queue = manager.Queue()
-                with ProcessPoolExecutor(max_workers=min(job.workers, n), mp_context=ctx) as pool:
-                    futures = [pool.submit(_simulate, (job, i, queue)) for i in range(n)]
-                    while not all(f.done() for f in futures):
-                        _drain(queue, bars, timeout=0.2)
-                    _drain(queue, bars, timeout=0)
-                    results = [f.result() for f in futures]
+            queue = ctx.Queue()
+            with ProcessPoolExecutor(
+                max_workers=min(job.workers, n),
+                mp_context=ctx,
+                initializer=_init_worker,
+                initargs=(queue, os.getpid()),
+            ) as pool:
+                futures = [pool.submit(_simulate_in_worker, job, i) for i in range(n)]
+                while not all(f.done() for f in futures):
+                    _drain(queue, bars, timeout=0.2)
+                _drain(queue, bars, timeout=0)
+                results = [f.result() for f in futures]
     finally:
         for b in bars:
             b.close()
     return [r[0] for r in results], [r[1] for r in results]
+
+
+_progress_queue = None
+"""A worker's queue of finished simulated seconds (set by :func:`_init_worker`)."""
+
+
+def _init_worker(queue, parent: int) -> None:
+    """A pool worker's start: it ends with the recorder (a killed recorder leaves no worker behind), and
+    reports its progress on ``queue``."""
+    global _progress_queue
+    watch_parent(parent)
+    _progress_queue = queue
+
+
+def _simulate_in_worker(job: RecordJob, i: int) -> tuple[FlowTables, dict]:
+    return _simulate((job, i, _progress_queue))
 
 
 def _simulate_inline(job: RecordJob, i: int, bar) -> tuple[FlowTables, dict]:
@@ -287,9 +334,24 @@ def summary(meta: dict, out_dir: Path, wall_s: float) -> str:
 def record(cfg: DictConfig) -> dict:
     """The whole job; returns meta.json's content."""
     job = parse_job(cfg)
+    for line in clean_stale_stages(job.out_dir):  # the staged folders of recorders that were killed
+        print(line)
     t0 = time.perf_counter()
     tables, stats = simulate_flows(job)
     splits = split_tables(tables, job.samples, job.seed)
-    meta = write_dataset(job.out_dir, job.fmt, splits, build_meta(job, cfg, splits, stats))
+    if not any(len(d.traj) for d in splits.values()):
+        raise RecordError(
+            f"the recording has no samples (no vehicle with {job.samples.history_frames} frames of history "
+            f"on the recorded section): record longer (duration={job.duration:g})"
+        )
+    try:
+        meta = write_dataset(job.out_dir, job.fmt, splits, build_meta(job, cfg, splits, stats))
+    except ForeignFilesError as exc:
+        raise RecordError(str(exc)) from None
+    except OSError as exc:  # the disk full, the folder made read-only meanwhile: the older dataset stays
+        raise RecordError(
+            f"writing the dataset into '{job.out_dir}' failed ({exc.strerror or exc}); the folder is as it "
+            "was: free some space or choose another out_dir="
+        ) from None
     print(summary(meta, job.out_dir, time.perf_counter() - t0))
     return meta

@@ -11,14 +11,14 @@ import hydra
 from omegaconf import DictConfig
 
 from datagen.dataset import DatasetError
-from datagen.job import ConfigError, record
+from datagen.job import ConfigError, RecordError, record
 
 
 @hydra.main(config_path="../conf", config_name="record", version_base=None)
 def main(cfg: DictConfig) -> None:
     try:
         record(cfg)
-    except (ConfigError, DatasetError, RuntimeError, FileNotFoundError) as exc:
+    except (ConfigError, RecordError, DatasetError, RuntimeError, FileNotFoundError) as exc:
         sys.exit(f"error: {exc}")
 
 

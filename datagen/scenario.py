@@ -162,6 +162,10 @@ class SumoOptions:
     """Further SUMO command-line arguments, as they are."""
 
 
+MAX_SEED = 2**31 - 1
+"""The largest seed SUMO's ``--seed`` takes (a 32-bit signed integer); seeds are >= 0."""
+
+
 def sumo_command(
     net: Path, routes: Path, seed: int, end: float, opts: SumoOptions, gui: bool = False
 ) -> list[str]:

@@ -114,8 +114,13 @@ def test_rerun_replaces_an_old_dataset_whole(tmp_path):
 @pytest.mark.parametrize(
     "override, message",
     [
-        ("duration=0", "duration must be positive"),
-        ("duration=-5", "duration must be positive"),
+        ("duration=0", "duration must be a positive number"),
+        ("duration=-5", "duration must be a positive number"),
+        ("duration=inf", "duration must be a positive number"),
+        ("duration=0.05", r"duration=0.05 s is shorter than one sample \(30 frames of history"),
+        ("seed=-1", "seed must be a whole number from 0"),
+        ("seed=2147483647", "seed must be a whole number from 0 to 2147483644"),  # flow i gets seed + i, 4 flows
+        ("warmup_time=nan", "warmup_time must be >= 0 and finite"),
         ("flows=[light,rush]", "unknown flow 'rush'"),
         ("format=csv", "unknown format 'csv'"),
         ("perturbations.rate_per_hour=-1", "perturbations: need rate_per_hour >= 0"),
@@ -174,5 +179,9 @@ def test_bad_input_cli_one_line_nonzero_exit_nothing_written(tmp_path):
     (tmp_path / "busy").mkdir()
     (tmp_path / "busy" / "notes.txt").write_text("keep me")
     cfg = compose_config("record", [f"out_dir={tmp_path / 'busy'}"])
+    with pytest.raises(ConfigError, match=r"holds files no dataset writer wrote \(notes.txt\)"):
+        parse_job(cfg)
+    (tmp_path / "busy" / "notes.txt").unlink()
+    (tmp_path / "busy" / "TrainSet.mat").write_text("someone's download")  # split files but no meta.json
     with pytest.raises(ConfigError, match="holds no dataset"):
         parse_job(cfg)
