@@ -17,8 +17,9 @@ horizons_s: [1, 2, 3, 4, 5]   # s, RMSE horizons of validation and of the test t
 ckpt_dir: checkpoints   # best.ckpt + last.ckpt (git-ignored)
 ckpt_path: null         # null: train from scratch | last: resume checkpoints/last.ckpt | a .ckpt path
 log_dir: logs           # TensorBoard: logs/cslstm/version_N
-export_path: checkpoints/cslstm.pt   # TorchScript; the sidecar goes beside it (.json)
+export_path: checkpoints/cslstm.pt   # TorchScript with its sidecar embedded; a readable copy goes beside it (.json)
 export: true
+export_only_if_better: true   # an existing export_path is replaced only by a model better than frozen time on validation at every horizon; else the new one goes beside it (<name>.candidate.pt)
 
 # the best checkpoint (lowest val/score, cslstm/module.py) as best.ckpt and the last as last.ckpt (ckpt_path=last)
 model_checkpoint:

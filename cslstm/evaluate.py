@@ -4,7 +4,9 @@ Test-split RMSE (m) at 1..5 s and NLL of an exported CS-LSTM (the most likely ma
 paper feeds the MPC, and the probability-weighted mean of the six modes) against frozen time
 (:func:`cslstm.baselines.frozen_time`, the function the closed loop's frozen-time predictor calls). Writes
 ``out_dir/metrics.json``, prints the table and draws the paper's Fig. 3 style plot
-(``out_dir/fig3_longitudinal.png``: longitudinal position over the horizon, truth / frozen time / CS-LSTM).
+(``out_dir/fig3_longitudinal.png``: longitudinal position over the horizon, truth / frozen time / CS-LSTM),
+each file atomically (:func:`datagen.files.atomic_write`); an ``out_dir`` that cannot be written is
+refused before the model is loaded.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from cslstm import metrics
 from cslstm.baselines import frozen_time
 from cslstm.export import CheckpointError
 from datagen.dataset import DatasetError, detect_format, load_split, split_path
+from datagen.files import OutputError, atomic_write, atomic_write_text, output_dir_problem
 
 log = logging.getLogger("cslstm.evaluate")
 
@@ -31,6 +34,9 @@ log = logging.getLogger("cslstm.evaluate")
 def run(cfg: DictConfig) -> dict:
     from cslstm.data import TrajectoryBatches, Windows, check_meta, length_to_m  # imports lightning
 
+    problem = output_dir_problem(str(cfg.out_dir), "out_dir")
+    if problem is not None:
+        raise OutputError(problem)
     model, side = ex.load(str(cfg.checkpoint))
     root = str(cfg.data.root)
     units = str(cfg.data.units)
@@ -70,8 +76,7 @@ def run(cfg: DictConfig) -> dict:
     res["checkpoint"] = str(cfg.checkpoint)
     res["dataset"] = {"root": root, "split": str(cfg.split), "digest": digest}
     out = Path(str(cfg.out_dir))
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "metrics.json").write_text(json.dumps(res, indent=2) + "\n")
+    atomic_write_text(out / "metrics.json", json.dumps(res, indent=2) + "\n")
     print(metrics.table(res))
     print(f"wrote {out / 'metrics.json'}")
     if cfg.plot and int(cfg.n_plot) > 0:
@@ -134,7 +139,7 @@ def plot_cases(model, ds, win, rate: float, velocity_frames: int, n: int, to_m: 
             ax.legend(loc="lower left", fontsize=8)
     fig.suptitle("Longitudinal position prediction (cf. paper Fig. 3)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format=path.suffix.lstrip(".")))
     plt.close(fig)
     return path
 
@@ -143,7 +148,7 @@ def plot_cases(model, ds, win, rate: float, velocity_frames: int, n: int, to_m: 
 def main(cfg: DictConfig) -> None:
     try:
         run(cfg)
-    except (DatasetError, CheckpointError) as exc:
+    except (DatasetError, CheckpointError, OutputError) as exc:
         sys.exit(f"error: {exc}")
     except ValueError as exc:
         sys.exit(f"error: {str(exc).splitlines()[0]}")

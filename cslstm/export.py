@@ -1,5 +1,10 @@
-"""The deployable model: a TorchScript file (``checkpoints/cslstm.pt``) plus a JSON sidecar beside it
-(``checkpoints/cslstm.json``) that says how to feed it.
+"""The deployable model: a TorchScript file (``checkpoints/cslstm.pt``) that carries the JSON sidecar
+saying how to feed it (embedded as ``cslstm.json``, :data:`EMBEDDED_SIDECAR`), with a readable copy of
+the sidecar beside it (``checkpoints/cslstm.json``). Model and sidecar are one file, so they cannot drift
+apart; :func:`load` refuses a readable copy that disagrees with the embedded sidecar, and a sidecar whose
+grid, frames or sizes are not the ones the model itself records (its attributes ``cells``, ``lanes``,
+``hist_len``, ``fut_len``, ``d_s``, ...). ``python -m cslstm.export CHECKPOINT`` embeds the readable copy
+into a TorchScript file that has none (the weights unchanged) and rewrites the copy from the embedded one.
 
 The TorchScript module is :class:`cslstm.model.CSLSTM` scripted:
 
@@ -19,9 +24,11 @@ torch 2.13 marks ``torch.jit`` deprecated; it works, and the warning is kept out
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import json
 import os
+import sys
 import warnings
 from pathlib import Path
 
@@ -31,6 +38,10 @@ from omegaconf import OmegaConf
 from datagen.files import atomic_write, atomic_write_text
 
 SIDECAR_FORMAT = "cslstm-torchscript/1"
+EMBEDDED_SIDECAR = "cslstm.json"
+"""The sidecar's name inside the TorchScript file (``torch.jit.save(..., _extra_files=...)``)."""
+REQUIRED_KEYS = ("grid", "t_h", "t_f", "d_s", "frame_rate_hz", "units", "model")
+"""What every sidecar has."""
 
 
 class CheckpointError(ValueError):
@@ -130,6 +141,7 @@ def build_sidecar(
 
 
 def sidecar_path(path: str | os.PathLike) -> Path:
+    """The readable copy of the sidecar beside the TorchScript file ``path``."""
     return Path(path).with_suffix(".json")
 
 
@@ -139,22 +151,50 @@ def script(net: torch.nn.Module) -> torch.jit.ScriptModule:
         return torch.jit.script(net)
 
 
+def sidecar_text(side: dict) -> str:
+    return json.dumps(side, indent=2, sort_keys=True) + "\n"
+
+
 def export(net: torch.nn.Module, path: str | os.PathLike, sidecar: dict) -> Path:
-    """Script ``net`` (a CSLSTM) and write it with its sidecar, each file atomically."""
+    """Script ``net`` (a CSLSTM) and write it with its sidecar embedded, then the sidecar's readable copy
+    beside it, each file atomically (a kill between the two leaves a complete model; :func:`load` tells
+    how to rewrite the copy). A sidecar that contradicts the net's own sizes is refused."""
     path = Path(path)
     scripted = script(net.cpu())
     side = {"format": SIDECAR_FORMAT, **sidecar}
-
-    def save(tmp):
-        with quiet_jit():
-            torch.jit.save(scripted, tmp)
-
-    atomic_write(path, save)
-    atomic_write_text(sidecar_path(path), json.dumps(side, indent=2, sort_keys=True) + "\n")
+    problem = record_problem(side, scripted)
+    if problem is not None:
+        raise CheckpointError(f"not exporting '{path}': {problem}")
+    save_with_sidecar(scripted, path, side)
     return path
 
 
+def save_with_sidecar(model: torch.jit.ScriptModule, path: str | os.PathLike, side: dict) -> None:
+    """``model`` with ``side`` embedded into ``path``, then the readable copy (both atomic)."""
+    text = sidecar_text(side)
+
+    def save(tmp):
+        with quiet_jit():
+            torch.jit.save(model, tmp, _extra_files={EMBEDDED_SIDECAR: text})
+
+    atomic_write(path, save)
+    atomic_write_text(sidecar_path(path), text)
+
+
+def _check_sidecar(meta, where: str) -> dict:
+    if not isinstance(meta, dict) or meta.get("format") != SIDECAR_FORMAT:
+        raise CheckpointError(
+            f"{where} is not a {SIDECAR_FORMAT} sidecar "
+            f"(format {meta.get('format') if isinstance(meta, dict) else None!r})"
+        )
+    for key in REQUIRED_KEYS:
+        if key not in meta:
+            raise CheckpointError(f"{where} lacks '{key}'")
+    return meta
+
+
 def read_sidecar(path: str | os.PathLike) -> dict:
+    """The readable copy of the sidecar beside the TorchScript file ``path``."""
     side = sidecar_path(path)
     if not side.exists():
         raise CheckpointError(
@@ -164,33 +204,75 @@ def read_sidecar(path: str | os.PathLike) -> dict:
         meta = json.loads(side.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise CheckpointError(f"corrupt sidecar '{side}': {exc}") from None
-    if not isinstance(meta, dict) or meta.get("format") != SIDECAR_FORMAT:
+    return _check_sidecar(meta, f"sidecar '{side}'")
+
+
+def _jit_load(path: Path) -> tuple[torch.jit.ScriptModule, str]:
+    """The TorchScript module and its embedded sidecar's text ('' when it has none)."""
+    extra = {EMBEDDED_SIDECAR: ""}
+    try:
+        with quiet_jit():
+            model = torch.jit.load(str(path), map_location="cpu", _extra_files=extra)
+    except Exception as exc:  # zip / pickle / TorchScript errors
         raise CheckpointError(
-            f"sidecar '{side}' is not a {SIDECAR_FORMAT} sidecar "
-            f"(format {meta.get('format') if isinstance(meta, dict) else None!r})"
-        )
-    for key in ("grid", "t_h", "t_f", "d_s", "frame_rate_hz", "units", "model"):
-        if key not in meta:
-            raise CheckpointError(f"sidecar '{side}' lacks '{key}'")
-    return meta
+            f"corrupt checkpoint '{path}': {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+        ) from None
+    text = extra[EMBEDDED_SIDECAR]
+    return model, text.decode() if isinstance(text, bytes) else str(text)
+
+
+def record_problem(meta: dict, model) -> str | None:
+    """Where ``meta`` contradicts what the model records about itself (its grid's cells and lanes, the
+    history and future lengths, d_s, and every size in ``meta["model"]`` the model keeps as an
+    attribute), in one phrase; None: nowhere."""
+    g, d_s = meta["grid"], int(meta["d_s"])
+    claims = [
+        ("grid.cells", "cells", int(g["cells"])),
+        ("t_h / d_s + 1", "hist_len", int(meta["t_h"]) // d_s + 1),
+        ("t_f / d_s", "fut_len", int(meta["t_f"]) // d_s),
+        ("d_s", "d_s", d_s),
+    ]
+    if "lanes" in g:
+        claims.append(("grid.lanes", "lanes", int(g["lanes"])))
+    claims += [
+        (f"model.{k}", k, v) for k, v in (meta.get("model") or {}).items() if isinstance(v, int | float)
+    ]
+    for label, attr, value in claims:
+        own = getattr(model, attr, None)
+        if isinstance(own, bool | int | float) and abs(float(own) - float(value)) > 1e-9 * max(1.0, abs(own)):
+            return f"the sidecar's {label} is {value}, the model's own {attr} is {own}"
+    return None
 
 
 def load(path: str | os.PathLike) -> tuple[torch.jit.ScriptModule, dict]:
-    """The TorchScript model and its sidecar, checked against each other by one small forward pass.
+    """The TorchScript model and its embedded sidecar, checked against each other and against the
+    readable copy beside it (when there is one), then by one small forward pass.
     Raises :class:`CheckpointError` (one line naming the file) on anything wrong."""
     path = Path(path)
     if not path.exists():
         raise CheckpointError(
             f"missing checkpoint '{path}' (train one with cslstm/train.py, or use the bundled checkpoints/cslstm.pt)"
         )
-    meta = read_sidecar(path)
-    try:
-        with quiet_jit():
-            model = torch.jit.load(str(path), map_location="cpu")
-    except Exception as exc:  # zip / pickle / TorchScript errors
+    copy = read_sidecar(path) if sidecar_path(path).exists() else None
+    model, text = _jit_load(path)
+    if not text:
         raise CheckpointError(
-            f"corrupt checkpoint '{path}': {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
-        ) from None
+            f"checkpoint '{path}' carries no embedded sidecar: embed the one beside it with "
+            f"python -m cslstm.export {path}"
+        )
+    try:
+        meta = _check_sidecar(json.loads(text), f"the sidecar embedded in '{path}'")
+    except json.JSONDecodeError as exc:
+        raise CheckpointError(f"corrupt sidecar embedded in '{path}': {exc}") from None
+    if copy is not None and copy != meta:
+        differ = sorted(k for k in set(copy) | set(meta) if copy.get(k) != meta.get(k))
+        raise CheckpointError(
+            f"sidecar '{sidecar_path(path)}' disagrees with the one embedded in '{path}' "
+            f"({', '.join(differ[:4])}): rewrite it from the model with python -m cslstm.export {path}"
+        )
+    problem = record_problem(meta, model)
+    if problem is not None:
+        raise CheckpointError(f"checkpoint '{path}' contradicts its sidecar: {problem}")
     model.eval()
     hist_len = int(meta["t_h"]) // int(meta["d_s"]) + 1
     fut_len = int(meta["t_f"]) // int(meta["d_s"])
@@ -213,6 +295,26 @@ def load(path: str | os.PathLike) -> tuple[torch.jit.ScriptModule, dict]:
             f"checkpoint '{path}' outputs {tuple(fut.shape)} future points, its sidecar says {fut_len} (t_f / d_s)"
         )
     return model, meta
+
+
+def embed_sidecar(path: str | os.PathLike) -> str:
+    """Make the TorchScript file ``path`` self-describing: a file without an embedded sidecar gets the
+    readable copy beside it embedded (re-saved, the weights unchanged); then the readable copy is rewritten
+    from the embedded sidecar. Returns what was done, in one line."""
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"missing checkpoint '{path}'")
+    model, text = _jit_load(path)
+    if text:
+        meta = _check_sidecar(json.loads(text), f"the sidecar embedded in '{path}'")
+        atomic_write_text(sidecar_path(path), sidecar_text(meta))
+        return f"'{path}' carries its sidecar; rewrote its readable copy '{sidecar_path(path)}'"
+    meta = read_sidecar(path)
+    problem = record_problem(meta, model)
+    if problem is not None:
+        raise CheckpointError(f"not embedding '{sidecar_path(path)}' into '{path}': {problem}")
+    save_with_sidecar(model, path, meta)
+    return f"embedded '{sidecar_path(path)}' into '{path}' (the weights unchanged)"
 
 
 def check_against(
@@ -244,3 +346,21 @@ def check_against(
         )
     if units is not None and meta["units"].get("length") != units:
         raise CheckpointError(f"{where} works in '{meta['units'].get('length')}', the data is in '{units}'")
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        prog="python -m cslstm.export",
+        description="Embed the sidecar beside a TorchScript CS-LSTM into it, and rewrite its readable copy.",
+    )
+    parser.add_argument("checkpoint", nargs="+", help="TorchScript files (e.g. checkpoints/cslstm.pt)")
+    args = parser.parse_args(argv)
+    try:
+        for path in args.checkpoint:
+            print(embed_sidecar(path))
+    except (CheckpointError, OSError) as exc:
+        sys.exit(f"error: {exc}")
+
+
+if __name__ == "__main__":
+    main()

@@ -2,7 +2,14 @@
 [export_path=...] [module.mean_loss=nll ...]
 
 Train CS-LSTM (Deo & Trivedi 2018) with Lightning, keep ``checkpoints/best.ckpt`` and ``last.ckpt``,
-then export the best model as TorchScript + sidecar (cslstm/export.py) with its test metrics.
+then export the best model as TorchScript with its sidecar embedded (cslstm/export.py) and its test
+metrics. An existing ``export_path`` is replaced only by a model better than frozen time on the
+validation split at every horizon (``export_only_if_better``); another goes beside it
+(``<name>.candidate.pt``), and the run says so in one line.
+
+Lightning checkpoints are read as data (``torch.load(weights_only=True)``, Lightning's resume too): a
+file that holds anything but tensors and plain values is refused, never executed. The output paths and
+the epoch count are checked before any data is read.
 
 Everything is instantiated from conf/train.yaml: the data module (conf/data), the net (conf/model, with
 the sizes the data fixes), the LightningModule with the net injected (conf/module, its optimizer a
@@ -13,6 +20,7 @@ from __future__ import annotations
 
 import logging
 import os
+import pickle
 import sys
 import warnings
 from pathlib import Path
@@ -26,6 +34,51 @@ from omegaconf import DictConfig
 from cslstm import export, metrics
 from cslstm.export import CheckpointError
 from datagen.dataset import DatasetError
+from datagen.files import output_dir_problem, output_file_problem
+
+CANDIDATE_SUFFIX = ".candidate"
+"""Inserted before ``.pt``: where a model not better than frozen time goes beside an existing export."""
+
+
+class TrainConfigError(ValueError):
+    """A training setting refused before any data is read (one line)."""
+
+
+def check_config(cfg: DictConfig) -> None:
+    """What can be refused before training starts: the epoch count and the output paths."""
+    epochs = cfg.trainer.get("max_epochs")
+    if isinstance(epochs, bool) or not isinstance(epochs, int) or epochs < 1:
+        raise TrainConfigError(
+            f"trainer.max_epochs must be a whole number >= 1, got {epochs}: e.g. trainer.max_epochs=16"
+        )
+    problems = [
+        output_dir_problem(str(cfg.ckpt_dir), "ckpt_dir"),
+        output_dir_problem(str(cfg.log_dir), "log_dir"),
+    ]
+    if cfg.export:
+        problems.append(output_file_problem(str(cfg.export_path), "export_path"))
+        if not str(cfg.export_path).endswith(".pt"):
+            problems.append(
+                f"export_path '{cfg.export_path}' must end in .pt (the sidecar copy goes beside it as .json)"
+            )
+    for problem in problems:
+        if problem is not None:
+            raise TrainConfigError(problem)
+
+
+def load_checkpoint(path: Path) -> dict:
+    """A Lightning checkpoint read as data only (``weights_only=True``); one line on anything wrong."""
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        raise CheckpointError(
+            f"checkpoint '{path}' holds more than tensors and plain values, refused (loading it could run "
+            f"code): {first[:160]}"
+        ) from None
+    except Exception as exc:
+        first = str(exc).splitlines()[0] if str(exc) else ""
+        raise CheckpointError(f"corrupt checkpoint '{path}': {type(exc).__name__}: {first}") from None
 
 
 def quiet_lightning() -> None:
@@ -49,13 +102,12 @@ def resolve_ckpt_path(cfg: DictConfig) -> Path | None:
 
 
 def check_resume(path: Path, module) -> None:
-    """A checkpoint of another shape is refused with one line (before Lightning's long message)."""
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=False)
-        state = ckpt["state_dict"]
-    except Exception as exc:
-        first = str(exc).splitlines()[0] if str(exc) else ""
-        raise CheckpointError(f"corrupt checkpoint '{path}': {type(exc).__name__}: {first}") from None
+    """A checkpoint that holds code, or of another shape, is refused with one line (before Lightning's
+    long message)."""
+    ckpt = load_checkpoint(path)
+    state = ckpt.get("state_dict") if isinstance(ckpt, dict) else None
+    if not isinstance(state, dict):
+        raise CheckpointError(f"checkpoint '{path}' has no state_dict: not a Lightning checkpoint")
     for k, v in module.state_dict().items():
         if k not in state:
             raise CheckpointError(f"checkpoint '{path}' lacks '{k}': not a CS-LSTM checkpoint of this config")
@@ -69,8 +121,10 @@ def check_resume(path: Path, module) -> None:
 def load_best(module, trainer) -> dict:
     """Load the best checkpoint's weights into ``module``; what the run produced, for the sidecar."""
     cb = trainer.checkpoint_callback
+    if not (cb.best_model_path or cb.last_model_path):
+        raise CheckpointError(f"training saved no checkpoint in '{cb.dirpath}': nothing to export")
     best = Path(cb.best_model_path or cb.last_model_path)
-    state = torch.load(best, map_location="cpu", weights_only=False)
+    state = load_checkpoint(best)
     module.load_state_dict(state["state_dict"])
     return {
         "best_checkpoint": best.name,
@@ -97,12 +151,56 @@ def evaluate_test(cfg: DictConfig, dm, net) -> dict:
     )
 
 
+def evaluate_val(cfg: DictConfig, dm, net) -> dict:
+    """The validation split's table of ``net`` against frozen time (what the export decision uses)."""
+    d = cfg.data
+    return metrics.evaluate_split(
+        net,
+        dm.splits["val"],
+        horizons_s=tuple(cfg.horizons_s),
+        frame_rate_hz=float(d.frame_rate_hz),
+        t_h=int(d.t_h),
+        t_f=int(d.t_f),
+        d_s=int(d.d_s),
+        length_to_m=dm.length_to_m,
+        batch_size=int(d.eval_batch_size),
+    )
+
+
+def candidate_path(path: Path) -> Path:
+    return path.with_name(path.stem + CANDIDATE_SUFFIX + path.suffix)
+
+
+def export_model(cfg: DictConfig, net, sidecar: dict, val: dict) -> tuple[Path, str]:
+    """Export ``net``: over ``export_path`` if nothing is there, if ``export_only_if_better`` is false, or
+    if the model beats frozen time on validation (``val``) at every horizon; else beside it
+    (:func:`candidate_path`). Returns the path written and the line to print."""
+    target = Path(str(cfg.export_path))
+    model, ft = val["rmse_m"]["cslstm"], val["rmse_m"]["frozen_time"]
+    better = all(m < f for m, f in zip(model, ft, strict=True))
+    last = f"{val['horizons_s'][-1]} s: {model[-1]:.3f} m against {ft[-1]:.3f} m"
+    if target.exists() and bool(cfg.export_only_if_better) and not better:
+        side = candidate_path(target)
+        export.export(net, side, sidecar)
+        return side, (
+            f"kept {target}: the new model is not better than frozen time on validation at every horizon "
+            f"({last}); wrote it beside as {side} (copy it over {target}, or rerun with "
+            "export_only_if_better=false, to use it)"
+        )
+    export.export(net, target, sidecar)
+    return (
+        target,
+        f"exported {target} and {export.sidecar_path(target)} (validation RMSE at {last} for frozen time)",
+    )
+
+
 def run(cfg: DictConfig, extra_callbacks: tuple = ()) -> dict | None:
     """Train, test and export; returns the sidecar (None on DDP ranks other than 0)."""
     import lightning.pytorch as L  # here, not at the top: a few seconds of start-up
 
     from cslstm.data import CSLSTMDataModule
 
+    check_config(cfg)
     quiet_lightning()
     L.seed_everything(int(cfg.seed), workers=True, verbose=False)
     dm = CSLSTMDataModule(cfg.data, seed=int(cfg.seed))
@@ -120,7 +218,7 @@ def run(cfg: DictConfig, extra_callbacks: tuple = ()) -> dict | None:
         use_distributed_sampler=False,  # cslstm.data.BatchSampler shards the batches over the ranks itself
         default_root_dir=str(cfg.ckpt_dir),
     )
-    trainer.fit(module, datamodule=dm, ckpt_path=str(ckpt_path) if ckpt_path else None)
+    trainer.fit(module, datamodule=dm, ckpt_path=str(ckpt_path) if ckpt_path else None, weights_only=True)
     if not trainer.is_global_zero:
         return None
     outcome = load_best(module, trainer)
@@ -130,8 +228,8 @@ def run(cfg: DictConfig, extra_callbacks: tuple = ()) -> dict | None:
     print(metrics.table(test))
     sidecar = export.build_sidecar(cfg, inputs, dataset_meta=dm.meta, run=outcome, test_metrics=test)
     if cfg.export:
-        path = export.export(net, str(cfg.export_path), sidecar)
-        print(f"exported {path} and {export.sidecar_path(path)} (best epoch {outcome['best_epoch']})")
+        _, line = export_model(cfg, net, sidecar, evaluate_val(cfg, dm, net))
+        print(f"{line}; best epoch {outcome['best_epoch']}")
     return sidecar
 
 
@@ -141,8 +239,10 @@ def main(cfg: DictConfig) -> None:
 
     try:
         run(cfg)
-    except (DatasetError, CheckpointError, NonFiniteLossError) as exc:
+    except (DatasetError, CheckpointError, NonFiniteLossError, TrainConfigError) as exc:
         sys.exit(f"error: {exc}")
+    except OSError as exc:  # the disk full, a folder gone: what was written stays whole (atomic writes)
+        sys.exit(f"error: {exc.strerror or exc}: '{exc.filename}'" if exc.filename else f"error: {exc}")
     except ValueError as exc:  # bad config values
         sys.exit(f"error: {str(exc).splitlines()[0]}")
     except InstantiationException as exc:  # a constructor refused a config node's values (its own message)

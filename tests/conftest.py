@@ -55,3 +55,38 @@ def recorded_dataset(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("rec") / "sumo"
     record(compose_config("record", SHORT_RECORDING + [f"out_dir={out}"]))
     return out
+
+
+def _mount_tmpfs(path: Path, options: str) -> None:
+    """A tmpfs at ``path`` (needs root, as these tests run in CI's container); skips the test otherwise."""
+    import subprocess
+
+    path.mkdir(parents=True, exist_ok=True)
+    res = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(path)], capture_output=True, text=True
+    )
+    if res.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here ({res.stderr.strip() or res.returncode})")
+
+
+@pytest.fixture
+def readonly_dir(tmp_path):
+    """A folder on a read-only file system (a tmpfs mounted read-only): unwritable even for root, unlike a
+    chmod'ed folder."""
+    import subprocess
+
+    d = tmp_path / "read-only"
+    _mount_tmpfs(d, "ro,size=64k")
+    yield d
+    subprocess.run(["umount", str(d)], check=False)
+
+
+@pytest.fixture
+def full_disk(tmp_path):
+    """A writable folder on a 64 KiB tmpfs: a real disk-full error for anything larger."""
+    import subprocess
+
+    d = tmp_path / "small-disk"
+    _mount_tmpfs(d, "size=64k")
+    yield d
+    subprocess.run(["umount", str(d)], check=False)

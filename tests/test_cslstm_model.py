@@ -5,10 +5,13 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 import torch
+from conftest import ROOT
 from torch import nn
 
 from cslstm import export as ex
@@ -281,7 +284,7 @@ def test_exported_checkpoint_errors_name_the_file(tmp_path):
         ex.load(tmp_path / "nope.pt")
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a zip")
-    with pytest.raises(ex.CheckpointError, match="missing sidecar"):
+    with pytest.raises(ex.CheckpointError, match="corrupt checkpoint .*bad.pt"):
         ex.load(bad)
     side = {
         "grid": {"cells": 13, "cell_length": 15.0, "lanes": 3, "left_step": -1},
@@ -296,16 +299,85 @@ def test_exported_checkpoint_errors_name_the_file(tmp_path):
     with pytest.raises(ex.CheckpointError, match="corrupt checkpoint .*bad.pt"):
         ex.load(bad)
     path = ex.export(tiny(), tmp_path / "m.pt", side)
+    path.with_suffix(".json").unlink()  # the embedded sidecar is enough
+    assert ex.load(path)[1]["grid"]["cells"] == 13
+    ex.embed_sidecar(path)  # writes the readable copy again
     meta = json.loads(path.with_suffix(".json").read_text())
-    meta["grid"]["cells"] = 49  # a sidecar of another shape than the model
+    meta["grid"]["cells"] = 49  # a readable copy of another shape than the model
     path.with_suffix(".json").write_text(json.dumps(meta))
-    with pytest.raises(ex.CheckpointError, match="m.pt' does not run with its sidecar"):
+    with pytest.raises(
+        ex.CheckpointError, match=r"m.json' disagrees with the one embedded in .*m.pt' \(grid\)"
+    ):
         ex.load(path)
     path.with_suffix(".json").write_text("{")
     with pytest.raises(ex.CheckpointError, match="corrupt sidecar"):
         ex.load(path)
     for e in (ex.CheckpointError("x"),):
         assert isinstance(e, ValueError)
+
+
+def test_the_grid_is_checked_against_the_model_itself(tmp_path):
+    """A 13-cell model with a 49-cell sidecar embedded (written past export's own check) is refused from
+    the model's recorded size, before anything runs; export refuses to write such a pair at all."""
+    side = {
+        "format": ex.SIDECAR_FORMAT,
+        "grid": {"cells": 49, "cell_length": 4.5, "lanes": 3, "left_step": 1},
+        "t_h": 30,
+        "t_f": 50,
+        "d_s": 2,
+        "frame_rate_hz": 10.0,
+        "units": {"length": "m"},
+        "model": {},
+    }
+    with pytest.raises(
+        ex.CheckpointError, match="not exporting .*grid.cells is 49, the model's own cells is 13"
+    ):
+        ex.export(tiny(cells=13), tmp_path / "x.pt", side)
+    assert not (tmp_path / "x.pt").exists()
+    crafted = tmp_path / "crafted.pt"
+    torch.jit.save(
+        ex.script(tiny(cells=13)), str(crafted), _extra_files={ex.EMBEDDED_SIDECAR: json.dumps(side)}
+    )
+    with pytest.raises(ex.CheckpointError, match=r"crafted.pt' contradicts its sidecar: .*grid.cells is 49"):
+        ex.load(crafted)
+
+
+def test_an_export_without_embedded_sidecar_is_refused_then_embedded_unchanged(tmp_path):
+    net = tiny()
+    old = tmp_path / "old.pt"
+    torch.jit.save(ex.script(net), str(old))  # a TorchScript file with only the readable copy beside it
+    side = {
+        "format": ex.SIDECAR_FORMAT,
+        "grid": {"cells": 13, "cell_length": 15.0, "lanes": 3, "left_step": -1},
+        "t_h": 30,
+        "t_f": 50,
+        "d_s": 2,
+        "frame_rate_hz": 10.0,
+        "units": {"length": "ft"},
+        "model": {},
+    }
+    old.with_suffix(".json").write_text(json.dumps(side))
+    with pytest.raises(ex.CheckpointError, match="carries no embedded sidecar: .*python -m cslstm.export"):
+        ex.load(old)
+    before = torch.jit.load(str(old))
+    proc = subprocess.run(
+        [sys.executable, "-m", "cslstm.export", str(old)], cwd=ROOT, capture_output=True, text=True
+    )
+    assert proc.returncode == 0 and "embedded" in proc.stdout, proc.stderr
+    model, meta = ex.load(old)
+    assert meta == side
+    for (k, a), (_, b) in zip(before.named_parameters(), model.named_parameters(), strict=True):
+        assert torch.equal(a, b), k
+    hist, nbrs, nb, cell = inputs()
+    with torch.no_grad():
+        for a, b in zip(model(hist, nbrs, nb, cell), before(hist, nbrs, nb, cell), strict=True):
+            assert torch.equal(a, b)
+
+
+def test_the_bundled_checkpoint_carries_its_sidecar():
+    model, meta = ex.load(ROOT / "checkpoints" / "cslstm.pt")
+    assert meta == json.loads((ROOT / "checkpoints" / "cslstm.json").read_text())
+    assert (model.cells, model.hist_len, model.fut_len) == (meta["grid"]["cells"], 16, 25)
 
 
 def test_bare_lstm_layers_keep_reference_names():

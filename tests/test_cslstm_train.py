@@ -209,7 +209,7 @@ class _Kill(L.Callback):
 
 
 def _weights(path: Path) -> dict:
-    return torch.load(path, map_location="cpu", weights_only=False)["state_dict"]
+    return torch.load(path, map_location="cpu", weights_only=True)["state_dict"]
 
 
 def test_resume_from_last_reaches_the_same_state(tmp_path, synth):
@@ -217,13 +217,13 @@ def test_resume_from_last_reaches_the_same_state(tmp_path, synth):
     run(tiny_cfg(tmp_path / "a", synth, *common))
     with pytest.raises(RuntimeError, match="killed"):
         run(tiny_cfg(tmp_path / "b", synth, *common), extra_callbacks=(_Kill(2),))
-    assert torch.load(tmp_path / "b" / "ck" / "last.ckpt", weights_only=False)["epoch"] == 1
+    assert torch.load(tmp_path / "b" / "ck" / "last.ckpt", weights_only=True)["epoch"] == 1
     run(tiny_cfg(tmp_path / "b", synth, *common, "ckpt_path=last"))
     a, b = _weights(tmp_path / "a" / "ck" / "last.ckpt"), _weights(tmp_path / "b" / "ck" / "last.ckpt")
     for k in a:
         torch.testing.assert_close(a[k], b[k], rtol=0, atol=1e-7, msg=k)
-    ca = torch.load(tmp_path / "a" / "ck" / "last.ckpt", weights_only=False)
-    cb = torch.load(tmp_path / "b" / "ck" / "last.ckpt", weights_only=False)
+    ca = torch.load(tmp_path / "a" / "ck" / "last.ckpt", weights_only=True)
+    cb = torch.load(tmp_path / "b" / "ck" / "last.ckpt", weights_only=True)
     assert ca["global_step"] == cb["global_step"] and ca["epoch"] == cb["epoch"] == 2
 
 
@@ -311,7 +311,7 @@ def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path, synth):
     with pytest.raises(NonFiniteLossError, match="non-finite training loss") as e:
         run(cfg, extra_callbacks=(_Poison(6),))
     assert "\n" not in str(e.value)
-    ck = torch.load(tmp_path / "ck" / "last.ckpt", weights_only=False)
+    ck = torch.load(tmp_path / "ck" / "last.ckpt", weights_only=True)
     assert ck["epoch"] == 0 and ck["global_step"] == 4
     assert all(torch.isfinite(v).all() for v in ck["state_dict"].values())
     assert not (tmp_path / "ck" / "cslstm.pt").exists()
@@ -372,3 +372,124 @@ def test_ddp_on_two_cpu_processes_runs_from_the_command_line(tmp_path, synth):
     assert "GLOBAL_RANK: 1" in p.stdout + p.stderr
     side = json.loads((tmp_path / "ck" / "cslstm.json").read_text())
     assert side["training"]["epochs"] == 2 and np.isfinite(side["test_metrics"]["rmse_m"]["cslstm"]).all()
+
+
+class _Payload:
+    """Pickled as ``open(marker, "w")``: unpickling it creates ``marker`` (what a crafted file could run)."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (open, (str(self.marker), "w"))
+
+
+def test_a_crafted_pickle_in_a_checkpoint_is_not_executed(tmp_path, synth, monkeypatch):
+    common = ["trainer.max_epochs=1", "module.pretrain_epochs=0", "export=false"]
+    run(tiny_cfg(tmp_path, synth, *common))
+    ck = torch.load(tmp_path / "ck" / "last.ckpt", weights_only=True)
+    marker = tmp_path / "payload-ran"
+    crafted = tmp_path / "crafted.ckpt"
+    torch.save({**ck, "payload": _Payload(marker)}, crafted)
+    with pytest.raises(CheckpointError, match=r"crafted.ckpt' holds more than tensors .*refused") as e:
+        run(tiny_cfg(tmp_path, synth, *common, f"ckpt_path={crafted}"))
+    assert "\n" not in str(e.value) and not marker.exists()
+    # Lightning's own resume reads it as data too (cslstm/train.py passes weights_only=True to fit)
+    monkeypatch.setattr("cslstm.train.check_resume", lambda path, module: None)
+    with pytest.raises(Exception, match="Weights only load failed"):
+        run(tiny_cfg(tmp_path, synth, *common, f"ckpt_path={crafted}"))
+    assert not marker.exists()
+    torch.load(crafted, weights_only=False)  # the payload is real: a plain pickle load runs it
+    assert marker.exists()
+
+
+@pytest.mark.parametrize("epochs", ["0", "-1", "1.5"])
+def test_max_epochs_below_one_is_refused_before_the_data_is_read(tmp_path, epochs):
+    from cslstm.train import TrainConfigError
+
+    with pytest.raises(
+        TrainConfigError, match=f"trainer.max_epochs must be a whole number >= 1, got {epochs}"
+    ):
+        run(tiny_cfg(tmp_path, tmp_path / "no-data-needed", f"trainer.max_epochs={epochs}"))
+
+
+def test_unwritable_outputs_are_refused_before_training(tmp_path, synth, readonly_dir):
+    from cslstm.train import TrainConfigError
+
+    (tmp_path / "file").write_text("x")
+    for override, message in (
+        (f"export_path={readonly_dir / 'cslstm.pt'}", "export_path .*: its folder .* is not writable"),
+        (
+            f"export_path={tmp_path / 'file' / 'cslstm.pt'}",
+            "export_path .*: its folder .*file' exists and is not a directory",
+        ),
+        (f"ckpt_dir={readonly_dir / 'ck'}", "ckpt_dir .* is not writable"),
+        (f"log_dir={tmp_path / 'file'}", "log_dir .* exists and is not a directory"),
+        (f"export_path={tmp_path / 'cslstm.ts'}", "export_path .* must end in .pt"),
+    ):
+        with pytest.raises(TrainConfigError, match=message):
+            run(tiny_cfg(tmp_path / "t", synth, override))
+    assert not (tmp_path / "t").exists()  # nothing trained, nothing written
+
+
+def test_the_cli_refuses_bad_training_values_in_one_line(tmp_path, synth, readonly_dir):
+    for override, message in (
+        ("trainer.max_epochs=0", "error: trainer.max_epochs must be a whole number >= 1, got 0"),
+        (f"export_path={readonly_dir / 'cslstm.pt'}", "is not writable"),
+    ):
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "cslstm/train.py",
+                f"data.root={synth}",
+                f"ckpt_dir={tmp_path / 'ck'}",
+                override,
+            ],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        lines = proc.stderr.strip().splitlines()
+        assert proc.returncode != 0 and len(lines) == 1 and message in lines[0], proc.stderr[-2000:]
+        assert not (tmp_path / "ck").exists()
+
+
+def test_an_existing_export_is_kept_unless_the_new_model_beats_frozen_time(tmp_path, synth, capsys):
+    from cslstm.train import candidate_path, export_model
+
+    pt = tmp_path / "ck" / "cslstm.pt"
+    pt.parent.mkdir(parents=True)
+    pt.write_bytes(b"the bundled model")  # an existing export
+    pt.with_suffix(".json").write_text("{}")
+    common = ["trainer.max_epochs=1", "module.pretrain_epochs=0", "trainer.limit_train_batches=1"]
+    side = run(tiny_cfg(tmp_path, synth, *common))
+    out = capsys.readouterr().out
+    # one training batch: not better than frozen time on the validation split
+    assert f"kept {pt}: the new model is not better than frozen time on validation" in out
+    assert pt.read_bytes() == b"the bundled model" and pt.with_suffix(".json").read_text() == "{}"
+    cand = candidate_path(pt)
+    assert cand.name == "cslstm.candidate.pt" and ex_load(cand)["training"] == side["training"]
+    # the rule itself, on made-up validation tables
+    net = ex_model(cand)
+    cfg = tiny_cfg(tmp_path, synth)
+    better = {"horizons_s": [1, 5], "rmse_m": {"cslstm": [0.1, 1.0], "frozen_time": [0.2, 2.0]}}
+    worse_at_1s = {"horizons_s": [1, 5], "rmse_m": {"cslstm": [0.3, 1.0], "frozen_time": [0.2, 2.0]}}
+    assert export_model(cfg, net, side, worse_at_1s)[0] == cand
+    assert export_model(cfg, net, side, better)[0] == pt and ex_load(pt)["training"] == side["training"]
+    pt.write_bytes(b"the bundled model")
+    forced = tiny_cfg(tmp_path, synth, "export_only_if_better=false")
+    assert export_model(forced, net, side, worse_at_1s)[0] == pt and pt.read_bytes() != b"the bundled model"
+
+
+def ex_load(path: Path) -> dict:
+    from cslstm.export import load
+
+    return load(path)[1]
+
+
+def ex_model(path: Path):
+    """The eager CS-LSTM of an export (its TorchScript module scripts again as it is)."""
+    from cslstm.export import load
+
+    return load(path)[0]
