@@ -26,6 +26,7 @@ checkpoint: checkpoints/cslstm.pt   # TorchScript export of cslstm/train.py (+ i
 policies: [sumo, frozen_time, cslstm]
 gui: false
 progress: true
+resume: false       # true: continue the run in out_dir (same config and checkpoint), skipping the episodes it finished
 
 episode:            # set per job by the sweeper below (one job = one flow and seed, every policy)
   flow: ${flows.0}

@@ -156,8 +156,8 @@ def _nearest_existing(path: Path) -> Path:
 def output_dir_problem(path: str | os.PathLike, key: str) -> str | None:
     """Why the config key ``key`` = ``path`` cannot be an output folder, in one line (None: it can): the
     folder, or the nearest existing folder above it, must be a directory this process can create files
-    in. Checked with ``os.access`` and by creating (and removing) a temporary file there, which also
-    catches a read-only file system."""
+    in. Checked by creating (and removing) a temporary file there, which gives the system's own reason
+    (a read-only file system, a full disk's inodes, permissions), and with ``os.access``."""
     path = Path(path)
     probe = _nearest_existing(path.absolute())
     if not probe.is_dir():
@@ -165,13 +165,12 @@ def output_dir_problem(path: str | os.PathLike, key: str) -> str | None:
             return f"{key} '{path}' exists and is not a directory: choose another {key}="
         return f"{key} '{path}' is under '{probe}', which is a file: choose another {key}="
     reason = None
-    if not os.access(probe, os.W_OK | os.X_OK):
+    try:
+        tempfile.TemporaryFile(dir=probe).close()
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+    if reason is None and not os.access(probe, os.W_OK | os.X_OK):
         reason = "permission denied"
-    else:
-        try:
-            tempfile.TemporaryFile(dir=probe).close()
-        except OSError as exc:
-            reason = exc.strerror or type(exc).__name__
     if reason is not None:
         where = "" if probe == path.absolute() else f" ('{probe}' is not)"
         return f"{key} '{path}' is not writable{where}: {reason}; choose another {key}="

@@ -1,9 +1,14 @@
-"""The evaluation's Hydra callback: checks the whole config before the multirun, reports after it.
+"""The evaluation's Hydra callback: checks the whole config and takes the ``out_dir`` before the multirun,
+reports after it.
 
 Before any job starts, :meth:`ReportCallback.on_multirun_start` runs every check that can fail before
-SUMO does (:func:`controller.experiment.config.validate`; a one-line error and exit status 1) and clears
-earlier episodes of the ``out_dir``; at the end, :meth:`ReportCallback.on_multirun_end` aggregates every
-finished episode into ``results.json``, prints the comparison table and draws the plots.
+SUMO does (:func:`controller.experiment.config.validate`), takes the ``out_dir``'s lock and starts or
+resumes its run (:func:`controller.experiment.run.start_run`; a one-line error and exit status 1 for
+any of these), and makes the local workers end with this process
+(:func:`controller.experiment.workers.bind_local_workers`). At the end,
+:meth:`ReportCallback.on_multirun_end` aggregates the run's episodes into ``results.json``, prints the
+comparison table, draws the plots and frees the folder; it exits with status 1 when a policy finished
+no episode at all.
 """
 
 from __future__ import annotations
@@ -14,32 +19,65 @@ from pathlib import Path
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
-from controller.experiment.config import EvaluationError, evaluation_road, validate
+from controller.experiment.config import EvaluationError, episode_name, evaluation_road, validate
 from controller.experiment.report import aggregate
+from controller.experiment.run import RunError, finish_run, start_run
+from controller.experiment.workers import bind_local_workers
 
 
 class ReportCallback(Callback):
-    """Checks before the multirun starts; aggregates, prints and plots when it ends."""
+    """Checks and the run's start before the multirun; aggregates, prints and plots when it ends."""
+
+    def __init__(self) -> None:
+        self.run = None
+        self.lock = None
+
+    def __getstate__(self) -> dict:  # Hydra sends its callbacks to the workers: the lock stays here
+        return {}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__()
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
         try:
             validate(config)
-        except EvaluationError as exc:
+            episodes = [episode_name(str(f), int(s)) for f in config.flows for s in config.seeds]
+            self.run, self.lock, notes = start_run(config, episodes)
+        except (EvaluationError, RunError) as exc:
             sys.exit(f"error: {exc}")
-        out = Path(config.out_dir)
-        for sub in ("episodes", "traces"):  # a fresh comparison: earlier episodes of this out_dir go
-            d = out / sub
-            if d.exists():
-                for p in d.iterdir():
-                    p.unlink()
+        for line in notes:
+            print(line, flush=True)
+        bind_local_workers()
 
     def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
-        aggregate(
-            Path(config.out_dir),
-            list(config.policies),
-            plots=True,
-            quiet=False,
-            figures_dir=config.get("figures_dir"),
-            road=evaluation_road(config),
-            ego_size=(float(config.ego.length), float(config.ego.width)),
-        )
+        out_dir = Path(config.out_dir)
+        try:
+            results = aggregate(
+                out_dir,
+                list(config.policies),
+                plots=True,
+                quiet=False,
+                figures_dir=config.get("figures_dir"),
+                road=evaluation_road(config),
+                ego_size=(float(config.ego.length), float(config.ego.width)),
+                run=self.run,
+            )
+        finally:
+            if self.run is not None:
+                finish_run(out_dir, self.run, self.lock)
+        none = [p for p, s in results["summary"].items() if s is None]
+        if none:
+            reasons = [f for f in results["failed"] if f["policy"] in none]
+            first = (
+                f": {reasons[0]['flow']} seed {reasons[0]['seed']}: {str(reasons[0]['reason']).splitlines()[0]}"
+                if reasons
+                else ""
+            )
+            what = (
+                "every episode failed"
+                if len(none) == len(results["summary"])
+                else f"{', '.join(none)} finished no episode"
+            )
+            sys.exit(
+                f"error: {what} ({len(reasons)} failure(s), listed in {out_dir / 'results.json'}){first}"
+            )

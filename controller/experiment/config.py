@@ -9,6 +9,7 @@ registers the resolvers the config uses (``csv``, ``neg``, ``ratio``).
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import replace
 
@@ -21,7 +22,9 @@ from controller.loop.episode import SUMO_POLICY
 from controller.loop.sumo_env import EgoParams
 from controller.mpc.control import LaneChangeController
 from controller.mpc.decision import LaneChangeDecision
+from datagen.files import output_dir_problem
 from datagen.road import Road
+from datagen.scenario import MAX_SEED
 
 if not OmegaConf.has_resolver("csv"):
     OmegaConf.register_new_resolver("csv", lambda xs: ",".join(str(x) for x in xs))
@@ -40,7 +43,8 @@ def mpc_policies(cfg: DictConfig) -> list[str]:
 
 
 def validate(cfg: DictConfig) -> None:
-    """Every check that can fail before SUMO starts: flows, policies, numbers, the checkpoint."""
+    """Every check that can fail before SUMO starts: flows, policies, seeds (each listed once), numbers,
+    the output folders, the checkpoint."""
     known_flows = sorted(cfg.flow_defs)
     if not cfg.flows:
         raise EvaluationError(f"flows is empty: choose from {known_flows}")
@@ -55,8 +59,30 @@ def validate(cfg: DictConfig) -> None:
             raise EvaluationError(f"unknown policy '{p}': choose from {known_policies}")
     if not cfg.seeds:
         raise EvaluationError("seeds is empty: e.g. seeds=[1001]")
-    if not float(cfg.duration) > 0:
-        raise EvaluationError(f"duration must be positive, got {cfg.duration}")
+    for key in ("flows", "policies", "seeds"):
+        values = list(cfg[key])
+        twice = [v for i, v in enumerate(values) if v in values[:i]]
+        if twice:
+            once = ",".join(str(v) for i, v in enumerate(values) if v not in values[:i])
+            raise EvaluationError(f"{key} lists {twice[0]} twice: each runs once, e.g. {key}=[{once}]")
+    for seed in cfg.seeds:
+        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
+            raise EvaluationError(
+                f"seeds must be whole numbers from 0 to {MAX_SEED}, got {seed}: e.g. seeds=[1001]"
+            )
+    try:
+        duration = float(cfg.duration)
+    except (TypeError, ValueError):
+        raise EvaluationError(f"duration must be a number of seconds, got '{cfg.duration}'") from None
+    if not duration > 0 or not math.isfinite(duration):
+        raise EvaluationError(
+            f"duration must be a positive number of seconds, got {cfg.duration}: e.g. duration=120"
+        )
+    for key in ("out_dir", "figures_dir"):
+        if cfg.get(key) is not None:
+            problem = output_dir_problem(str(cfg[key]), key)
+            if problem is not None:
+                raise EvaluationError(problem)
     check_consistency(cfg)
     if cfg.gui and not os.environ.get("DISPLAY"):
         raise EvaluationError("gui=true needs a display (DISPLAY is not set): run without gui=true")

@@ -1,16 +1,23 @@
 """The evaluation's Hydra job: one (flow, seed) episode with every policy on the same traffic.
 
 Hydra runs :func:`run_job` once per (flow, seed) of the multirun (``controller/evaluate.py``). It writes
-``out_dir/episodes/<flow>_s<seed>.json`` and ``out_dir/traces/<flow>_s<seed>.csv`` (atomically) and then
-re-aggregates every finished episode into ``out_dir/results.json``, so an interrupted run keeps what it
-finished (:mod:`controller.experiment.callback` aggregates, prints and plots once more at the end).
+``out_dir/episodes/<flow>_s<seed>.json`` (with the run's id and config digest, and the SHA-256 of the
+trace) and ``out_dir/traces/<flow>_s<seed>.csv`` (atomically), and then re-aggregates the run's finished
+episodes into ``out_dir/results.json``, so an interrupted run keeps what it finished
+(:mod:`controller.experiment.callback` aggregates, prints and plots once more at the end). It works only
+for the run that owns ``out_dir`` (:mod:`controller.experiment.run`): a job whose launch no longer owns
+the folder writes nothing, a job whose parent is the leader ends with it
+(:func:`datagen.workers.watch_parent`), and with ``resume=true`` an episode the run finished is skipped.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import math
+import os
+import socket
 from pathlib import Path
 
 import pandas as pd
@@ -27,19 +34,36 @@ from controller.experiment.config import (
     warmup_time,
 )
 from controller.experiment.report import aggregate
+from controller.experiment.run import episode_files, finished, job_run, read_episode, still_current
 from controller.loop.episode import SUMO_POLICY, EpisodeSpec, LoopParams, failed_episode, run_episode
 from datagen.files import atomic_write_bytes, atomic_write_text
 from datagen.perturbations import Perturbations
 from datagen.scenario import Flow
+from datagen.workers import watch_parent
 
 log = logging.getLogger(__name__)
 
 
-def run_job(cfg: DictConfig) -> dict:
-    """One (flow, seed): every policy on identical traffic. Failures are recorded, never raised."""
+def run_job(cfg: DictConfig) -> dict | None:
+    """One (flow, seed): every policy on identical traffic. Failures are recorded, never raised.
+    Returns the episode record (None: the folder belongs to another launch, nothing was written)."""
     out_dir = Path(cfg.out_dir)
     flow_name, seed = str(cfg.episode.flow), int(cfg.episode.seed)
     name = episode_name(flow_name, seed)
+    run = job_run(out_dir)
+    if run is None:
+        log.error("%s: %s belongs to another run now; this job writes nothing", name, out_dir)
+        return None
+    if run.pid != os.getpid() and run.host == socket.gethostname() and os.getppid() == run.pid:
+        watch_parent(run.pid)  # a local worker (joblib, submitit_local) ends with the leader
+    record_path, trace_path = episode_files(out_dir, name)
+    if bool(cfg.get("resume", False)):
+        done = read_episode(record_path)
+        if done is not None and run.owns(done) and finished(done):
+            log.info("%s: finished earlier in this run, skipped (resume=true)", name)
+            if cfg.progress:
+                print(f"{name}: finished earlier in this run, skipped", flush=True)
+            return done
     road = evaluation_road(cfg)
     flow = Flow.from_config(flow_name, cfg.flow_defs[flow_name])
     opts = instantiate(cfg.sumo, extra_args=tuple(cfg.sumo.extra_args))
@@ -53,7 +77,15 @@ def run_job(cfg: DictConfig) -> dict:
         warmup_time=warmup_time(cfg, road),
         traffic_tail_s=float(cfg.evaluation.traffic_tail_s),
     )
-    record = {"flow": flow_name, "seed": seed, "duration_s": float(cfg.duration), "policies": {}}
+    record = {
+        "flow": flow_name,
+        "seed": seed,
+        "duration_s": float(cfg.duration),
+        "run_id": run.run_id,
+        "config_digest": run.config_digest,
+        "attempt": run.attempt,
+        "policies": {},
+    }
     traces = []
     # Per-step bars only when episodes run one at a time; in parallel each finished episode prints a line.
     bars = bool(cfg.progress) and parallel_jobs() == 1
@@ -101,22 +133,29 @@ def run_job(cfg: DictConfig) -> dict:
             log.error("%s %s failed: %s", name, policy, exc)
         finally:
             bar.close()
+    if not still_current(out_dir, run):
+        log.error("%s: %s belongs to another run now; this job writes nothing", name, out_dir)
+        return None
     if traces:
         data = pd.concat(traces, ignore_index=True).to_csv(index=False, float_format="%.6g").encode()
-        atomic_write_bytes(out_dir / "traces" / f"{name}.csv", data)
-    atomic_write_text(
-        out_dir / "episodes" / f"{name}.json", json.dumps(record, indent=2, default=_json) + "\n"
-    )
+        record["trace_sha256"] = hashlib.sha256(data).hexdigest()
+        atomic_write_bytes(trace_path, data)
+    else:  # no policy ran to the end: no trace, and none from an earlier attempt at this episode
+        record["trace_sha256"] = None
+        trace_path.unlink(missing_ok=True)
+    atomic_write_text(record_path, json.dumps(record, indent=2, default=_json) + "\n")
     if cfg.progress:
-        done = len(list((out_dir / "episodes").glob("*.json")))
-        total = len(cfg.flows) * len(cfg.seeds)
+        done = sum(
+            1 for n in run.episodes if (r := read_episode(episode_files(out_dir, n)[0])) and run.owns(r)
+        )
+        total = len(run.episodes)
         speeds = ", ".join(
             f"{p} {r['mean_speed_mps']:.2f} m/s" if not r.get("failed") else f"{p} FAILED"
             for p, r in record["policies"].items()
         )
         print(f"[{done}/{total} episodes] {name}: {speeds}", flush=True)
     try:
-        aggregate(out_dir, list(cfg.policies), plots=False, quiet=True)
+        aggregate(out_dir, list(cfg.policies), plots=False, quiet=True, run=run)
     except Exception as exc:  # noqa: BLE001 - the final callback aggregates again
         log.warning("interim aggregation failed: %s", exc)
     return record

@@ -1,18 +1,31 @@
-"""Aggregate finished episodes into ``results.json``, print the comparison table, draw the paper's plots."""
+"""Aggregate finished episodes into ``results.json``, print the comparison table, draw the paper's plots.
+
+Only the episodes of the run that owns ``out_dir`` are aggregated (:mod:`controller.experiment.run`: an
+episode file carries the run's id and config digest, and its trace's SHA-256), so ``results.json``,
+``traces.csv`` and the plots always describe the same episodes, whatever else the folder holds.
+"""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import shutil
 from pathlib import Path
 
+import filelock
 import numpy as np
 import pandas as pd
 
 from controller.experiment.plots import paper_figures, top_down
+from controller.experiment.run import EPISODES_DIR, TRACES_DIR, RunIdentity, read_run
 from datagen.files import atomic_write, atomic_write_text
 from datagen.road import Road
+
+AGGREGATE_LOCK = ".aggregate.lock"
+"""Taken around reading the episodes and writing the report, so parallel jobs' reports never regress."""
+AGGREGATE_WAIT_S = 120.0
+"""s a job waits for another one's aggregation before it gives up on its own (the leader's follows)."""
 
 SUMMARY_KEYS = (
     "mean_speed_mps",
@@ -32,21 +45,36 @@ SUMMARY_KEYS = (
 )
 
 
-def _load_episodes(out_dir: Path) -> list[dict]:
-    eps = []
-    for p in sorted((out_dir / "episodes").glob("*.json")):
+def _load_episodes(out_dir: Path, run: RunIdentity | None) -> tuple[dict[str, dict], list[str]]:
+    """The episode records of ``run`` by name (every readable one without a run), and the names of the
+    files left out (another run's, or unreadable)."""
+    eps, other = {}, []
+    for p in sorted((out_dir / EPISODES_DIR).glob("*.json")):
         try:
-            eps.append(json.loads(p.read_text()))
-        except json.JSONDecodeError:
+            rec = json.loads(p.read_text())
+        except (OSError, json.JSONDecodeError):
+            other.append(p.name)
             continue
-    return eps
+        if run is None or (run.owns(rec) and p.stem in run.episodes):
+            eps[p.stem] = rec
+        else:
+            other.append(p.name)
+    return eps, other
 
 
-def _load_traces(out_dir: Path) -> pd.DataFrame:
+def _load_traces(out_dir: Path, episodes: dict[str, dict]) -> pd.DataFrame:
+    """The traces of ``episodes``: each the file its record names by SHA-256 (a record without the key, from
+    a folder without a run, takes the file there is; one with ``trace_sha256: null`` has no trace)."""
     frames = []
-    for p in sorted((out_dir / "traces").glob("*.csv")):
+    for name, rec in episodes.items():
+        p = out_dir / TRACES_DIR / f"{name}.csv"
+        if not p.is_file():
+            continue
+        data = p.read_bytes()
+        if "trace_sha256" in rec and rec["trace_sha256"] != hashlib.sha256(data).hexdigest():
+            continue  # a trace the record did not describe (an interrupted rewrite of this episode)
         df = pd.read_csv(p)
-        df.insert(0, "episode", p.stem)
+        df.insert(0, "episode", name)
         frames.append(df)
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
 
@@ -145,16 +173,35 @@ def aggregate(
     figures_dir: str | Path | None = None,
     road: Road | None = None,
     ego_size: tuple[float, float] | None = None,
+    run: RunIdentity | None = None,
 ) -> dict:
-    """Pool every finished episode of ``out_dir`` into ``results.json`` (and ``traces.csv``); with
-    ``plots``, draw the figures on ``road`` with the ego's ``ego_size`` (length, width), copied to
-    ``figures_dir`` when given; unless ``quiet``, print the comparison table."""
+    """Pool the finished episodes of ``run`` (default: the run that owns ``out_dir``; every episode when
+    the folder has no run) into ``results.json`` (and ``traces.csv``); with ``plots``, draw the figures
+    on ``road`` with the ego's ``ego_size`` (length, width), copied to ``figures_dir`` when given; unless
+    ``quiet``, print the comparison table."""
     if plots and (road is None or ego_size is None):
         raise ValueError("aggregate: plots=True needs the road and the ego's (length, width)")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    episodes = _load_episodes(out_dir)
-    traces = _load_traces(out_dir)
+    with filelock.FileLock(str(out_dir / AGGREGATE_LOCK), timeout=AGGREGATE_WAIT_S, thread_local=False):
+        return _aggregate(
+            out_dir, policies, plots, quiet, figures_dir, road, ego_size, run or read_run(out_dir)
+        )
+
+
+def _aggregate(
+    out_dir: Path,
+    policies: list[str],
+    plots: bool,
+    quiet: bool,
+    figures_dir: str | Path | None,
+    road: Road | None,
+    ego_size: tuple[float, float] | None,
+    run: RunIdentity | None,
+) -> dict:
+    by_name, left_out = _load_episodes(out_dir, run)
+    episodes = list(by_name.values())
+    traces = _load_traces(out_dir, by_name)
     summary = {p: summarize_policy(episodes, traces, p) for p in policies}
     failed = [
         {"flow": e["flow"], "seed": e["seed"], "policy": p, "reason": r["reason"]}
@@ -163,9 +210,20 @@ def aggregate(
         if r.get("failed")
     ]
     results = {"summary": summary, "episodes": episodes, "failed": failed}
+    if run is not None:
+        results["run"] = {
+            "run_id": run.run_id,
+            "config_digest": run.config_digest,
+            "attempt": run.attempt,
+        }
+        results["missing"] = [n for n in run.episodes if n not in by_name]
+    if left_out:
+        results["left_out"] = left_out
     atomic_write_text(out_dir / "results.json", json.dumps(results, indent=2, default=str) + "\n")
     if len(traces):
         atomic_write(out_dir / "traces.csv", lambda tmp: traces.to_csv(tmp, index=False, float_format="%.6g"))
+    elif (out_dir / "traces.csv").exists():
+        (out_dir / "traces.csv").unlink()
     if plots and len(traces):
         figs = paper_figures(traces, out_dir, road)
         td = top_down(traces, out_dir, road, ego_size)
