@@ -19,7 +19,7 @@ import torch
 from conftest import ROOT, compose_config
 
 from controller.experiment.report import aggregate
-from controller.experiment.run import RUN_FILE, RunLock, read_run
+from controller.experiment.run import RUN_FILE, read_run
 from cslstm import export as ex
 from cslstm.model import CSLSTM
 from datagen import writer
@@ -186,7 +186,13 @@ def test_a_run_whose_every_episode_failed_exits_non_zero(tmp_path):
     assert "TraCIException: Could not parse commandline options" in last
     results = json.loads((out / "results.json").read_text())
     assert results["summary"]["sumo"] is None and results["failed"][0]["policy"] == "sumo"
-    assert not RunLock(out).held and read_run(out) is not None
+    assert read_run(out) is not None
+
+
+def test_a_full_disk_under_the_evaluation_is_one_line(full_disk):
+    out = full_disk / "ev"  # 64 KiB: the episode fits, the report's plots do not
+    res = evaluate(out, "flows=[medium]", *SHORT)
+    one_line_error(res, f"error: writing the report into '{out}' failed (No space left on device)")
 
 
 def _model_of_another_grid(path: Path, cells: int, claimed_cells: int) -> Path:
@@ -356,3 +362,21 @@ def test_a_full_disk_is_one_line_and_leaves_the_folder_as_it_was(tmp_path, how, 
         record(cfg)
     assert "\n" not in str(e.value)
     assert not out.exists() and not list(out.parent.glob(".sumo.*"))
+
+
+def test_the_config_digest_covers_the_checkpoints_bytes_not_the_runtime_keys(tmp_path):
+    import controller.experiment.config  # noqa: F401 - registers the resolvers the config uses
+    from controller.experiment.run import config_digest
+
+    ckpt = tmp_path / "cslstm.pt"
+    ckpt.write_bytes(CKPT.read_bytes())
+
+    def digest(*overrides):
+        return config_digest(compose_config("evaluate", [f"checkpoint={ckpt}", *overrides]))
+
+    base = digest()
+    assert digest("out_dir=elsewhere", "progress=false", "resume=true", "gui=true") == base
+    assert digest("duration=60") != base and digest("seeds=[7]") != base
+    assert digest("policies=[sumo,frozen_time]") != base
+    ckpt.write_bytes(CKPT.read_bytes() + b"retrained")  # same path, other model
+    assert digest() != base

@@ -52,32 +52,36 @@ class ReportCallback(Callback):
     def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
         out_dir = Path(config.out_dir)
         try:
-            results = aggregate(
-                out_dir,
-                list(config.policies),
-                plots=True,
-                quiet=False,
-                figures_dir=config.get("figures_dir"),
-                road=evaluation_road(config),
-                ego_size=(float(config.ego.length), float(config.ego.width)),
-                run=self.run,
-            )
+            results = self._report(config, out_dir)
+        except OSError as exc:  # the disk full: results.json and traces.csv stay as they were (atomic)
+            sys.exit(f"error: writing the report into '{out_dir}' failed ({exc.strerror or exc})")
         finally:
             if self.run is not None:
                 finish_run(out_dir, self.run, self.lock)
         none = [p for p, s in results["summary"].items() if s is None]
         if none:
-            reasons = [f for f in results["failed"] if f["policy"] in none]
-            first = (
-                f": {reasons[0]['flow']} seed {reasons[0]['seed']}: {str(reasons[0]['reason']).splitlines()[0]}"
-                if reasons
-                else ""
-            )
             what = (
                 "every episode failed"
                 if len(none) == len(results["summary"])
                 else f"{', '.join(none)} finished no episode"
             )
+            reasons = [f for f in results["failed"] if f["policy"] in none]
+            if not reasons:
+                sys.exit(f"error: {what}: none was recorded (see the messages above)")
+            first = reasons[0]
             sys.exit(
-                f"error: {what} ({len(reasons)} failure(s), listed in {out_dir / 'results.json'}){first}"
+                f"error: {what} ({len(reasons)} failure(s), listed in {out_dir / 'results.json'}): "
+                f"{first['flow']} seed {first['seed']}: {str(first['reason']).splitlines()[0]}"
             )
+
+    def _report(self, config: DictConfig, out_dir: Path) -> dict:
+        return aggregate(
+            out_dir,
+            list(config.policies),
+            plots=True,
+            quiet=False,
+            figures_dir=config.get("figures_dir"),
+            road=evaluation_road(config),
+            ego_size=(float(config.ego.length), float(config.ego.width)),
+            run=self.run,
+        )

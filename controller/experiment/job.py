@@ -136,14 +136,20 @@ def run_job(cfg: DictConfig) -> dict | None:
     if not still_current(out_dir, run):
         log.error("%s: %s belongs to another run now; this job writes nothing", name, out_dir)
         return None
-    if traces:
-        data = pd.concat(traces, ignore_index=True).to_csv(index=False, float_format="%.6g").encode()
-        record["trace_sha256"] = hashlib.sha256(data).hexdigest()
-        atomic_write_bytes(trace_path, data)
-    else:  # no policy ran to the end: no trace, and none from an earlier attempt at this episode
-        record["trace_sha256"] = None
-        trace_path.unlink(missing_ok=True)
-    atomic_write_text(record_path, json.dumps(record, indent=2, default=_json) + "\n")
+    try:
+        if traces:
+            data = pd.concat(traces, ignore_index=True).to_csv(index=False, float_format="%.6g").encode()
+            record["trace_sha256"] = hashlib.sha256(data).hexdigest()
+            atomic_write_bytes(trace_path, data)
+        else:  # no policy ran to the end: no trace, and none from an earlier attempt at this episode
+            record["trace_sha256"] = None
+            trace_path.unlink(missing_ok=True)
+        atomic_write_text(record_path, json.dumps(record, indent=2, default=_json) + "\n")
+    except OSError as exc:  # the disk full: this episode is not recorded, the files there stay whole
+        log.error(
+            "%s: writing into %s failed (%s): the episode is not recorded", name, out_dir, exc.strerror or exc
+        )
+        return None
     if cfg.progress:
         done = sum(
             1 for n in run.episodes if (r := read_episode(episode_files(out_dir, n)[0])) and run.owns(r)

@@ -163,10 +163,6 @@ class RunLock:
         with contextlib.suppress(OSError):
             self._lock.release()
 
-    @property
-    def held(self) -> bool:
-        return self._lock.is_locked
-
 
 def _now() -> str:
     return datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
