@@ -21,6 +21,7 @@ from __future__ import annotations
 import logging
 import os
 import pickle
+import re
 import sys
 import warnings
 from pathlib import Path
@@ -71,10 +72,11 @@ def load_checkpoint(path: Path) -> dict:
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        found = re.search(r"Unsupported global: GLOBAL (\S+)", str(exc))
+        what = f" ({found[1]})" if found else ""
         raise CheckpointError(
-            f"checkpoint '{path}' holds more than tensors and plain values, refused (loading it could run "
-            f"code): {first[:160]}"
+            f"checkpoint '{path}' holds more than tensors and plain values{what}: refused, loading it could "
+            "run code; use a checkpoint cslstm/train.py wrote"
         ) from None
     except Exception as exc:
         first = str(exc).splitlines()[0] if str(exc) else ""

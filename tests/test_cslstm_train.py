@@ -391,7 +391,9 @@ def test_a_crafted_pickle_in_a_checkpoint_is_not_executed(tmp_path, synth, monke
     marker = tmp_path / "payload-ran"
     crafted = tmp_path / "crafted.ckpt"
     torch.save({**ck, "payload": _Payload(marker)}, crafted)
-    with pytest.raises(CheckpointError, match=r"crafted.ckpt' holds more than tensors .*refused") as e:
+    with pytest.raises(
+        CheckpointError, match=r"crafted.ckpt' holds more than tensors and plain values \(io.open\): refused"
+    ) as e:
         run(tiny_cfg(tmp_path, synth, *common, f"ckpt_path={crafted}"))
     assert "\n" not in str(e.value) and not marker.exists()
     # Lightning's own resume reads it as data too (cslstm/train.py passes weights_only=True to fit)
