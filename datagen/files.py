@@ -29,6 +29,7 @@ T = TypeVar("T")
 class OutputError(ValueError):
     """An output path that cannot be written (one line naming the config key and the path)."""
 
+
 STAGE = "partial"
 """Middle part of a staged folder's name (``.<name>.partial-<pid>@<host>-<random>``)."""
 MOVED_ASIDE = "old"

@@ -119,7 +119,7 @@ def test_rerun_replaces_an_old_dataset_whole(tmp_path):
         ("duration=inf", "duration must be a positive number"),
         ("duration=0.05", r"duration=0.05 s is shorter than one sample \(30 frames of history"),
         ("seed=-1", "seed must be a whole number from 0"),
-        ("seed=2147483647", "seed must be a whole number from 0 to 2147483644"),  # flow i gets seed + i, 4 flows
+        ("seed=2147483647", "seed must be a whole number from 0 to 2147483644"),  # 4 flows: seed + 3
         ("warmup_time=nan", "warmup_time must be >= 0 and finite"),
         ("flows=[light,rush]", "unknown flow 'rush'"),
         ("format=csv", "unknown format 'csv'"),
