@@ -17,6 +17,7 @@ defaults:
   - predictor@predictors.cslstm: cslstm
   - sumo: default
   - perturbations: default
+  - gui_view: default
   - suite: default
   - _self_
   - hydra: default
@@ -24,7 +25,9 @@ defaults:
 
 checkpoint: checkpoints/cslstm.pt   # TorchScript export of cslstm/train.py (+ its .json sidecar)
 policies: [sumo, frozen_time, cslstm]
-gui: false
+gui: false            # true: watch it in sumo-gui (needs a display; conf/gui_view/default.yaml: what is drawn)
+gui_keep_open: false  # with gui=true: sumo-gui stays open after the last policy (until its window is closed)
+gui_delay_ms: 100     # with gui=true: ms of wall time per step while the ego drives (100 per 0.1 s step: real time; 0: flat out)
 progress: true
 resume: false       # true: continue the run in out_dir (same config and checkpoint), skipping the episodes it finished
 
@@ -73,6 +76,24 @@ loop:
   cut_in_window_s: 1.0
   context_range: 160.0
   score_horizons_frames: [10, 50]   # the predictor's error inside the loop, 1 s and 5 s ahead (results: prediction_rmse_*)
+
+clips:              # the scenes around each ego lane change, kept for the animation (controller/loop/clips.py)
+  _target_: controller.loop.clips.ClipParams
+  before_s: 3.0     # s before the step the ego's lane index changes
+  after_s: 3.0      # s after it
+  forecast_stride: 5   # frames: the forecasts and the NMPC plan are kept every 0.5 s
+
+animation:          # the representative episode's lane changes (controller/experiment/animation.py)
+  _target_: controller.experiment.animation.AnimationParams
+  policy: cslstm    # whose lane changes (else the episode's first MPC policy)
+  behind_m: 40.0    # m shown behind the ego's front bumper
+  ahead_m: 110.0    # m shown ahead of it
+  frame_stride: 2   # one frame per 0.2 s, played at real time
+  format: auto      # auto: mp4 where ffmpeg is installed, else gif | gif | mp4
+  width_in: 8.0
+  height_in: 2.5
+  dpi: 90
+  figures_lane_changes: 2   # lane changes in the README's copy (figures_dir, always a gif)
 
 hydra:
   mode: MULTIRUN

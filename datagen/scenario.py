@@ -167,9 +167,19 @@ MAX_SEED = 2**31 - 1
 
 
 def sumo_command(
-    net: Path, routes: Path, seed: int, end: float, opts: SumoOptions, gui: bool = False
+    net: Path,
+    routes: Path,
+    seed: int,
+    end: float,
+    opts: SumoOptions,
+    gui: bool = False,
+    gui_keep_open: bool = False,
 ) -> list[str]:
-    """SUMO's command line for ``net`` and ``routes``, from time 0 to ``end`` (s)."""
+    """SUMO's command line for ``net`` and ``routes``, from time 0 to ``end`` (s). With ``gui``, sumo-gui
+    plays at once (``--start``: as a TraCI server it otherwise waits for its play button) without a delay
+    of its own (``--delay 0``: whoever steps it paces it) and quits when the client closes the connection
+    (``--quit-on-end``), unless ``gui_keep_open``."""
+    playback = ["--start", "--delay", "0", *([] if gui_keep_open else ["--quit-on-end"])] if gui else []
     return [
         sumo_binary("sumo-gui" if gui else "sumo"),
         "--net-file",
@@ -192,6 +202,7 @@ def sumo_command(
         "true",
         "--duration-log.disable",
         "true",
+        *playback,
         *opts.extra_args,
     ]
 

@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 
 from hydra.experimental.callback import Callback
+from hydra.utils import instantiate
 from omegaconf import DictConfig
 
 from controller.experiment.config import EvaluationError, episode_name, evaluation_road, validate
@@ -84,4 +85,5 @@ class ReportCallback(Callback):
             road=evaluation_road(config),
             ego_size=(float(config.ego.length), float(config.ego.width)),
             run=self.run,
+            animation=instantiate(config.animation),
         )

@@ -134,6 +134,7 @@ def make_driver_factory(cfg: DictConfig, policy: str, road: Road):
     def make():
         vehicle = instantiate(cfg.vehicle)
         predictor = make_predictor(cfg, policy)
+        predictor.keep_modes = bool(cfg.gui) and bool(cfg.gui_view.draw_modes)  # sumo-gui draws them
         baseline = predictor if policy == "frozen_time" else instantiate(cfg.predictors.frozen_time)
         return MPCDriver(
             predictor=predictor,

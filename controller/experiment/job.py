@@ -35,7 +35,9 @@ from controller.experiment.config import (
 )
 from controller.experiment.report import aggregate
 from controller.experiment.run import episode_files, finished, job_run, read_episode, still_current
+from controller.loop.clips import ClipRecorder, clips_npz, clips_path
 from controller.loop.episode import SUMO_POLICY, EpisodeSpec, LoopParams, failed_episode, run_episode
+from controller.loop.gui import SumoGui
 from datagen.files import atomic_write_bytes, atomic_write_text
 from datagen.perturbations import Perturbations
 from datagen.scenario import Flow
@@ -87,6 +89,9 @@ def run_job(cfg: DictConfig) -> dict | None:
         "policies": {},
     }
     traces = []
+    clips = {}  # policy -> the scenes around its lane changes (the animation's)
+    clip_params = instantiate(cfg.clips)
+    gui = SumoGui(instantiate(cfg.gui_view), road, ego) if cfg.gui else None
     # Per-step bars only when episodes run one at a time; in parallel each finished episode prints a line.
     bars = bool(cfg.progress) and parallel_jobs() == 1
     for policy in cfg.policies:
@@ -104,6 +109,7 @@ def run_job(cfg: DictConfig) -> dict | None:
             if steps[0] % 10 == 0:
                 bar.update(1)
 
+        recorder = ClipRecorder(clip_params, opts.step_length, int(cfg.decision.T))
         try:
             summary, trace = run_episode(
                 EpisodeSpec(policy=policy, **spec_kw),
@@ -114,9 +120,11 @@ def run_job(cfg: DictConfig) -> dict | None:
                 loop,
                 instantiate(cfg.perception),
                 make_driver=None if policy == SUMO_POLICY else make_driver_factory(cfg, policy, road),
-                gui=bool(cfg.gui),
+                gui=gui,
                 progress=tick,
+                hooks=(recorder,),
             )
+            clips[policy] = recorder.arrays()
             trace.insert(0, "policy", policy)
             traces.append(trace)
             record["policies"][policy] = summary
@@ -133,6 +141,8 @@ def run_job(cfg: DictConfig) -> dict | None:
             log.error("%s %s failed: %s", name, policy, exc)
         finally:
             bar.close()
+    if gui is not None:
+        gui.close()
     if not still_current(out_dir, run):
         log.error("%s: %s belongs to another run now; this job writes nothing", name, out_dir)
         return None
@@ -144,6 +154,10 @@ def run_job(cfg: DictConfig) -> dict | None:
         else:  # no policy ran to the end: no trace, and none from an earlier attempt at this episode
             record["trace_sha256"] = None
             trace_path.unlink(missing_ok=True)
+        if clips:
+            atomic_write_bytes(clips_path(out_dir, name), clips_npz(clips))
+        else:
+            clips_path(out_dir, name).unlink(missing_ok=True)
         atomic_write_text(record_path, json.dumps(record, indent=2, default=_json) + "\n")
     except OSError as exc:  # the disk full: this episode is not recorded, the files there stay whole
         log.error(

@@ -17,7 +17,8 @@ import filelock
 import numpy as np
 import pandas as pd
 
-from controller.experiment.plots import paper_figures, top_down
+from controller.experiment.animation import AnimationParams, animate_episode
+from controller.experiment.plots import paper_figures, representative_episode, top_down
 from controller.experiment.run import EPISODES_DIR, TRACES_DIR, RunIdentity, read_run
 from datagen.files import atomic_write, atomic_write_text
 from datagen.road import Road
@@ -174,18 +175,20 @@ def aggregate(
     road: Road | None = None,
     ego_size: tuple[float, float] | None = None,
     run: RunIdentity | None = None,
+    animation: AnimationParams | None = None,
 ) -> dict:
     """Pool the finished episodes of ``run`` (default: the run that owns ``out_dir``; every episode when
     the folder has no run) into ``results.json`` (and ``traces.csv``); with ``plots``, draw the figures
-    on ``road`` with the ego's ``ego_size`` (length, width), copied to ``figures_dir`` when given; unless
-    ``quiet``, print the comparison table."""
+    on ``road`` with the ego's ``ego_size`` (length, width) and, given ``animation``, animate the plotted
+    episode's lane changes; copied to ``figures_dir`` when given (the animation as a GIF of its first
+    ``animation.figures_lane_changes``); unless ``quiet``, print the comparison table."""
     if plots and (road is None or ego_size is None):
         raise ValueError("aggregate: plots=True needs the road and the ego's (length, width)")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     with filelock.FileLock(str(out_dir / AGGREGATE_LOCK), timeout=AGGREGATE_WAIT_S, thread_local=False):
         return _aggregate(
-            out_dir, policies, plots, quiet, figures_dir, road, ego_size, run or read_run(out_dir)
+            out_dir, policies, plots, quiet, figures_dir, road, ego_size, run or read_run(out_dir), animation
         )
 
 
@@ -198,6 +201,7 @@ def _aggregate(
     road: Road | None,
     ego_size: tuple[float, float] | None,
     run: RunIdentity | None,
+    animation: AnimationParams | None,
 ) -> dict:
     by_name, left_out = _load_episodes(out_dir, run)
     episodes = list(by_name.values())
@@ -227,6 +231,9 @@ def _aggregate(
     if plots and len(traces):
         figs = paper_figures(traces, out_dir, road)
         td = top_down(traces, out_dir, road, ego_size)
+        episode = representative_episode(traces)
+        if animation is not None:
+            animate_episode(out_dir, episode, road, ego_size, animation)
         if figures_dir:  # the README's copies (suite=full)
             fdir = Path(figures_dir)
             fdir.mkdir(parents=True, exist_ok=True)
@@ -234,6 +241,9 @@ def _aggregate(
                 if p is not None:
                     shutil.copyfile(p, fdir / p.name)
             (fdir / "comparison.md").write_text(comparison_table(summary) + "\n")
+            if animation is not None:
+                lc = animation.figures_lane_changes
+                animate_episode(out_dir, episode, road, ego_size, animation, fdir / "lane_changes.gif", lc)
     if not quiet:
         print(f"{len(episodes)} episode(s) in {out_dir}/results.json")
         print(comparison_table(summary))

@@ -14,7 +14,7 @@ import numpy as np
 
 from controller.loop.perception import LaneNeighbours, Neighbour, Perception
 from controller.loop.sumo_env import EgoParams
-from controller.mpc.control import LaneChangeController
+from controller.mpc.control import ControlResult, LaneChangeController
 from controller.mpc.decision import EgoLongState, LaneChangeDecision, LaneScene
 from controller.mpc.vehicle import N_INPUT, BicyclePlant, Input, State, VehicleParams
 from datagen.road import Road
@@ -57,6 +57,11 @@ class MPCDriver:
         self.baseline = baseline
         self.last_predictions: dict[int, np.ndarray] = {}
         self.last_baseline: dict[int, np.ndarray] = {}
+        self.last_modes: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        """``{vid: (modes (K, P, 2), probabilities (K,))}`` of the last step, where the predictor keeps
+        its maneuver modes (``Predictor.keep_modes``; for drawing them), else empty."""
+        self.last_control: ControlResult | None = None
+        """The NMPC's solution of the last step: its planned ``trajectory`` and ``inputs``."""
         self.vehicle, self.road, self.ego, self.settle_tol_y = vehicle, road, ego, settle_tol_y
         self.T = decision.params.T
         self.dt = decision.params.T_s
@@ -87,7 +92,7 @@ class MPCDriver:
         wanted = [nb for nb in nbrs.leaders.values() if nb is not None]
         wanted += [nb for off, nb in nbrs.followers.items() if nb is not None and off != 0]
         predictions: dict[int, np.ndarray] = {}
-        self.last_predictions, self.last_baseline = predictions, {}
+        self.last_predictions, self.last_baseline, self.last_modes = predictions, {}, {}
         if wanted:
             ids = sorted({nb.vid for nb in wanted})
             scene = perception.scene()
@@ -95,6 +100,8 @@ class MPCDriver:
             info.prediction_fallbacks = int(result.fallbacks)
             predictions = {v: result.positions[i] for i, v in enumerate(ids)}
             self.last_predictions = predictions
+            if result.modes is not None:
+                self.last_modes = {v: (result.modes[i], result.mode_probs[i]) for i, v in enumerate(ids)}
             if self.baseline is self.predictor:  # the policy's predictor is the baseline: no second call
                 self.last_baseline = predictions
             elif self.baseline is not None:
@@ -134,6 +141,7 @@ class MPCDriver:
             leader_length=lead.length if lead else self.ego.length,
             u_prev=self.u_prev,
         )
+        self.last_control = res
         info.control_fallback = res.fallback
         info.delta = res.delta
         # 4. The plant.

@@ -8,18 +8,24 @@ from __future__ import annotations
 import math
 import time
 import traceback
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
 
 from controller.loop.driver import StepInfo
+from controller.loop.hooks import EpisodeHook, StepView
 from controller.loop.perception import Neighbour, Perception, PerceptionParams
 from controller.loop.sumo_env import EGO_ID, EgoParams, SumoEpisode, rectangles_overlap
 from controller.mpc.vehicle import Input, State
 from datagen.perturbations import Perturbations
 from datagen.road import Road
 from datagen.scenario import Flow, SumoOptions
+
+if TYPE_CHECKING:
+    from controller.loop.gui import SumoGui
 
 SUMO_POLICY = "sumo"
 
@@ -93,11 +99,14 @@ def run_episode(
     loop: LoopParams,
     perception_params: PerceptionParams,
     make_driver=None,
-    gui: bool = False,
+    gui: SumoGui | None = None,
     progress=None,
+    hooks: Sequence[EpisodeHook] = (),
 ) -> tuple[dict, pd.DataFrame]:
     """Run one policy on one flow and seed; returns (summary, per-step trace). ``make_driver()`` builds
-    the :class:`MPCDriver` (None for the ``sumo`` policy)."""
+    the :class:`MPCDriver` (None for the ``sumo`` policy). ``gui``: run in sumo-gui and draw there (a
+    hook itself); ``hooks``: further observers of every step (:mod:`controller.loop.hooks`)."""
+    hooks = (*hooks, gui) if gui is not None else tuple(hooks)
     dt = opts.step_length
     n_steps = int(round(spec.duration / dt))
     env = SumoEpisode(
@@ -131,6 +140,8 @@ def run_episode(
             env.take_over_ego()
             yaw = math.radians(90.0 - truth.angle_deg)
             driver.reset(np.array([truth.lon, truth.lat, yaw, truth.speed, 0.0, 0.0]))
+        for hook in hooks:
+            hook.start(env, spec.policy)
         score = PredictionScore(loop.score_horizons_frames, dt)
         baseline_score = PredictionScore(loop.score_horizons_frames, dt)
         prev_lanes: dict[int, int] = {}
@@ -199,6 +210,12 @@ def run_episode(
                     "step_ms": step_ms,
                 }
             )
+            if hooks:
+                view = StepView(
+                    k, t, spec.policy, x, y, yaw, speed, ego_lane, obs, widths, perception, nbrs, info, driver
+                )
+                for hook in hooks:
+                    hook.step(env, view)
             prev_accel = accel
             prev_ego_lane = ego_lane
             ids, lanes, *_ = perception.scene_members()

@@ -35,11 +35,18 @@ from datagen.grid import GridSpec, social_grid
 @dataclass
 class PredictionResult:
     """``positions (k, horizon, 2)``: absolute ``[localX, localY]`` at now + 0.1 s .. now + horizon x 0.1 s
-    of the k targets (in the order asked); ``fallbacks``: how many of them got frozen time instead."""
+    of the k targets (in the order asked); ``fallbacks``: how many of them got frozen time instead.
+
+    Only from a predictor with ``keep_modes`` that has maneuver modes (the CS-LSTM; for drawing them):
+    ``modes (k, K, P, 2)`` the mean of each of the K maneuver modes at the model's own P output points
+    (absolute, NaN for a target that got frozen time) and ``mode_probs (k, K)`` their probabilities;
+    ``positions`` is then the most likely mode, as without ``keep_modes``."""
 
     positions: np.ndarray
     fallbacks: int = 0
     fallback_mask: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    modes: np.ndarray | None = None
+    mode_probs: np.ndarray | None = None
 
 
 class Predictor(ABC):
@@ -48,6 +55,9 @@ class Predictor(ABC):
     name = "predictor"
     horizon: int  # frames predicted
     dt: float  # s between frames
+    keep_modes: bool = False
+    """Also return every maneuver mode (:class:`PredictionResult` ``modes``) where the model has them: set
+    by whoever draws them (sumo-gui), off in the evaluation."""
 
     @abstractmethod
     def predict(self, scene: PerceivedScene, targets: Sequence[int] | np.ndarray) -> PredictionResult: ...
@@ -194,29 +204,53 @@ class CSLSTMPredictor(Predictor):
         usable = np.all(np.isfinite(h), axis=(1, 2))
         fallback = ~usable
         use = np.flatnonzero(usable)
+        modes = probs = None
         if len(use):
-            rel = self.model_means(scene, rows[use])  # (B, T_f', 2) scene units, relative
+            if self.keep_modes:  # one call decodes every mode; the most likely one drives, as below
+                all_rel, all_p = self.model_modes(scene, rows[use])  # (B, K, T_f', 2), (B, K)
+                rel = all_rel[np.arange(len(use)), np.argmax(all_p, axis=1)]
+                modes = np.full((len(rows), *all_rel.shape[1:]), np.nan)
+                probs = np.full((len(rows), all_p.shape[1]), np.nan)
+                modes[use] = h[use, -1][:, None, None, :] + all_rel
+                probs[use] = all_p
+            else:
+                rel = self.model_means(scene, rows[use])  # (B, T_f', 2) scene units, relative
             pts = np.concatenate([np.zeros((len(use), 1, 2)), rel], axis=1)
             interp = pts[:, self._lo] * (1.0 - self._frac) + pts[:, self._hi] * self._frac
             pred = h[use, -1][:, None, :] + interp
             ok = np.all(np.isfinite(pred), axis=(1, 2))
             out[use[ok]] = pred[ok]
             fallback[use[~ok]] = True
-        return PredictionResult(out, int(fallback.sum()), fallback)
+        return PredictionResult(out, int(fallback.sum()), fallback, modes, probs)
 
-    def model_means(self, scene: PerceivedScene, rows: np.ndarray) -> np.ndarray:
-        """The most likely maneuver's mean future ``(B, T_f', 2)`` relative to each target, in scene units."""
+    def _run(self, method, inputs):
+        """``method(*inputs)`` under inference mode with the configured torch threads."""
         torch = self._torch
-        hist, nbrs, nb, cell = self.inputs(scene, rows)
         prev = torch.get_num_threads()
         if self.num_threads:
             torch.set_num_threads(int(self.num_threads))
         try:
             with torch.inference_mode():
-                fut, _, _ = self.model(hist, nbrs, nb, cell)
+                return method(*inputs)
         finally:
             if self.num_threads:
                 torch.set_num_threads(prev)
-        mu = fut[:, :, 0:2].double().numpy().transpose(1, 0, 2) / self.scale
+
+    def _to_scene(self, mu) -> np.ndarray:
+        """Model means ``(..., 2)`` (torch, model units and lateral axis) -> scene units and axis."""
+        mu = mu.double().numpy() / self.scale
         mu[..., 0] *= self.lat_sign
         return mu
+
+    def model_means(self, scene: PerceivedScene, rows: np.ndarray) -> np.ndarray:
+        """The most likely maneuver's mean future ``(B, T_f', 2)`` relative to each target, in scene units."""
+        fut, _, _ = self._run(self.model, self.inputs(scene, rows))
+        return self._to_scene(fut[:, :, 0:2]).transpose(1, 0, 2)
+
+    def model_modes(self, scene: PerceivedScene, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Every maneuver mode's mean future ``(B, K, T_f', 2)`` relative to each target, in scene units,
+        and the modes' probabilities ``(B, K)`` (the export's ``predict_modes``; mode = lon x 3 + lat)."""
+        modes, lat_p, lon_p = self._run(self.model.predict_modes, self.inputs(scene, rows))
+        mu = self._to_scene(modes[..., 0:2]).transpose(2, 0, 1, 3)  # (K, T', B, 2) -> (B, K, T', 2)
+        probs = lon_p.double().numpy()[:, :, None] * lat_p.double().numpy()[:, None, :]  # (B, lon, lat)
+        return mu, probs.reshape(len(rows), -1)

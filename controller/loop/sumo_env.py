@@ -15,7 +15,7 @@ import tempfile
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 from libsumo import constants as tc
@@ -33,6 +33,9 @@ from datagen.scenario import (
     start_sumo,
     sumo_command,
 )
+
+if TYPE_CHECKING:
+    from controller.loop.gui import SumoGui
 
 EGO_ID = "ego"
 
@@ -86,9 +89,12 @@ class SumoEpisode:
         warmup_time: float,
         end_time: float,
         context_range: float,
-        gui: bool = False,
+        gui: SumoGui | None = None,
     ) -> None:
+        """``gui``: run in sumo-gui, which :meth:`SumoGui.open` starts (or reloads in the window it has
+        open) and which stays open for the next episode when this one closes."""
         self.road, self.ego, self.opts = road, ego, opts
+        self.gui = gui
         self.perturbations = perturbations
         self.rng = np.random.default_rng(seed)
         self.warmup_time = warmup_time
@@ -100,7 +106,8 @@ class SumoEpisode:
         ego_vtype = f'  <vType id="ego" length="{ego.length}" width="{ego.width}" {attrs}/>'
         routes = tmp / "flows.rou.xml"
         routes.write_text(routes_xml([flow], begin=0.0, end=end_time, extra_vtypes=ego_vtype))
-        cmd = sumo_command(net, routes, seed, end_time + 10.0, opts, gui) + [
+        keep_open = gui is not None and gui.params.keep_open
+        cmd = sumo_command(net, routes, seed, end_time + 10.0, opts, gui is not None, keep_open) + [
             "--collision.action",
             "warn",
             "--collision.mingap-factor",
@@ -108,7 +115,7 @@ class SumoEpisode:
             "--time-to-teleport",
             "-1",
         ]
-        self.api = start_sumo(cmd, gui)
+        self.api = gui.open(cmd) if gui is not None else start_sumo(cmd)
         self.step_index = 0
         self.steps_per_second = int(round(1.0 / opts.step_length))
 
@@ -212,7 +219,8 @@ class SumoEpisode:
 
     def close(self) -> None:
         try:
-            self.api.close()
+            if self.gui is None:
+                self.api.close()
         finally:
             self._tmp.cleanup()
 
