@@ -13,6 +13,7 @@ from conftest import ROOT, compose_config
 from hydra.utils import instantiate
 
 from controller.experiment.config import ego_params, evaluation_road, make_driver_factory
+from controller.loop.clips import load_clips
 from controller.loop.episode import EpisodeSpec, PredictionScore, run_episode
 from datagen.perturbations import Perturbations
 from datagen.scenario import Flow, VehicleType
@@ -135,6 +136,9 @@ def test_evaluate_cli_writes_results_traces_and_plots(tmp_path):
         assert (out / png).stat().st_size > 1000
     assert (out / "traces.csv").exists()
     assert "| cslstm |" in res.stdout
+    clips = load_clips(out / "clips" / "medium_s1001.npz")  # the scenes around every policy's lane changes
+    assert set(clips) == {"sumo", "frozen_time", "cslstm"}
+    assert len(list(out.glob("lane_changes.*"))) == (len(clips["cslstm"]) > 0)  # animated where there are any
 
 
 @pytest.mark.parametrize(

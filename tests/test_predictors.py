@@ -149,3 +149,25 @@ def test_a_sidecar_of_another_grid_or_rate_is_refused(tmp_path):
         cslstm_predictor(path, grid=GridSpec(**SUMO_GRID), frame_rate_hz=25)
     with pytest.raises(ex.CheckpointError, match="missing checkpoint"):
         cslstm_predictor(tmp_path / "nope.pt")
+
+
+def test_keep_modes_returns_every_maneuver_mode_and_drives_with_the_most_likely(recorded_dataset, tmp_path):
+    path, _ = export_tiny(tmp_path / "m.pt")
+    pred = cslstm_predictor(path, grid=GridSpec(**SUMO_GRID))
+    split = load_split(recorded_dataset, "train")
+    row = split.traj[len(split.traj) // 2]
+    scene = scene_at(split, int(row[0]), int(row[2]))
+    scene.history[0, 0] = np.nan  # the first target lacks a full history: frozen time, no modes
+    targets = scene.ids[:4]
+    plain = pred.predict(scene, targets)
+    assert plain.modes is None and plain.mode_probs is None  # off by default (the evaluation)
+    pred.keep_modes = True
+    res = pred.predict(scene, targets)
+    np.testing.assert_allclose(res.positions, plain.positions, atol=1e-4)  # the same forecast drives
+    assert res.modes.shape == (4, 6, 25, 2) and res.mode_probs.shape == (4, 6)
+    assert np.all(np.isnan(res.modes[0])) and res.fallback_mask[0]
+    np.testing.assert_allclose(res.mode_probs[1:].sum(axis=1), 1.0, atol=1e-6)
+    best = np.argmax(res.mode_probs[1:], axis=1)
+    most_likely = res.modes[np.arange(1, 4), best]  # at the model's points: every d_s = 2 frames
+    np.testing.assert_allclose(most_likely, res.positions[1:, 1::2], atol=1e-4)
+    assert np.ptp(res.modes[1:, :, -1, 0], axis=1).max() > 0  # the modes differ

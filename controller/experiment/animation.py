@@ -106,7 +106,9 @@ def lane_change_animation(
     ax.set_yticklabels([f"lane {i}" for i in range(road.n_lanes)], fontsize=7)
     ax.tick_params(axis="x", labelsize=7)
     band = ax.add_patch(
-        Rectangle((-params.behind_m, 0), params.behind_m + params.ahead_m, road.lane_width, fc=LANE_COLOR, lw=0)
+        Rectangle(
+            (-params.behind_m, 0), params.behind_m + params.ahead_m, road.lane_width, fc=LANE_COLOR, lw=0
+        )
     )
     n_nb = max(len(f.neighbours) for _, f in plan)
     n_fc = max(len(f.forecast_ids) for _, f in plan)
@@ -115,7 +117,8 @@ def lane_change_animation(
     (plan_line,) = ax.plot([], [], color=PLAN_COLOR, lw=1.6)
     ego = ax.add_patch(Polygon(np.zeros((4, 2)), closed=True, fc=EGO_COLOR, ec="k", lw=0.6))
     costs_txt = {
-        off: ax.text(params.ahead_m * 0.98, 0, "", ha="right", va="center", fontsize=7) for off in COST_OFFSETS
+        off: ax.text(params.ahead_m * 0.98, 0, "", ha="right", va="center", fontsize=7)
+        for off in COST_OFFSETS
     }
     head = ax.set_title("lane change (lane 0 -> 1 at t = 0.0 s), +0.0 s, 0.0 m/s", fontsize=8)
     fig.tight_layout()  # around a title of the length drawn
@@ -133,7 +136,9 @@ def lane_change_animation(
             predicted = set(int(v) for v in f.forecast_ids)
             for patch, row in zip(cars, f.neighbours, strict=False):
                 vid, x, y, ln, wd = (float(v) for v in row)
-                kind = LEADER_COLOR if vid in leaders else PREDICTED_COLOR if vid in predicted else OTHER_COLOR
+                kind = (
+                    LEADER_COLOR if vid in leaders else PREDICTED_COLOR if vid in predicted else OTHER_COLOR
+                )
                 patch.set(xy=(x - ln - ex, y - wd / 2), width=ln, height=wd, fc=kind, visible=True)
             for patch in cars[len(f.neighbours) :]:
                 patch.set_visible(False)

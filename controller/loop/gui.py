@@ -45,7 +45,7 @@ LANE_NAMES = {LEFT: "left", 0: "keep", -LEFT: "right"}
 class GuiParams:
     """conf/gui_view/default.yaml: sumo-gui's playback and what is drawn."""
 
-    delay_ms: float  # ms of wall time per simulation step once the policy drives (the step's own time included)
+    delay_ms: float  # ms of wall time per step once the policy drives (its own computing included)
     keep_open: bool  # sumo-gui stays open after the last policy (until its window is closed)
     draw_modes: bool  # draw the predictor's other maneuver modes (where it has them)
     window_size: tuple  # px (width, height) of sumo-gui's window
@@ -137,8 +137,9 @@ class SumoGui:
                 pass
 
     def close(self) -> None:
-        """End the session after the last policy: sumo-gui quits, or stays open with ``keep_open``."""
-        self._close_connection(wait=False)
+        """End the session after the last policy: sumo-gui quits or, with ``keep_open``, stays open and
+        this returns once its window is closed."""
+        self._close_connection(wait=self.params.keep_open)
         self._tmp.cleanup()
 
     # ------------------------------------------------------------------------------------ the hook
@@ -248,7 +249,9 @@ class SumoGui:
                 text = f"{label}: J = {cost_text(self._costs.get(off, math.nan))}"
                 if lane == info.target_lane:
                     text = f">> {text} (chosen)"
-            self._poi(api, name, x, float(road.lane_center(lane)) if road.has_lane(lane) else road.y_max, text)
+            self._poi(
+                api, name, x, float(road.lane_center(lane)) if road.has_lane(lane) else road.y_max, text
+            )
         target = info.target_lane if view.driver is not None else view.lane
         self._lane_band(api, view, target)
         if view.driver is None:

@@ -1,0 +1,154 @@
+"""The lane-change clips an episode records (controller/loop/clips.py) and their animation
+(controller/experiment/animation.py)."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from conftest import compose_config, evaluate_params
+from hydra.utils import instantiate
+from PIL import Image
+
+from controller.experiment.animation import animate_episode, frame_plan, lane_change_animation
+from controller.loop.clips import ClipRecorder, Clips, clips_npz, clips_path, load_clips
+from controller.loop.driver import StepInfo
+from controller.loop.hooks import StepView
+from controller.loop.perception import LaneNeighbours, Neighbour, Observation, Perception
+from controller.mpc.vehicle import State
+
+DT = 0.1
+HORIZON = 50
+CHANGES = {50: (1, 2), 200: (2, 1)}  # step -> (from lane, to lane)
+N_STEPS = 260
+
+
+def _road():
+    return evaluate_params("road")
+
+
+def synthetic_views(road, policy="cslstm"):
+    """An ego at 25 m/s that moves from lane 1 to 2 at step 50 and back at step 200, with a leader and a
+    follower, both predicted, and an NMPC plan."""
+    perception = Perception(evaluate_params("perception"), road, ego_length=5.0)
+    lane = 1
+    for k in range(N_STEPS):
+        lane = CHANGES.get(k, (lane, lane))[1]
+        t = k * DT
+        x, y = 600.0 + 25.0 * t, float(road.lane_center(lane))
+        obs = Observation(
+            ids=["lead", "foll", "far"],
+            lat=np.array([y, float(road.lane_center(0)), y]),
+            lon=np.array([x + 30.0, x - 20.0, x + 90.0]),
+            speed=np.array([22.0, 26.0, 25.0]),
+            length=np.array([5.0, 12.0, 5.0]),
+        )
+        lead, foll = perception.vid("lead"), perception.vid("foll")
+        nbrs = LaneNeighbours(
+            lanes={0: lane},
+            leaders={0: Neighbour(lead, x + 30.0, y, 22.0, 5.0, 25.0)},
+            followers={0: None},
+        )
+        steps = np.arange(1, HORIZON + 1) * DT
+        predictions = {
+            lead: np.column_stack([np.full(HORIZON, y), x + 30.0 + 22.0 * steps]),
+            foll: np.column_stack([np.full(HORIZON, obs.lat[1]), x - 20.0 + 26.0 * steps]),
+        }
+        traj = np.zeros((HORIZON + 1, 6))
+        traj[:, State.x] = x + 25.0 * np.arange(HORIZON + 1) * DT
+        traj[:, State.y] = y
+        driver = SimpleNamespace(
+            last_predictions=predictions, last_modes={}, last_control=SimpleNamespace(trajectory=traj)
+        )
+        decided = k % 10 == 0
+        info = StepInfo(costs={-1: 0.5, 0: 0.4, 1: np.inf} if decided else StepInfo().costs, target_lane=lane)
+        yield StepView(
+            k, t, policy, x, y, 0.0, 25.0, lane, obs, np.full(3, 1.8), perception, nbrs, info, driver
+        )
+
+
+def record(road, before_s=3.0, after_s=3.0) -> ClipRecorder:
+    rec = ClipRecorder(evaluate_params("clips", before_s=before_s, after_s=after_s), dt=DT, horizon=HORIZON)
+    for view in synthetic_views(road):
+        rec.step(None, view)
+    return rec
+
+
+def test_clips_keep_the_seconds_around_each_lane_change_only():
+    road = _road()
+    rec = record(road)
+    clips = Clips(rec.arrays())
+    assert len(clips) == 2
+    for c, (step, (a, b)) in enumerate(CHANGES.items()):
+        frames = clips.frames(c)
+        assert len(frames) == 30 + 1 + 30  # 3 s before, the step of the change, 3 s after
+        np.testing.assert_allclose([f.t for f in frames], (step + np.arange(-30, 31)) * DT)
+        np.testing.assert_allclose(clips.changes(c), [[step * DT, a, b]])
+        assert frames[0].lane == a and frames[-1].lane == b
+        f = frames[30]
+        assert set(f.forecast_ids) == {1, 2} and f.forecasts.shape == (2, 10, 2)  # every 0.5 s, to 5 s
+        lead = int(np.flatnonzero(f.forecast_ids == 1)[0])
+        np.testing.assert_allclose(f.forecasts[lead, -1], [f.ego[0] + 30.0 + 22.0 * 5.0, f.ego[1]], atol=1e-3)
+        np.testing.assert_allclose(f.plan[:, 1], f.ego[1])
+        assert f.leaders.tolist() == [-1, 1, -1]
+    # Nothing else is kept: the frames between the clips went through the ring buffer only.
+    assert len(clips.a["t"]) == 2 * 61 and len(rec._buffer) == N_STEPS - 1 - (200 + 30)
+
+
+def test_a_second_change_within_a_clip_extends_it():
+    road = _road()
+    rec = record(road, after_s=16.0)  # the second change (15 s later) falls into the first clip
+    clips = Clips(rec.arrays())
+    assert len(clips) == 1
+    np.testing.assert_allclose(clips.changes(0), [[5.0, 1, 2], [20.0, 2, 1]])
+    frames = clips.frames(0)
+    assert len(frames) == N_STEPS - 20  # from 3 s before the first change to the episode's end
+    assert frames[0].t == pytest.approx(2.0) and frames[-1].t == pytest.approx((N_STEPS - 1) * DT)
+
+
+def test_clips_survive_the_episode_file(tmp_path):
+    road = _road()
+    arrays = record(road).arrays()
+    path = clips_path(tmp_path, "dense_s1")
+    path.parent.mkdir()
+    path.write_bytes(
+        clips_npz({"cslstm": arrays, "sumo": ClipRecorder(evaluate_params("clips"), DT, 50).arrays()})
+    )
+    back = load_clips(path)
+    assert set(back) == {"cslstm", "sumo"} and len(back["sumo"]) == 0
+    for k, v in arrays.items():
+        np.testing.assert_array_equal(back["cslstm"].a[k], v)
+
+
+def test_animation_has_one_frame_per_stride_of_every_clip(tmp_path):
+    road = _road()
+    clips = Clips(record(road).arrays())
+    params = instantiate(compose_config("evaluate").animation, format="gif")
+    plan = frame_plan(clips, params.frame_stride)
+    assert len(plan) == 2 * 31  # 61 frames per clip, every 2nd
+    path = lane_change_animation(clips, tmp_path / "lc.gif", road, (5.0, 1.8), params, "synthetic")
+    with Image.open(path) as im:
+        assert im.n_frames == len(plan)
+        assert im.info["duration"] == pytest.approx(1000 * DT * params.frame_stride)  # real time
+        im.seek(len(plan) // 4)
+        frame = np.asarray(im.convert("RGB"))
+    assert len(np.unique(frame.reshape(-1, 3), axis=0)) > 20  # drawn, not blank
+    one = lane_change_animation(clips, tmp_path / "one.gif", road, (5.0, 1.8), params, "x", max_clips=1)
+    with Image.open(one) as im:
+        assert im.n_frames == 31
+
+
+def test_animate_episode_picks_the_policy_and_skips_episodes_without_lane_changes(tmp_path):
+    road = _road()
+    params = instantiate(compose_config("evaluate").animation, format="gif", policy="cslstm")
+    none = ClipRecorder(evaluate_params("clips"), DT, HORIZON).arrays()
+    path = clips_path(tmp_path, "ep")
+    path.parent.mkdir()
+    path.write_bytes(clips_npz({"sumo": none, "frozen_time": record(road).arrays()}))
+    out = animate_episode(tmp_path, "ep", road, (5.0, 1.8), params, max_clips=1)  # cslstm absent: frozen_time
+    assert out == tmp_path / "lane_changes.gif" and out.stat().st_size > 1000
+    path.write_bytes(clips_npz({"cslstm": none}))
+    assert animate_episode(tmp_path, "ep", road, (5.0, 1.8), params, tmp_path / "no.gif") is None
+    assert not (tmp_path / "no.gif").exists()
+    assert animate_episode(tmp_path, "missing", road, (5.0, 1.8), params) is None
