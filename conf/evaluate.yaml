@@ -79,8 +79,8 @@ loop:
 
 clips:              # the scenes around each ego lane change, kept for the animation (controller/loop/clips.py)
   _target_: controller.loop.clips.ClipParams
-  before_s: 3.0     # s before the step the ego's lane index changes
-  after_s: 3.0      # s after it
+  before_s: 2.5     # s before the step the ego's lane index changes (the decision is ~1 s before it)
+  after_s: 2.0      # s after it (the ego is settled in the new lane ~1 s after it)
   forecast_stride: 5   # frames: the forecasts and the NMPC plan are kept every 0.5 s
 
 animation:          # the representative episode's lane changes (controller/experiment/animation.py)
@@ -91,8 +91,8 @@ animation:          # the representative episode's lane changes (controller/expe
   frame_stride: 2   # one frame per 0.2 s, played at real time
   format: auto      # auto: mp4 where ffmpeg is installed, else gif | gif | mp4
   width_in: 8.0
-  height_in: 2.5
-  dpi: 90
+  height_in: 2.4
+  dpi: 80
   figures_lane_changes: 2   # lane changes in the README's copy (figures_dir, always a gif)
 
 hydra:

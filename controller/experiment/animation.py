@@ -28,7 +28,7 @@ LEADER_COLOR = "tab:orange"
 """The leaders in the left, own and right lane and their forecasts."""
 OTHER_COLOR = "0.6"
 PLAN_COLOR = "tab:green"
-LANE_COLOR = "#d5f5d5"
+LANE_COLOR = (0.17, 0.63, 0.17, 0.22)
 """The chosen (target) lane's shading."""
 
 
@@ -81,6 +81,7 @@ def lane_change_animation(
         return None
     plt = _plt()
     from matplotlib import animation
+    from matplotlib.layout_engine import TightLayoutEngine
     from matplotlib.patches import Polygon, Rectangle
 
     dt = float(np.median(np.diff(clips.a["t"]))) if len(clips.a["t"]) > 1 else 0.1
@@ -98,18 +99,32 @@ def lane_change_animation(
     ax.set_xlim(-params.behind_m, params.ahead_m)
     ax.set_ylim(road.y_min - 0.15 * road.lane_width, road.y_max + 0.15 * road.lane_width)
     ax.set_xlabel(
-        "x from the ego's front bumper (m).  Red: the ego, green: its NMPC plan; orange: leaders, blue: "
-        "predicted followers, with the forecasts used; shaded: the chosen lane",
+        "m ahead of the ego's front bumper\nred: the ego, green: its NMPC plan; orange: its leaders, blue: "
+        "the followers it predicts, lines: the forecasts it used; shaded: the chosen lane",
         fontsize=7,
     )
     ax.set_yticks(road.lane_center(np.arange(road.n_lanes)))
     ax.set_yticklabels([f"lane {i}" for i in range(road.n_lanes)], fontsize=7)
     ax.tick_params(axis="x", labelsize=7)
+    head = ax.set_title("lane change 0/0 (lane 0 -> 1 at 0.0 s): +0.0 s, 0.0 m/s", fontsize=8)
+    # Laid out once around a title of the length drawn (Figure.tight_layout would leave a layout engine
+    # that makes every savefig, i.e. every frame, draw the figure twice).
+    TightLayoutEngine().execute(fig)
+    # What does not move (the axes, ticks, labels, lane lines) is drawn once and becomes the figure's
+    # background image, so that each frame (a whole savefig for the writers) draws only what moves.
+    head.set_text("")
+    fig.canvas.draw()
+    fig.figimage(np.asarray(fig.canvas.buffer_rgba()).copy(), zorder=-10)
+    for line in ax.lines:
+        line.set_visible(False)
+    ax.axis("off")
+    ax.patch.set_visible(False)
     band = ax.add_patch(
         Rectangle(
             (-params.behind_m, 0), params.behind_m + params.ahead_m, road.lane_width, fc=LANE_COLOR, lw=0
         )
     )
+    x_lo, x_hi = -params.behind_m - 2 * length, params.ahead_m + 2 * length  # the neighbours drawn
     n_nb = max(len(f.neighbours) for _, f in plan)
     n_fc = max(len(f.forecast_ids) for _, f in plan)
     cars = [ax.add_patch(Rectangle((0, 0), 1, 1, lw=0.5, ec="k", visible=False)) for _ in range(n_nb)]
@@ -120,8 +135,6 @@ def lane_change_animation(
         off: ax.text(params.ahead_m * 0.98, 0, "", ha="right", va="center", fontsize=7)
         for off in COST_OFFSETS
     }
-    head = ax.set_title("lane change (lane 0 -> 1 at t = 0.0 s), +0.0 s, 0.0 m/s", fontsize=8)
-    fig.tight_layout()  # around a title of the length drawn
     corners = np.array([[-length, -width / 2], [0, -width / 2], [0, width / 2], [-length, width / 2]])
     last_costs: dict[int, np.ndarray] = {}
     with writer.saving(fig, str(path), params.dpi):
@@ -134,13 +147,15 @@ def lane_change_animation(
             ego.set_xy(corners @ rot.T + [0.0, ey])
             leaders = set(int(v) for v in f.leaders if v >= 0)
             predicted = set(int(v) for v in f.forecast_ids)
-            for patch, row in zip(cars, f.neighbours, strict=False):
+            rel = f.neighbours[:, 1] - ex
+            shown = f.neighbours[(rel > x_lo) & (rel < x_hi)]
+            for patch, row in zip(cars, shown, strict=False):
                 vid, x, y, ln, wd = (float(v) for v in row)
                 kind = (
                     LEADER_COLOR if vid in leaders else PREDICTED_COLOR if vid in predicted else OTHER_COLOR
                 )
                 patch.set(xy=(x - ln - ex, y - wd / 2), width=ln, height=wd, fc=kind, visible=True)
-            for patch in cars[len(f.neighbours) :]:
+            for patch in cars[len(shown) :]:
                 patch.set_visible(False)
             now = {int(row[0]): row[1:3] for row in f.neighbours}
             for line, vid, fc in zip(lines, f.forecast_ids, f.forecasts, strict=False):
@@ -165,7 +180,7 @@ def lane_change_animation(
             changes = clips.changes(c)
             t0, a, b = changes[0]
             head.set_text(
-                f"{title}: lane change {c + 1}/{len(clips)} (lane {int(a)} -> {int(b)} at t = {t0:.1f} s), "
+                f"{title}: lane change {c + 1}/{len(clips)} (lane {int(a)} -> {int(b)} at {t0:.1f} s): "
                 f"{f.t - t0:+.1f} s, {float(f.ego[3]):.1f} m/s"
             )
             writer.grab_frame()
