@@ -3,11 +3,13 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from conftest import compose_config, evaluate_params
+from conftest import ROOT, compose_config, evaluate_params
 from hydra.utils import instantiate
 from PIL import Image
 
@@ -152,3 +154,51 @@ def test_animate_episode_picks_the_policy_and_skips_episodes_without_lane_change
     assert animate_episode(tmp_path, "ep", road, (5.0, 1.8), params, tmp_path / "no.gif") is None
     assert not (tmp_path / "no.gif").exists()
     assert animate_episode(tmp_path, "missing", road, (5.0, 1.8), params) is None
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("animation.format=webm", "animation.format must be auto, gif or mp4, got 'webm'"),
+        ("animation.frame_stride=0", "animation: need frame_stride >= 1"),
+        ("clips.before_s=-1", "clips: need before_s >= 0, after_s >= 0 and forecast_stride >= 1"),
+        ("gui_delay_ms=-5", "gui: need gui_delay_ms >= 0"),
+    ],
+)
+def test_bad_animation_clip_and_gui_values_are_refused_before_sumo_starts(tmp_path, override, message):
+    out = tmp_path / "never"
+    res = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "controller" / "evaluate.py"),
+            override,
+            f"out_dir={out}",
+            "progress=false",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
+    err = res.stderr.strip()
+    assert res.returncode != 0 and err.count("\n") == 0 and message in err, err
+    assert not (out / "episodes").exists()
+
+
+def test_a_new_run_removes_the_earlier_runs_clips_and_animation(tmp_path):
+    import controller.experiment.config  # noqa: F401 - registers the resolvers the config uses
+    from controller.experiment.run import config_digest, remove_outputs
+
+    for name in ("a", "b"):
+        p = clips_path(tmp_path, name)
+        p.parent.mkdir(exist_ok=True)
+        p.write_bytes(b"npz")
+    (tmp_path / "lane_changes.gif").write_bytes(b"gif")
+    (tmp_path / "notes.txt").write_text("not the run's")
+    assert remove_outputs(tmp_path, keep=None) == 3
+    assert not list((tmp_path / "clips").iterdir()) and not (tmp_path / "lane_changes.gif").exists()
+    assert (tmp_path / "notes.txt").exists()
+    # What is drawn and how sumo-gui plays changes no result: a resume may change it.
+    base = config_digest(compose_config("evaluate"))
+    shown = ["gui_delay_ms=0", "gui_keep_open=true", "gui_view.view_width_m=90", "animation.frame_stride=3"]
+    assert config_digest(compose_config("evaluate", shown)) == base
+    assert config_digest(compose_config("evaluate", ["clips.after_s=5"])) != base  # what the clips files hold

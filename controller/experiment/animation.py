@@ -46,6 +46,27 @@ class AnimationParams:
     dpi: int
     figures_lane_changes: int  # lane changes in the README's copy (figures_dir)
 
+    def __post_init__(self) -> None:
+        if not (self.behind_m >= 0 and self.ahead_m > 0 and self.width_in > 0 and self.height_in > 0):
+            raise ValueError(
+                f"animation: need behind_m >= 0 and ahead_m, width_in, height_in > 0, got {self}"
+            )
+        if int(self.frame_stride) < 1 or int(self.dpi) < 1 or int(self.figures_lane_changes) < 0:
+            raise ValueError(
+                "animation: need frame_stride >= 1, dpi >= 1 and figures_lane_changes >= 0, got "
+                f"{self.frame_stride}, {self.dpi}, {self.figures_lane_changes}"
+            )
+        if animation_format(self.format) == "mp4" and not _ffmpeg():
+            raise ValueError(
+                "animation.format=mp4 needs ffmpeg, which matplotlib does not find: use gif or auto"
+            )
+
+
+def _ffmpeg() -> bool:
+    from matplotlib import animation
+
+    return animation.writers.is_available("ffmpeg")
+
 
 def animation_format(fmt: str) -> str:
     """``gif`` or ``mp4`` for ``fmt`` (``auto``: mp4 where matplotlib finds ffmpeg)."""
@@ -53,9 +74,7 @@ def animation_format(fmt: str) -> str:
         raise ValueError(f"animation.format must be auto, gif or mp4, got '{fmt}'")
     if fmt != "auto":
         return fmt
-    from matplotlib import animation
-
-    return "mp4" if animation.writers.is_available("ffmpeg") else "gif"
+    return "mp4" if _ffmpeg() else "gif"
 
 
 def frame_plan(clips: Clips, stride: int, max_clips: int | None = None) -> list[tuple[int, Frame]]:

@@ -84,6 +84,8 @@ def validate(cfg: DictConfig) -> None:
             if problem is not None:
                 raise EvaluationError(problem)
     check_consistency(cfg)
+    for key in ("clips", "animation", "gui_view"):  # checked on construction (one line)
+        build_checked(cfg[key])
     if cfg.gui and not os.environ.get("DISPLAY"):
         raise EvaluationError("gui=true needs a display (DISPLAY is not set): run without gui=true")
     for p in mpc_policies(cfg):
@@ -102,9 +104,15 @@ def check_consistency(cfg: DictConfig) -> None:
 
 
 def make_predictor(cfg: DictConfig, policy: str):
+    return build_checked(cfg.predictors[policy])
+
+
+def build_checked(node: DictConfig):
+    """``instantiate(node)``; the one-line ValueError its class raises (Hydra wraps it) as an
+    :class:`EvaluationError`."""
     try:
-        return instantiate(cfg.predictors[policy])
-    except Exception as exc:  # the predictors raise one-line ValueErrors; Hydra wraps them
+        return instantiate(node)
+    except Exception as exc:  # the config classes raise one-line ValueErrors; Hydra wraps them
         cause = exc
         while getattr(cause, "__cause__", None) is not None:
             cause = cause.__cause__

@@ -27,6 +27,7 @@ from pathlib import Path
 import filelock
 from omegaconf import DictConfig, OmegaConf
 
+from controller.loop.clips import CLIPS_DIR
 from datagen.files import atomic_write_text
 
 RUN_FILE = "run.json"
@@ -45,10 +46,25 @@ REPORT_FILES = (
     "fig6_acceleration.png",
     "fig7_leader_distance.png",
     "lane_change_top_down.png",
+    "lane_changes.gif",
+    "lane_changes.mp4",
 )
 """What :func:`controller.experiment.report.aggregate` writes into ``out_dir`` (the report and its plots)."""
 PLOT_SUFFIX = ".png"
-RUNTIME_KEYS = ("out_dir", "progress", "gui", "resume", "figures_dir", "episode", "hydra")
+ANIMATION_SUFFIXES = (".gif", ".mp4")
+RUNTIME_KEYS = (
+    "out_dir",
+    "progress",
+    "gui",
+    "gui_keep_open",
+    "gui_delay_ms",
+    "gui_view",
+    "animation",
+    "resume",
+    "figures_dir",
+    "episode",
+    "hydra",
+)
 """Config keys that do not change an episode's result (left out of the config digest)."""
 
 
@@ -217,20 +233,21 @@ def start_run(cfg: DictConfig, episodes: list[str]) -> tuple[RunIdentity, RunLoc
 
 def remove_outputs(out_dir: Path, keep: RunIdentity | None) -> int:
     """Remove what earlier runs wrote into ``out_dir``: the report and plots (:data:`REPORT_FILES`) and
-    every episode record and trace, except, with ``keep``, the episodes that run finished. Only these
-    names are touched. Returns how many files went."""
+    every episode record, trace and clips file, except, with ``keep``, the episodes that run finished.
+    Only these names are touched. Returns how many files went."""
     removed = 0
     for name in REPORT_FILES:
         p = out_dir / name
-        if p.is_file() and (keep is None or p.suffix == PLOT_SUFFIX):
+        if p.is_file() and (keep is None or p.suffix in ANIMATION_SUFFIXES or p.suffix == PLOT_SUFFIX):
             p.unlink()
             removed += 1
     records = sorted((out_dir / EPISODES_DIR).glob("*.json")) if (out_dir / EPISODES_DIR).is_dir() else []
     traces = sorted((out_dir / TRACES_DIR).glob("*.csv")) if (out_dir / TRACES_DIR).is_dir() else []
+    clips = sorted((out_dir / CLIPS_DIR).glob("*.npz")) if (out_dir / CLIPS_DIR).is_dir() else []
     kept = set()
     if keep is not None:
         kept = {p.stem for p in records if (r := read_episode(p)) is not None and keep.owns(r)}
-    for p in [*records, *traces]:
+    for p in [*records, *traces, *clips]:
         if p.stem not in kept:
             p.unlink()
             removed += 1

@@ -24,6 +24,8 @@ from controller.loop.hooks import StepView
 from controller.mpc.vehicle import State
 from datagen.road import LEFT
 
+CLIPS_DIR = "clips"
+"""Where the evaluation keeps them: ``out_dir/clips/<episode>.npz``."""
 COST_OFFSETS = (-LEFT, 0, LEFT)
 """Order of the lane costs in a frame: right, keep, left (the trace's J_right, J_keep, J_left)."""
 EGO_COLUMNS = ("x", "y", "yaw", "speed")
@@ -44,6 +46,12 @@ class ClipParams:
     before_s: float  # s kept before the step the ego's lane changes
     after_s: float  # s kept after it
     forecast_stride: int  # frames between the kept points of each forecast and of the plan
+
+    def __post_init__(self) -> None:
+        if not (self.before_s >= 0 and self.after_s >= 0) or int(self.forecast_stride) < 1:
+            raise ValueError(
+                f"clips: need before_s >= 0, after_s >= 0 and forecast_stride >= 1 (frames), got {self}"
+            )
 
 
 @dataclass
@@ -200,7 +208,7 @@ class Clips:
 
 def clips_path(out_dir: str | Path, episode: str) -> Path:
     """Where the evaluation keeps an episode's clips: ``out_dir/clips/<episode>.npz``."""
-    return Path(out_dir) / "clips" / f"{episode}.npz"
+    return Path(out_dir) / CLIPS_DIR / f"{episode}.npz"
 
 
 def clips_npz(per_policy: dict[str, dict[str, np.ndarray]]) -> bytes:

@@ -64,6 +64,13 @@ class GuiParams:
     lane_color: tuple  # the chosen lane's shading
     label_color: tuple
 
+    def __post_init__(self) -> None:
+        if not self.delay_ms >= 0 or not self.view_width_m > 0 or len(self.window_size) != 2:
+            raise ValueError(
+                f"gui: need gui_delay_ms >= 0, gui_view.view_width_m > 0 and a window_size [width, height], "
+                f"got {self.delay_ms}, {self.view_width_m}, {self.window_size}"
+            )
+
 
 def _rgba(c) -> tuple[int, int, int, int]:
     c = tuple(int(v) for v in c)
