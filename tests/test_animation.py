@@ -63,7 +63,7 @@ def synthetic_views(road, policy="cslstm"):
         driver = SimpleNamespace(
             last_predictions=predictions, last_modes={}, last_control=SimpleNamespace(trajectory=traj)
         )
-        decided = k % 10 == 0
+        decided = k % 10 == 5
         info = StepInfo(costs={-1: 0.5, 0: 0.4, 1: np.inf} if decided else StepInfo().costs, target_lane=lane)
         yield StepView(
             k, t, policy, x, y, 0.0, 25.0, lane, obs, np.full(3, 1.8), perception, nbrs, info, driver
@@ -202,3 +202,19 @@ def test_a_new_run_removes_the_earlier_runs_clips_and_animation(tmp_path):
     shown = ["gui_delay_ms=0", "gui_keep_open=true", "gui_view.view_width_m=90", "animation.frame_stride=3"]
     assert config_digest(compose_config("evaluate", shown)) == base
     assert config_digest(compose_config("evaluate", ["clips.after_s=5"])) != base  # what the clips files hold
+
+
+def test_each_drawn_frame_shows_the_last_decision_also_one_between_drawn_frames():
+    clips = Clips(record(_road()).arrays())
+    frames = clips.frames(0)
+    plan = frame_plan(clips, stride=3, max_clips=1)
+    assert [f.t for _, f, _ in plan] == [f.t for f in frames[::3]]
+    for _, f, decision in plan:
+        i = next(i for i, g in enumerate(frames) if g.t == f.t)
+        taken = [g for g in frames[: i + 1] if np.isfinite(g.costs).any()]  # steps 5, 15, ... decide
+        if not taken:
+            assert decision is None
+        else:  # the lane it was taken in (the ego changes lanes at step 50) and its costs
+            assert decision[0] == taken[-1].lane and np.array_equal(decision[1], taken[-1].costs)
+    # Just after the change the costs are still those decided in the old lane (its offsets are from there).
+    assert any(d is not None and d[0] != f.lane for _, f, d in plan)

@@ -125,7 +125,7 @@ class FakeTraci:
         self.shapes[name] = {"shape": shape, "color": color, "fill": fill, "width": lineWidth}
 
 
-def _view(road, perception, predicted, modes, k=0):
+def _view(road, perception, predicted, modes, k=0, lane=1, decided=True):
     """A step with the ego in lane 1, a leader ahead in lane 1 and a follower in lane 2 (both predicted
     when ``predicted``), the left lane chosen."""
     y1, y2 = float(road.lane_center(1)), float(road.lane_center(2))
@@ -157,9 +157,10 @@ def _view(road, perception, predicted, modes, k=0):
         last_modes={lead: (mode_pts, np.array([0.05, 0.6, 0.1, 0.1, 0.1, 0.05]))} if modes else {},
         last_control=SimpleNamespace(trajectory=traj),
     )
-    info = StepInfo(costs={-1: np.inf, 0: 0.32, 1: 0.07}, target_lane=2)
+    info = StepInfo(costs={-1: np.inf, 0: 0.32, 1: 0.07} if decided else StepInfo().costs, target_lane=2)
+    y = float(road.lane_center(lane))
     return StepView(
-        k, k * 0.1, "cslstm", 700.0, y1, 0.0, 25.0, 1, obs, np.full(2, 1.8), perception, nbrs, info, driver
+        k, k * 0.1, "cslstm", 700.0, y, 0.0, 25.0, lane, obs, np.full(2, 1.8), perception, nbrs, info, driver
     )
 
 
@@ -202,6 +203,11 @@ def test_the_drawing_follows_the_ego_and_shows_forecasts_modes_plan_and_costs():
     assert api.colors["veh_foll"] == FakeTraci.DEFAULT
     assert f"{PREFIX}.forecast.veh_foll" not in api.shapes
     assert not any(".mode" in n for n in api.shapes)
+    # In the new lane before the next decision: the costs stay on the lanes they were computed for.
+    gui.step(env, _view(road, perception, {lead_id}, modes=False, k=2, lane=2, decided=False))
+    assert api.pois[f"{PREFIX}.cost.keep"]["xy"][1] == pytest.approx(float(road.lane_center(1)))
+    assert api.pois[f"{PREFIX}.cost.left"]["params"]["label"] == ">> left: J = 0.070 (chosen)"
+    assert api.pois[f"{PREFIX}.status"]["params"]["label"].startswith("cslstm: lane 2 -> 2")
 
 
 def test_steps_are_paced_to_the_delay():

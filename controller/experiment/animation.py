@@ -77,10 +77,23 @@ def animation_format(fmt: str) -> str:
     return "mp4" if _ffmpeg() else "gif"
 
 
-def frame_plan(clips: Clips, stride: int, max_clips: int | None = None) -> list[tuple[int, Frame]]:
-    """The ``(clip, frame)`` pairs drawn: every ``stride``-th frame of the first ``max_clips`` clips."""
+def frame_plan(
+    clips: Clips, stride: int, max_clips: int | None = None
+) -> list[tuple[int, Frame, tuple[int, np.ndarray] | None]]:
+    """What is drawn: every ``stride``-th frame of the first ``max_clips`` clips as ``(clip, frame,
+    decision)``, ``decision`` the clip's last decision up to that frame (also one between the drawn
+    frames; None before the clip's first): the lane it was taken in and its lane costs J (COST_OFFSETS
+    from that lane)."""
     n = len(clips) if max_clips is None else min(len(clips), int(max_clips))
-    return [(c, f) for c in range(n) for f in clips.frames(c)[::stride]]
+    plan = []
+    for c in range(n):
+        decision = None
+        for i, f in enumerate(clips.frames(c)):
+            if np.any(np.isfinite(f.costs)):  # a decision was taken at this step
+                decision = (f.lane, f.costs)
+            if i % stride == 0:
+                plan.append((c, f, decision))
+    return plan
 
 
 def lane_change_animation(
@@ -144,8 +157,8 @@ def lane_change_animation(
         )
     )
     x_lo, x_hi = -params.behind_m - 2 * length, params.ahead_m + 2 * length  # the neighbours drawn
-    n_nb = max(len(f.neighbours) for _, f in plan)
-    n_fc = max(len(f.forecast_ids) for _, f in plan)
+    n_nb = max(len(f.neighbours) for _, f, _ in plan)
+    n_fc = max(len(f.forecast_ids) for _, f, _ in plan)
     cars = [ax.add_patch(Rectangle((0, 0), 1, 1, lw=0.5, ec="k", visible=False)) for _ in range(n_nb)]
     lines = [ax.plot([], [], lw=1.2, marker=".", ms=2.5)[0] for _ in range(n_fc)]
     (plan_line,) = ax.plot([], [], color=PLAN_COLOR, lw=1.6)
@@ -155,12 +168,9 @@ def lane_change_animation(
         for off in COST_OFFSETS
     }
     corners = np.array([[-length, -width / 2], [0, -width / 2], [0, width / 2], [-length, width / 2]])
-    last_costs: dict[int, np.ndarray] = {}
     with writer.saving(fig, str(path), params.dpi):
-        for c, f in plan:
+        for c, f, decision in plan:
             ex, ey, yaw = float(f.ego[0]), float(f.ego[1]), float(f.ego[2])
-            if np.any(np.isfinite(f.costs)):
-                last_costs[c] = f.costs
             band.set_y(float(road.lane_center(f.target_lane)) - road.lane_width / 2)
             rot = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
             ego.set_xy(corners @ rot.T + [0.0, ey])
@@ -185,13 +195,13 @@ def lane_change_animation(
             for line in lines[len(f.forecast_ids) :]:
                 line.set_visible(False)
             plan_line.set_data(f.plan[:, 0] - ex, f.plan[:, 1])
-            costs = last_costs.get(c)
             for i, off in enumerate(COST_OFFSETS):
-                lane = f.lane + off
+                lane = decision[0] + off if decision is not None else -1
                 txt = costs_txt[off]
-                if costs is None or not road.has_lane(lane):
+                if not road.has_lane(lane):
                     txt.set_text("")
                     continue
+                costs = decision[1]
                 chosen = lane == f.target_lane
                 txt.set_text(("chosen  " if chosen else "") + f"J = {cost_text(float(costs[i]))}")
                 txt.set_y(float(road.lane_center(lane)))

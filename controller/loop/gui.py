@@ -109,8 +109,9 @@ class SumoGui:
         self._shapes: set[str] = set()
         self._colored: dict[str, tuple] = {}  # SUMO id -> its own colour, restored when no longer highlighted
         self._pois: set[str] = set()
-        self._costs: dict[int, float] = {}
+        self._costs: dict[int, float] = {}  # lane offset -> J of the last decision
         self._decided_t = math.nan
+        self._decided_lane = -1
         self._deadline: float | None = None
 
     # ------------------------------------------------------------------------------------ the window
@@ -246,9 +247,10 @@ class SumoGui:
         if any(math.isfinite(c) for c in info.costs.values()):  # a decision was taken this step
             self._costs = dict(info.costs)
             self._decided_t = view.t
+            self._decided_lane = view.lane
         x = view.x + p.label_ahead_m
-        for off, label in LANE_NAMES.items():
-            lane = view.lane + off
+        for off, label in LANE_NAMES.items():  # offsets from the lane of the last decision
+            lane = self._decided_lane + off if math.isfinite(self._decided_t) else view.lane + off
             name = f"{PREFIX}.cost.{label}"
             if view.driver is None or not road.has_lane(lane):
                 text = ""
