@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 from conftest import evaluate_params
+from hydra.utils import instantiate
 
 from controller.mpc.control import ControlParams, LaneChangeController
 from controller.mpc.vehicle import VehicleParams, rk4_step
@@ -71,6 +72,32 @@ def test_slower_leader_kept_beyond_d_safe(ctrl, vp, cp):
     for _, _, r in log:
         assert not r.fallback
         assert r.leader_gap.min() >= cp.d_safe - 1e-3
+
+
+def test_time_gap_hinge_follows_at_d0_plus_t_h_u(vp):
+    """control=time_gap: behind a steady leader the NMPC settles at the decision's desired gap
+    d0 + t_h u (Table I), not at the constant d_safe = 3b of control=paper."""
+    from conftest import compose_config
+
+    import controller.experiment.config  # noqa: F401 - the config's resolvers
+
+    tg = dataclasses.replace(
+        instantiate(compose_config("evaluate", ["control=time_gap"]).control), codegen=False
+    )
+    paper = evaluate_params("control")
+    assert (tg.d_safe, tg.t_h) == (5.0, 1.5) and (paper.d_safe, paper.t_h) == (15.0, 0.0)
+    ctrl = LaneChangeController(tg, vp, ROAD)
+    v_l = 24.0
+    X0 = np.array([0.0, ROAD.lane_center(1), 0.0, 26.0, 0.0, 0.0])
+    t = np.arange(tg.T + 1) * tg.T_s
+    leader = lambda k: 5.0 + 70.0 + v_l * (k * tg.T_s + t)  # noqa: E731 - a slower leader 70 m ahead
+    X, log = run(ctrl, vp, X0, float(ROAD.lane_center(1)), 300, leader)
+    gap = log[-1][2].leader_gap[0]
+    desired = tg.d_safe + tg.t_h * X[3]  # 41 m at 24 m/s
+    assert not any(r.fallback for _, _, r in log)
+    assert abs(X[3] - v_l) < 0.1  # following, at the leader's speed
+    # the hinge is soft (lambda_l per metre against the speed term): it settles a little inside d_des
+    assert desired - 4.0 < gap < desired + 1.0 and gap > 2 * paper.d_safe
 
 
 def test_slow_leader_below_v_min_stays_feasible(ctrl, vp, cp):

@@ -2,16 +2,19 @@
 
 Cost over the horizon (paper, eq. J of Lane-change Control)::
 
-    J = sum_{k=1..T} lambda_v (u_k - v_ref)^2 + lambda_y (y_k - y_ref)^2 + lambda_l max(0, d_safe - d_l,k)
+    J = sum_{k=1..T} lambda_v (u_k - v_ref)^2 + lambda_y (y_k - y_ref)^2 + lambda_l max(0, d_des,k - d_l,k)
       + sum_{k=0..T-1} lambda_delta delta_k^2 + lambda_a a_k^2
                        + lambda_ddelta (delta_k - delta_{k-1})^2 + lambda_da (a_k - a_{k-1})^2
       + w_v sigma_k                                  (project's choice: softened speed bounds)
 
 ``d_l,k = leader_pos_k - leader_length - x_k`` (bumper to bumper: the model's ``x`` is the ego's
-front-bumper position). ``delta_{-1}, a_{-1}`` are the previously applied input, so the first
+front-bumper position). The hinge's desired gap is ``d_des,k = d_safe + t_h u_k``: the paper's constant
+``d_safe = 3b`` with ``t_h = 0`` (``control=paper``), or the decision's own time-gap policy
+``d0 + t_h u_k`` of Table I (``control=time_gap``: ``d_safe = d0``); with ``t_h = 0`` the NLP is the
+constant hinge exactly (no speed term is built). ``delta_{-1}, a_{-1}`` are the previously applied input, so the first
 Delta terms penalise the change from what the vehicle is doing now (the paper's sums start one step
 later; project's choice). The state terms start at k = 1 since X_0 is the measurement. The hinge
-``max(0, lambda_l (d_safe - d_l))`` is exact via a slack ``s_l >= 0, s_l >= d_safe - d_l`` with linear
+``max(0, lambda_l (d_des - d_l))`` is exact via a slack ``s_l >= 0, s_l >= d_des - d_l`` with linear
 cost ``lambda_l s_l``.
 
 Constraints: ``u in [v_min, v_max]`` softened by ``sigma >= 0`` (``v_min - sigma <= u <= v_max + sigma``,
@@ -67,7 +70,7 @@ class Control(IntEnum):
 
     a = Input.a  # m/s^2
     delta = Input.delta  # rad
-    s_l = 2  # m, leader-distance hinge slack: s_l >= max(0, d_safe - d_l)
+    s_l = 2  # m, leader-distance hinge slack: s_l >= max(0, d_des - d_l)
     sigma = 3  # m/s, speed-bound slack: v_min - sigma <= u <= v_max + sigma
 
 
@@ -83,7 +86,7 @@ def _w_at(k: int) -> slice:
 
 @dataclass(frozen=True)
 class ControlParams:
-    """NMPC parameters (conf/controller/control.yaml; paper Table III, Constraints)."""
+    """NMPC parameters (conf/control/{paper,time_gap}.yaml; paper Table III, Constraints)."""
 
     T: int  # steps (project choice, as the decision's Table I horizon)
     T_s: float  # s
@@ -95,7 +98,8 @@ class ControlParams:
     lambda_a: float  # Table III
     lambda_da: float  # Table III
     lambda_l: float  # Table III
-    d_safe: float  # m, paper: d_safe = 3b
+    d_safe: float  # m, the hinge's desired gap at standstill (paper: d_safe = 3b; time_gap: Table I's d0)
+    t_h: float  # s, the hinge's time gap: d_des = d_safe + t_h u (paper: 0; time_gap: Table I's t_h)
     v_min: float  # m/s, Constraints
     v_max: float  # m/s, Constraints
     delta_min_deg: float  # deg, Constraints
@@ -117,7 +121,14 @@ class ControlParams:
     retry_solver: str | None  # project's choice: second try (cold) when the first solver fails
 
     def __post_init__(self) -> None:
-        if self.T < 2 or self.T_s <= 0 or self.v_min >= self.v_max or self.a_min >= self.a_max:
+        if (
+            self.T < 2
+            or self.T_s <= 0
+            or self.v_min >= self.v_max
+            or self.a_min >= self.a_max
+            or self.d_safe < 0
+            or self.t_h < 0
+        ):
             raise ValueError(f"control: inconsistent parameters {self}")
         if (
             self.delta_min_deg >= self.delta_max_deg
@@ -181,9 +192,10 @@ def _build_nlp(vp: VehicleParams, p: ControlParams, y_min: float, y_max: float) 
         _, _, s_l, sigma = ca.vertsplit(ws[k])
         x_next, _, _, u_next, _, _ = ca.vertsplit(X_next[k])
         d_l = lead[k + 1] - x_next  # bumper-to-bumper gap to the leader
+        d_des = p.d_safe + p.t_h * u_next if p.t_h else p.d_safe  # the hinge's desired gap d_des,k+1
         path.append(
             ca.vertcat(
-                s_l - active * (p.d_safe - d_l),  # s_l >= d_safe - d_l (with a leader)
+                s_l - active * (d_des - d_l),  # s_l >= d_des - d_l (with a leader)
                 u_next + sigma,  # v_min <= u + sigma
                 u_next - sigma,
             )

@@ -1,4 +1,6 @@
-# Lane-change NMPC on the dynamic bicycle model (paper, Lane-change Control: Table III, Constraints).
+# control=paper (the default): the lane-change NMPC on the dynamic bicycle model as the paper states it
+# (Lane-change Control: Table III, Constraints), its leader-distance hinge max(0, d_safe - d_l) at the
+# constant d_safe = 3b. control=time_gap (conf/control/time_gap.yaml) puts the hinge at d0 + t_h u instead.
 # y_min / y_max come from the road (conf/road: y_min = -9.6 m, y_max = 0 m, paper Constraints).
 _target_: controller.mpc.control.ControlParams
 _convert_: all
@@ -13,6 +15,7 @@ lambda_a: 1.0        # Table III
 lambda_da: 50.0      # Table III
 lambda_l: 500.0      # Table III
 d_safe: ${decision.d_safe}   # m, d_safe = 3b (leader distance penalty, Cost Function)
+t_h: 0.0            # s, the hinge's time gap: desired gap d_safe + t_h u; the paper's is constant
 v_min: 20.0          # m/s, Constraints (softened)
 v_max: 30.0          # m/s, Constraints (softened)
 delta_min_deg: -5.0  # deg, Constraints
