@@ -72,6 +72,8 @@ loop:
   cut_in_window_s: 1.0
   context_range: 160.0
   score_horizons_frames: [10, 50]   # the predictor's error inside the loop, 1 s and 5 s ahead (results: prediction_rmse_*)
+  hard_brake_mps2: 3.0              # m/s^2: decelerations beyond this count as hard brakes (hard_brakes, imposed_hard_brakes)
+  lane_change_rear_window_s: 3.0    # s: the new follower after each ego lane change (rear_min_*_after_lc_*)
 
 hydra:
   mode: MULTIRUN

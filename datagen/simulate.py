@@ -96,10 +96,10 @@ def record_flow(
         routes.write_text(routes_xml([flow], begin=0.0, end=n_steps * dt))
         api = start_sumo(sumo_command(net, routes, seed, n_steps * dt + dt, opts, gui), gui)
         try:
-            rng = np.random.default_rng(seed)
+            slowdowns = perturbations.process(seed, road.speed_limit)
 
             def second_hook(ids):
-                perturbations.apply(api, ids, rng, road.speed_limit)
+                slowdowns.apply(api, ids)
                 if on_second is not None:
                     on_second()
 

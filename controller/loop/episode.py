@@ -33,6 +33,8 @@ class LoopParams:
     cut_in_window_s: float  # s: a leader that entered the ego's lane this recently is a cut-in
     context_range: float  # m, SUMO context subscription around the ego
     score_horizons_frames: tuple  # the predictor's in-loop error is scored 1 s and 5 s ahead
+    hard_brake_mps2: float  # m/s^2: a deceleration beyond this is a hard brake (ego's and imposed)
+    lane_change_rear_window_s: float  # s after each ego lane change in which the new follower is watched
 
 
 @dataclass
@@ -95,9 +97,12 @@ def run_episode(
     make_driver=None,
     gui: bool = False,
     progress=None,
+    slowdowns: list | None = None,
 ) -> tuple[dict, pd.DataFrame]:
     """Run one policy on one flow and seed; returns (summary, per-step trace). ``make_driver()`` builds
-    the :class:`MPCDriver` (None for the ``sumo`` policy)."""
+    the :class:`MPCDriver` (None for the ``sumo`` policy). ``slowdowns``, when given, receives the
+    episode's :class:`datagen.perturbations.SlowDowns` (every vehicle's random slow-downs and its time
+    on the road)."""
     dt = opts.step_length
     n_steps = int(round(spec.duration / dt))
     env = SumoEpisode(
@@ -136,6 +141,7 @@ def run_episode(
         prev_lanes: dict[int, int] = {}
         prev_ego_lane = int(road.lane_of(truth.lat))
         cut_in_until = -1.0
+        lane_change_until = -1.0
         prev_accel = 0.0
         for k in range(n_steps):
             t_step = time.perf_counter()
@@ -171,6 +177,16 @@ def run_episode(
             collision = bool(np.any(overlap))
             closing = speed - lead.speed if lead is not None else 0.0
             ttc = lead.gap / closing if lead is not None and closing > 1e-6 and lead.gap > 0 else math.inf
+            # Behind the ego: its follower in its lane (the new one for a while after a lane change), and
+            # the braking of the vehicles SUMO has following the ego.
+            if k and ego_lane != prev_ego_lane:
+                lane_change_until = t + loop.lane_change_rear_window_s
+            foll = nbrs.followers.get(0)
+            rear_closing = foll.speed - speed if foll is not None else 0.0
+            rear_ttc = math.inf
+            if foll is not None and rear_closing > 1e-6 and foll.gap > 0:
+                rear_ttc = foll.gap / rear_closing
+            imposed = env.imposed_decelerations()
             rows.append(
                 {
                     "t": t,
@@ -188,6 +204,11 @@ def run_episode(
                     "leader_speed": lead.speed if lead else math.nan,
                     "ttc": ttc,
                     "cut_in": t <= cut_in_until,
+                    "follower_id": foll.vid if foll else -1,
+                    "follower_gap": foll.gap if foll else math.inf,
+                    "rear_ttc": rear_ttc,
+                    "after_lane_change": t <= lane_change_until,
+                    "imposed_decel": max(imposed.values(), default=0.0),
                     "collision": collision,
                     "l_sw": info.l_sw,
                     "J_right": info.costs.get(-1, math.nan),
@@ -212,12 +233,15 @@ def run_episode(
                 progress()
         wall = time.perf_counter() - wall0
     finally:
+        if slowdowns is not None:
+            slowdowns.append(env.slowdowns)
         env.close()
     trace = pd.DataFrame(rows)
     baseline = {
         k.replace("prediction_", "baseline_prediction_"): v for k, v in baseline_score.summary().items()
     }
-    return summarize(trace, dt, loop, wall) | score.summary() | baseline, trace
+    safety = safety_summary(trace, dt, loop)
+    return summarize(trace, dt, loop, wall) | safety | score.summary() | baseline, trace
 
 
 def summarize(trace: pd.DataFrame, dt: float, loop: LoopParams, wall_s: float) -> dict:
@@ -249,6 +273,75 @@ def summarize(trace: pd.DataFrame, dt: float, loop: LoopParams, wall_s: float) -
         "realtime_factor": duration / wall_s if wall_s > 0 else math.nan,
         "duration_s": duration,
     }
+
+
+def spells(flags: np.ndarray) -> int:
+    """Contiguous runs of True in ``flags`` (a hard brake held over several steps is one)."""
+    flags = np.asarray(flags, dtype=bool)
+    return int(np.count_nonzero(flags & ~np.r_[False, flags[:-1]]))
+
+
+def lane_change_aborts(lane: np.ndarray, target_lane: np.ndarray) -> int:
+    """Steps at which the target lane changes before the ego has reached the previous target (a
+    manoeuvre given up or redirected half-way; the MPC driver of the paper only decides once settled)."""
+    lane, target = np.asarray(lane), np.asarray(target_lane)
+    if len(target) < 2:
+        return 0
+    changed = target[1:] != target[:-1]
+    unfinished = lane[:-1] != target[:-1]
+    return int(np.count_nonzero(changed & unfinished))
+
+
+def safety_summary(trace: pd.DataFrame, dt: float, loop: LoopParams) -> dict:
+    """Two-sided safety of one episode (README, Closed loop): the follower in the ego's lane (and the new
+    one after each lane change), the braking the ego imposes on the vehicles following it, its time
+    headway to the leader and its own hard brakes."""
+    n = len(trace)
+    if not n:
+        return {k: math.nan for k in SAFETY_KEYS}
+    rear_gap = trace["follower_gap"].to_numpy(float)
+    rear_ttc = trace["rear_ttc"].to_numpy(float)
+    after = trace["after_lane_change"].to_numpy(bool)
+    imposed = trace["imposed_decel"].to_numpy(float)
+    speed = trace["speed"].to_numpy(float)
+    gap = trace["leader_gap"].to_numpy(float)
+    headway = time_headway(gap, speed)
+    changes = int(np.count_nonzero(np.diff(trace["lane"].to_numpy())))
+    return {
+        "rear_min_gap_m": float(np.min(rear_gap)),
+        "rear_min_ttc_s": float(np.min(rear_ttc)),
+        # nan without a lane change; inf when no follower was there in the windows after them
+        "rear_min_gap_after_lc_m": float(np.min(rear_gap[after])) if changes else math.nan,
+        "rear_min_ttc_after_lc_s": float(np.min(rear_ttc[after])) if changes else math.nan,
+        "imposed_decel_max_mps2": float(np.max(imposed)),
+        "imposed_hard_brakes": spells(imposed > loop.hard_brake_mps2),
+        "time_headway_s_median": float(np.median(headway)) if len(headway) else math.nan,
+        "time_headway_s_p5": float(np.percentile(headway, 5)) if len(headway) else math.nan,
+        "hard_brakes": spells(trace["accel"].to_numpy(float) < -loop.hard_brake_mps2),
+        "lane_change_aborts": lane_change_aborts(trace["lane"].to_numpy(), trace["target_lane"].to_numpy()),
+    }
+
+
+SAFETY_KEYS = (
+    "rear_min_gap_m",
+    "rear_min_ttc_s",
+    "rear_min_gap_after_lc_m",
+    "rear_min_ttc_after_lc_s",
+    "imposed_decel_max_mps2",
+    "imposed_hard_brakes",
+    "time_headway_s_median",
+    "time_headway_s_p5",
+    "hard_brakes",
+    "lane_change_aborts",
+)
+"""The per-episode keys of :func:`safety_summary`."""
+
+
+def time_headway(leader_gap: np.ndarray, speed: np.ndarray) -> np.ndarray:
+    """Gap to the leader over the ego's speed (s), at the steps with a leader and a moving ego."""
+    leader_gap, speed = np.asarray(leader_gap, float), np.asarray(speed, float)
+    ok = np.isfinite(leader_gap) & (speed > 0)
+    return leader_gap[ok] / speed[ok]
 
 
 def failed_episode(exc: BaseException) -> dict:

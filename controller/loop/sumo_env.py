@@ -89,8 +89,7 @@ class SumoEpisode:
         gui: bool = False,
     ) -> None:
         self.road, self.ego, self.opts = road, ego, opts
-        self.perturbations = perturbations
-        self.rng = np.random.default_rng(seed)
+        self.slowdowns = perturbations.process(seed, road.speed_limit)  # per-vehicle generators
         self.warmup_time = warmup_time
         self.context_range = context_range
         self._tmp = tempfile.TemporaryDirectory(prefix="lanechange-loop-")
@@ -118,7 +117,7 @@ class SumoEpisode:
         self.step_index += 1
         if self.step_index % self.steps_per_second == 0:
             ids = [v for v in self.api.vehicle.getIDList() if v != EGO_ID]
-            self.perturbations.apply(self.api, ids, self.rng, self.road.speed_limit)
+            self.slowdowns.apply(self.api, ids)
 
     def warm_up(self) -> None:
         while self.step_index * self.opts.step_length < self.warmup_time - 1e-9:
@@ -144,11 +143,16 @@ class SumoEpisode:
         else:
             raise RuntimeError("SUMO could not insert the ego within 60 s")
         api.vehicle.subscribe(EGO_ID, [tc.VAR_POSITION, tc.VAR_SPEED, tc.VAR_ACCELERATION, tc.VAR_ANGLE])
+        # Each neighbour's acceleration and SUMO leader (looking as far ahead as the context reaches):
+        # the decelerations the ego imposes on the vehicles that follow it (imposed_decelerations).
         api.vehicle.subscribeContext(
             EGO_ID,
             tc.CMD_GET_VEHICLE_VARIABLE,
             self.context_range,
-            [tc.VAR_POSITION, tc.VAR_SPEED, tc.VAR_LENGTH, tc.VAR_WIDTH],
+            [tc.VAR_POSITION, tc.VAR_SPEED, tc.VAR_LENGTH, tc.VAR_WIDTH, tc.VAR_ACCELERATION, tc.VAR_LEADER],
+            tc.INVALID_DOUBLE_VALUE,  # begin and end: libsumo's defaults, the whole simulation
+            tc.INVALID_DOUBLE_VALUE,
+            {tc.VAR_LEADER: self.context_range},
         )
 
     def add_scripted(self, vehicles: Iterable[InsertedVehicle]) -> None:
@@ -159,6 +163,7 @@ class SumoEpisode:
             api.vehicletype.copy("DEFAULT_VEHTYPE", vtype)
             api.vehicletype.setLength(vtype, v.length)
             api.vehicletype.setMaxSpeed(vtype, v.speed)
+            api.vehicletype.setSpeedDeviation(vtype, 0.0)  # draws no speed factor from SUMO's generator
             api.vehicle.add(
                 v.id,
                 ROUTE_ID,
@@ -185,6 +190,7 @@ class SumoEpisode:
     def surroundings(self) -> tuple[Observation, np.ndarray]:
         """The vehicles within ``context_range`` of the ego (ego excluded) and their widths."""
         res = self.api.vehicle.getContextSubscriptionResults(EGO_ID) or {}
+        self._context = res
         ids = [k for k in res if k != EGO_ID]
         pos = np.array([res[k][tc.VAR_POSITION] for k in ids], dtype=float).reshape(-1, 2)
         obs = Observation(
@@ -196,6 +202,17 @@ class SumoEpisode:
         )
         width = np.array([res[k][tc.VAR_WIDTH] for k in ids], dtype=float)
         return obs, width
+
+    def imposed_decelerations(self) -> dict[str, float]:
+        """Deceleration (m/s^2, > 0 when braking) of every vehicle whose SUMO leader is the ego now, from
+        the context of the last :meth:`surroundings`; vehicles in one of their own random slow-downs
+        (:mod:`datagen.perturbations`) are left out, their braking is not the ego's doing."""
+        now = self.api.simulation.getTime()
+        return {
+            vid: -float(r[tc.VAR_ACCELERATION])
+            for vid, r in getattr(self, "_context", {}).items()
+            if vid != EGO_ID and r[tc.VAR_LEADER][0] == EGO_ID and not self.slowdowns.active(vid, now)
+        }
 
     def place_ego(self, lon: float, lat: float, yaw: float, speed: float) -> None:
         """Move the ego to the plant's state for the next step (SUMO's angle: degrees clockwise from
