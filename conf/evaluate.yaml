@@ -75,6 +75,15 @@ loop:
   hard_brake_mps2: 3.0              # m/s^2: decelerations beyond this count as hard brakes (hard_brakes, imposed_hard_brakes)
   lane_change_rear_window_s: 3.0    # s: the new follower after each ego lane change (rear_min_*_after_lc_*)
 
+report:             # paired statistics of the policies on identical traffic (results.json "paired", README 3.)
+  _target_: controller.experiment.paired.PairedParams
+  pairs: [[cslstm, frozen_time], [frozen_time, sumo]]   # per-episode differences A - B (same flow and seed)
+  metrics: null           # the summary metrics to pair, e.g. [mean_speed_mps,lane_changes]; null: every one
+  confidence_level: 0.95  # of the bootstrap interval of the mean difference ("ci95")
+  n_resamples: 9999       # scipy.stats.bootstrap resamples
+  random_state: 0         # the bootstrap's seed: the same interval on every run
+  method: BCa             # scipy.stats.bootstrap's interval (the percentile interval where BCa is undefined)
+
 hydra:
   mode: MULTIRUN
   sweep:

@@ -4,10 +4,16 @@
 The paper's closed-loop comparison in SUMO (see controller/experiment/ and conf/evaluate.yaml).
 """
 
+import sys
+from pathlib import Path
+
 import hydra
 from omegaconf import DictConfig
 
+from controller.experiment.config import EvaluationError, check_group_overrides
 from controller.experiment.job import run_job
+
+CONF = Path(__file__).resolve().parents[1] / "conf"
 
 
 @hydra.main(config_path="../conf", config_name="evaluate", version_base=None)
@@ -16,4 +22,8 @@ def main(cfg: DictConfig) -> dict:
 
 
 if __name__ == "__main__":
+    try:
+        check_group_overrides(sys.argv[1:], CONF)
+    except EvaluationError as exc:
+        sys.exit(f"error: {exc}")
     main()

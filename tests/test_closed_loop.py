@@ -13,7 +13,7 @@ from conftest import ROOT, compose_config
 from hydra.utils import instantiate
 
 from controller.experiment.config import ego_params, evaluation_road, make_driver_factory
-from controller.loop.episode import EpisodeSpec, PredictionScore, run_episode
+from controller.loop.episode import SAFETY_KEYS, EpisodeSpec, PredictionScore, run_episode
 from datagen.perturbations import Perturbations
 from datagen.scenario import Flow, VehicleType
 
@@ -116,8 +116,10 @@ def test_evaluate_cli_writes_results_traces_and_plots(tmp_path):
             "step_ms_median",
             "step_ms_p99",
             "realtime_factor",
+            *SAFETY_KEYS,
         ):
             assert key in s
+        assert s["time_headway_s_median"] > 0 and s["rear_min_gap_m"] > 0 and s["hard_brakes"] >= 0
         if pol != "sumo":  # the predictor scored in the loop, and frozen time on the same targets
             for h in ("1s", "5s"):
                 assert s[f"prediction_samples_{h}"] > 0 and s[f"baseline_prediction_samples_{h}"] > 0
@@ -126,6 +128,15 @@ def test_evaluate_cli_writes_results_traces_and_plots(tmp_path):
                 )
     ft = results["summary"]["frozen_time"]
     assert ft["prediction_rmse_1s_m"] == pytest.approx(ft["baseline_prediction_rmse_1s_m"])
+    paired = results["paired"]
+    assert set(paired) == {"cslstm-frozen_time", "frozen_time-sumo"}
+    speed = paired["frozen_time-sumo"]["mean_speed_mps"]
+    ep = results["episodes"][0]["policies"]
+    assert speed["n"] == 1 and speed["mean"] == pytest.approx(
+        ep["frozen_time"]["mean_speed_mps"] - ep["sumo"]["mean_speed_mps"]
+    )
+    assert set(SAFETY_KEYS) <= set(paired["cslstm-frozen_time"])
+    assert "paired differences per episode" in res.stdout and "| time_headway_s_median |" in res.stdout
     for png in (
         "fig4_lateral_position.png",
         "fig5_velocity.png",
@@ -144,6 +155,10 @@ def test_evaluate_cli_writes_results_traces_and_plots(tmp_path):
         ("flows=[rush]", "unknown flow 'rush'"),
         ("policies=[sumo,oracle]", "unknown policy 'oracle'"),
         ("gui=true", "gui=true needs a display"),
+        ("control=xyz", "unknown control=xyz: choose from ['paper', 'time_gap']"),
+        ("control=paper,nope", "unknown control=nope"),
+        ("report.metrics=[mean_speed_mps,speed]", "unknown metric 'speed' in report.metrics"),
+        ("report.pairs=[[cslstm,oracle]]", "report.pairs: ['cslstm', 'oracle'] is not a pair"),
     ],
 )
 def test_bad_input_refused_before_sumo_starts(tmp_path, override, message):

@@ -14,7 +14,7 @@ from pathlib import Path
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
-from controller.experiment.config import EvaluationError, evaluation_road, validate
+from controller.experiment.config import EvaluationError, evaluation_road, paired_params, validate
 from controller.experiment.report import aggregate
 
 
@@ -42,4 +42,5 @@ class ReportCallback(Callback):
             figures_dir=config.get("figures_dir"),
             road=evaluation_road(config),
             ego_size=(float(config.ego.length), float(config.ego.width)),
+            paired=paired_params(config),
         )

@@ -11,11 +11,14 @@ from __future__ import annotations
 
 import os
 from dataclasses import replace
+from pathlib import Path
 
 from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
+from controller.experiment.paired import known_metrics
+from controller.experiment.report import SUMMARY_KEYS
 from controller.loop.driver import MPCDriver
 from controller.loop.episode import SUMO_POLICY
 from controller.loop.sumo_env import EgoParams
@@ -33,6 +36,30 @@ if not OmegaConf.has_resolver("ratio"):
 
 class EvaluationError(ValueError):
     """Bad evaluation input, reported as one line before any SUMO starts."""
+
+
+def check_group_overrides(overrides: list[str], config_dir: Path) -> None:
+    """Every config-group choice on the command line (``control=time_gap``, ``suite=full``, each value of
+    a sweep) names a file of ``config_dir``; a one-line :class:`EvaluationError` otherwise, before Hydra
+    composes (whose own message spans a dozen lines). Hydra's own groups (``hydra/...``, e.g. a launcher
+    from a plugin) and command-line flags are left to Hydra."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import HydraException
+
+    args = [a for a in overrides if not a.startswith("-")]
+    try:
+        parsed = OverridesParser.create().parse_overrides(args)
+    except HydraException as exc:
+        raise EvaluationError(str(exc).splitlines()[0]) from None
+    for o in parsed:
+        group = o.key_or_group
+        if o.is_delete() or group.startswith("hydra") or not (config_dir / group).is_dir():
+            continue
+        values = list(o.sweep_string_iterator()) if o.is_sweep_override() else [o.get_value_element_as_str()]
+        options = sorted(f.stem for f in (config_dir / group).glob("*.yaml"))
+        for v in values:
+            if v not in options:
+                raise EvaluationError(f"unknown {group}={v}: choose from {options} (conf/{group}/*.yaml)")
 
 
 def mpc_policies(cfg: DictConfig) -> list[str]:
@@ -58,6 +85,7 @@ def validate(cfg: DictConfig) -> None:
     if not float(cfg.duration) > 0:
         raise EvaluationError(f"duration must be positive, got {cfg.duration}")
     check_consistency(cfg)
+    check_report(cfg, known_policies)
     if cfg.gui and not os.environ.get("DISPLAY"):
         raise EvaluationError("gui=true needs a display (DISPLAY is not set): run without gui=true")
     for p in mpc_policies(cfg):
@@ -73,6 +101,34 @@ def check_consistency(cfg: DictConfig) -> None:
             f"loop.context_range={cfg.loop.context_range} must cover "
             f"perception.track_range={cfg.perception.track_range}"
         )
+
+
+def check_report(cfg: DictConfig, known_policies: list[str]) -> None:
+    """The paired statistics' policies and metric names (``report``), and its numbers."""
+    for pair in cfg.report.pairs:
+        if len(pair) != 2 or any(p not in known_policies for p in pair):
+            raise EvaluationError(
+                f"report.pairs: {list(pair)} is not a pair of policies from {known_policies}"
+            )
+    dt = float(cfg.sumo.step_length)
+    known = known_metrics(SUMMARY_KEYS, [f"{h * dt:g}s" for h in cfg.loop.score_horizons_frames])
+    for m in cfg.report.metrics or []:
+        if m not in known:
+            raise EvaluationError(f"unknown metric '{m}' in report.metrics: choose from {known}")
+    if not 0 < float(cfg.report.confidence_level) < 1 or int(cfg.report.n_resamples) < 1:
+        raise EvaluationError(
+            f"report: need 0 < confidence_level < 1 and n_resamples >= 1, got {cfg.report.confidence_level}, "
+            f"{cfg.report.n_resamples}"
+        )
+    if cfg.report.method not in ("BCa", "percentile", "basic"):
+        raise EvaluationError(
+            f"report.method '{cfg.report.method}': choose from ['BCa', 'percentile', 'basic']"
+        )
+
+
+def paired_params(cfg: DictConfig):
+    """The paired statistics' settings (``report``: :class:`controller.experiment.paired.PairedParams`)."""
+    return instantiate(cfg.report, _convert_="all")
 
 
 def make_predictor(cfg: DictConfig, policy: str):

@@ -23,6 +23,7 @@ from controller.experiment.config import (
     episode_name,
     evaluation_road,
     make_driver_factory,
+    paired_params,
     parallel_jobs,
     warmup_time,
 )
@@ -116,7 +117,7 @@ def run_job(cfg: DictConfig) -> dict:
         )
         print(f"[{done}/{total} episodes] {name}: {speeds}", flush=True)
     try:
-        aggregate(out_dir, list(cfg.policies), plots=False, quiet=True)
+        aggregate(out_dir, list(cfg.policies), plots=False, quiet=True, paired=paired_params(cfg))
     except Exception as exc:  # noqa: BLE001 - the final callback aggregates again
         log.warning("interim aggregation failed: %s", exc)
     return record

@@ -10,7 +10,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from controller.experiment.paired import PairedParams, paired_section, paired_table
 from controller.experiment.plots import paper_figures, top_down
+from controller.loop.episode import time_headway
 from datagen.files import atomic_write, atomic_write_text
 from datagen.road import Road
 
@@ -30,6 +32,18 @@ SUMMARY_KEYS = (
     "step_ms_p99",
     "realtime_factor",
 )
+
+SAFETY_POOLING = {
+    "rear_min_gap_m": min,
+    "rear_min_ttc_s": min,
+    "rear_min_gap_after_lc_m": min,
+    "rear_min_ttc_after_lc_s": min,
+    "imposed_decel_max_mps2": max,
+    "imposed_hard_brakes": sum,
+    "hard_brakes": sum,
+    "lane_change_aborts": sum,
+}
+"""How a policy's summary pools the episodes' safety keys (the headway is pooled over every step)."""
 
 
 def _load_episodes(out_dir: Path) -> list[dict]:
@@ -92,6 +106,7 @@ def summarize_policy(episodes: list[dict], traces: pd.DataFrame, policy: str) ->
         ok = n > 0
         out[key] = float(np.sqrt(np.sum(r[ok] ** 2 * n[ok]) / np.sum(n[ok]))) if ok.any() else math.nan
         out[n_key] = int(n.sum())
+    out |= _pool_safety(done, tr)
     if len(tr):
         jerk = tr.groupby("episode")["jerk"].apply(lambda s: s.iloc[1:]).to_numpy()
         out["rms_jerk_mps3"] = float(np.sqrt(np.mean(jerk**2))) if len(jerk) else 0.0
@@ -102,6 +117,59 @@ def summarize_policy(episodes: list[dict], traces: pd.DataFrame, policy: str) ->
         out["step_ms_median"] = float(np.median([_float(d["step_ms_median"]) for d in done]))
         out["step_ms_p99"] = float(np.max([_float(d["step_ms_p99"]) for d in done]))
     return out
+
+
+def _pool_safety(done: list[dict], tr: pd.DataFrame) -> dict:
+    """The safety keys of a policy's summary: extremes and totals over its episodes (NaN where no
+    episode has the key: an episode without a lane change has no after-lane-change minimum), the time
+    headway's median and 5th percentile over every step with a leader."""
+    out = {}
+    for key, pool in SAFETY_POOLING.items():
+        vals = [_float(d[key]) for d in done if key in d and not math.isnan(_float(d[key]))]
+        if not vals:
+            out[key] = math.nan
+        else:
+            out[key] = int(pool(vals)) if pool is sum else float(pool(vals))
+    headway = time_headway(tr["leader_gap"], tr["speed"]) if len(tr) and "leader_gap" in tr else np.array([])
+    if len(headway):
+        out["time_headway_s_median"] = float(np.median(headway))
+        out["time_headway_s_p5"] = float(np.percentile(headway, 5))
+    else:
+        for key in ("time_headway_s_median", "time_headway_s_p5"):
+            vals = [_float(d[key]) for d in done if key in d]
+            out[key] = float(np.nanmedian(vals)) if vals and not np.all(np.isnan(vals)) else math.nan
+    return out
+
+
+def safety_table(summary: dict) -> str:
+    """Markdown: the two-sided safety figures per policy (README, Closed loop)."""
+    cols = [
+        ("min_gap_m", "lead gap m", "{:.1f}"),
+        ("min_ttc_s", "lead TTC s", "{:.1f}"),
+        ("rear_min_gap_m", "rear gap m", "{:.1f}"),
+        ("rear_min_ttc_s", "rear TTC s", "{:.1f}"),
+        ("rear_min_gap_after_lc_m", "LC rear gap m", "{:.1f}"),
+        ("rear_min_ttc_after_lc_s", "LC rear TTC s", "{:.1f}"),
+        ("imposed_decel_max_mps2", "imposed decel m/s2", "{:.2f}"),
+        ("imposed_hard_brakes", "imposed hard", "{}"),
+        ("hard_brakes", "hard brakes", "{}"),
+        ("time_headway_s_median", "headway s", "{:.2f}"),
+        ("time_headway_s_p5", "headway p5 s", "{:.2f}"),
+        ("lane_change_aborts", "LC aborts", "{}"),
+    ]
+    return _table(summary, cols)
+
+
+def _table(summary: dict, cols: list[tuple[str, str, str]]) -> str:
+    head = "| policy | episodes | " + " | ".join(c[1] for c in cols) + " |"
+    lines = [head, "|" + "---|" * (len(cols) + 2)]
+    for pol, s in summary.items():
+        if s is None:
+            lines.append(f"| {pol} | failed | " + " | ".join("-" for _ in cols) + " |")
+            continue
+        cells = [c[2].format(s[c[0]]) if c[0] in s and np.isfinite(_float(s[c[0]])) else "-" for c in cols]
+        lines.append(f"| {pol} | {s['episodes']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def comparison_table(summary: dict) -> str:
@@ -125,16 +193,7 @@ def comparison_table(summary: dict) -> str:
         ("step_ms_p99", "p99 ms", "{:.1f}"),
         ("realtime_factor", "RT x", "{:.1f}"),
     ]
-    head = "| policy | episodes | " + " | ".join(c[1] for c in cols) + " |"
-    sep = "|" + "---|" * (len(cols) + 2)
-    lines = [head, sep]
-    for pol, s in summary.items():
-        if s is None:
-            lines.append(f"| {pol} | failed | " + " | ".join("-" for _ in cols) + " |")
-            continue
-        cells = [c[2].format(s[c[0]]) if c[0] in s and np.isfinite(_float(s[c[0]])) else "-" for c in cols]
-        lines.append(f"| {pol} | {s['episodes']} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    return _table(summary, cols)
 
 
 def aggregate(
@@ -145,10 +204,12 @@ def aggregate(
     figures_dir: str | Path | None = None,
     road: Road | None = None,
     ego_size: tuple[float, float] | None = None,
+    paired: PairedParams | None = None,
 ) -> dict:
     """Pool every finished episode of ``out_dir`` into ``results.json`` (and ``traces.csv``); with
+    ``paired``, add the paired statistics of its policy pairs (``results.json`` "paired"); with
     ``plots``, draw the figures on ``road`` with the ego's ``ego_size`` (length, width), copied to
-    ``figures_dir`` when given; unless ``quiet``, print the comparison table."""
+    ``figures_dir`` when given; unless ``quiet``, print the comparison tables."""
     if plots and (road is None or ego_size is None):
         raise ValueError("aggregate: plots=True needs the road and the ego's (length, width)")
     out_dir = Path(out_dir)
@@ -163,6 +224,14 @@ def aggregate(
         if r.get("failed")
     ]
     results = {"summary": summary, "episodes": episodes, "failed": failed}
+    if paired is not None:
+        results["paired"] = paired_section(episodes, policies, paired)
+    tables = [comparison_table(summary), safety_table(summary)]
+    if results.get("paired"):
+        tables.append(
+            f"paired differences per episode (same flow and seed): mean [{paired.ci_key} bootstrap] "
+            "(Wilcoxon signed-rank p, episodes)\n\n" + paired_table(results["paired"], paired.ci_key)
+        )
     atomic_write_text(out_dir / "results.json", json.dumps(results, indent=2, default=str) + "\n")
     if len(traces):
         atomic_write(out_dir / "traces.csv", lambda tmp: traces.to_csv(tmp, index=False, float_format="%.6g"))
@@ -175,10 +244,10 @@ def aggregate(
             for p in [*figs, td]:
                 if p is not None:
                     shutil.copyfile(p, fdir / p.name)
-            (fdir / "comparison.md").write_text(comparison_table(summary) + "\n")
+            (fdir / "comparison.md").write_text("\n\n".join(tables) + "\n")
     if not quiet:
         print(f"{len(episodes)} episode(s) in {out_dir}/results.json")
-        print(comparison_table(summary))
+        print("\n\n".join(tables))
         for f in failed:
             print(f"failed: {f['flow']} seed {f['seed']} {f['policy']}: {f['reason']}")
     return results
