@@ -64,6 +64,7 @@ perception:
   perception_range: 110.0   # m: "vehicles within 110 m" (paper, Future State Prediction)
   history_frames: 30        # "the most recent 30 frames" (+ the current one), 3 s (paper, Future State Prediction)
   track_range: 160.0        # m
+  include_ego: true         # the ego is in the predictors' scene (false: the ablation without it, README 3.)
 
 loop:
   _target_: controller.loop.episode.LoopParams

@@ -3,7 +3,9 @@
 ``batch_sums`` runs the six maneuver modes of a model (the eager :class:`cslstm.model.CSLSTM` or its
 TorchScript export) on one batch and returns sums over the batch; ``finish`` turns accumulated sums into
 RMSE at the horizons (the most likely maneuver's mean, as the paper feeds the MPC, and the
-probability-weighted mean of the modes), the mixture NLL per horizon and the maneuver accuracies.
+probability-weighted mean of the modes), the six-mode mixture's NLL and the most likely mode's own NLL
+per horizon, and the maneuver accuracies; :func:`maneuver_report` adds the classes' base rates and
+confusion matrices (an accuracy of 0.99 says little where 99 % of the samples keep their lane).
 """
 
 from __future__ import annotations
@@ -17,6 +19,10 @@ from cslstm.baselines import frozen_time
 from cslstm.model import bivariate_nll, mixture_nll
 
 HORIZONS_S = (1, 2, 3, 4, 5)
+LAT_CLASSES = ("keep", "left", "right")
+"""Lateral maneuver classes in label order (datagen/labels.py: 1, 2, 3)."""
+LON_CLASSES = ("normal", "braking")
+"""Longitudinal maneuver classes in label order (datagen/labels.py: 1, 2)."""
 
 
 @torch.no_grad()
@@ -45,7 +51,36 @@ def batch_sums(net, batch: dict) -> dict[str, torch.Tensor]:
         "lat_correct": (lat_hat == batch["lat"]).sum().to(d).reshape(1),
         "lon_correct": (lon_hat == batch["lon"]).sum().to(d).reshape(1),
         "n": torch.tensor([fut.shape[1]], dtype=d, device=fut.device),
+        "lat_confusion": _confusion(batch["lat"], lat_hat, n_lat).to(d),
+        "lon_confusion": _confusion(batch["lon"], lon_hat, lon_p.shape[1]).to(d),
     }
+
+
+def _confusion(true: torch.Tensor, pred: torch.Tensor, n: int) -> torch.Tensor:
+    """Counts ``(n, n)``: rows the true class, columns the predicted one."""
+    return torch.bincount(true.long() * n + pred.long(), minlength=n * n).reshape(n, n)
+
+
+def maneuver_report(total: dict) -> dict:
+    """Per maneuver axis: the classes, accuracy, each class's base rate (its share of the samples), the
+    accuracy of always answering the most frequent class, and the confusion matrix (rows true, columns
+    predicted)."""
+    out = {}
+    for axis, key, classes in (
+        ("lateral", "lat_confusion", LAT_CLASSES),
+        ("longitudinal", "lon_confusion", LON_CLASSES),
+    ):
+        c = total[key].double()
+        n = float(c.sum())
+        rates = (c.sum(1) / max(n, 1.0)).tolist()
+        out[axis] = {
+            "classes": list(classes),
+            "accuracy": float(c.diagonal().sum()) / max(n, 1.0),
+            "base_rate": rates,
+            "majority_accuracy": max(rates),
+            "confusion": [[int(v) for v in row] for row in c.tolist()],
+        }
+    return out
 
 
 def accumulate(total: dict | None, sums: dict) -> dict:
@@ -133,8 +168,13 @@ def evaluate_split(
     return {
         "horizons_s": list(horizons_s),
         "rmse_m": {"cslstm": m["rmse_ml"], "cslstm_weighted": m["rmse_weighted"], "frozen_time": ft},
-        "nll": {"cslstm": m["nll"], "cslstm_most_likely": m["nll_ml"], "units": "nats, positions in m"},
+        "nll": {
+            "cslstm": m["nll"],  # the six-mode mixture, weighted by the maneuver probabilities
+            "cslstm_most_likely": m["nll_ml"],  # the most likely mode's own Gaussian (what the MPC uses)
+            "units": "nats, positions in m",
+        },
         "maneuver_accuracy": {"lateral": m["lat_acc"], "longitudinal": m["lon_acc"]},
+        "maneuvers": maneuver_report(total),
         "n_samples": m["n_samples"],
         "samples_per_horizon": m["counts"],
     }
@@ -144,20 +184,44 @@ def table(metrics: dict) -> str:
     """The test table as markdown."""
     r = metrics["rmse_m"]
     lines = [
-        "| horizon | CS-LSTM RMSE (m) | CS-LSTM weighted (m) | frozen time RMSE (m) | CS-LSTM / frozen | CS-LSTM NLL |",
-        "|---:|---:|---:|---:|---:|---:|",
+        "| horizon | CS-LSTM RMSE (m) | CS-LSTM weighted (m) | frozen time RMSE (m) | CS-LSTM / frozen "
+        "| NLL six-mode mixture | NLL most likely mode |",
+        "|---:|---:|---:|---:|---:|---:|---:|",
     ]
+    nll = metrics["nll"]
     for i, h in enumerate(metrics["horizons_s"]):
         ratio = r["cslstm"][i] / r["frozen_time"][i] if r["frozen_time"][i] > 0 else float("nan")
         lines.append(
             f"| {h} s | {r['cslstm'][i]:.3f} | {r['cslstm_weighted'][i]:.3f} | {r['frozen_time'][i]:.3f} | "
-            f"{ratio:.2f} | {metrics['nll']['cslstm'][i]:.2f} |"
+            f"{ratio:.2f} | {nll['cslstm'][i]:.2f} | {nll['cslstm_most_likely'][i]:.2f} |"
         )
     acc = metrics["maneuver_accuracy"]
     lines.append("")
     lines.append(
         f"{metrics['n_samples']} test samples; maneuver accuracy lateral {acc['lateral']:.3f}, "
         f"longitudinal {acc['longitudinal']:.3f}. CS-LSTM = the most likely maneuver's mean (what the MPC uses); "
-        "weighted = probability-weighted mean of the six modes; NLL of the six-mode mixture (nats, m)."
+        "weighted = probability-weighted mean of the six modes; NLL in nats with positions in m, of the "
+        "six-mode mixture and of the most likely mode's Gaussian alone."
     )
+    if "maneuvers" in metrics:
+        lines += ["", maneuver_table(metrics["maneuvers"])]
     return "\n".join(lines)
+
+
+def maneuver_table(maneuvers: dict) -> str:
+    """Markdown: per maneuver axis, accuracy against always answering the most frequent class, each
+    class's base rate and the confusion matrix (rows true, columns predicted)."""
+    lines = []
+    for axis, m in maneuvers.items():
+        rates = ", ".join(f"{c} {r:.3f}" for c, r in zip(m["classes"], m["base_rate"], strict=True))
+        lines.append(
+            f"{axis} maneuver: accuracy {m['accuracy']:.3f} (the most frequent class alone: "
+            f"{m['majority_accuracy']:.3f}); base rates {rates}"
+        )
+        lines.append("")
+        lines.append("| true \\ predicted | " + " | ".join(m["classes"]) + " |")
+        lines.append("|---|" + "---:|" * len(m["classes"]))
+        for c, row in zip(m["classes"], m["confusion"], strict=True):
+            lines.append(f"| {c} | " + " | ".join(str(v) for v in row) + " |")
+        lines.append("")
+    return "\n".join(lines).rstrip()

@@ -250,6 +250,16 @@ def test_train_exports_a_sidecar_with_test_metrics(tmp_path, synth):
     )
     assert json.loads((tmp_path / "ev" / "metrics.json").read_text())["rmse_m"] == res["rmse_m"]
     assert res["rmse_m"]["cslstm"] == pytest.approx(t["rmse_m"]["cslstm"], rel=1e-4)
+    for axis, m in res["maneuvers"].items():  # base rates and confusion matrix beside each accuracy
+        conf = np.array(m["confusion"])
+        assert conf.sum() == res["n_samples"] and conf.shape == (len(m["classes"]),) * 2
+        assert m["accuracy"] == pytest.approx(res["maneuver_accuracy"][axis])
+        assert m["accuracy"] == pytest.approx(np.trace(conf) / conf.sum())
+        assert (
+            m["base_rate"] == pytest.approx(list(conf.sum(1) / conf.sum()))
+            and max(m["base_rate"]) == m["majority_accuracy"]
+        )
+    assert len(res["nll"]["cslstm_most_likely"]) == 5
     assert (tmp_path / "ev" / "fig3_longitudinal.png").exists()
     # a checkpoint of another shape: the NGSIM grid's data config
     with pytest.raises(CheckpointError, match="cslstm.pt' was trained on grid"):

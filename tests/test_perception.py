@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 from conftest import evaluate_params
 
@@ -33,7 +35,8 @@ def test_edge_lanes_have_no_neighbour_lane_beyond_the_road():
 
 
 def test_perception_histories_range_and_scene():
-    p = Perception(PerceptionParams(perception_range=110.0, history_frames=30, track_range=160.0), ROAD, 5.0)
+    params = PerceptionParams(perception_range=110.0, history_frames=30, track_range=160.0, include_ego=True)
+    p = Perception(params, ROAD, 5.0)
     for k in range(40):
         seen = np.array([True, k >= 35, True])  # "b" appears late: its history is partly unobserved
         others = Observation(
@@ -57,3 +60,9 @@ def test_perception_histories_range_and_scene():
     nb = p.neighbours()
     assert nb.leaders[0].vid == scene.ids[1] and np.isclose(nb.leaders[0].gap, 25.0)
     assert nb.followers[1].vid == scene.ids[2]
+    # the ablation perception.include_ego=false: the same scene without the ego
+    p.params = dataclasses.replace(params, include_ego=False)
+    no_ego = p.scene()
+    assert list(no_ego.ids) == list(scene.ids[1:]) and np.array_equal(
+        no_ego.history, scene.history[1:], equal_nan=True
+    )

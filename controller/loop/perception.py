@@ -25,6 +25,7 @@ class PerceptionParams:
     perception_range: float  # m: every vehicle this close to the ego is perceived (covers the social grid)
     history_frames: int  # frames before now: the predictor's history (paper, Future State Prediction)
     track_range: float  # m: vehicles are tracked this far out so that they have history on entering
+    include_ego: bool  # the predictors' scene holds the ego (a neighbour of the vehicles around it)
 
 
 @dataclass(frozen=True)
@@ -136,8 +137,11 @@ class Perception:
         return ids, self.road.lane_of(lat), lat, lon, speed, length
 
     def scene(self) -> PerceivedScene:
-        """The :class:`PerceivedScene` the predictors take (the ego included)."""
+        """The :class:`PerceivedScene` the predictors take: the ego first, unless ``include_ego`` is off
+        (an ablation: the targets' social grids then lack the ego, README, Closed loop)."""
         ids, lanes, lat, lon, speed, length = self.scene_members()
+        if not self.params.include_ego:
+            ids, lanes, length = ids[1:], lanes[1:], length[1:]
         return PerceivedScene(np.array(ids), lanes, self.history(ids), length)
 
     def neighbours(self) -> LaneNeighbours:

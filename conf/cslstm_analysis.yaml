@@ -1,0 +1,12 @@
+# python cslstm/analysis.py [checkpoint=...] [data.root=...] [split=test]
+# Where the test split's prediction error comes from (README, 2.): the calm samples' share of the samples
+# and of frozen time's squared error at the horizon, and the median short-horizon errors. The checkpoint,
+# data and frozen time are cslstm/evaluate.py's (conf/cslstm_evaluate.yaml).
+defaults:
+  - cslstm_evaluate
+  - _self_
+
+horizon_s: 5.0           # s, where frozen time's squared error is split into calm and other samples
+short_horizon_s: 1.0     # s, the median errors' horizon
+calm_window_s: 1.0       # s: "its own last second shows no acceleration"
+calm_accel_mps2: 0.01    # m/s^2: below this the acceleration counts as none (SUMO's free-flow IDM: ~1e-12)
