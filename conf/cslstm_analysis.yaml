@@ -8,5 +8,5 @@ defaults:
 
 horizon_s: 5.0           # s, where frozen time's squared error is split into calm and other samples
 short_horizon_s: 1.0     # s, the median errors' horizon
-calm_window_s: 1.0       # s: "its own last second shows no acceleration"
-calm_accel_mps2: 0.01    # m/s^2: below this the acceleration counts as none (SUMO's free-flow IDM: ~1e-12)
+calm_window_s: 1.0       # s: the sample's own last second (10 Hz positions)
+calm_accel_mps2: 0.5     # m/s^2: |longitudinal acceleration| below this throughout that second is "calm"

@@ -12,7 +12,7 @@ defaults:
   - flow@flow_defs.mixed: mixed
   - controller/vehicle@vehicle
   - controller/decision@decision
-  - control: paper              # conf/control: paper (d_safe = 3b) or time_gap (d0 + t_h u, Table I)
+  - control: time_gap           # conf/control: time_gap (hinge at d0 + t_h u, Table I) or paper (d_safe = 3b); README 3.
   - predictor@predictors.frozen_time: frozen_time
   - predictor@predictors.cslstm: cslstm
   - sumo: default

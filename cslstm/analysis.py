@@ -1,8 +1,8 @@
 """python cslstm/analysis.py [checkpoint=checkpoints/cslstm.pt] [data.root=data/sumo] [out_dir=results/cslstm]
 
-Where the prediction error on the test split comes from (README, 2.): the share of the samples whose
-own last second shows no acceleration ("calm": the longitudinal acceleration, from second differences of
-the 10 Hz positions, stays below ``calm_accel_mps2`` over the last ``calm_window_s``), the share of frozen
+Where the prediction error on the test split comes from (README, 2.): the share of the samples that are
+calm (their longitudinal acceleration, from second differences of the 10 Hz positions, stays below
+``calm_accel_mps2`` throughout their last ``calm_window_s``), the share of frozen
 time's squared error at the horizon those samples carry (and the RMSE it amounts to), and the median
 1 s error of frozen time and of the CS-LSTM (the most likely mode's mean, as the MPC uses it), over all
 samples and over the calm ones. Prints the figures and writes ``out_dir/analysis.json``.
@@ -109,8 +109,8 @@ def run(cfg: DictConfig) -> dict:
     med = res["median_error_m"]
     h, s = res["horizon_s"], res["short_horizon_s"]
     print(
-        f"{n_full} test samples with a {h:g} s future; {res['calm_share']:.1%} of them show no acceleration "
-        f"over their last {cfg.calm_window_s:g} s (|a| < {cfg.calm_accel_mps2:g} m/s^2) and carry "
+        f"{n_full} test samples with a {h:g} s future; {res['calm_share']:.1%} of them are calm (|a| < "
+        f"{cfg.calm_accel_mps2:g} m/s^2 throughout their last {cfg.calm_window_s:g} s) and carry "
         f"{res['calm_share_of_frozen_time_squared_error']:.1%} of frozen time's squared error at {h:g} s "
         f"(an RMSE share of {res['calm_rmse_share_m']:.2f} m of {res['frozen_time_rmse_m']:.2f} m)"
     )

@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import evaluate_params
+from conftest import compose_config, evaluate_params
 from hydra.utils import instantiate
 
 from controller.mpc.control import ControlParams, LaneChangeController
@@ -19,10 +19,19 @@ def vp() -> VehicleParams:
     return evaluate_params("vehicle")
 
 
+def _preset(name: str) -> ControlParams:
+    """conf/control/<name>.yaml, uncompiled so the tests never wait for a C compile (the closed loop uses
+    the cached .so)."""
+    import controller.experiment.config  # noqa: F401 - the config's resolvers
+
+    return dataclasses.replace(
+        instantiate(compose_config("evaluate", [f"control={name}"]).control), codegen=False
+    )
+
+
 @pytest.fixture(scope="module")
 def cp() -> ControlParams:
-    # uncompiled here so the tests never wait for a C compile (the closed loop uses the cached .so)
-    return dataclasses.replace(evaluate_params("control"), codegen=False)
+    return _preset("paper")  # the paper's NMPC, Table III
 
 
 @pytest.fixture()
@@ -77,14 +86,8 @@ def test_slower_leader_kept_beyond_d_safe(ctrl, vp, cp):
 def test_time_gap_hinge_follows_at_d0_plus_t_h_u(vp):
     """control=time_gap: behind a steady leader the NMPC settles at the decision's desired gap
     d0 + t_h u (Table I), not at the constant d_safe = 3b of control=paper."""
-    from conftest import compose_config
-
-    import controller.experiment.config  # noqa: F401 - the config's resolvers
-
-    tg = dataclasses.replace(
-        instantiate(compose_config("evaluate", ["control=time_gap"]).control), codegen=False
-    )
-    paper = evaluate_params("control")
+    tg, paper = _preset("time_gap"), _preset("paper")
+    assert evaluate_params("control") == dataclasses.replace(tg, codegen=True)  # the evaluation's default
     assert (tg.d_safe, tg.t_h) == (5.0, 1.5) and (paper.d_safe, paper.t_h) == (15.0, 0.0)
     ctrl = LaneChangeController(tg, vp, ROAD)
     v_l = 24.0

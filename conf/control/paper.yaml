@@ -1,6 +1,7 @@
-# control=paper (the default): the lane-change NMPC on the dynamic bicycle model as the paper states it
-# (Lane-change Control: Table III, Constraints), its leader-distance hinge max(0, d_safe - d_l) at the
-# constant d_safe = 3b. control=time_gap (conf/control/time_gap.yaml) puts the hinge at d0 + t_h u instead.
+# control=paper: the lane-change NMPC on the dynamic bicycle model as the paper states it (Lane-change
+# Control: Table III, Constraints), its leader-distance hinge max(0, d_safe - d_l) at the constant
+# d_safe = 3b. The evaluation's default, control=time_gap (conf/control/time_gap.yaml), is this with the
+# hinge at d0 + t_h u instead (README, Closed loop, says why).
 # y_min / y_max come from the road (conf/road: y_min = -9.6 m, y_max = 0 m, paper Constraints).
 _target_: controller.mpc.control.ControlParams
 _convert_: all

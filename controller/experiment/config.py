@@ -192,8 +192,13 @@ def episode_name(flow: str, seed: int) -> str:
 
 
 def parallel_jobs() -> int:
-    """How many jobs the Hydra launcher runs at once (1 when not under Hydra)."""
+    """How many jobs the Hydra launcher runs at once: the joblib launcher's ``n_jobs``; 1 when not under
+    Hydra or under Hydra's basic launcher; 2 (some) under a launcher that spreads jobs over workers
+    (ray, submitit), which says no number."""
     try:
-        return int(HydraConfig.get().launcher.get("n_jobs", 1) or 1)
+        launcher = HydraConfig.get().launcher
     except Exception:  # noqa: BLE001 - not under Hydra
         return 1
+    if "n_jobs" in launcher:
+        return int(launcher.n_jobs or 1)
+    return 1 if str(launcher.get("_target_", "")).endswith("BasicLauncher") else 2
