@@ -1,5 +1,5 @@
-# python controller/evaluate.py [suite=full] [checkpoint=...] [flows=[...]] [seeds=[...]] [duration=...]
-#                               [policies=[...]] [out_dir=...] [gui=true]
+# python controller/evaluate.py [suite=full] [control=paper] [checkpoint=...] [flows=[...]] [seeds=[...]]
+#                               [duration=...] [policies=[...]] [out_dir=...] [gui=true] [hydra/launcher=ray]
 # The paper's closed-loop experiment (paper, Simulation; README, 3.): on identical traffic (same flow, same seed), the ego is
 # driven by SUMO's own driver (sumo), by MPC + frozen-time prediction and by MPC + CS-LSTM prediction.
 # Episodes are (flow, seed) pairs, run in parallel through Hydra's multirun (joblib launcher here; the

@@ -1,5 +1,6 @@
-"""python controller/evaluate.py [suite=full] [checkpoint=checkpoints/cslstm.pt] [flows=[...]] [seeds=[...]]
-                                 [duration=120] [policies=[sumo,frozen_time,cslstm]] [out_dir=...] [gui=true]
+"""python controller/evaluate.py [suite=full] [control=paper] [checkpoint=checkpoints/cslstm.pt] [flows=[...]]
+                                 [seeds=[...]] [duration=120] [policies=[sumo,frozen_time,cslstm]] [out_dir=...]
+                                 [gui=true] [hydra/launcher=ray]
 
 The paper's closed-loop comparison in SUMO (see controller/experiment/ and conf/evaluate.yaml).
 """
