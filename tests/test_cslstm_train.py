@@ -260,6 +260,16 @@ def test_train_exports_a_sidecar_with_test_metrics(tmp_path, synth):
             and max(m["base_rate"]) == m["majority_accuracy"]
         )
     assert len(res["nll"]["cslstm_most_likely"]) == 5
+    from cslstm.analysis import run as analyse  # the README's error analysis on the same export and split
+
+    a = analyse(
+        compose_config(
+            "cslstm_analysis", [f"checkpoint={pt}", f"data.root={synth}", f"out_dir={tmp_path / 'ev'}"]
+        )
+    )
+    assert a["frozen_time_rmse_m"] == pytest.approx(res["rmse_m"]["frozen_time"][-1], rel=1e-9)
+    assert 0 <= a["calm_share"] <= 1 and 0 <= a["calm_share_of_frozen_time_squared_error"] <= 1
+    assert a["calm_rmse_share_m"] <= a["frozen_time_rmse_m"] and a["median_error_m"]["cslstm"] > 0
     assert (tmp_path / "ev" / "fig3_longitudinal.png").exists()
     # a checkpoint of another shape: the NGSIM grid's data config
     with pytest.raises(CheckpointError, match="cslstm.pt' was trained on grid"):

@@ -214,7 +214,7 @@ def opti_ipopt_baseline(n: int, rng: np.random.Generator) -> dict:
             + p.lambda_y * (X[1, k + 1] - yref) ** 2
         )
         opti.subject_to(X[:, k + 1] == F(X[:, k], U[:, k]))
-        opti.subject_to(S[k] >= p.d_safe - (lead[k + 1] - X[0, k + 1]))
+        opti.subject_to(S[k] >= p.d_safe + p.t_h * X[3, k + 1] - (lead[k + 1] - X[0, k + 1]))  # d_des - d_l
         opti.subject_to(opti.bounded(p.v_min, X[3, k + 1] + Sig[k], ca.inf))
         opti.subject_to(X[3, k + 1] - Sig[k] <= p.v_max)
     opti.subject_to(X[:, 0] == X0)
