@@ -1,5 +1,5 @@
-# python controller/evaluate.py [suite=full] [checkpoint=...] [flows=[...]] [seeds=[...]] [duration=...]
-#                               [policies=[...]] [out_dir=...] [gui=true]
+# python controller/evaluate.py [suite=full] [control=paper] [checkpoint=...] [flows=[...]] [seeds=[...]]
+#                               [duration=...] [policies=[...]] [out_dir=...] [gui=true] [hydra/launcher=ray]
 # The paper's closed-loop experiment (paper, Simulation; README, 3.): on identical traffic (same flow, same seed), the ego is
 # driven by SUMO's own driver (sumo), by MPC + frozen-time prediction and by MPC + CS-LSTM prediction.
 # Episodes are (flow, seed) pairs, run in parallel through Hydra's multirun (joblib launcher here; the
@@ -12,7 +12,7 @@ defaults:
   - flow@flow_defs.mixed: mixed
   - controller/vehicle@vehicle
   - controller/decision@decision
-  - controller/control@control
+  - control: time_gap           # conf/control: time_gap (hinge at d0 + t_h u, Table I) or paper (d_safe = 3b); README 3.
   - predictor@predictors.frozen_time: frozen_time
   - predictor@predictors.cslstm: cslstm
   - sumo: default
@@ -68,6 +68,7 @@ perception:
   perception_range: 110.0   # m: "vehicles within 110 m" (paper, Future State Prediction)
   history_frames: 30        # "the most recent 30 frames" (+ the current one), 3 s (paper, Future State Prediction)
   track_range: 160.0        # m
+  include_ego: true         # the ego is in the predictors' scene (false: the ablation without it, README 3.)
 
 loop:
   _target_: controller.loop.episode.LoopParams
@@ -76,6 +77,17 @@ loop:
   cut_in_window_s: 1.0
   context_range: 160.0
   score_horizons_frames: [10, 50]   # the predictor's error inside the loop, 1 s and 5 s ahead (results: prediction_rmse_*)
+  hard_brake_mps2: 3.0              # m/s^2: decelerations beyond this count as hard brakes (hard_brakes, imposed_hard_brakes)
+  lane_change_rear_window_s: 3.0    # s: the new follower after each ego lane change (rear_min_*_after_lc_*)
+
+report:             # paired statistics of the policies on identical traffic (results.json "paired", README 3.)
+  _target_: controller.experiment.paired.PairedParams
+  pairs: [[cslstm, frozen_time], [frozen_time, sumo]]   # per-episode differences A - B (same flow and seed)
+  metrics: null           # the summary metrics to pair, e.g. [mean_speed_mps,lane_changes]; null: every one
+  confidence_level: 0.95  # of the bootstrap interval of the mean difference ("ci95")
+  n_resamples: 9999       # scipy.stats.bootstrap resamples
+  random_state: 0         # the bootstrap's seed: the same interval on every run
+  method: BCa             # scipy.stats.bootstrap's interval (the percentile interval where BCa is undefined)
 
 clips:              # the scenes around each ego lane change, kept for the animation (controller/loop/clips.py)
   _target_: controller.loop.clips.ClipParams

@@ -250,6 +250,26 @@ def test_train_exports_a_sidecar_with_test_metrics(tmp_path, synth):
     )
     assert json.loads((tmp_path / "ev" / "metrics.json").read_text())["rmse_m"] == res["rmse_m"]
     assert res["rmse_m"]["cslstm"] == pytest.approx(t["rmse_m"]["cslstm"], rel=1e-4)
+    for axis, m in res["maneuvers"].items():  # base rates and confusion matrix beside each accuracy
+        conf = np.array(m["confusion"])
+        assert conf.sum() == res["n_samples"] and conf.shape == (len(m["classes"]),) * 2
+        assert m["accuracy"] == pytest.approx(res["maneuver_accuracy"][axis])
+        assert m["accuracy"] == pytest.approx(np.trace(conf) / conf.sum())
+        assert (
+            m["base_rate"] == pytest.approx(list(conf.sum(1) / conf.sum()))
+            and max(m["base_rate"]) == m["majority_accuracy"]
+        )
+    assert len(res["nll"]["cslstm_most_likely"]) == 5
+    from cslstm.analysis import run as analyse  # the README's error analysis on the same export and split
+
+    a = analyse(
+        compose_config(
+            "cslstm_analysis", [f"checkpoint={pt}", f"data.root={synth}", f"out_dir={tmp_path / 'ev'}"]
+        )
+    )
+    assert a["frozen_time_rmse_m"] == pytest.approx(res["rmse_m"]["frozen_time"][-1], rel=1e-9)
+    assert 0 <= a["calm_share"] <= 1 and 0 <= a["calm_share_of_frozen_time_squared_error"] <= 1
+    assert a["calm_rmse_share_m"] <= a["frozen_time_rmse_m"] and a["median_error_m"]["cslstm"] > 0
     assert (tmp_path / "ev" / "fig3_longitudinal.png").exists()
     # a checkpoint of another shape: the NGSIM grid's data config
     with pytest.raises(CheckpointError, match="cslstm.pt' was trained on grid"):

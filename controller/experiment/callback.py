@@ -20,7 +20,13 @@ from hydra.experimental.callback import Callback
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 
-from controller.experiment.config import EvaluationError, episode_name, evaluation_road, validate
+from controller.experiment.config import (
+    EvaluationError,
+    episode_name,
+    evaluation_road,
+    paired_params,
+    validate,
+)
 from controller.experiment.report import aggregate
 from controller.experiment.run import RunError, finish_run, start_run
 from controller.experiment.workers import bind_local_workers
@@ -86,4 +92,5 @@ class ReportCallback(Callback):
             ego_size=(float(config.ego.length), float(config.ego.width)),
             run=self.run,
             animation=instantiate(config.animation),
+            paired=paired_params(config),
         )

@@ -30,6 +30,7 @@ from controller.experiment.config import (
     episode_name,
     evaluation_road,
     make_driver_factory,
+    paired_params,
     parallel_jobs,
     warmup_time,
 )
@@ -175,7 +176,7 @@ def run_job(cfg: DictConfig) -> dict | None:
         )
         print(f"[{done}/{total} episodes] {name}: {speeds}", flush=True)
     try:
-        aggregate(out_dir, list(cfg.policies), plots=False, quiet=True, run=run)
+        aggregate(out_dir, list(cfg.policies), plots=False, quiet=True, run=run, paired=paired_params(cfg))
     except Exception as exc:  # noqa: BLE001 - the final callback aggregates again
         log.warning("interim aggregation failed: %s", exc)
     return record
