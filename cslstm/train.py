@@ -136,29 +136,14 @@ def load_best(module, trainer) -> dict:
     }
 
 
-def evaluate_test(cfg: DictConfig, dm, net) -> dict:
-    """The test split's table (:func:`cslstm.metrics.evaluate_split`) of ``net``."""
-    dm.prepare("test")
+def evaluate_on(cfg: DictConfig, dm, net, split: str) -> dict:
+    """The table of ``net`` against frozen time on ``split`` (:func:`cslstm.metrics.evaluate_split`):
+    the test split's for the sidecar, the validation split's for the export decision."""
+    dm.prepare(split)
     d = cfg.data
     return metrics.evaluate_split(
         net,
-        dm.splits["test"],
-        horizons_s=tuple(cfg.horizons_s),
-        frame_rate_hz=float(d.frame_rate_hz),
-        t_h=int(d.t_h),
-        t_f=int(d.t_f),
-        d_s=int(d.d_s),
-        length_to_m=dm.length_to_m,
-        batch_size=int(d.eval_batch_size),
-    )
-
-
-def evaluate_val(cfg: DictConfig, dm, net) -> dict:
-    """The validation split's table of ``net`` against frozen time (what the export decision uses)."""
-    d = cfg.data
-    return metrics.evaluate_split(
-        net,
-        dm.splits["val"],
+        dm.splits[split],
         horizons_s=tuple(cfg.horizons_s),
         frame_rate_hz=float(d.frame_rate_hz),
         t_h=int(d.t_h),
@@ -226,11 +211,11 @@ def run(cfg: DictConfig, extra_callbacks: tuple = ()) -> dict | None:
     outcome = load_best(module, trainer)
     outcome |= {"train_samples": len(dm.splits["train"]), "val_samples": len(dm.splits["val"])}
     net = module.net.eval().cpu()
-    test = evaluate_test(cfg, dm, net)
+    test = evaluate_on(cfg, dm, net, "test")
     print(metrics.table(test))
     sidecar = export.build_sidecar(cfg, inputs, dataset_meta=dm.meta, run=outcome, test_metrics=test)
     if cfg.export:
-        _, line = export_model(cfg, net, sidecar, evaluate_val(cfg, dm, net))
+        _, line = export_model(cfg, net, sidecar, evaluate_on(cfg, dm, net, "val"))
         print(f"{line}; best epoch {outcome['best_epoch']}")
     return sidecar
 
