@@ -1,6 +1,6 @@
 """The recording job behind ``datagen/record.py``: every input checked into one :class:`RecordJob` before
 SUMO starts, the flows simulated in parallel processes (each into its tables), the tables split by
-vehicle, and the dataset written whole with its ``meta.json`` (:mod:`datagen.writer`)."""
+time (:mod:`datagen.tables`), and the dataset written whole with its ``meta.json`` (:mod:`datagen.writer`)."""
 
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ from datagen.perturbations import Perturbations
 from datagen.road import Road
 from datagen.scenario import Flow, SumoOptions, sumo_version
 from datagen.simulate import record_flow
-from datagen.tables import FlowTables, SampleSpec, flow_tables, split_tables
+from datagen.tables import FlowTables, SampleSpec, flow_tables, split_meta, split_tables
 from datagen.writer import write_dataset
 
 RUNTIME_KEYS = ("out_dir", "gui", "workers", "progress")
@@ -224,33 +224,32 @@ def class_counts(traj: np.ndarray) -> dict:
     return {"lat": lat_counts, "lon": lon_counts}
 
 
-def build_meta(job: RecordJob, cfg: DictConfig, splits: dict[str, SplitData], stats: list[dict]) -> dict:
-    """meta.json's description of the dataset (the writer adds the file entries): units, coordinates,
-    every spec, per-flow and per-split counts and the resolved config (less :data:`RUNTIME_KEYS`)."""
-    config = OmegaConf.to_container(cfg, resolve=True)
-    for k in RUNTIME_KEYS:
-        config.pop(k, None)
+def describe_dataset(
+    road: Road,
+    grid: GridSpec,
+    labels: LabelSpec,
+    samples: SampleSpec,
+    frame_rate_hz: float,
+    flows: list[FlowTables],
+    splits: dict[str, SplitData],
+) -> dict:
+    """The part of meta.json every dataset of the recorder's tables has (the recorder's and the closed
+    loop's export): units, coordinates, columns, every spec, the split rule and per-split counts."""
     return {
-        "seed": job.seed,
-        "sumo_version": sumo_version(),
         "units": {"length": "m", "time": "s", "speed": "m/s"},
-        "frame_rate_hz": round(1.0 / job.sumo.step_length, 6),
+        "frame_rate_hz": round(frame_rate_hz, 6),
         "coordinates": {
             "localX": "lateral position y (m), left positive; lane centers "
-            + ", ".join(f"{job.road.lane_center(i):.2f}" for i in range(job.road.n_lanes)),
+            + ", ".join(f"{road.lane_center(i):.2f}" for i in range(road.n_lanes)),
             "localY": "longitudinal position x of the front bumper (m)",
             "laneId": "SUMO lane index, 0 = rightmost, grows to the left",
         },
-        "traj_columns": [*TRAJ_COLUMNS, *(f"grid_{k}" for k in range(job.grid.size))],
-        "grid": asdict(job.grid),
-        "perturbations": asdict(job.perturbations),
-        "labels": asdict(job.labels),
-        "samples": {**asdict(job.samples), "split": list(job.samples.split)},
-        "road": asdict(job.road),
-        "datasets": [
-            {"dsId": i + 1, "flow": f.name, **{k: v for k, v in st.items() if not k.endswith("_s")}}
-            for i, (f, st) in enumerate(zip(job.flows, stats, strict=True))
-        ],
+        "traj_columns": [*TRAJ_COLUMNS, *(f"grid_{k}" for k in range(grid.size))],
+        "grid": asdict(grid),
+        "labels": asdict(labels),
+        "samples": {**asdict(samples), "split": list(samples.split)},
+        "split": split_meta(flows, samples),
+        "road": asdict(road),
         "counts": {
             s: {
                 "rows": int(len(d.traj)),
@@ -260,6 +259,29 @@ def build_meta(job: RecordJob, cfg: DictConfig, splits: dict[str, SplitData], st
             }
             for s, d in splits.items()
         },
+    }
+
+
+def build_meta(
+    job: RecordJob, cfg: DictConfig, flows: list[FlowTables], splits: dict[str, SplitData], stats: list[dict]
+) -> dict:
+    """meta.json's description of the dataset (the writer adds the file entries): :func:`describe_dataset`,
+    the seed, SUMO's version, the perturbations, per-flow counts and the resolved config (less
+    :data:`RUNTIME_KEYS`)."""
+    config = OmegaConf.to_container(cfg, resolve=True)
+    for k in RUNTIME_KEYS:
+        config.pop(k, None)
+    return {
+        "seed": job.seed,
+        "sumo_version": sumo_version(),
+        **describe_dataset(
+            job.road, job.grid, job.labels, job.samples, 1.0 / job.sumo.step_length, flows, splits
+        ),
+        "perturbations": asdict(job.perturbations),
+        "datasets": [
+            {"dsId": i + 1, "flow": f.name, **{k: v for k, v in st.items() if not k.endswith("_s")}}
+            for i, (f, st) in enumerate(zip(job.flows, stats, strict=True))
+        ],
         "config": config,
     }
 
@@ -289,7 +311,7 @@ def record(cfg: DictConfig) -> dict:
     job = parse_job(cfg)
     t0 = time.perf_counter()
     tables, stats = simulate_flows(job)
-    splits = split_tables(tables, job.samples, job.seed)
-    meta = write_dataset(job.out_dir, job.fmt, splits, build_meta(job, cfg, splits, stats))
+    splits = split_tables(tables, job.samples)
+    meta = write_dataset(job.out_dir, job.fmt, splits, build_meta(job, cfg, tables, splits, stats))
     print(summary(meta, job.out_dir, time.perf_counter() - t0))
     return meta

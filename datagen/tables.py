@@ -1,5 +1,10 @@
 """From a flow's recording to the NGSIM-style ``traj`` / ``tracks`` tables (:mod:`datagen.dataset`):
-tracks, maneuver labels, anchor rows with their social grids, and the train/val/test split by vehicle."""
+tracks, maneuver labels, anchor rows with their social grids, and the train/val/test split by time.
+
+The split (:func:`split_by_entry`) cuts each flow's vehicles, in the order they entered the recorded
+road, into contiguous blocks of 70/10/20 % (the reference preprocessing's vehicle-id thresholds: NGSIM's
+ids grow with entry time): a test vehicle shares no platoon or slow-down with training vehicles except
+at the two block boundaries, where a random permutation of vehicles would mix them throughout."""
 
 from __future__ import annotations
 
@@ -25,7 +30,7 @@ class SampleSpec:
     anchor_stride: int = 10
     """Anchor rows only at frames divisible by this (10: one per vehicle and second)."""
     split: tuple[float, float, float] = (0.7, 0.1, 0.2)
-    """Train, val and test fractions of each flow's vehicles."""
+    """Train, val and test fractions of each flow's vehicles, in the order of their entry (by time)."""
 
 
 @dataclass
@@ -108,29 +113,54 @@ def flow_tables(
     return FlowTables(ds_id, traj, tracks, n_vehicles=len(starts), dropped_vehicles=dropped)
 
 
-def split_vehicles(
-    veh_ids: np.ndarray, fractions: tuple[float, float, float], seed: int
+SPLIT_RULE = (
+    "by time: per flow (dsId), the vehicles sorted by their first recorded frame (then vehId) and cut into "
+    "contiguous blocks of samples.split (train, val, test); each split's tracks also hold every neighbour its "
+    "grids name"
+)
+"""meta.json's ``split.rule``."""
+
+
+def split_by_entry(
+    veh_ids: np.ndarray, first_frames: np.ndarray, fractions: tuple[float, float, float]
 ) -> dict[str, np.ndarray]:
-    """Disjoint train/val/test sets of vehicle ids: a seeded permutation cut at ``fractions``."""
-    ids = np.sort(np.unique(veh_ids))
-    perm = np.random.default_rng(seed).permutation(ids)
+    """Disjoint train/val/test sets of vehicle ids: sorted by entry frame (then id), cut at ``fractions``
+    (:data:`SPLIT_RULE`). Deterministic: no random draw."""
+    veh_ids = np.asarray(veh_ids, dtype=np.int64)
+    order = np.lexsort((veh_ids, np.asarray(first_frames, dtype=np.int64)))
+    ids = veh_ids[order]
     n_train = int(round(fractions[0] * len(ids)))
-    n_val = int(round(fractions[1] * len(ids)))
+    n_val = int(round((fractions[0] + fractions[1]) * len(ids))) - n_train
     return {
-        "train": np.sort(perm[:n_train]),
-        "val": np.sort(perm[n_train : n_train + n_val]),
-        "test": np.sort(perm[n_train + n_val :]),
+        "train": np.sort(ids[:n_train]),
+        "val": np.sort(ids[n_train : n_train + n_val]),
+        "test": np.sort(ids[n_train + n_val :]),
     }
 
 
-def split_tables(flows: list[FlowTables], samples: SampleSpec, seed: int) -> dict[str, SplitData]:
-    """Split every flow by vehicle and gather each split's rows and the tracks they need: the targets'
-    own and every neighbour its grids name, whatever split that neighbour's own rows are in."""
+def flow_split(ft: FlowTables, samples: SampleSpec) -> tuple[dict[str, np.ndarray], dict[str, list[int]]]:
+    """One flow's vehicle sets (:func:`split_by_entry`) and each set's range of entry frames
+    ``[first, last]`` (meta.json's ``split.entry_frames``)."""
+    keys = list(ft.tracks)
+    vehicles = np.array([veh for (_, veh) in keys], dtype=np.int64)
+    entry = np.array([int(ft.tracks[k][0, 0]) for k in keys], dtype=np.int64)
+    sets = split_by_entry(vehicles, entry, samples.split)
+    first = dict(zip(vehicles.tolist(), entry.tolist(), strict=True))
+    ranges = {
+        name: [min(first[int(v)] for v in ids), max(first[int(v)] for v in ids)] if len(ids) else []
+        for name, ids in sets.items()
+    }
+    return sets, ranges
+
+
+def split_tables(flows: list[FlowTables], samples: SampleSpec) -> dict[str, SplitData]:
+    """Split every flow by time (:func:`split_by_entry`) and gather each split's rows and the tracks they
+    need: the targets' own and every neighbour its grids name, whatever split that neighbour's own rows
+    are in."""
     out = {}
     parts: dict[str, list[tuple[np.ndarray, dict]]] = {"train": [], "val": [], "test": []}
     for ft in flows:
-        vehicles = np.array([veh for (_, veh) in ft.tracks], dtype=np.int64)
-        sets = split_vehicles(vehicles, samples.split, seed * 1000 + ft.ds_id)
+        sets, _ = flow_split(ft, samples)
         for name, ids in sets.items():
             rows = ft.traj[np.isin(ft.traj[:, 1].astype(np.int64), ids)]
             needed = np.union1d(rows[:, 1], rows[:, N_TRAJ_META:].ravel()).astype(np.int64)
@@ -143,3 +173,12 @@ def split_tables(flows: list[FlowTables], samples: SampleSpec, seed: int) -> dic
             tracks.update(t)
         out[name] = SplitData(traj, Tracks.from_dict(tracks))
     return out
+
+
+def split_meta(flows: list[FlowTables], samples: SampleSpec) -> dict:
+    """meta.json's ``split``: the rule, the fractions and per dsId each split's entry frames."""
+    return {
+        "rule": SPLIT_RULE,
+        "fractions": list(samples.split),
+        "entry_frames": {str(ft.ds_id): flow_split(ft, samples)[1] for ft in flows},
+    }

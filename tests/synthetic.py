@@ -75,7 +75,7 @@ def sumo_like(
     )
     samples = SampleSpec(history_frames=30, min_future_frames=1, anchor_stride=anchor_stride)
     ft = flow_tables(rec, 1, road, GridSpec(), LabelSpec(), samples)
-    return split_tables([ft], samples, seed)
+    return split_tables([ft], samples)
 
 
 def ngsim_like(
@@ -123,7 +123,7 @@ def ngsim_like(
     traj = np.vstack(rows)
     traj = traj[np.lexsort((traj[:, 2], traj[:, 1]))]
     ft = FlowTables(1, traj, tracks, n_vehicles=len(tracks), dropped_vehicles=0)
-    return split_tables([ft], SampleSpec(anchor_stride=anchor_stride), seed)
+    return split_tables([ft], SampleSpec(anchor_stride=anchor_stride))
 
 
 def write_dataset(

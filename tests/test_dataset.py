@@ -3,7 +3,7 @@ import pytest
 from scipy.io import loadmat
 
 from datagen.dataset import DatasetError, SplitData, Tracks, load_split, split_path, write_split
-from datagen.tables import FlowTables, SampleSpec, split_tables, split_vehicles
+from datagen.tables import FlowTables, SampleSpec, split_by_entry, split_meta, split_tables
 
 
 def _tiny_split(grid_cells=3):
@@ -59,20 +59,38 @@ def test_missing_and_corrupt_files_give_one_line_errors(tmp_path):
     assert "\n" not in str(exc.value)
 
 
-def test_split_is_disjoint_and_keeps_cross_split_neighbours():
+def test_time_split_is_disjoint_contiguous_in_entry_time_and_deterministic():
     rng = np.random.default_rng(0)
-    sets = split_vehicles(np.arange(1, 101), (0.7, 0.1, 0.2), seed=3)
+    ids = rng.permutation(np.arange(1, 101))  # ids not in entry order
+    entry = rng.integers(0, 5000, size=100)
+    sets = split_by_entry(ids, entry, (0.7, 0.1, 0.2))
     assert [len(sets[s]) for s in ("train", "val", "test")] == [70, 10, 20]
     assert not set(sets["train"]) & set(sets["val"]) and not set(sets["train"]) & set(sets["test"])
     assert not set(sets["val"]) & set(sets["test"])
-    # Every vehicle's row names its neighbour id+1 (wrapping): neighbours cross the split boundary.
+    assert set(np.concatenate(list(sets.values()))) == set(ids)
+    first = dict(zip(ids.tolist(), entry.tolist(), strict=True))
+    span = {s: [first[v] for v in sets[s]] for s in sets}
+    assert max(span["train"]) <= min(span["val"]) and max(span["val"]) <= min(span["test"])
+    again = split_by_entry(ids[::-1].copy(), entry[::-1].copy(), (0.7, 0.1, 0.2))  # no random draw
+    for s in sets:
+        np.testing.assert_array_equal(sets[s], again[s])
+
+
+def test_split_keeps_cross_split_neighbours_and_records_its_rule():
+    # Vehicle v enters at frame 10 * (101 - v): the highest ids came first. Every vehicle's row names its
+    # neighbour id+1 (wrapping): neighbours cross the split boundary.
     n, g = 100, 3
-    tracks = {(1, v): np.vstack([np.arange(100), np.zeros(100), np.arange(100.0)]) for v in range(1, n + 1)}
+    tracks = {
+        (1, v): np.vstack([np.arange(100) + 10 * (n + 1 - v), np.zeros(100), np.arange(100.0)])
+        for v in range(1, n + 1)
+    }
     traj = np.zeros((n, 8 + 3 * g))
     traj[:, 0], traj[:, 1], traj[:, 2] = 1, np.arange(1, n + 1), 50
     traj[:, 8 + 4] = np.arange(1, n + 1) % n + 1
     ft = FlowTables(1, traj, tracks, n_vehicles=n, dropped_vehicles=0)
-    splits = split_tables([ft], SampleSpec(), seed=3)
+    splits = split_tables([ft], SampleSpec())
+    assert sorted(splits["train"].traj[:, 1].astype(int)) == list(range(31, 101))  # the first 70 to enter
+    assert sorted(splits["test"].traj[:, 1].astype(int)) == list(range(1, 21))
     seen = set()
     for data in splits.values():
         own = set(data.traj[:, 1].astype(int))
@@ -80,5 +98,7 @@ def test_split_is_disjoint_and_keeps_cross_split_neighbours():
         seen |= own
         for nbr in data.traj[:, 8 + 4].astype(int):
             assert data.tracks.get(1, nbr) is not None  # the neighbour's track is there, whatever its split
-        assert rng is not None
     assert len(seen) == n
+    meta = split_meta([ft], SampleSpec())
+    assert meta["rule"].startswith("by time") and meta["fractions"] == [0.7, 0.1, 0.2]
+    assert meta["entry_frames"]["1"] == {"train": [10, 700], "val": [710, 800], "test": [810, 1000]}

@@ -58,12 +58,19 @@ def test_short_recording_has_sane_values(recorded_dataset):
         assert nb is not None and np.any(nb[0] == traj[r, 2])
 
 
-def test_splits_disjoint_by_vehicle(recorded_dataset):
-    own = {
-        s: {tuple(k) for k in load_split(recorded_dataset, s).traj[:, :2].astype(int)}
-        for s in ("train", "val", "test")
-    }
+def test_splits_disjoint_by_vehicle_and_by_entry_time(recorded_dataset):
+    splits = {s: load_split(recorded_dataset, s) for s in ("train", "val", "test")}
+    own = {s: {tuple(k) for k in d.traj[:, :2].astype(int)} for s, d in splits.items()}
     assert not own["train"] & own["val"] and not own["train"] & own["test"] and not own["val"] & own["test"]
+    meta = load_meta(recorded_dataset)
+    assert meta["split"]["rule"].startswith("by time")
+    for ds_id in (1, 2):  # each flow's vehicles: train entered first, then val, then test
+        entry = {
+            s: [int(d.tracks.get(ds, v)[0, 0]) for ds, v in own[s] if ds == ds_id] for s, d in splits.items()
+        }
+        assert max(entry["train"]) <= min(entry["val"]) and max(entry["val"]) <= min(entry["test"])
+        rec = meta["split"]["entry_frames"][str(ds_id)]
+        assert rec["train"][0] <= min(entry["train"]) and max(entry["test"]) <= rec["test"][1]
 
 
 def test_same_seed_same_bytes_and_mat_format(tmp_path, recorded_dataset):

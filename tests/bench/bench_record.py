@@ -68,8 +68,8 @@ def main() -> None:
             rec = record_flow(**kw)
             sim.append(time.perf_counter() - t0)
             tables = flow_tables(rec, 1, job.road, job.grid, job.labels, job.samples)
-            splits = split_tables([tables], job.samples, job.seed)
-            write_dataset(job.out_dir, job.fmt, splits, build_meta(job, cfg, splits, [{"vehicles": 0}]))
+            splits = split_tables([tables], job.samples)
+            write_dataset(job.out_dir, job.fmt, splits, build_meta(job, cfg, [tables], splits, [{"vehicles": 0}]))
             full.append(time.perf_counter() - t0)
             rows = len(tables.traj)
         result = {
