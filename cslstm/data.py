@@ -7,15 +7,23 @@ A batch is then pure fancy indexing into one ``(total, 2)`` array of positions
 (:meth:`TrajectoryBatches.__getitem__` takes a whole array of sample ids), and the sampler yields whole
 batches, so the DataLoader's collate has nothing to do.
 
-Samples follow the reference (Deo & Trivedi's ``ngsimDataset``): history = frames ``t - t_h .. t`` every
-``d_s`` frames (``t_h / d_s + 1`` points), future = frames ``t + d_s .. t + t_f`` every ``d_s`` (cut at the
-track's end; a mask marks the valid points), both relative to the target's position at ``t``; a
-neighbour is used when its track covers ``t - t_h .. t`` (a neighbour without full history is dropped,
-as there). Rows whose target lacks ``t_h`` frames of history or ``d_s`` frames of future are skipped.
+Samples follow the reference (Deo & Trivedi's ``ngsimDataset``): history = ``t_h / d_s + 1`` points
+(:func:`cslstm.model.history_offsets`: frames ``t - t_h .. t`` every ``d_s``, or with ``last_step = 1`` the
+last point 0.1 s before ``t`` and every ``d_s`` before that), future = frames ``t + d_s .. t + t_f`` every
+``d_s`` (cut at the track's end; a mask marks the valid points), both relative to the target's position
+at ``t``. Rows whose target lacks ``t_h`` frames of history or ``d_s`` frames of future are skipped.
+
+Partial histories (project's choice; the reference drops a neighbour without full history): a neighbour
+is used when its track covers ``t - min_history .. t`` (``min_history = t_h``: the reference), and its
+points before its first frame are NaN, which the model pads (:meth:`cslstm.model.CSLSTM.fill_history`),
+as the closed loop's predictor passes a vehicle that appeared less than ``t_h`` frames ago. In the
+training split a seeded share ``partial_share`` of the samples also has its target's history cut to
+``U{min_history .. t_h - 1}`` frames, so that the model learns from the short histories it meets there.
 """
 
 from __future__ import annotations
 
+import hashlib
 import logging
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -26,11 +34,13 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
+from cslstm.model import history_offsets
 from datagen.dataset import (
     N_TRAJ_META,
     UNIT_TO_M,
     DatasetError,
     SplitData,
+    Tracks,
     detect_format,
     load_meta,
     load_split,
@@ -42,11 +52,14 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class Windows:
-    """Sample geometry in frames."""
+    """Sample geometry in frames: ``last_step`` 0 means ``d_s`` (the reference's layout), ``min_history`` 0
+    means ``t_h`` (full histories only, the reference)."""
 
     t_h: int = 30
     t_f: int = 50
     d_s: int = 2
+    last_step: int = 0
+    min_history: int = 0
 
     def __post_init__(self) -> None:
         if self.d_s < 1 or self.t_h < self.d_s or self.t_f < self.d_s:
@@ -55,6 +68,15 @@ class Windows:
             )
         if self.t_h % self.d_s or self.t_f % self.d_s:
             raise ValueError(f"t_h={self.t_h} and t_f={self.t_f} must be multiples of d_s={self.d_s}")
+        object.__setattr__(self, "last_step", int(self.last_step) or self.d_s)
+        object.__setattr__(self, "min_history", int(self.min_history) or self.t_h)
+        if not 1 <= self.last_step <= self.d_s:
+            raise ValueError(f"last_step={self.last_step} must be 1 .. d_s={self.d_s} frames")
+        if not self.last_step <= self.min_history <= self.t_h:
+            raise ValueError(
+                f"min_history={self.min_history} must be last_step={self.last_step} .. t_h={self.t_h} frames "
+                "(the last two history points are always observed)"
+            )
 
     @property
     def hist_len(self) -> int:
@@ -66,7 +88,7 @@ class Windows:
 
     @property
     def hist_offsets(self) -> np.ndarray:
-        return np.arange(-self.t_h, 1, self.d_s, dtype=np.int64)
+        return np.array(history_offsets(self.t_h, self.d_s, self.last_step), dtype=np.int64)
 
     @property
     def fut_offsets(self) -> np.ndarray:
@@ -82,9 +104,11 @@ class SampleIndex:
     last_col: np.ndarray  # (S,) data column of the track's last frame
     lat: np.ndarray  # (S,) 0 keep, 1 left, 2 right
     lon: np.ndarray  # (S,) 0 normal, 1 braking
+    hist_frames: np.ndarray  # (S,) frames of the target's history before the anchor that are observed
     nbr_ptr: np.ndarray  # (S + 1,) CSR pointers into nbr_col / nbr_cell
     nbr_col: np.ndarray  # (P,) data column of the neighbour at the anchor frame
     nbr_cell: np.ndarray  # (P,) flat grid index
+    nbr_frames: np.ndarray  # (P,) frames of the neighbour's history before the anchor (at most t_h)
     n_dropped_rows: int = 0
     n_missing_nbrs: int = 0
     n_short_nbrs: int = 0
@@ -131,16 +155,17 @@ def build_index(split: SplitData, win: Windows, grid_cells: int, path: str = "")
     keep = ok & (off >= win.t_h) & (col + win.d_s <= last_col)
     rows = np.flatnonzero(keep)
     n_dropped = int(len(traj) - len(rows))
-    # Neighbours of the kept rows: grid cells with an id, their track present and covering t - t_h .. t.
+    # Neighbours of the kept rows: grid cells with an id, their track present and covering
+    # t - min_history .. t.
     grid = traj[rows, N_TRAJ_META:]
     r, cell = np.nonzero(grid > 0)
     nid = grid[r, cell].astype(np.int64)
     nj = tracks.find(ds[rows][r], nid)
     n_missing = int(np.sum(nj < 0))
     nok, ncol, noff = anchor(nj, frame[rows][r])
-    usable = nok & (noff >= win.t_h)
+    usable = nok & (noff >= win.min_history)
     n_short = int(np.sum((nj >= 0) & ~usable))
-    r, cell, ncol = r[usable], cell[usable], ncol[usable]
+    r, cell, ncol, noff = r[usable], cell[usable], ncol[usable], noff[usable]
     ptr = np.searchsorted(r, np.arange(len(rows) + 1)).astype(np.int64)
     return SampleIndex(
         rows=rows,
@@ -148,13 +173,28 @@ def build_index(split: SplitData, win: Windows, grid_cells: int, path: str = "")
         last_col=last_col[rows],
         lat=lat[rows],
         lon=lon[rows],
+        hist_frames=np.minimum(off[rows], win.t_h).astype(np.int64),
         nbr_ptr=ptr,
         nbr_col=ncol.astype(np.int64),
         nbr_cell=cell.astype(np.int64),
+        nbr_frames=np.minimum(noff, win.t_h).astype(np.int64),
         n_dropped_rows=n_dropped,
         n_missing_nbrs=n_missing,
         n_short_nbrs=n_short,
     )
+
+
+def partial_history_frames(full: np.ndarray, win: Windows, share: float, seed: int) -> np.ndarray:
+    """Observed history frames per sample after cutting a seeded ``share`` of them to
+    ``U{min_history .. t_h - 1}`` frames (``full``: the frames each sample has)."""
+    out = np.array(full, dtype=np.int64)
+    if share <= 0 or win.min_history >= win.t_h or len(out) == 0:
+        return out
+    rng = np.random.default_rng(seed)
+    cut = rng.random(len(out)) < share
+    frames = rng.integers(win.min_history, win.t_h, size=len(out))
+    out[cut] = np.minimum(out[cut], frames[cut])
+    return out
 
 
 class TrajectoryBatches(Dataset):
@@ -162,11 +202,22 @@ class TrajectoryBatches(Dataset):
 
     ``hist (T_h', B, 2)``, ``nbrs (T_h', N, 2)``, ``nbr_batch (N,)``, ``nbr_cell (N,)``, ``fut (T_f', B, 2)``,
     ``fut_mask (T_f', B)``, ``lat (B,)``, ``lon (B,)``, ``idx (B,)`` (sample ids); positions relative to the
-    target's current one, float32."""
+    target's current one, float32, NaN at history points before a track's first frame (partial histories,
+    see the module docstring). ``partial_share`` / ``seed``: the share of samples whose target history is
+    cut (:func:`partial_history_frames`; 0 for the validation and test splits)."""
 
-    def __init__(self, split: SplitData, win: Windows, grid_cells: int, path: str = "") -> None:
+    def __init__(
+        self,
+        split: SplitData,
+        win: Windows,
+        grid_cells: int,
+        path: str = "",
+        partial_share: float = 0.0,
+        seed: int = 0,
+    ) -> None:
         self.win = win
         self.index = build_index(split, win, grid_cells, path)
+        self.index.hist_frames = partial_history_frames(self.index.hist_frames, win, partial_share, seed)
         self.traj = split.traj
         self.xy = np.ascontiguousarray(split.tracks.data[1:3].T)  # (total, 2) float64
         self._hoff = win.hist_offsets
@@ -190,14 +241,13 @@ class TrajectoryBatches(Dataset):
         ix = self.index
         col = ix.col[ids]
         ref = self.xy[col]  # (B, 2)
-        hist = self.xy[col[:, None] + self._hoff[None, :]] - ref[:, None, :]  # (B, T_h', 2)
+        hist = self.history(col, ix.hist_frames[ids]) - ref[:, None, :]  # (B, T_h', 2)
         fcol = col[:, None] + self._foff[None, :]
         mask = fcol <= ix.last_col[ids][:, None]
         fut = self.xy[np.minimum(fcol, ix.last_col[ids][:, None])] - ref[:, None, :]
         fut[~mask] = 0.0
         pairs, nb = self.neighbours(ids)
-        ncol = ix.nbr_col[pairs]
-        nbrs = self.xy[ncol[:, None] + self._hoff[None, :]] - ref[nb][:, None, :]
+        nbrs = self.history(ix.nbr_col[pairs], ix.nbr_frames[pairs]) - ref[nb][:, None, :]
         f32 = np.float32
         return {
             "hist": torch.from_numpy(np.ascontiguousarray(hist.transpose(1, 0, 2), dtype=f32)),
@@ -210,6 +260,15 @@ class TrajectoryBatches(Dataset):
             "lon": torch.from_numpy(ix.lon[ids]),
             "idx": torch.from_numpy(ids),
         }
+
+    def history(self, col: np.ndarray, frames: np.ndarray) -> np.ndarray:
+        """Absolute history points ``(n, T_h', 2)`` of the tracks at data columns ``col``, NaN at the points
+        more than ``frames`` frames back (before the track's first frame, or cut)."""
+        off = self._hoff[None, :]
+        seen = -off <= frames[:, None]
+        out = self.xy[col[:, None] + np.where(seen, off, 0)]
+        out[~seen] = np.nan
+        return out
 
     def full_rate(self, ids: np.ndarray, t_h: int, t_f: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Absolute 10 Hz windows of samples ``ids``: history ``(B, t_h + 1, 2)`` (frames t - t_h .. t),
@@ -230,10 +289,14 @@ class TrajectoryBatches(Dataset):
         b = self[ids]
         pos = torch.cat([b["hist"], b["nbrs"]], 1).double()
         x = pos.reshape(-1, 2)
-        step = (pos[1:] - pos[:-1]).reshape(-1, 2)
+        x = x[torch.isfinite(x).all(1)]
+        d = pos[1:] - pos[:-1]
+        d[-1] *= self.win.d_s / self.win.last_step  # as the model scales the last displacement
+        step = d.reshape(-1, 2)
+        step = step[torch.isfinite(step).all(1)]
         m = b["fut_mask"].double().unsqueeze(-1)
         fut = b["fut"].double()
-        vel = (b["hist"][-1] - b["hist"][-2]).double()
+        vel = (b["hist"][-1] - b["hist"][-2]).double() * (self.win.d_s / self.win.last_step)
         steps = torch.arange(1, fut.shape[0] + 1, dtype=torch.float64).view(-1, 1, 1)
         res = fut - steps * vel.unsqueeze(0)
         cnt = m.sum().clamp_min(1.0)
@@ -356,18 +419,79 @@ def length_to_m(units: str) -> float:
 
 def windows_from_cfg(cfg) -> Windows:
     try:
-        return Windows(int(cfg.t_h), int(cfg.t_f), int(cfg.d_s))
+        return Windows(int(cfg.t_h), int(cfg.t_f), int(cfg.d_s), int(cfg.last_step), int(cfg.min_history))
     except ValueError as exc:
         raise DatasetError(f"data config: {exc}") from None
 
 
-def load_batches(cfg, split: str) -> TrajectoryBatches:
-    """Load one split of ``cfg.root`` (data config) as batches; one-line ``DatasetError`` on bad input."""
-    root = str(cfg.root)
-    fmt = cfg.get("format") or detect_format(root)
-    path = split_path(root, split, fmt)
-    data = load_split(root, split, fmt)
-    ds = TrajectoryBatches(data, windows_from_cfg(cfg), int(cfg.grid.cells), str(path))
+def data_roots(cfg) -> list[str]:
+    """``data.root``: one dataset folder, or a list of them whose splits are used together (e.g. the
+    recording and a closed-loop export, README, Training data from the closed loop)."""
+    root = cfg.root
+    roots = [str(root)] if isinstance(root, str | Path) else [str(r) for r in root]
+    if not roots:
+        raise DatasetError("data.root is an empty list: give a dataset folder or a list of them")
+    if len(set(roots)) != len(roots):
+        raise DatasetError(f"data.root lists a folder twice: {roots}")
+    return roots
+
+
+def merge_splits(parts: list[SplitData]) -> SplitData:
+    """One split of several datasets: each part's dsIds renumbered after the previous parts' largest."""
+    if len(parts) == 1:
+        return parts[0]
+    trajs, keys, starts, lengths, datas = [], [], [], [], []
+    ds_off, col_off = 0, 0
+    for p in parts:
+        traj = p.traj.copy()
+        traj[:, 0] += ds_off
+        k = p.tracks.keys.copy()
+        k[:, 0] += ds_off
+        trajs.append(traj)
+        keys.append(k)
+        starts.append(p.tracks.start + col_off)
+        lengths.append(p.tracks.length)
+        datas.append(p.tracks.data)
+        ds_off += int(max(p.traj[:, 0].max(initial=0), p.tracks.keys[:, 0].max(initial=0)))
+        col_off += p.tracks.data.shape[1]
+    if len({t.shape[1] for t in trajs}) != 1:
+        raise DatasetError(f"data.root: the datasets have different grids ({[t.shape[1] for t in trajs]} columns)")
+    tracks = Tracks(np.concatenate(keys), np.concatenate(starts), np.concatenate(lengths), np.hstack(datas))
+    return SplitData(np.vstack(trajs), tracks)
+
+
+def load_union(cfg, split: str) -> tuple[SplitData, str]:
+    """One split of every folder of ``data.root`` (:func:`data_roots`) together, and the files' names."""
+    parts, paths = [], []
+    for root in data_roots(cfg):
+        fmt = cfg.get("format") or detect_format(root)
+        paths.append(str(split_path(root, split, fmt)))
+        parts.append(load_split(root, split, fmt))
+    return merge_splits(parts), " + ".join(paths)
+
+
+def check_metas(cfg) -> dict | None:
+    """:func:`check_meta` of every folder of ``data.root``: its meta.json (one folder), None (NGSIM files),
+    or for several the combined ``digest`` (of their digests in order) with each folder's."""
+    roots = data_roots(cfg)
+    metas = [check_meta(r, cfg) for r in roots]
+    if len(roots) == 1:
+        return metas[0]
+    digests = [(m or {}).get("digest") for m in metas]
+    combined = hashlib.sha256("".join(d or "-" for d in digests).encode()).hexdigest()
+    return {
+        "digest": combined,
+        "format": (metas[0] or {}).get("format"),
+        "parts": [{"root": r, "digest": d} for r, d in zip(roots, digests, strict=True)],
+    }
+
+
+def load_batches(cfg, split: str, seed: int = 0) -> TrajectoryBatches:
+    """Load one split of ``cfg.root`` (data config; a folder or a list of them) as batches, the training
+    split with ``cfg.partial_share`` of its samples' histories cut; one-line ``DatasetError`` on bad input."""
+    data, path = load_union(cfg, split)
+    share = float(cfg.partial_share) if split == "train" else 0.0
+    ds = TrajectoryBatches(data, windows_from_cfg(cfg), int(cfg.grid.cells), path, share, seed)
     ix = ds.index
     if len(ds) == 0:
         raise DatasetError(
@@ -375,7 +499,7 @@ def load_batches(cfg, split: str) -> TrajectoryBatches:
         )
     log.info(
         "%s: %d samples (%d rows skipped), %.2f neighbours/sample "
-        "(%d named but without track, %d without full history)",
+        "(%d named but without track, %d with less than min_history frames)",
         path,
         len(ds),
         ix.n_dropped_rows,
@@ -400,10 +524,10 @@ class CSLSTMDataModule(L.LightningDataModule):
     def prepare(self, *splits: str) -> None:
         """Check meta.json and load the given splits (idempotent); call before building the model."""
         if self.meta is None:
-            self.meta = check_meta(str(self.cfg.root), self.cfg)
+            self.meta = check_metas(self.cfg)
         for s in splits:
             if s not in self.splits:
-                self.splits[s] = load_batches(self.cfg, s)
+                self.splits[s] = load_batches(self.cfg, s, self.seed)
 
     def model_inputs(self, residual_cv: bool = True) -> dict:
         """The :class:`cslstm.model.CSLSTM` arguments the data fixes: grid, history/future lengths,
@@ -418,6 +542,7 @@ class CSLSTMDataModule(L.LightningDataModule):
             "hist_len": win.hist_len,
             "fut_len": win.fut_len,
             "d_s": win.d_s,
+            "last_step": win.last_step,
             "sigma_min": float(self.cfg.sigma_min),
             "input_scale": list(norm["input_scale"]),
             "velocity_scale": list(norm["velocity_scale"]),

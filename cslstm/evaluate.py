@@ -23,22 +23,21 @@ from cslstm import export as ex
 from cslstm import metrics
 from cslstm.baselines import frozen_time
 from cslstm.export import CheckpointError
-from datagen.dataset import DatasetError, detect_format, load_split, split_path
+from datagen.dataset import DatasetError
 
 log = logging.getLogger("cslstm.evaluate")
 
 
 def run(cfg: DictConfig) -> dict:
-    from cslstm.data import TrajectoryBatches, Windows, check_meta, length_to_m  # imports lightning
+    from cslstm.data import TrajectoryBatches, Windows, check_metas, length_to_m, load_union  # lightning
 
     model, side = ex.load(str(cfg.checkpoint))
-    root = str(cfg.data.root)
     units = str(cfg.data.units)
     to_m = length_to_m(units)
     ex.check_against(
         side, cfg.checkpoint, grid=cfg.data.grid, frame_rate_hz=float(cfg.data.frame_rate_hz), units=units
     )
-    meta = check_meta(root, cfg.data)
+    meta = check_metas(cfg.data)
     digest = (meta or {}).get("digest")
     if digest and side.get("dataset", {}).get("digest") not in (None, digest):
         log.info(
@@ -47,10 +46,16 @@ def run(cfg: DictConfig) -> dict:
             str(side["dataset"]["digest"])[:12],
             digest[:12],
         )
-    win = Windows(int(side["t_h"]), int(side["t_f"]), int(side["d_s"]))
-    fmt = cfg.data.get("format") or detect_format(root)
-    path = split_path(root, str(cfg.split), fmt)
-    ds = TrajectoryBatches(load_split(root, str(cfg.split), fmt), win, int(cfg.data.grid.cells), str(path))
+    # the sidecar's history layout (absent in older sidecars: the reference's, full histories only)
+    win = Windows(
+        int(side["t_h"]),
+        int(side["t_f"]),
+        int(side["d_s"]),
+        int(side.get("last_step", side["d_s"])),
+        int(side.get("min_history", side["t_h"])),
+    )
+    data, path = load_union(cfg.data, str(cfg.split))
+    ds = TrajectoryBatches(data, win, int(cfg.data.grid.cells), path)
     if len(ds) == 0:
         raise DatasetError(f"'{path}': no usable samples")
     rate = float(side["frame_rate_hz"])
@@ -68,11 +73,17 @@ def run(cfg: DictConfig) -> dict:
         batch_size=int(cfg.data.eval_batch_size),
     )
     res["checkpoint"] = str(cfg.checkpoint)
-    res["dataset"] = {"root": root, "split": str(cfg.split), "digest": digest}
+    root = cfg.data.root
+    res["dataset"] = {
+        "root": str(root) if isinstance(root, str) else [str(r) for r in root],
+        "split": str(cfg.split),
+        "digest": digest,
+    }
     out = Path(str(cfg.out_dir))
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").write_text(json.dumps(res, indent=2) + "\n")
     print(metrics.table(res))
+    print(metrics.axis_table(res))
     print(f"wrote {out / 'metrics.json'}")
     if cfg.plot and int(cfg.n_plot) > 0:
         fig = plot_cases(model, ds, win, rate, vf, int(cfg.n_plot), to_m, out / "fig3_longitudinal.png")

@@ -8,7 +8,10 @@ The TorchScript module is :class:`cslstm.model.CSLSTM` scripted:
 - ``predict_modes(hist, nbrs, nbr_batch, nbr_cell) -> (modes (6, T_f', B, 5), lat_prob, lon_prob)``.
 
 ``hist (T_h', B, 2)`` / ``nbrs (T_h', N, 2)``: float32 positions ``[localX, localY]`` in the sidecar's
-units, relative to each target's current position, frames ``t - t_h .. t`` every ``d_s``;
+units, relative to each target's current position, at the frames :func:`cslstm.model.history_offsets`
+gives for the sidecar's ``t_h``, ``d_s`` and ``last_step`` (absent: ``d_s``, frames ``t - t_h .. t`` every
+``d_s``), NaN where a vehicle was not observed (at most all but its last ``min_history`` frames;
+absent: ``t_h``, full histories only);
 ``nbr_batch (N,)`` int64 target of each neighbour, ``nbr_cell (N,)`` int64 its flat grid cell
 (``datagen.grid.social_grid`` layout). Output future points are frames ``t + d_s .. t + t_f``.
 
@@ -61,7 +64,8 @@ IO = {
     "lat_prob (B, 3), lon_prob (B, 2))",
     "predict_modes": "same inputs -> (modes (6, T_f/d_s, B, 5), lat_prob, lon_prob); mode = lon * 3 + lat",
     "positions": "[localX (lateral), localY (longitudinal)] relative to the target's current position; "
-    "history frames t-t_h..t every d_s, future t+d_s..t+t_f",
+    "history frames t, t-last_step, then every d_s further back (T_h/d_s+1 points), NaN where unobserved "
+    "(a vehicle with at least min_history frames); future t+d_s..t+t_f",
 }
 """The sidecar's ``io``: the TorchScript module's entry points (see the module docstring)."""
 MANEUVERS = {"lat": ["keep", "left", "right"], "lon": ["normal", "braking"]}
@@ -94,6 +98,8 @@ def build_sidecar(
         "t_h": int(d.t_h),
         "t_f": int(d.t_f),
         "d_s": int(d.d_s),
+        "last_step": int(model_inputs["last_step"]),
+        "min_history": int(d.min_history),
         "frame_rate_hz": float(d.frame_rate_hz),
         "units": {"length": str(d.units)},
         "lateral_axis": LATERAL_AXIS,
@@ -105,9 +111,10 @@ def build_sidecar(
         "io": dict(IO),
         "maneuvers": {k: list(v) for k, v in MANEUVERS.items()},
         "dataset": {
-            "root": str(d.root),
+            "root": str(d.root) if isinstance(d.root, str) else [str(r) for r in d.root],
             "digest": meta.get("digest"),
             "format": meta.get("format", d.get("format")),
+            **({"parts": meta["parts"]} if "parts" in meta else {}),
         },
         "training": {
             "best_checkpoint": str(run["best_checkpoint"]),
@@ -120,6 +127,7 @@ def build_sidecar(
             "lr": lr,
             "lr_final": lr if m.lr_final is None else float(m.lr_final),
             "batch_size": int(d.batch_size),
+            "partial_share": float(d.partial_share),
             "seed": int(cfg.seed),
             "train_samples": int(run["train_samples"]),
             "val_samples": int(run["val_samples"]),

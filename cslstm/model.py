@@ -36,12 +36,27 @@ network predicts the deviation from frozen time instead of the whole displacemen
 traffic frozen time is already within about a metre at 5 s, and learning a 0.1 m-scale residual is far
 easier than a 125 m-scale displacement to 0.3 % precision. ``residual_cv=false`` is the reference output.
 
+``last_step`` (project's choice: 1 in conf/data/sumo.yaml; the reference's layout is ``last_step = d_s``):
+the frames between the last two history points. The history is frames ``t - last_step - k d_s``
+(k = 0 .. T_h' - 2, oldest first) and ``t``, so with ``last_step = 1`` the constant-velocity base is the
+velocity over the last 0.1 s, the same as frozen time's, instead of the mean over the last ``d_s``
+frames (which lags a braking vehicle's speed by ``d_s / 2`` frames). :func:`history_offsets` is the
+layout, used by the data module and the closed loop's predictor alike.
+
+Partial histories: a history point that was not observed is NaN (a vehicle that appeared less than
+``t_h`` frames ago; observed points are contiguous up to now, and the last two are always observed).
+The model pads it with the earliest observed position (so the padding adds no motion) and, with
+``history_mask`` (project's choice, on in conf/model/cslstm.yaml), gives the encoder a 0/1 observed flag
+per point beside the positions. The padding lives here only, so training batches and the closed loop's
+inputs (both NaN where unobserved) are padded the same way.
+
 ``velocity_input`` (project's choice, on in conf/model/cslstm.yaml; off here and in the reference): the
 encoder's input embedding also sees each history step's displacement (the first step repeats the
 second's), scaled by ``velocity_scale``. Positions relative to now span ~70 m while a braking vehicle's
 speed changes by a few per cent per step; the network gets that signal directly instead of having to
 difference positions itself (tests/bench and the README's table show what it buys). The TorchScript
-interface does not change: the model differences its own inputs.
+interface does not change: the model differences its own inputs (the last displacement, ``last_step``
+frames long, is scaled to ``d_s`` frames like the others).
 """
 
 from __future__ import annotations
@@ -52,6 +67,14 @@ from typing import List, Tuple
 import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
+
+
+def history_offsets(t_h: int, d_s: int, last_step: int) -> List[int]:
+    """Frame offsets (oldest first, ending with 0 = now) of the ``t_h // d_s + 1`` history points: ``0``,
+    ``-last_step``, then every ``d_s`` frames further back (``last_step = d_s``: the reference's
+    ``-t_h .. 0`` every ``d_s``)."""
+    n = t_h // d_s + 1
+    return [-(last_step + d_s * k) for k in range(n - 2, -1, -1)] + [0]
 
 
 def soc_embedding_size(cells: int, conv_3x1_depth: int) -> int:
@@ -80,6 +103,8 @@ class CSLSTM(nn.Module):
         rho_max: float = 0.99,
         residual_cv: bool = True,
         velocity_input: bool = False,
+        last_step: int = 0,
+        history_mask: bool = False,
         input_scale: Tuple[float, float] = (1.0, 1.0),
         output_scale: Tuple[float, float] = (1.0, 1.0),
         velocity_scale: Tuple[float, float] = (1.0, 1.0),
@@ -106,10 +131,16 @@ class CSLSTM(nn.Module):
         self.rho_max = float(rho_max)
         self.residual_cv = bool(residual_cv)
         self.velocity_input = bool(velocity_input)
+        self.last_step = int(last_step) if last_step else d_s  # 0: the reference's layout, d_s
+        if not 1 <= self.last_step <= d_s:
+            raise ValueError(f"CS-LSTM: last_step must be 1 .. d_s={d_s} frames, got {last_step}")
+        self.history_mask = bool(history_mask)
         self.soc_embedding_size = soc_embedding_size(cells, conv_3x1_depth)
         self.enc_dim = self.soc_embedding_size + dyn_embedding_size
 
-        self.ip_emb = nn.Linear(4 if self.velocity_input else 2, input_embedding_size)
+        self.ip_emb = nn.Linear(
+            2 + (2 if self.velocity_input else 0) + (1 if self.history_mask else 0), input_embedding_size
+        )
         self.enc_lstm = nn.LSTM(input_embedding_size, encoder_size, 1)
         self.dyn_emb = nn.Linear(encoder_size, dyn_embedding_size)
         self.soc_conv = nn.Conv2d(encoder_size, soc_conv_depth, 3)
@@ -122,9 +153,10 @@ class CSLSTM(nn.Module):
         self.register_buffer("input_scale", torch.tensor(list(input_scale), dtype=torch.float32))
         self.register_buffer("output_scale", torch.tensor(list(output_scale), dtype=torch.float32))
         self.register_buffer("velocity_scale", torch.tensor(list(velocity_scale), dtype=torch.float32))
-        # Future step k (1-based) is k * d_s frames ahead; the history's last step is d_s frames long.
+        # Future step k (1-based) is k * d_s frames ahead; the history's last step is last_step frames long.
         self.register_buffer(
-            "fut_steps", torch.arange(1, fut_len + 1, dtype=torch.float32).view(fut_len, 1, 1)
+            "fut_steps",
+            (torch.arange(1, fut_len + 1, dtype=torch.float32) * (d_s / self.last_step)).view(fut_len, 1, 1),
         )
 
     # ------------------------------------------------------------------------------------ encoder
@@ -133,12 +165,17 @@ class CSLSTM(nn.Module):
     ) -> Tuple[Tensor, Tensor, Tensor]:
         """Trajectory encodings ``(B, enc_dim)`` and the maneuver logits ``(B, 3)``, ``(B, 2)``."""
         b = hist.shape[1]
-        pos = torch.cat([hist, nbrs], dim=1)
+        pos, observed = self.fill_history(torch.cat([hist, nbrs], dim=1))
         x = pos / self.input_scale
         if self.velocity_input:
-            # Per-step displacements beside the positions (project's choice, see the module docstring).
+            # Per-step displacements beside the positions (project's choice, see the module docstring),
+            # the last one (last_step frames) scaled to d_s frames like the others.
             d = pos[1:] - pos[:-1]
+            if self.last_step != self.d_s:
+                d = torch.cat([d[:-1], d[-1:] * (self.d_s / self.last_step)], dim=0)
             x = torch.cat([x, torch.cat([d[:1], d], dim=0) / self.velocity_scale], dim=2)
+        if self.history_mask:
+            x = torch.cat([x, observed.unsqueeze(2).to(x.dtype)], dim=2)
         _, (h, _) = self.enc_lstm(F.leaky_relu(self.ip_emb(x), 0.1))
         h = h[0]
         hist_enc = F.leaky_relu(self.dyn_emb(h[:b]), 0.1)
@@ -146,6 +183,16 @@ class CSLSTM(nn.Module):
         soc = self.soc_maxpool(F.leaky_relu(self.conv_3x1(F.leaky_relu(soc, 0.1)), 0.1))
         enc = torch.cat([soc.reshape(b, self.soc_embedding_size), hist_enc], dim=1)
         return enc, self.op_lat(enc), self.op_lon(enc)
+
+    def fill_history(self, pos: Tensor) -> Tuple[Tensor, Tensor]:
+        """Histories ``(T, N, 2)`` with NaN where unobserved -> (padded with each track's earliest observed
+        position, observed flags ``(T, N)``); see the module docstring."""
+        observed = torch.isfinite(pos).all(dim=2)
+        if pos.shape[1] == 0 or bool(observed.all()):
+            return pos, observed
+        first = torch.argmax(observed.to(torch.int64), dim=0)  # earliest observed point of each track
+        fill = pos[first, torch.arange(pos.shape[1], device=pos.device)]
+        return torch.where(observed.unsqueeze(2), pos, fill.unsqueeze(0)), observed
 
     def social_conv(self, nbr_enc: Tensor, nbr_batch: Tensor, nbr_cell: Tensor, batch_size: int) -> Tensor:
         """``soc_conv`` applied to the social tensor, computed from the neighbours: ``(B, C_out, cells - 2, 1)``.
@@ -206,7 +253,7 @@ class CSLSTM(nn.Module):
         y = self.op(h_dec)
         mu = y[:, :, 0:2] * self.output_scale
         if self.residual_cv:
-            vel = (hist[-1] - hist[-2]).repeat(repeat, 1)  # (repeat * B, 2), per history step (d_s frames)
+            vel = (hist[-1] - hist[-2]).repeat(repeat, 1)  # (repeat * B, 2), per last_step frames
             mu = mu + self.fut_steps * vel.unsqueeze(0)
         sigma = (torch.exp(y[:, :, 2:4]) + self.sigma_min) * self.output_scale
         rho = torch.tanh(y[:, :, 4:5]) * self.rho_max

@@ -13,7 +13,14 @@ from torch import nn
 
 from cslstm import export as ex
 from cslstm.data import TrajectoryBatches, Windows
-from cslstm.model import CSLSTM, bivariate_nll, masked_nll, mixture_nll, soc_embedding_size
+from cslstm.model import (
+    CSLSTM,
+    bivariate_nll,
+    history_offsets,
+    masked_nll,
+    mixture_nll,
+    soc_embedding_size,
+)
 from datagen.dataset import SplitData, Tracks
 from datagen.grid import GridSpec, social_grid
 
@@ -106,6 +113,71 @@ def test_residual_output_adds_constant_velocity():
     vel = hist[-1] - hist[-2]
     steps = torch.arange(1, 26, dtype=torch.float32).view(-1, 1, 1)
     torch.testing.assert_close(fut_res[..., :2], fut_abs[..., :2] + steps * vel, atol=1e-4, rtol=1e-5)
+
+
+def test_history_layout_keeps_the_last_step_at_full_rate():
+    assert history_offsets(30, 2, 2) == list(range(-30, 1, 2))  # the reference: every d_s up to now
+    assert history_offsets(30, 2, 1) == [*range(-29, 0, 2), 0]  # ..., t - 3, t - 1, t
+    assert len(history_offsets(30, 5, 1)) == 7 and history_offsets(30, 5, 1)[-3:] == [-6, -1, 0]
+    np.testing.assert_array_equal(Windows(30, 50, 2, last_step=1).hist_offsets, history_offsets(30, 2, 1))
+    with pytest.raises(ValueError, match="last_step"):
+        Windows(30, 50, 2, last_step=3)
+
+
+def test_residual_base_is_the_last_full_rate_velocity():
+    """With last_step = 1 the constant-velocity base is the last 0.1 s displacement times the frames ahead:
+    a target braking at 4 m/s^2 gets the velocity of now - 0.05 s, not of now - 0.1 s (d_s = 2)."""
+    net = tiny(residual_cv=True, last_step=1)
+    frames = torch.tensor(history_offsets(30, 2, 1), dtype=torch.float32)
+    t = frames * 0.1
+    lon = 25.0 * t - 0.5 * 4.0 * t * t  # braking at 4 m/s^2, 25 m/s now
+    hist = torch.stack([torch.zeros_like(lon), lon], 1).unsqueeze(1)
+    nbrs, nb, cell = torch.zeros(16, 0, 2), torch.zeros(0, dtype=torch.long), torch.zeros(0, dtype=torch.long)
+    fut_res, _, _ = net(hist, nbrs, nb, cell)
+    net.residual_cv = False
+    fut_abs, _, _ = net(hist, nbrs, nb, cell)
+    per_frame = hist[-1, 0] - hist[-2, 0]  # over the last 0.1 s
+    assert float(per_frame[1]) == pytest.approx(2.5 + 0.02, abs=1e-5)  # 25.2 m/s, 0.05 s ago
+    frames_ahead = torch.arange(2, 51, 2, dtype=torch.float32).view(-1, 1)
+    torch.testing.assert_close(
+        fut_res[:, 0, :2], fut_abs[:, 0, :2] + frames_ahead * per_frame, atol=1e-4, rtol=1e-5
+    )
+
+
+def test_unobserved_history_points_are_padded_and_flagged():
+    net = tiny(velocity_input=True, history_mask=True)
+    assert net.ip_emb.in_features == 5
+    hist, nbrs, nb, cell = inputs()
+    part = hist.clone()
+    part[:10, 1] = float("nan")  # target 1 observed for the last 6 points only
+    pn = nbrs.clone()
+    pn[:4, 2] = float("nan")
+    seen = []
+    hook = net.ip_emb.register_forward_hook(lambda m, args, out: seen.append(args[0]))
+    with torch.no_grad():
+        out = net(part, pn, nb, cell)
+    hook.remove()
+    assert all(torch.isfinite(o).all() for o in out)
+    x = seen[0]  # (T, B + N, 5): positions, displacements, observed flag
+    torch.testing.assert_close(x[:10, 1, :2], (hist[10, 1] / net.input_scale).expand(10, 2))
+    assert torch.all(x[:11, 1, 2:4] == 0)  # no motion in the padding, nor into the first observed point
+    torch.testing.assert_close(x[:, 1, 4], (torch.arange(16) >= 10).float())
+    torch.testing.assert_close(x[:, 3 + 2, 4], (torch.arange(16) >= 4).float())
+    assert torch.all(x[:, 0, 4] == 1)
+    # padding = the earliest observed position: the same as feeding it by hand
+    by_hand = part.clone()
+    by_hand[:10, 1] = hist[10, 1]
+    bn = pn.clone()
+    bn[:4, 2] = nbrs[4, 2]
+    seen.clear()
+    hook = net.ip_emb.register_forward_hook(lambda m, args, out: seen.append(args[0]))
+    with torch.no_grad():
+        net(by_hand, bn, nb, cell)
+    hook.remove()
+    torch.testing.assert_close(seen[0][..., :4], x[..., :4])
+    # and the TorchScript export pads alike
+    with torch.no_grad():
+        torch.testing.assert_close(ex.script(net)(part, pn, nb, cell)[0], out[0])
 
 
 def test_bivariate_nll_against_the_closed_form():

@@ -152,6 +152,53 @@ def test_batches_are_gathered_whole(synth):
         torch.testing.assert_close(one["nbrs"], b["nbrs"][:, b["nbr_batch"] == k])
 
 
+def test_training_split_cuts_a_seeded_share_of_the_histories(synth):
+    """conf/data/sumo.yaml: partial_share of the training samples get a history of min_history .. t_h - 1
+    frames, NaN before (the closed loop's padding of a late vehicle); validation and test keep theirs."""
+    cfg = compose_config("train", [f"data.root={synth}", "data.partial_share=0.3"])
+    tr = load_batches(cfg.data, "train", seed=3)
+    frames = tr.index.hist_frames
+    np.testing.assert_array_equal(frames, load_batches(cfg.data, "train", seed=3).index.hist_frames)
+    assert not np.array_equal(frames, load_batches(cfg.data, "train", seed=4).index.hist_frames)
+    cut = frames < 30
+    assert 0.2 < cut.mean() < 0.4 and frames.min() >= cfg.data.min_history == 10
+    ids = np.flatnonzero(cut)[:40]
+    b = tr[ids]
+    back = -tr.win.hist_offsets  # frames back of each history point
+    unseen = back[:, None] > frames[ids][None, :]
+    assert torch.equal(torch.isnan(b["hist"]).any(-1), torch.from_numpy(unseen))
+    assert torch.isfinite(b["hist"][-2:]).all() and torch.isfinite(b["fut"]).all()
+    assert np.all(load_batches(cfg.data, "val").index.hist_frames == 30)
+    norm = tr.normalisation()
+    assert all(np.isfinite(v).all() for k, v in norm.items() if k != "n_samples")
+
+
+def test_a_list_of_roots_trains_on_their_union(tmp_path, synth):
+    other = synthetic.write_dataset(tmp_path / "other", "sumo", seed=5)
+    no_cut = "data.partial_share=0"  # (the cut's draws are per split: the union's differ from each part's)
+    both = load_batches(compose_config("train", [f"data.root=[{synth},{other}]", no_cut]).data, "train")
+    one = [
+        load_batches(compose_config("train", [f"data.root={r}", no_cut]).data, "train")
+        for r in (synth, other)
+    ]
+    assert len(both) == len(one[0]) + len(one[1])
+    ds_ids = np.unique(both.traj[both.index.rows, 0])
+    assert len(ds_ids) == 2  # the second dataset's dsId 1 became 2
+    b, a = both[np.arange(len(one[0]), len(one[0]) + 5)], one[1][np.arange(5)]
+    for k in ("hist", "nbrs", "fut", "nbr_cell"):
+        torch.testing.assert_close(b[k], a[k], equal_nan=True)
+    side = run(
+        tiny_cfg(tmp_path, synth, f"data.root=[{synth},{other}]", "trainer.max_epochs=1", "export=false")
+    )
+    parts = side["dataset"]["parts"]
+    assert [p["root"] for p in parts] == [str(synth), str(other)] and side["dataset"]["root"] == [
+        str(synth),
+        str(other),
+    ]
+    with pytest.raises(DatasetError, match="lists a folder twice"):
+        load_batches(compose_config("train", [f"data.root=[{synth},{synth}]"]).data, "train")
+
+
 def test_loss_decreases_on_a_tiny_recorded_set(recorded_dataset):
     cfg = compose_config("train", [f"data.root={recorded_dataset}"])
     ds = load_batches(cfg.data, "train")

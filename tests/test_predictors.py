@@ -28,9 +28,16 @@ TINY = dict(
 SUMO_GRID = {"cells": 49, "cell_length": 4.5, "lanes": 3, "left_step": 1}
 
 
-def export_tiny(path, grid=SUMO_GRID, poison: bool = False):
+PARTIAL = {"last_step": 1, "min_history": 10}
+"""The sidecar keys of a model with the full-rate last step and partial histories (conf/data/sumo.yaml)."""
+
+
+def export_tiny(path, grid=SUMO_GRID, poison: bool = False, layout: dict | None = None):
+    """A tiny exported CS-LSTM; ``layout``: None (a sidecar without the history-layout keys: the
+    reference's layout, full histories only) or :data:`PARTIAL`."""
     torch.manual_seed(0)
-    net = CSLSTM(cells=int(grid["cells"]), hist_len=16, fut_len=25, d_s=2, **TINY).eval()
+    extra = {"last_step": layout["last_step"], "history_mask": True, "velocity_input": True} if layout else {}
+    net = CSLSTM(cells=int(grid["cells"]), hist_len=16, fut_len=25, d_s=2, **TINY, **extra).eval()
     if poison:  # a model whose outputs are not finite
         with torch.no_grad():
             for p in net.parameters():
@@ -42,9 +49,19 @@ def export_tiny(path, grid=SUMO_GRID, poison: bool = False):
         "d_s": 2,
         "frame_rate_hz": 10.0,
         "units": {"length": "m"},
-        "model": TINY,
+        "model": TINY | extra,
+        **(layout or {}),
     }
     return ex.export(net, path, side), net
+
+
+def windows(layout: dict | None) -> Windows:
+    """The training samples' geometry of a model exported with ``layout``."""
+    return (
+        Windows(30, 50, 2, **{"last_step": layout["last_step"], "min_history": layout["min_history"]})
+        if layout
+        else Windows(30, 50, 2)
+    )
 
 
 def cslstm_predictor(checkpoint, **overrides) -> CSLSTMPredictor:
@@ -83,11 +100,12 @@ def scene_at(split, ds_id: int, frame: int) -> PerceivedScene:
     return PerceivedScene.from_split(split, ds_id, frame, road())
 
 
-def test_cslstm_predictor_feeds_the_model_exactly_as_training_does(recorded_dataset, tmp_path):
-    path, net = export_tiny(tmp_path / "m.pt")
+@pytest.mark.parametrize("layout", [None, PARTIAL], ids=["reference", "partial"])
+def test_cslstm_predictor_feeds_the_model_exactly_as_training_does(recorded_dataset, tmp_path, layout):
+    path, net = export_tiny(tmp_path / "m.pt", layout=layout)
     pred = cslstm_predictor(path, grid=GridSpec(**SUMO_GRID))
     split = load_split(recorded_dataset, "test")
-    ds = TrajectoryBatches(split, Windows(30, 50, 2), 49)
+    ds = TrajectoryBatches(split, windows(layout), 49)
     counts = np.diff(ds.index.nbr_ptr)
     picks = np.flatnonzero(counts >= 2)[:: max(1, int(np.sum(counts >= 2)) // 5)][:5]
     assert len(picks) >= 3, "the recording should give samples with several neighbours"
@@ -102,7 +120,7 @@ def test_cslstm_predictor_feeds_the_model_exactly_as_training_does(recorded_data
         # the same neighbours in the same cells (order aside)
         o1, o2 = torch.argsort(cell), torch.argsort(want["nbr_cell"])
         torch.testing.assert_close(cell[o1], want["nbr_cell"][o2])
-        torch.testing.assert_close(nbrs[:, o1], want["nbrs"][:, o2])
+        torch.testing.assert_close(nbrs[:, o1], want["nbrs"][:, o2], equal_nan=True)
         # and the predicted positions are the model's mean, interpolated to 0.1 s
         with torch.no_grad():
             fut, _, _ = net(want["hist"], want["nbrs"], want["nbr_batch"], want["nbr_cell"])
@@ -110,6 +128,44 @@ def test_cslstm_predictor_feeds_the_model_exactly_as_training_does(recorded_data
         now = scene.history[rows[0], -1]
         np.testing.assert_allclose(res.positions[0, 1::2], now + fut[:, 0, :2].double().numpy(), atol=1e-4)
         assert res.fallbacks == 0
+
+
+def test_a_late_appearing_vehicle_is_fed_as_a_training_sample_of_the_same_frames(recorded_dataset, tmp_path):
+    """A target the perception has seen for 1.5 s only (NaN before, as controller.loop.perception pads a
+    late vehicle), with neighbours whose tracks start late too: the predictor's inputs equal the training
+    sample whose history is cut to the same frames (cslstm.data), NaN for NaN; below min_history frames
+    the target gets frozen time."""
+    path, net = export_tiny(tmp_path / "m.pt", layout=PARTIAL)
+    pred = cslstm_predictor(path, grid=GridSpec(**SUMO_GRID))
+    split = load_split(recorded_dataset, "train")
+    ds = TrajectoryBatches(split, windows(PARTIAL), 49)
+    short = ds.index.nbr_frames < 29  # the oldest history point is 29 frames back
+    late_nbr = np.unique(np.searchsorted(ds.index.nbr_ptr, np.flatnonzero(short), side="right") - 1)
+    assert len(late_nbr) >= 2, "the recording should have neighbours that entered less than 3 s earlier"
+    for i in late_nbr[:: max(1, len(late_nbr) // 3)][:3]:
+        row = split.traj[ds.index.rows[i]]
+        ds_id, veh, frame = int(row[0]), int(row[1]), int(row[2])
+        scene = scene_at(split, ds_id, frame)
+        r = scene.rows([veh])
+        scene.history[r[0], : 31 - 16] = np.nan  # seen for the last 15 frames + now
+        ds.index.hist_frames[i] = 15
+        hist, nbrs, nb, cell = pred.inputs(scene, r)
+        want = ds[np.array([i])]
+        assert torch.isnan(want["hist"]).any() and torch.isnan(want["nbrs"]).any()
+        torch.testing.assert_close(hist, want["hist"], equal_nan=True)
+        o1, o2 = torch.argsort(cell), torch.argsort(want["nbr_cell"])
+        torch.testing.assert_close(cell[o1], want["nbr_cell"][o2])
+        torch.testing.assert_close(nbrs[:, o1], want["nbrs"][:, o2], equal_nan=True)
+        res = pred.predict(scene, [veh])
+        assert res.fallbacks == 0
+        with torch.no_grad():
+            fut, _, _ = net(want["hist"], want["nbrs"], want["nbr_batch"], want["nbr_cell"])
+        now = scene.history[r[0], -1]
+        np.testing.assert_allclose(res.positions[0, 1::2], now + fut[:, 0, :2].double().numpy(), atol=1e-4)
+        scene.history[r[0], : 31 - 9] = np.nan  # seen for 8 frames only: below min_history
+        res = pred.predict(scene, [veh])
+        assert res.fallbacks == 1
+        np.testing.assert_allclose(res.positions[0], frozen_time(scene.history[r], 50)[0])
 
 
 def test_batched_prediction_equals_one_by_one(recorded_dataset, tmp_path):

@@ -10,6 +10,9 @@ frame_rate_hz: 10
 t_h: 30
 t_f: 50
 d_s: 2
+last_step: ${.d_s}     # the reference's history layout, every d_s up to now (conf/data/sumo.yaml)
+min_history: ${.t_h}   # full histories only, as the reference
+partial_share: 0.0
 sigma_min: 0.03        # ft (~1 cm)
 batch_size: 128
 eval_batch_size: 512

@@ -18,3 +18,6 @@ residual_cv: true
 # Project's choice: the encoder also sees each history step's displacement (cslstm/model.py); false = the
 # reference's positions-only input.
 velocity_input: true
+# Project's choice: the encoder also sees a 0/1 flag per history point, observed or padded (partial
+# histories, cslstm/model.py); false = no flag (the padding alone).
+history_mask: true

@@ -8,10 +8,13 @@ recorder's coordinates), the positions of the ``targets`` over the next ``horizo
   the one implementation, which ``cslstm/evaluate.py`` scores on the test split.
 - :class:`CSLSTMPredictor`: the TorchScript CS-LSTM that ``cslstm/train.py`` exports, fed exactly as in
   training: the social grid from :func:`datagen.grid.social_grid` (as the recorder builds it), histories
-  down-sampled by the sidecar's ``d_s`` relative to each target, all targets in one batched call, the most
-  likely maneuver's mean (what the paper's MPC uses), linearly interpolated back to 0.1 s, units and the
-  lateral axis converted per the sidecar. A target without a complete history, or whose prediction is not
-  finite, gets frozen time instead and is counted in ``fallbacks``.
+  at the sidecar's points (:func:`cslstm.model.history_offsets` of its ``t_h``, ``d_s``, ``last_step``)
+  relative to each target, NaN where a vehicle was not yet observed (the model pads them, as in training),
+  all targets in one batched call, the most likely maneuver's mean (what the paper's MPC uses), linearly
+  interpolated back to 0.1 s, units and the lateral axis converted per the sidecar. A vehicle observed for
+  fewer than the sidecar's ``min_history`` frames is dropped as a neighbour (as in training) and, as a
+  target, gets frozen time instead, as does a target whose prediction is not finite; both are counted in
+  ``fallbacks``.
 
 Config: ``conf/predictor/{frozen_time,cslstm}.yaml`` (``_target_``: ``hydra.utils.instantiate``).
 """
@@ -95,6 +98,7 @@ class CSLSTMPredictor(Predictor):
         import torch
 
         from cslstm.export import CheckpointError, load
+        from cslstm.model import history_offsets
 
         self.grid = grid
         self.history = int(history)
@@ -139,10 +143,13 @@ class CSLSTMPredictor(Predictor):
                 f"{where} was trained at {m['frame_rate_hz']} Hz, the predictor runs at {frame_rate_hz} Hz"
             )
         self.d_s = int(m["d_s"])
+        # Sidecars without these keys predate them: the reference's layout and full histories only.
+        self.last_step = int(m.get("last_step", self.d_s))
+        self.min_history = int(m.get("min_history", m["t_h"]))
         # The model's lateral axis grows towards its lane-id "left" direction (SUMO +1: left positive;
         # NGSIM -1: localX and lane ids grow to the right), the scene's likewise.
         self.lat_sign = float(int(g.get("left_step", 1)) * self.grid.left_step)
-        self.hist_idx = np.arange(0, self.history + 1, self.d_s)
+        self.hist_idx = self.history + np.array(history_offsets(self.history, self.d_s, self.last_step))
         self.num_threads = num_threads
         self._torch = torch
         # Interpolation from the model's points (frames 0, d_s, 2 d_s, ...) to every frame 1..horizon.
@@ -152,13 +159,21 @@ class CSLSTMPredictor(Predictor):
         self._frac = (k - self._lo)[None, :, None]
 
     # ------------------------------------------------------------------------------------ inputs
+    def observed_frames(self, h: np.ndarray) -> np.ndarray:
+        """Frames before now each history ``h (n, history + 1, 2)`` has observed without a gap (-1: not
+        observed now)."""
+        seen = np.all(np.isfinite(h), axis=2)[:, ::-1]  # now first
+        return np.where(seen[:, 0], np.argmin(np.c_[seen, np.zeros(len(h), bool)], axis=1) - 1, -1)
+
     def inputs(self, scene: PerceivedScene, rows: np.ndarray):
-        """Model inputs for the targets at ``rows`` (all with a full history): ``hist (T', B, 2)``,
-        ``nbrs (T', N, 2)``, ``nbr_batch (N,)``, ``nbr_cell (N,)`` as float32/int64 torch tensors."""
+        """Model inputs for the targets at ``rows`` (each observed for at least ``min_history`` frames):
+        ``hist (T', B, 2)``, ``nbrs (T', N, 2)``, ``nbr_batch (N,)``, ``nbr_cell (N,)`` as float32/int64 torch
+        tensors, NaN at the history points of a vehicle before it was observed."""
         torch = self._torch
         h = scene.history[:, -(self.history + 1) :]
-        now_ok = np.all(np.isfinite(h[:, -1]), axis=1)
-        full = np.all(np.isfinite(h), axis=(1, 2))
+        frames = self.observed_frames(h)
+        now_ok = frames >= 0
+        full = frames >= self.min_history
         present = np.flatnonzero(now_ok)
         where = np.full(len(scene), -1, dtype=np.int64)
         where[present] = np.arange(len(present))
@@ -167,9 +182,10 @@ class CSLSTMPredictor(Predictor):
         nid = grid[b, cell]
         order = np.argsort(scene.ids)
         nrow = order[np.searchsorted(scene.ids[order], nid)] if len(nid) else np.zeros(0, dtype=np.int64)
-        keep = full[nrow]  # a neighbour without a complete history is dropped, as in training
+        keep = full[nrow]  # a neighbour observed for less than min_history frames is dropped, as in training
         b, cell, nrow = b[keep], cell[keep], nrow[keep]
-        sub = h[:, self.hist_idx]  # (n, T', 2)
+        sub = h[:, self.hist_idx].copy()  # (n, T', 2)
+        sub[(self.history - self.hist_idx)[None, :] > frames[:, None]] = np.nan  # before a gap: unobserved
         ref = h[rows, -1]  # (B, 2)
         hist = (sub[rows] - ref[:, None, :]) * self.scale
         nbrs = (sub[nrow] - ref[b][:, None, :]) * self.scale
@@ -191,7 +207,7 @@ class CSLSTMPredictor(Predictor):
             )
         out = frozen_time(scene.history[rows], self.horizon, self.velocity_frames)
         h = scene.history[rows, -(self.history + 1) :]
-        usable = np.all(np.isfinite(h), axis=(1, 2))
+        usable = self.observed_frames(h) >= self.min_history
         fallback = ~usable
         use = np.flatnonzero(usable)
         if len(use):
