@@ -17,6 +17,9 @@ defaults:
   - predictor@predictors.cslstm: cslstm
   - sumo: default
   - perturbations: default
+  - grid@dataset.grid: sumo         # dataset_out: the recorder's grid, labels and samples
+  - labels@dataset.labels: default
+  - samples@dataset.samples: default
   - suite: default
   - _self_
   - hydra: default
@@ -26,6 +29,12 @@ checkpoint: checkpoints/cslstm.pt   # TorchScript export of cslstm/train.py (+ i
 policies: [sumo, frozen_time, cslstm]
 gui: false
 progress: true
+# null, or a folder: also write what the perception saw over the episodes as a dataset in the recorder's
+# format (TrainSet/ValSet/TestSet + meta.json; README, Training data from the closed loop), for
+# `python cslstm/train.py data.root=[data/sumo,DIR]`. Each episode's tracks are kept in out_dir/perceived/.
+dataset_out: null
+dataset:
+  format: npz         # npz | mat, as the recorder's
 
 episode:            # set per job by the sweeper below (one job = one flow and seed, every policy)
   flow: ${flows.0}
@@ -71,7 +80,7 @@ loop:
   min_gap: ${decision.ds_min}   # m, 2b: gap violations are counted below the decision's hard gap bound
   cut_in_window_s: 1.0
   context_range: 160.0
-  score_horizons_frames: [10, 50]   # the predictor's error inside the loop, 1 s and 5 s ahead (results: prediction_rmse_*)
+  score_horizons_frames: [10, 20, 30, 40, 50]   # the predictor's error inside the loop, 1..5 s ahead (results: prediction_rmse_{,lon_,lat_}*)
 
 hydra:
   mode: MULTIRUN

@@ -45,7 +45,22 @@ def batch_sums(net, batch: dict) -> dict[str, torch.Tensor]:
         "lat_correct": (lat_hat == batch["lat"]).sum().to(d).reshape(1),
         "lon_correct": (lon_hat == batch["lon"]).sum().to(d).reshape(1),
         "n": torch.tensor([fut.shape[1]], dtype=d, device=fut.device),
+        **axis_sums(ml[..., 0:2], fut, mask),
     }
+
+
+def axis_sums(mean: torch.Tensor, fut: torch.Tensor, mask: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Squared errors ``(T, 2)`` of the means per axis ``[lateral, longitudinal]``, summed over the batch."""
+    return {"se_ml_axis": (((mean - fut) ** 2) * mask.unsqueeze(-1)).sum(1).to(torch.float64)}
+
+
+def axis_rmse(se_axis, count, steps: list[int], length_to_m: float = 1.0) -> dict[str, list[float]]:
+    """Longitudinal and lateral RMSE (m) at the horizons' ``steps`` from per-axis squared-error sums
+    ``(T, 2)`` and counts ``(T,)`` (torch or numpy)."""
+    se = np.asarray(se_axis, dtype=np.float64)
+    cnt = np.maximum(np.asarray(count, dtype=np.float64), 1.0)
+    r = np.sqrt(se / cnt[:, None]) * length_to_m
+    return {"lon": [float(r[k, 1]) for k in steps], "lat": [float(r[k, 0]) for k in steps]}
 
 
 def accumulate(total: dict | None, sums: dict) -> dict:
@@ -117,21 +132,25 @@ def evaluate_split(
     steps = horizon_steps(horizons_s, frame_rate_hz, d_s, t_f // d_s)
     frames = [int(round(h * frame_rate_hz)) for h in horizons_s]
     total = None
-    ft_se = np.zeros(t_f)
+    ft_se = np.zeros((t_f, 2))
     ft_cnt = np.zeros(t_f)
     for lo in range(0, len(ds), batch_size):
         ids = np.arange(lo, min(lo + batch_size, len(ds)))
         total = accumulate(total, batch_sums(model, ds[ids]))
         hist, fut, mask = ds.full_rate(ids, t_h, t_f)
-        err = ((frozen_time(hist, t_f, velocity_frames) - fut) ** 2).sum(-1) * mask
+        err = ((frozen_time(hist, t_f, velocity_frames) - fut) ** 2) * mask[..., None]
         ft_se += err.sum(0)
         ft_cnt += mask.sum(0)
     if total is None:
         raise ValueError("no samples to evaluate")
     m = finish(total, steps, length_to_m)
-    ft = [float(np.sqrt(ft_se[f - 1] / max(ft_cnt[f - 1], 1.0)) * length_to_m) for f in frames]
+    ft = [float(np.sqrt(ft_se[f - 1].sum() / max(ft_cnt[f - 1], 1.0)) * length_to_m) for f in frames]
+    cs_axis = axis_rmse(total["se_ml_axis"].cpu(), total["count"].cpu(), steps, length_to_m)
+    ft_axis = axis_rmse(ft_se, ft_cnt, [f - 1 for f in frames], length_to_m)
     return {
         "horizons_s": list(horizons_s),
+        "rmse_lon_m": {"cslstm": cs_axis["lon"], "frozen_time": ft_axis["lon"]},
+        "rmse_lat_m": {"cslstm": cs_axis["lat"], "frozen_time": ft_axis["lat"]},
         "rmse_m": {"cslstm": m["rmse_ml"], "cslstm_weighted": m["rmse_weighted"], "frozen_time": ft},
         "nll": {"cslstm": m["nll"], "cslstm_most_likely": m["nll_ml"], "units": "nats, positions in m"},
         "maneuver_accuracy": {"lateral": m["lat_acc"], "longitudinal": m["lon_acc"]},
@@ -160,4 +179,21 @@ def table(metrics: dict) -> str:
         f"longitudinal {acc['longitudinal']:.3f}. CS-LSTM = the most likely maneuver's mean (what the MPC uses); "
         "weighted = probability-weighted mean of the six modes; NLL of the six-mode mixture (nats, m)."
     )
+    return "\n".join(lines)
+
+
+def axis_table(metrics: dict) -> str:
+    """The test table's longitudinal / lateral breakdown (most likely maneuver's mean and frozen time)."""
+    lon, lat = metrics["rmse_lon_m"], metrics["rmse_lat_m"]
+    lines = [
+        "| horizon | CS-LSTM lon (m) | frozen time lon (m) | lon ratio "
+        "| CS-LSTM lat (m) | frozen time lat (m) | lat ratio |",
+        "|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for i, h in enumerate(metrics["horizons_s"]):
+        cells = []
+        for axis in (lon, lat):
+            c, f = axis["cslstm"][i], axis["frozen_time"][i]
+            cells += [f"{c:.3f}", f"{f:.3f}", f"{c / f:.2f}" if f > 0 else "-"]
+        lines.append(f"| {h} s | " + " | ".join(cells) + " |")
     return "\n".join(lines)

@@ -128,6 +128,7 @@ def run(cfg: DictConfig, extra_callbacks: tuple = ()) -> dict | None:
     net = module.net.eval().cpu()
     test = evaluate_test(cfg, dm, net)
     print(metrics.table(test))
+    print(metrics.axis_table(test))
     sidecar = export.build_sidecar(cfg, inputs, dataset_meta=dm.meta, run=outcome, test_metrics=test)
     if cfg.export:
         path = export.export(net, str(cfg.export_path), sidecar)

@@ -8,12 +8,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 from conftest import ROOT, compose_config
 from hydra.utils import instantiate
 
 from controller.experiment.config import ego_params, evaluation_road, make_driver_factory
-from controller.loop.episode import EpisodeSpec, PredictionScore, run_episode
+from controller.loop.episode import EpisodeSpec, PredictionScore, run_episode, score_samples_key
 from datagen.perturbations import Perturbations
 from datagen.scenario import Flow, VehicleType
 
@@ -91,6 +92,7 @@ def test_evaluate_cli_writes_results_traces_and_plots(tmp_path):
             "duration=12",
             f"checkpoint={CKPT}",
             f"out_dir={out}",
+            f"dataset_out={tmp_path / 'loop'}",
             "progress=false",
             "hydra.launcher.n_jobs=1",
         ],
@@ -119,13 +121,31 @@ def test_evaluate_cli_writes_results_traces_and_plots(tmp_path):
         ):
             assert key in s
         if pol != "sumo":  # the predictor scored in the loop, and frozen time on the same targets
-            for h in ("1s", "5s"):
+            for h in ("1s", "2s", "3s", "4s", "5s"):
                 assert s[f"prediction_samples_{h}"] > 0 and s[f"baseline_prediction_samples_{h}"] > 0
-                assert np.isfinite(s[f"prediction_rmse_{h}_m"]) and np.isfinite(
-                    s[f"baseline_prediction_rmse_{h}_m"]
-                )
+                for who in ("", "baseline_"):
+                    total, lon, lat = (s[f"{who}prediction_rmse_{a}{h}_m"] for a in ("", "lon_", "lat_"))
+                    assert np.isfinite([total, lon, lat]).all()
+                    assert total == pytest.approx(np.hypot(lon, lat))  # the same samples, split by axis
     ft = results["summary"]["frozen_time"]
-    assert ft["prediction_rmse_1s_m"] == pytest.approx(ft["baseline_prediction_rmse_1s_m"])
+    assert ft["prediction_rmse_lon_1s_m"] == pytest.approx(ft["baseline_prediction_rmse_lon_1s_m"])
+    assert "| cslstm | 5 s |" in res.stdout  # the in-loop prediction table
+    # dataset_out: every policy's episode as a dataset in the recorder's format, read by cslstm/data.py
+    from cslstm.data import load_batches
+
+    meta = json.loads((tmp_path / "loop" / "meta.json").read_text())
+    assert [d["episode"] for d in meta["datasets"]] == [
+        f"medium_s1001_{p}" for p in sorted(results["summary"])
+    ]
+    ds = load_batches(compose_config("train", [f"data.root={tmp_path / 'loop'}"]).data, "train")
+    assert len(ds) > 0
+    # the ego (perception id 1, the first track) as a vehicle: its rows are where the trace had it
+    trace = pd.read_csv(out / "traces.csv")
+    ego = ds.traj[(ds.traj[:, 1] == 1) & (ds.traj[:, 0] == 1)]
+    assert len(ego)
+    xy = trace[(trace["policy"] == sorted(results["summary"])[0])][["y", "x"]].to_numpy()
+    for r in ego:
+        assert np.min(np.abs(xy - r[3:5]).max(1)) < 0.05
     for png in (
         "fig4_lateral_position.png",
         "fig5_velocity.png",
@@ -193,24 +213,29 @@ def test_corrupt_checkpoint_refused(tmp_path):
 
 
 def test_prediction_score_compares_with_what_is_seen_later():
-    score = PredictionScore((10, 50), dt=0.1)
+    score = PredictionScore((10, 30, 50), dt=0.1)
 
     def pos(k):
         return {1: np.array([-4.8, 25.0 * k * 0.1]), 2: np.array([-1.6, 100.0 + 20.0 * k * 0.1])}
 
     for k in range(60):
         score.resolve(k, pos(k) if k < 55 else {1: pos(k)[1]})  # vehicle 2 leaves the perception at 5.5 s
-        # vehicle 1 predicted exactly; vehicle 2 predicted 1 m too far ahead at every horizon
+        # vehicle 1 predicted exactly; vehicle 2 predicted 1 m too far ahead and 0.5 m to the left
         pred = {
             1: np.stack([pos(k + j)[1] for j in range(1, 51)]),
-            2: np.stack([pos(k + j)[2] + [0, 1.0] for j in range(1, 51)]),
+            2: np.stack([pos(k + j)[2] + [0.5, 1.0] for j in range(1, 51)]),
         }
         score.add(k, pred)
     out = score.summary()
-    # 1 s: 50 resolved steps (10..59) of vehicle 1 and 45 (10..54) of vehicle 2, the latter 1 m off
-    assert out["prediction_samples_1s"] == 95 and out["prediction_rmse_1s_m"] == pytest.approx(
-        (45 / 95) ** 0.5
+    # 1 s: 50 resolved steps (10..59) of vehicle 1 and 45 (10..54) of vehicle 2, the latter off
+    assert out["prediction_samples_1s"] == 95
+    assert out["prediction_rmse_lon_1s_m"] == pytest.approx((45 / 95) ** 0.5)
+    assert out["prediction_rmse_lat_1s_m"] == pytest.approx(0.5 * (45 / 95) ** 0.5)
+    assert out["prediction_rmse_1s_m"] == pytest.approx((1.25 * 45 / 95) ** 0.5)
+    assert out["prediction_samples_3s"] == 55 and out["prediction_rmse_lon_3s_m"] == pytest.approx(
+        (25 / 55) ** 0.5
     )
-    assert out["prediction_samples_5s"] == 15 and out["prediction_rmse_5s_m"] == pytest.approx(
+    assert out["prediction_samples_5s"] == 15 and out["prediction_rmse_lon_5s_m"] == pytest.approx(
         (5 / 15) ** 0.5
     )
+    assert score_samples_key("baseline_prediction_rmse_lat_5s_m") == "baseline_prediction_samples_5s"

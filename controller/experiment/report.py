@@ -11,6 +11,7 @@ import numpy as np
 import pandas as pd
 
 from controller.experiment.plots import paper_figures, top_down
+from controller.loop.episode import score_samples_key
 from datagen.files import atomic_write, atomic_write_text
 from datagen.road import Road
 
@@ -86,7 +87,7 @@ def summarize_policy(episodes: list[dict], traces: pd.DataFrame, policy: str) ->
         k for d in done for k in d if k.startswith(("prediction_rmse_", "baseline_prediction_rmse_"))
     }
     for key in sorted(rmse_keys):  # pooled over episodes
-        n_key = key.replace("prediction_rmse_", "prediction_samples_").removesuffix("_m")
+        n_key = score_samples_key(key)
         n = np.array([d.get(n_key, 0) for d in done], dtype=float)
         r = np.array([_float(d.get(key, "nan")) for d in done])
         ok = n > 0
@@ -137,6 +138,35 @@ def comparison_table(summary: dict) -> str:
     return "\n".join(lines)
 
 
+PREDICTION_HORIZONS_S = (1, 2, 3, 4, 5)
+"""The horizons of :func:`prediction_table` (conf/evaluate.yaml ``loop.score_horizons_frames``)."""
+
+
+def prediction_table(summary: dict) -> str:
+    """In-loop prediction accuracy per horizon (README, Closed loop): each MPC policy's predictor and frozen
+    time on the very same targets and steps, longitudinal and lateral RMSE (m) and their ratio."""
+    lines = [
+        "| policy | horizon | lon m | FT lon m | lon / FT | lat m | FT lat m | samples |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for pol, s in summary.items():
+        if not s or f"prediction_rmse_lon_{PREDICTION_HORIZONS_S[0]}s_m" not in s:
+            continue
+        for h in PREDICTION_HORIZONS_S:
+            keys = (f"prediction_rmse_lon_{h}s_m", f"baseline_prediction_rmse_lon_{h}s_m")
+            if keys[0] not in s:
+                continue
+            lon, ft_lon = (_float(s.get(k, "nan")) for k in keys)
+            lat = _float(s.get(f"prediction_rmse_lat_{h}s_m", "nan"))
+            ft_lat = _float(s.get(f"baseline_prediction_rmse_lat_{h}s_m", "nan"))
+            ratio = lon / ft_lon if ft_lon > 0 else math.nan
+            cells = [f"{v:.3f}" if np.isfinite(v) else "-" for v in (lon, ft_lon)]
+            cells += [f"{ratio:.2f}" if np.isfinite(ratio) else "-"]
+            cells += [f"{v:.3f}" if np.isfinite(v) else "-" for v in (lat, ft_lat)]
+            lines.append(f"| {pol} | {h} s | " + " | ".join(cells) + f" | {s.get(f'prediction_samples_{h}s', 0)} |")
+    return "\n".join(lines)
+
+
 def aggregate(
     out_dir: Path,
     policies: list[str],
@@ -175,10 +205,13 @@ def aggregate(
             for p in [*figs, td]:
                 if p is not None:
                     shutil.copyfile(p, fdir / p.name)
-            (fdir / "comparison.md").write_text(comparison_table(summary) + "\n")
+            (fdir / "comparison.md").write_text(
+                comparison_table(summary) + "\n\n" + prediction_table(summary) + "\n"
+            )
     if not quiet:
         print(f"{len(episodes)} episode(s) in {out_dir}/results.json")
         print(comparison_table(summary))
+        print(prediction_table(summary))
         for f in failed:
             print(f"failed: {f['flow']} seed {f['seed']} {f['policy']}: {f['reason']}")
     return results

@@ -15,6 +15,7 @@ import pandas as pd
 
 from controller.loop.driver import StepInfo
 from controller.loop.perception import Neighbour, Perception, PerceptionParams
+from controller.loop.recording import PerceivedTracks
 from controller.loop.sumo_env import EGO_ID, EgoParams, SumoEpisode, rectangles_overlap
 from controller.mpc.vehicle import Input, State
 from datagen.perturbations import Perturbations
@@ -32,7 +33,7 @@ class LoopParams:
     min_gap: float  # m, 2b: gap violations are counted below this (paper, Constraints)
     cut_in_window_s: float  # s: a leader that entered the ego's lane this recently is a cut-in
     context_range: float  # m, SUMO context subscription around the ego
-    score_horizons_frames: tuple  # the predictor's in-loop error is scored 1 s and 5 s ahead
+    score_horizons_frames: tuple  # frames ahead at which the predictor's in-loop error is scored
 
 
 @dataclass
@@ -48,13 +49,15 @@ class EpisodeSpec:
 
 class PredictionScore:
     """The predictor's accuracy inside the loop: every predicted target's position ``h`` frames ahead
-    against where perception sees it ``h`` frames later (targets that left the perception are skipped)."""
+    against where perception sees it ``h`` frames later (targets that left the perception are skipped),
+    per horizon, as a whole and per axis (longitudinal: the decision's and the NMPC's leader and follower
+    positions; lateral: where a predicted lane change lands)."""
 
     def __init__(self, horizons_frames: tuple[int, ...], dt: float) -> None:
         self.horizons = tuple(int(h) for h in horizons_frames)
         self.dt = dt
         self.pending: dict[int, list] = {}
-        self.sq: dict[int, list[float]] = {h: [] for h in self.horizons}
+        self.sq: dict[int, list[tuple[float, float]]] = {h: [] for h in self.horizons}
 
     def add(self, frame: int, predictions: dict[int, np.ndarray]) -> None:
         for vid, traj in predictions.items():
@@ -65,16 +68,30 @@ class PredictionScore:
     def resolve(self, frame: int, positions: dict[int, np.ndarray]) -> None:
         for vid, h, p in self.pending.pop(frame, []):
             if vid in positions:
-                self.sq[h].append(float(np.sum((p - positions[vid]) ** 2)))
+                d = p - positions[vid]  # [lateral, longitudinal]
+                self.sq[h].append((float(d[1] ** 2), float(d[0] ** 2)))
 
     def summary(self) -> dict:
+        """``prediction_rmse_{h}s_m`` (Euclidean), ``prediction_rmse_lon_{h}s_m``,
+        ``prediction_rmse_lat_{h}s_m`` and ``prediction_samples_{h}s`` per horizon."""
         out = {}
         for h in self.horizons:
             tag = f"{h * self.dt:g}s"
-            sq = self.sq[h]
-            out[f"prediction_rmse_{tag}_m"] = float(np.sqrt(np.mean(sq))) if sq else math.nan
-            out[f"prediction_samples_{tag}"] = len(sq)
+            sq = np.array(self.sq[h], dtype=float).reshape(-1, 2)
+            n = len(sq)
+            lon, lat = (float(np.sqrt(np.mean(sq[:, i]))) if n else math.nan for i in (0, 1))
+            out[f"prediction_rmse_{tag}_m"] = float(np.sqrt(np.mean(sq.sum(1)))) if n else math.nan
+            out[f"prediction_rmse_lon_{tag}_m"] = lon
+            out[f"prediction_rmse_lat_{tag}_m"] = lat
+            out[f"prediction_samples_{tag}"] = n
         return out
+
+
+def score_samples_key(rmse_key: str) -> str:
+    """The sample count's key of a :class:`PredictionScore` RMSE key (e.g. ``prediction_rmse_lon_1s_m`` ->
+    ``prediction_samples_1s``; ``baseline_`` prefixes are kept)."""
+    key = rmse_key.removesuffix("_m").replace("prediction_rmse_", "prediction_samples_")
+    return key.replace("_lon_", "_").replace("_lat_", "_")
 
 
 def _cut_in(prev_lanes: dict[int, int], leader: Neighbour | None, ego_lane: int, prev_ego_lane: int) -> bool:
@@ -95,9 +112,11 @@ def run_episode(
     make_driver=None,
     gui: bool = False,
     progress=None,
+    recorder: PerceivedTracks | None = None,
 ) -> tuple[dict, pd.DataFrame]:
     """Run one policy on one flow and seed; returns (summary, per-step trace). ``make_driver()`` builds
-    the :class:`MPCDriver` (None for the ``sumo`` policy)."""
+    the :class:`MPCDriver` (None for the ``sumo`` policy); ``recorder`` (optional) gets every step's
+    perceived positions, frames numbered by SUMO's step."""
     dt = opts.step_length
     n_steps = int(round(spec.duration / dt))
     env = SumoEpisode(
@@ -124,6 +143,8 @@ def run_episode(
             obs, _ = env.surroundings()
             truth = env.ego_truth()
             perception.observe(k, EGO_ID, truth.lat, truth.lon, obs)
+            if recorder is not None:
+                recorder.add(env.step_index, perception.vid(EGO_ID), perception.current_positions())
             env.step()
         truth = env.ego_truth()
         driver = None if spec.policy == SUMO_POLICY else make_driver()
@@ -149,6 +170,8 @@ def run_episode(
                 x, y, speed, accel = truth.lon, truth.lat, truth.speed, truth.accel
                 yaw = math.radians(90.0 - truth.angle_deg)
             perception.observe(k, EGO_ID, y, x, obs)
+            if recorder is not None:
+                recorder.add(env.step_index, perception.vid(EGO_ID), perception.current_positions())
             nbrs = perception.neighbours()
             info = driver.step(perception, nbrs) if driver is not None else StepInfo()
             step_ms = (time.perf_counter() - t_step) * 1e3
