@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import replace
+from pathlib import Path
 
 from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
@@ -58,6 +59,7 @@ def validate(cfg: DictConfig) -> None:
     if not float(cfg.duration) > 0:
         raise EvaluationError(f"duration must be positive, got {cfg.duration}")
     check_consistency(cfg)
+    check_dataset_out(cfg)
     if cfg.gui and not os.environ.get("DISPLAY"):
         raise EvaluationError("gui=true needs a display (DISPLAY is not set): run without gui=true")
     for p in mpc_policies(cfg):
@@ -73,6 +75,21 @@ def check_consistency(cfg: DictConfig) -> None:
             f"loop.context_range={cfg.loop.context_range} must cover "
             f"perception.track_range={cfg.perception.track_range}"
         )
+
+
+def check_dataset_out(cfg: DictConfig) -> None:
+    """``dataset_out`` (when set) is a folder the recorder's writer may replace, in a known format."""
+    if not cfg.get("dataset_out"):
+        return
+    from datagen.dataset import FORMATS
+    from datagen.job import ConfigError, check_out_dir
+
+    if cfg.dataset.format not in FORMATS:
+        raise EvaluationError(f"unknown dataset.format '{cfg.dataset.format}': use one of {list(FORMATS)}")
+    try:
+        check_out_dir(Path(str(cfg.dataset_out)))
+    except ConfigError as exc:
+        raise EvaluationError(str(exc).replace("out_dir", "dataset_out")) from None
 
 
 def make_predictor(cfg: DictConfig, policy: str):

@@ -26,8 +26,10 @@ from controller.experiment.config import (
     parallel_jobs,
     warmup_time,
 )
+from controller.experiment.dataset import perceived_path
 from controller.experiment.report import aggregate
 from controller.loop.episode import SUMO_POLICY, EpisodeSpec, LoopParams, failed_episode, run_episode
+from controller.loop.recording import PerceivedTracks
 from datagen.files import atomic_write_bytes, atomic_write_text
 from datagen.perturbations import Perturbations
 from datagen.scenario import Flow
@@ -72,6 +74,7 @@ def run_job(cfg: DictConfig) -> dict:
             if steps[0] % 10 == 0:
                 bar.update(1)
 
+        recorder = PerceivedTracks() if cfg.dataset_out else None
         try:
             summary, trace = run_episode(
                 EpisodeSpec(policy=policy, **spec_kw),
@@ -84,7 +87,10 @@ def run_job(cfg: DictConfig) -> dict:
                 make_driver=None if policy == SUMO_POLICY else make_driver_factory(cfg, policy, road),
                 gui=bool(cfg.gui),
                 progress=tick,
+                recorder=recorder,
             )
+            if recorder is not None:  # dataset_out: the dataset is written at the end of the run
+                recorder.save(perceived_path(out_dir, flow_name, seed, policy))
             trace.insert(0, "policy", policy)
             traces.append(trace)
             record["policies"][policy] = summary
