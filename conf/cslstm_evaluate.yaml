@@ -14,6 +14,9 @@ horizons_s: [1, 2, 3, 4, 5]
 out_dir: results/cslstm
 n_plot: 4            # test cases in the Fig. 3 style plot (at the 50/80/95/99 % quantiles of frozen time's 5 s error)
 plot: true
+unannounced:         # cslstm.metrics.unannounced_braking: braking that nothing in the target's last second announces
+  quiet_accel: 0.1   # m/s^2: |acceleration| below this at every frame of the last second
+  brake_accel: 1.0   # m/s^2: and a deceleration above this within the horizon
 
 frozen_time:         # offline, the baseline predicts the dataset's future at its frame rate
   horizon: ${data.t_f}

@@ -2,7 +2,9 @@
 
 Test-split RMSE (m) at 1..5 s and NLL of an exported CS-LSTM (the most likely maneuver's mean, as the
 paper feeds the MPC, and the probability-weighted mean of the six modes) against frozen time
-(:func:`cslstm.baselines.frozen_time`, the function the closed loop's frozen-time predictor calls). Writes
+(:func:`cslstm.baselines.frozen_time`, the function the closed loop's frozen-time predictor calls), also
+longitudinal and lateral apart, and the share of the error from slow-downs nothing in the history
+announces (:func:`cslstm.metrics.unannounced_braking`). Writes
 ``out_dir/metrics.json``, prints the table and draws the paper's Fig. 3 style plot
 (``out_dir/fig3_longitudinal.png``: longitudinal position over the horizon, truth / frozen time / CS-LSTM).
 """
@@ -72,6 +74,20 @@ def run(cfg: DictConfig) -> dict:
         velocity_frames=vf,
         batch_size=int(cfg.data.eval_batch_size),
     )
+    u = cfg.unannounced
+    res["unannounced_braking"] = metrics.unannounced_braking(
+        model,
+        ds,
+        horizons_s=tuple(cfg.horizons_s),
+        frame_rate_hz=rate,
+        t_h=win.t_h,
+        t_f=win.t_f,
+        d_s=win.d_s,
+        quiet_accel=float(u.quiet_accel) / to_m,
+        brake_accel=float(u.brake_accel) / to_m,
+        velocity_frames=vf,
+        batch_size=int(cfg.data.eval_batch_size),
+    )
     res["checkpoint"] = str(cfg.checkpoint)
     root = cfg.data.root
     res["dataset"] = {
@@ -84,6 +100,7 @@ def run(cfg: DictConfig) -> dict:
     (out / "metrics.json").write_text(json.dumps(res, indent=2) + "\n")
     print(metrics.table(res))
     print(metrics.axis_table(res))
+    print(metrics.unannounced_table(res["unannounced_braking"]))
     print(f"wrote {out / 'metrics.json'}")
     if cfg.plot and int(cfg.n_plot) > 0:
         fig = plot_cases(model, ds, win, rate, vf, int(cfg.n_plot), to_m, out / "fig3_longitudinal.png")

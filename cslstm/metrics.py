@@ -197,3 +197,76 @@ def axis_table(metrics: dict) -> str:
             cells += [f"{c:.3f}", f"{f:.3f}", f"{c / f:.2f}" if f > 0 else "-"]
         lines.append(f"| {h} s | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+@torch.no_grad()
+def unannounced_braking(
+    model,
+    ds,
+    *,
+    horizons_s=HORIZONS_S,
+    frame_rate_hz: float = 10.0,
+    t_h: int = 30,
+    t_f: int = 50,
+    d_s: int = 2,
+    quiet_accel: float = 0.1,
+    brake_accel: float = 1.0,
+    velocity_frames: int = 1,
+    batch_size: int = 512,
+) -> dict:
+    """How much of the longitudinal error comes from slow-downs nothing in the target's history announces:
+    among the samples with the whole ``t_f`` future, those whose speed changed by less than ``quiet_accel``
+    (m/s^2) between any two frames of the last second and which brake harder than ``brake_accel`` within
+    ``t_f``. Per horizon: their share of the samples, of frozen time's and of CS-LSTM's squared error, CS-LSTM
+    / frozen time on them, and the ratio CS-LSTM would have were it exact on every other sample. Positions in
+    the dataset's units; the accelerations use its frame rate, in its length unit per s^2."""
+    dt = 1.0 / frame_rate_hz
+    frames = [int(round(h * frame_rate_hz)) for h in horizons_s]
+    full = np.flatnonzero(ds.index.last_col - ds.index.col >= t_f)
+    cs_se, ft_se, flag = [], [], []
+    for lo in range(0, len(full), batch_size):
+        ids = full[lo : lo + batch_size]
+        b = ds[ids]
+        fut, _, _ = model(b["hist"], b["nbrs"], b["nbr_batch"], b["nbr_cell"])
+        hist, truth, _ = ds.full_rate(ids, t_h, t_f)
+        lon_cs = fut[:, :, 1].double().numpy().T[:, [f // d_s - 1 for f in frames]] + hist[:, -1:, 1]
+        lon_ft = frozen_time(hist, t_f, velocity_frames)[:, [f - 1 for f in frames], 1]
+        lon_true = truth[:, [f - 1 for f in frames], 1]
+        cs_se.append((lon_cs - lon_true) ** 2)
+        ft_se.append((lon_ft - lon_true) ** 2)
+        past = np.diff(hist[:, -int(round(frame_rate_hz)) - 2 :, 1], 2, axis=1) / dt**2
+        ahead = np.diff(np.concatenate([hist[:, -2:, 1], truth[:, :, 1]], 1), 2, axis=1) / dt**2
+        flag.append((np.abs(past).max(1) < quiet_accel) & (ahead.min(1) < -brake_accel))
+    cs, ft, m = np.concatenate(cs_se), np.concatenate(ft_se), np.concatenate(flag)
+    out = {"horizons_s": list(horizons_s), "share_of_samples": float(m.mean()) if len(m) else math.nan}
+    for key, f in (
+        ("share_of_frozen_time_se", lambda j: ft[m, j].sum() / ft[:, j].sum()),
+        ("share_of_cslstm_se", lambda j: cs[m, j].sum() / cs[:, j].sum()),
+        ("cslstm_over_frozen_time_on_them", lambda j: np.sqrt(cs[m, j].mean() / ft[m, j].mean())),
+        ("cslstm_over_frozen_time_if_exact_elsewhere", lambda j: np.sqrt(cs[m, j].sum() / ft[:, j].sum())),
+    ):
+        out[key] = [float(f(j)) if m.any() else math.nan for j in range(len(frames))]
+    out["n_samples"] = int(len(m))
+    out["rule"] = (
+        f"whole {t_f}-frame future; |a| < {quiet_accel} over the last second; a < -{brake_accel} ahead"
+    )
+    return out
+
+
+def unannounced_table(u: dict) -> str:
+    """:func:`unannounced_braking` as markdown."""
+    lines = [
+        f"unannounced braking ({u['rule']}): {100 * u['share_of_samples']:.1f} % of {u['n_samples']} samples",
+        "| horizon | share of frozen time's SE | share of CS-LSTM's SE | CS-LSTM / frozen on them | "
+        "CS-LSTM / frozen if exact elsewhere |",
+        "|---:|---:|---:|---:|---:|",
+    ]
+    keys = (
+        "share_of_frozen_time_se",
+        "share_of_cslstm_se",
+        "cslstm_over_frozen_time_on_them",
+        "cslstm_over_frozen_time_if_exact_elsewhere",
+    )
+    for i, h in enumerate(u["horizons_s"]):
+        lines.append(f"| {h} s | " + " | ".join(f"{u[k][i]:.2f}" for k in keys) + " |")
+    return "\n".join(lines)

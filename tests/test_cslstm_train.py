@@ -292,12 +292,42 @@ def test_train_exports_a_sidecar_with_test_metrics(tmp_path, synth):
     res = evaluate(
         compose_config(
             "cslstm_evaluate",
-            [f"checkpoint={pt}", f"data.root={synth}", f"out_dir={tmp_path / 'ev'}", "n_plot=2"],
+            [
+                f"checkpoint={pt}",
+                f"data.root={synth}",
+                f"out_dir={tmp_path / 'ev'}",
+                "n_plot=2",
+                # the synthetic traffic wobbles and brakes gently: every history counts as quiet, and 0.1 m/s^2
+                # as braking
+                "unannounced.quiet_accel=100",
+                "unannounced.brake_accel=0.1",
+            ],
         )
     )
     assert json.loads((tmp_path / "ev" / "metrics.json").read_text())["rmse_m"] == res["rmse_m"]
     assert res["rmse_m"]["cslstm"] == pytest.approx(t["rmse_m"]["cslstm"], rel=1e-4)
     assert (tmp_path / "ev" / "fig3_longitudinal.png").exists()
+    # lon / lat apart: the same samples as the whole, split by axis
+    for i in range(5):
+        assert res["rmse_m"]["cslstm"][i] == pytest.approx(
+            np.hypot(res["rmse_lon_m"]["cslstm"][i], res["rmse_lat_m"]["cslstm"][i]), rel=1e-5
+        )
+        assert res["rmse_m"]["frozen_time"][i] == pytest.approx(
+            np.hypot(res["rmse_lon_m"]["frozen_time"][i], res["rmse_lat_m"]["frozen_time"][i]), rel=1e-9
+        )
+    u = res["unannounced_braking"]
+    assert 0 < u["share_of_samples"] < 1 and u["n_samples"] > 0
+    for k in ("share_of_frozen_time_se", "share_of_cslstm_se"):
+        assert all(0 <= v <= 1 for v in u[k])
+    # exact elsewhere, CS-LSTM's squared error would be theirs alone: (ratio on them)^2 x their share of
+    # frozen time's squared error
+    for e, r, f in zip(
+        u["cslstm_over_frozen_time_if_exact_elsewhere"],
+        u["cslstm_over_frozen_time_on_them"],
+        u["share_of_frozen_time_se"],
+        strict=True,
+    ):
+        assert e**2 == pytest.approx(r**2 * f, rel=1e-9)
     # a checkpoint of another shape: the NGSIM grid's data config
     with pytest.raises(CheckpointError, match="cslstm.pt' was trained on grid"):
         evaluate(compose_config("cslstm_evaluate", [f"checkpoint={pt}", "data=ngsim", f"data.root={synth}"]))

@@ -150,8 +150,8 @@ def prediction_table(summary: dict) -> str:
         "|---|---|---|---|---|---|---|---|",
     ]
     for pol, s in summary.items():
-        if not s or f"prediction_rmse_lon_{PREDICTION_HORIZONS_S[0]}s_m" not in s:
-            continue
+        if not s or not s.get(f"prediction_samples_{PREDICTION_HORIZONS_S[0]}s"):
+            continue  # a policy without a predictor (sumo) or with nothing predicted
         for h in PREDICTION_HORIZONS_S:
             keys = (f"prediction_rmse_lon_{h}s_m", f"baseline_prediction_rmse_lon_{h}s_m")
             if keys[0] not in s:
