@@ -18,6 +18,9 @@ defaults:
   - sumo: default
   - perturbations: default
   - gui_view: default
+  - grid@dataset.grid: sumo         # dataset_out: the recorder's grid, labels and samples
+  - labels@dataset.labels: default
+  - samples@dataset.samples: default
   - suite: default
   - _self_
   - hydra: default
@@ -30,6 +33,12 @@ gui_keep_open: false  # with gui=true: sumo-gui stays open after the last policy
 gui_delay_ms: 100     # with gui=true: ms of wall time per step while the ego drives (100 per 0.1 s step: real time; 0: flat out)
 progress: true
 resume: false       # true: continue the run in out_dir (same config and checkpoint), skipping the episodes it finished
+# null, or a folder: also write what the perception saw over the episodes as a dataset in the recorder's
+# format (TrainSet/ValSet/TestSet + meta.json; README, Training data from the closed loop), for
+# `python cslstm/train.py data.root=[data/sumo,DIR]`. Each episode's tracks are kept in out_dir/perceived/.
+dataset_out: null
+dataset:
+  format: npz         # npz | mat, as the recorder's
 
 episode:            # set per job by the sweeper below (one job = one flow and seed, every policy)
   flow: ${flows.0}
@@ -76,7 +85,7 @@ loop:
   min_gap: ${decision.ds_min}   # m, 2b: gap violations are counted below the decision's hard gap bound
   cut_in_window_s: 1.0
   context_range: 160.0
-  score_horizons_frames: [10, 50]   # the predictor's error inside the loop, 1 s and 5 s ahead (results: prediction_rmse_*)
+  score_horizons_frames: [10, 20, 30, 40, 50]   # the predictor's error inside the loop, 1..5 s ahead (results: prediction_rmse_{,lon_,lat_}*)
   hard_brake_mps2: 3.0              # m/s^2: decelerations beyond this count as hard brakes (hard_brakes, imposed_hard_brakes)
   lane_change_rear_window_s: 3.0    # s: the new follower after each ego lane change (rear_min_*_after_lc_*)
 

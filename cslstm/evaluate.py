@@ -2,7 +2,9 @@
 
 Test-split RMSE (m) at 1..5 s and NLL of an exported CS-LSTM (the most likely maneuver's mean, as the
 paper feeds the MPC, and the probability-weighted mean of the six modes) against frozen time
-(:func:`cslstm.baselines.frozen_time`, the function the closed loop's frozen-time predictor calls). Writes
+(:func:`cslstm.baselines.frozen_time`, the function the closed loop's frozen-time predictor calls), also
+longitudinal and lateral apart, and the share of the error from slow-downs nothing in the history
+announces (:func:`cslstm.metrics.unannounced_braking`). Writes
 ``out_dir/metrics.json``, prints the table and draws the paper's Fig. 3 style plot
 (``out_dir/fig3_longitudinal.png``: longitudinal position over the horizon, truth / frozen time / CS-LSTM),
 each file atomically (:func:`datagen.files.atomic_write`); an ``out_dir`` that cannot be written is
@@ -25,26 +27,25 @@ from cslstm import export as ex
 from cslstm import metrics
 from cslstm.baselines import frozen_time
 from cslstm.export import CheckpointError
-from datagen.dataset import DatasetError, detect_format, load_split, split_path
+from datagen.dataset import DatasetError
 from datagen.files import OutputError, atomic_write, atomic_write_text, output_dir_problem
 
 log = logging.getLogger("cslstm.evaluate")
 
 
 def run(cfg: DictConfig) -> dict:
-    from cslstm.data import TrajectoryBatches, Windows, check_meta, length_to_m  # imports lightning
+    from cslstm.data import TrajectoryBatches, Windows, check_metas, length_to_m, load_union  # lightning
 
     problem = output_dir_problem(str(cfg.out_dir), "out_dir")
     if problem is not None:
         raise OutputError(problem)
     model, side = ex.load(str(cfg.checkpoint))
-    root = str(cfg.data.root)
     units = str(cfg.data.units)
     to_m = length_to_m(units)
     ex.check_against(
         side, cfg.checkpoint, grid=cfg.data.grid, frame_rate_hz=float(cfg.data.frame_rate_hz), units=units
     )
-    meta = check_meta(root, cfg.data)
+    meta = check_metas(cfg.data)
     digest = (meta or {}).get("digest")
     if digest and side.get("dataset", {}).get("digest") not in (None, digest):
         log.info(
@@ -53,10 +54,16 @@ def run(cfg: DictConfig) -> dict:
             str(side["dataset"]["digest"])[:12],
             digest[:12],
         )
-    win = Windows(int(side["t_h"]), int(side["t_f"]), int(side["d_s"]))
-    fmt = cfg.data.get("format") or detect_format(root)
-    path = split_path(root, str(cfg.split), fmt)
-    ds = TrajectoryBatches(load_split(root, str(cfg.split), fmt), win, int(cfg.data.grid.cells), str(path))
+    # the sidecar's history layout (absent in older sidecars: the reference's, full histories only)
+    win = Windows(
+        int(side["t_h"]),
+        int(side["t_f"]),
+        int(side["d_s"]),
+        int(side.get("last_step", side["d_s"])),
+        int(side.get("min_history", side["t_h"])),
+    )
+    data, path = load_union(cfg.data, str(cfg.split))
+    ds = TrajectoryBatches(data, win, int(cfg.data.grid.cells), path)
     if len(ds) == 0:
         raise DatasetError(f"'{path}': no usable samples")
     rate = float(side["frame_rate_hz"])
@@ -73,11 +80,32 @@ def run(cfg: DictConfig) -> dict:
         velocity_frames=vf,
         batch_size=int(cfg.data.eval_batch_size),
     )
+    u = cfg.unannounced
+    res["unannounced_braking"] = metrics.unannounced_braking(
+        model,
+        ds,
+        horizons_s=tuple(cfg.horizons_s),
+        frame_rate_hz=rate,
+        t_h=win.t_h,
+        t_f=win.t_f,
+        d_s=win.d_s,
+        quiet_accel=float(u.quiet_accel) / to_m,
+        brake_accel=float(u.brake_accel) / to_m,
+        velocity_frames=vf,
+        batch_size=int(cfg.data.eval_batch_size),
+    )
     res["checkpoint"] = str(cfg.checkpoint)
-    res["dataset"] = {"root": root, "split": str(cfg.split), "digest": digest}
+    root = cfg.data.root
+    res["dataset"] = {
+        "root": str(root) if isinstance(root, str) else [str(r) for r in root],
+        "split": str(cfg.split),
+        "digest": digest,
+    }
     out = Path(str(cfg.out_dir))
     atomic_write_text(out / "metrics.json", json.dumps(res, indent=2) + "\n")
     print(metrics.table(res))
+    print(metrics.axis_table(res))
+    print(metrics.unannounced_table(res["unannounced_braking"]))
     print(f"wrote {out / 'metrics.json'}")
     if cfg.plot and int(cfg.n_plot) > 0:
         fig = plot_cases(model, ds, win, rate, vf, int(cfg.n_plot), to_m, out / "fig3_longitudinal.png")

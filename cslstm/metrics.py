@@ -53,6 +53,7 @@ def batch_sums(net, batch: dict) -> dict[str, torch.Tensor]:
         "n": torch.tensor([fut.shape[1]], dtype=d, device=fut.device),
         "lat_confusion": _confusion(batch["lat"], lat_hat, n_lat).to(d),
         "lon_confusion": _confusion(batch["lon"], lon_hat, lon_p.shape[1]).to(d),
+        **axis_sums(ml[..., 0:2], fut, mask),
     }
 
 
@@ -81,6 +82,20 @@ def maneuver_report(total: dict) -> dict:
             "confusion": [[int(v) for v in row] for row in c.tolist()],
         }
     return out
+
+
+def axis_sums(mean: torch.Tensor, fut: torch.Tensor, mask: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Squared errors ``(T, 2)`` of the means per axis ``[lateral, longitudinal]``, summed over the batch."""
+    return {"se_ml_axis": (((mean - fut) ** 2) * mask.unsqueeze(-1)).sum(1).to(torch.float64)}
+
+
+def axis_rmse(se_axis, count, steps: list[int], length_to_m: float = 1.0) -> dict[str, list[float]]:
+    """Longitudinal and lateral RMSE (m) at the horizons' ``steps`` from per-axis squared-error sums
+    ``(T, 2)`` and counts ``(T,)`` (torch or numpy)."""
+    se = np.asarray(se_axis, dtype=np.float64)
+    cnt = np.maximum(np.asarray(count, dtype=np.float64), 1.0)
+    r = np.sqrt(se / cnt[:, None]) * length_to_m
+    return {"lon": [float(r[k, 1]) for k in steps], "lat": [float(r[k, 0]) for k in steps]}
 
 
 def accumulate(total: dict | None, sums: dict) -> dict:
@@ -152,21 +167,25 @@ def evaluate_split(
     steps = horizon_steps(horizons_s, frame_rate_hz, d_s, t_f // d_s)
     frames = [int(round(h * frame_rate_hz)) for h in horizons_s]
     total = None
-    ft_se = np.zeros(t_f)
+    ft_se = np.zeros((t_f, 2))
     ft_cnt = np.zeros(t_f)
     for lo in range(0, len(ds), batch_size):
         ids = np.arange(lo, min(lo + batch_size, len(ds)))
         total = accumulate(total, batch_sums(model, ds[ids]))
         hist, fut, mask = ds.full_rate(ids, t_h, t_f)
-        err = ((frozen_time(hist, t_f, velocity_frames) - fut) ** 2).sum(-1) * mask
+        err = ((frozen_time(hist, t_f, velocity_frames) - fut) ** 2) * mask[..., None]
         ft_se += err.sum(0)
         ft_cnt += mask.sum(0)
     if total is None:
         raise ValueError("no samples to evaluate")
     m = finish(total, steps, length_to_m)
-    ft = [float(np.sqrt(ft_se[f - 1] / max(ft_cnt[f - 1], 1.0)) * length_to_m) for f in frames]
+    ft = [float(np.sqrt(ft_se[f - 1].sum() / max(ft_cnt[f - 1], 1.0)) * length_to_m) for f in frames]
+    cs_axis = axis_rmse(total["se_ml_axis"].cpu(), total["count"].cpu(), steps, length_to_m)
+    ft_axis = axis_rmse(ft_se, ft_cnt, [f - 1 for f in frames], length_to_m)
     return {
         "horizons_s": list(horizons_s),
+        "rmse_lon_m": {"cslstm": cs_axis["lon"], "frozen_time": ft_axis["lon"]},
+        "rmse_lat_m": {"cslstm": cs_axis["lat"], "frozen_time": ft_axis["lat"]},
         "rmse_m": {"cslstm": m["rmse_ml"], "cslstm_weighted": m["rmse_weighted"], "frozen_time": ft},
         "nll": {
             "cslstm": m["nll"],  # the six-mode mixture, weighted by the maneuver probabilities
@@ -225,3 +244,93 @@ def maneuver_table(maneuvers: dict) -> str:
             lines.append(f"| {c} | " + " | ".join(str(v) for v in row) + " |")
         lines.append("")
     return "\n".join(lines).rstrip()
+
+
+def axis_table(metrics: dict) -> str:
+    """The test table's longitudinal / lateral breakdown (most likely maneuver's mean and frozen time)."""
+    lon, lat = metrics["rmse_lon_m"], metrics["rmse_lat_m"]
+    lines = [
+        "| horizon | CS-LSTM lon (m) | frozen time lon (m) | lon ratio "
+        "| CS-LSTM lat (m) | frozen time lat (m) | lat ratio |",
+        "|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for i, h in enumerate(metrics["horizons_s"]):
+        cells = []
+        for axis in (lon, lat):
+            c, f = axis["cslstm"][i], axis["frozen_time"][i]
+            cells += [f"{c:.3f}", f"{f:.3f}", f"{c / f:.2f}" if f > 0 else "-"]
+        lines.append(f"| {h} s | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+@torch.no_grad()
+def unannounced_braking(
+    model,
+    ds,
+    *,
+    horizons_s=HORIZONS_S,
+    frame_rate_hz: float = 10.0,
+    t_h: int = 30,
+    t_f: int = 50,
+    d_s: int = 2,
+    quiet_accel: float = 0.1,
+    brake_accel: float = 1.0,
+    velocity_frames: int = 1,
+    batch_size: int = 512,
+) -> dict:
+    """How much of the longitudinal error comes from slow-downs nothing in the target's history announces:
+    among the samples with the whole ``t_f`` future, those whose speed changed by less than ``quiet_accel``
+    (m/s^2) between any two frames of the last second and which brake harder than ``brake_accel`` within
+    ``t_f``. Per horizon: their share of the samples, of frozen time's and of CS-LSTM's squared error, CS-LSTM
+    / frozen time on them, and the ratio CS-LSTM would have were it exact on every other sample. Positions in
+    the dataset's units; the accelerations use its frame rate, in its length unit per s^2."""
+    dt = 1.0 / frame_rate_hz
+    frames = [int(round(h * frame_rate_hz)) for h in horizons_s]
+    full = np.flatnonzero(ds.index.last_col - ds.index.col >= t_f)
+    cs_se, ft_se, flag = [], [], []
+    for lo in range(0, len(full), batch_size):
+        ids = full[lo : lo + batch_size]
+        b = ds[ids]
+        fut, _, _ = model(b["hist"], b["nbrs"], b["nbr_batch"], b["nbr_cell"])
+        hist, truth, _ = ds.full_rate(ids, t_h, t_f)
+        lon_cs = fut[:, :, 1].double().numpy().T[:, [f // d_s - 1 for f in frames]] + hist[:, -1:, 1]
+        lon_ft = frozen_time(hist, t_f, velocity_frames)[:, [f - 1 for f in frames], 1]
+        lon_true = truth[:, [f - 1 for f in frames], 1]
+        cs_se.append((lon_cs - lon_true) ** 2)
+        ft_se.append((lon_ft - lon_true) ** 2)
+        past = np.diff(hist[:, -int(round(frame_rate_hz)) - 2 :, 1], 2, axis=1) / dt**2
+        ahead = np.diff(np.concatenate([hist[:, -2:, 1], truth[:, :, 1]], 1), 2, axis=1) / dt**2
+        flag.append((np.abs(past).max(1) < quiet_accel) & (ahead.min(1) < -brake_accel))
+    cs, ft, m = np.concatenate(cs_se), np.concatenate(ft_se), np.concatenate(flag)
+    out = {"horizons_s": list(horizons_s), "share_of_samples": float(m.mean()) if len(m) else math.nan}
+    for key, f in (
+        ("share_of_frozen_time_se", lambda j: ft[m, j].sum() / ft[:, j].sum()),
+        ("share_of_cslstm_se", lambda j: cs[m, j].sum() / cs[:, j].sum()),
+        ("cslstm_over_frozen_time_on_them", lambda j: np.sqrt(cs[m, j].mean() / ft[m, j].mean())),
+        ("cslstm_over_frozen_time_if_exact_elsewhere", lambda j: np.sqrt(cs[m, j].sum() / ft[:, j].sum())),
+    ):
+        out[key] = [float(f(j)) if m.any() else math.nan for j in range(len(frames))]
+    out["n_samples"] = int(len(m))
+    out["rule"] = (
+        f"whole {t_f}-frame future; |a| < {quiet_accel} over the last second; a < -{brake_accel} ahead"
+    )
+    return out
+
+
+def unannounced_table(u: dict) -> str:
+    """:func:`unannounced_braking` as markdown."""
+    lines = [
+        f"unannounced braking ({u['rule']}): {100 * u['share_of_samples']:.1f} % of {u['n_samples']} samples",
+        "| horizon | share of frozen time's SE | share of CS-LSTM's SE | CS-LSTM / frozen on them | "
+        "CS-LSTM / frozen if exact elsewhere |",
+        "|---:|---:|---:|---:|---:|",
+    ]
+    keys = (
+        "share_of_frozen_time_se",
+        "share_of_cslstm_se",
+        "cslstm_over_frozen_time_on_them",
+        "cslstm_over_frozen_time_if_exact_elsewhere",
+    )
+    for i, h in enumerate(u["horizons_s"]):
+        lines.append(f"| {h} s | " + " | ".join(f"{u[k][i]:.2f}" for k in keys) + " |")
+    return "\n".join(lines)

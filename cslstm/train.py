@@ -213,6 +213,7 @@ def run(cfg: DictConfig, extra_callbacks: tuple = ()) -> dict | None:
     net = module.net.eval().cpu()
     test = evaluate_on(cfg, dm, net, "test")
     print(metrics.table(test))
+    print(metrics.axis_table(test))
     sidecar = export.build_sidecar(cfg, inputs, dataset_meta=dm.meta, run=outcome, test_metrics=test)
     if cfg.export:
         _, line = export_model(cfg, net, sidecar, evaluate_on(cfg, dm, net, "val"))

@@ -8,7 +8,8 @@ any of these), and makes the local workers end with this process
 (:func:`controller.experiment.workers.bind_local_workers`). At the end,
 :meth:`ReportCallback.on_multirun_end` aggregates the run's episodes into ``results.json``, prints the
 comparison table, draws the plots and frees the folder; it exits with status 1 when a policy finished
-no episode at all.
+no episode at all. With ``dataset_out`` it also writes the perceived tracks as a dataset
+(:mod:`controller.experiment.dataset`).
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from controller.experiment.config import (
     paired_params,
     validate,
 )
+from controller.experiment.dataset import write_loop_dataset
 from controller.experiment.report import aggregate
 from controller.experiment.run import RunError, finish_run, start_run
 from controller.experiment.workers import bind_local_workers
@@ -82,7 +84,7 @@ class ReportCallback(Callback):
             )
 
     def _report(self, config: DictConfig, out_dir: Path) -> dict:
-        return aggregate(
+        results = aggregate(
             out_dir,
             list(config.policies),
             plots=True,
@@ -94,3 +96,6 @@ class ReportCallback(Callback):
             animation=instantiate(config.animation),
             paired=paired_params(config),
         )
+        if config.get("dataset_out"):
+            write_loop_dataset(config)
+        return results

@@ -114,6 +114,7 @@ def validate(cfg: DictConfig) -> None:
     for key in ("clips", "animation", "gui_view"):  # checked on construction (one line)
         build_checked(cfg[key])
     check_report(cfg, known_policies)
+    check_dataset_out(cfg)
     if cfg.gui and not os.environ.get("DISPLAY"):
         raise EvaluationError("gui=true needs a display (DISPLAY is not set): run without gui=true")
     for p in mpc_policies(cfg):
@@ -157,6 +158,21 @@ def check_report(cfg: DictConfig, known_policies: list[str]) -> None:
 def paired_params(cfg: DictConfig):
     """The paired statistics' settings (``report``: :class:`controller.experiment.paired.PairedParams`)."""
     return instantiate(cfg.report, _convert_="all")
+
+
+def check_dataset_out(cfg: DictConfig) -> None:
+    """``dataset_out`` (when set) is a folder the recorder's writer may replace, in a known format."""
+    if not cfg.get("dataset_out"):
+        return
+    from datagen.dataset import FORMATS
+    from datagen.job import ConfigError, check_out_dir
+
+    if cfg.dataset.format not in FORMATS:
+        raise EvaluationError(f"unknown dataset.format '{cfg.dataset.format}': use one of {list(FORMATS)}")
+    try:
+        check_out_dir(Path(str(cfg.dataset_out)))
+    except ConfigError as exc:
+        raise EvaluationError(str(exc).replace("out_dir", "dataset_out")) from None
 
 
 def make_predictor(cfg: DictConfig, policy: str):

@@ -34,11 +34,13 @@ from controller.experiment.config import (
     parallel_jobs,
     warmup_time,
 )
+from controller.experiment.dataset import perceived_path
 from controller.experiment.report import aggregate
 from controller.experiment.run import episode_files, finished, job_run, read_episode, still_current
 from controller.loop.clips import ClipRecorder, clips_npz, clips_path
 from controller.loop.episode import SUMO_POLICY, EpisodeSpec, LoopParams, failed_episode, run_episode
 from controller.loop.gui import SumoGui
+from controller.loop.recording import PerceivedTracks
 from datagen.files import atomic_write_bytes, atomic_write_text
 from datagen.perturbations import Perturbations
 from datagen.scenario import Flow
@@ -111,6 +113,7 @@ def run_job(cfg: DictConfig) -> dict | None:
                 bar.update(1)
 
         recorder = ClipRecorder(clip_params, opts.step_length, int(cfg.decision.T))
+        tracks = PerceivedTracks() if cfg.dataset_out else None  # dataset_out: what perception saw
         try:
             summary, trace = run_episode(
                 EpisodeSpec(policy=policy, **spec_kw),
@@ -124,8 +127,11 @@ def run_job(cfg: DictConfig) -> dict | None:
                 gui=gui,
                 progress=tick,
                 hooks=(recorder,),
+                tracks=tracks,
             )
             clips[policy] = recorder.arrays()
+            if tracks is not None:  # the dataset is written at the end of the run
+                tracks.save(perceived_path(out_dir, flow_name, seed, policy))
             trace.insert(0, "policy", policy)
             traces.append(trace)
             record["policies"][policy] = summary

@@ -21,7 +21,7 @@ from controller.experiment.animation import AnimationParams, animate_episode
 from controller.experiment.paired import PairedParams, paired_section, paired_table
 from controller.experiment.plots import paper_figures, representative_episode, top_down
 from controller.experiment.run import EPISODES_DIR, TRACES_DIR, RunIdentity, read_run
-from controller.loop.episode import time_headway
+from controller.loop.episode import score_samples_key, time_headway
 from datagen.files import atomic_write, atomic_write_text
 from datagen.road import Road
 
@@ -129,7 +129,7 @@ def summarize_policy(episodes: list[dict], traces: pd.DataFrame, policy: str) ->
         k for d in done for k in d if k.startswith(("prediction_rmse_", "baseline_prediction_rmse_"))
     }
     for key in sorted(rmse_keys):  # pooled over episodes
-        n_key = key.replace("prediction_rmse_", "prediction_samples_").removesuffix("_m")
+        n_key = score_samples_key(key)
         n = np.array([d.get(n_key, 0) for d in done], dtype=float)
         r = np.array([_float(d.get(key, "nan")) for d in done])
         ok = n > 0
@@ -225,6 +225,35 @@ def comparison_table(summary: dict) -> str:
     return _table(summary, cols)
 
 
+PREDICTION_HORIZONS_S = (1, 2, 3, 4, 5)
+"""The horizons of :func:`prediction_table` (conf/evaluate.yaml ``loop.score_horizons_frames``)."""
+
+
+def prediction_table(summary: dict) -> str:
+    """In-loop prediction accuracy per horizon (README, Closed loop): each MPC policy's predictor and frozen
+    time on the very same targets and steps, longitudinal and lateral RMSE (m) and their ratio."""
+    lines = [
+        "| policy | horizon | lon m | FT lon m | lon / FT | lat m | FT lat m | samples |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for pol, s in summary.items():
+        if not s or not s.get(f"prediction_samples_{PREDICTION_HORIZONS_S[0]}s"):
+            continue  # a policy without a predictor (sumo) or with nothing predicted
+        for h in PREDICTION_HORIZONS_S:
+            keys = (f"prediction_rmse_lon_{h}s_m", f"baseline_prediction_rmse_lon_{h}s_m")
+            if keys[0] not in s:
+                continue
+            lon, ft_lon = (_float(s.get(k, "nan")) for k in keys)
+            lat = _float(s.get(f"prediction_rmse_lat_{h}s_m", "nan"))
+            ft_lat = _float(s.get(f"baseline_prediction_rmse_lat_{h}s_m", "nan"))
+            ratio = lon / ft_lon if ft_lon > 0 else math.nan
+            cells = [f"{v:.3f}" if np.isfinite(v) else "-" for v in (lon, ft_lon)]
+            cells += [f"{ratio:.2f}" if np.isfinite(ratio) else "-"]
+            cells += [f"{v:.3f}" if np.isfinite(v) else "-" for v in (lat, ft_lat)]
+            lines.append(f"| {pol} | {h} s | " + " | ".join(cells) + f" | {s.get(f'prediction_samples_{h}s', 0)} |")
+    return "\n".join(lines)
+
+
 def aggregate(
     out_dir: Path,
     policies: list[str],
@@ -296,7 +325,7 @@ def _aggregate(
         results["left_out"] = left_out
     if paired is not None:
         results["paired"] = paired_section(episodes, policies, paired)
-    tables = [comparison_table(summary), safety_table(summary)]
+    tables = [comparison_table(summary), safety_table(summary), prediction_table(summary)]
     if results.get("paired"):
         tables.append(
             f"paired differences per episode (same flow and seed): mean [{paired.ci_key} bootstrap] "

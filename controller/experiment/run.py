@@ -28,6 +28,7 @@ import filelock
 from omegaconf import DictConfig, OmegaConf
 
 from controller.loop.clips import CLIPS_DIR
+from controller.loop.recording import PERCEIVED_DIR
 from datagen.files import atomic_write_text
 
 RUN_FILE = "run.json"
@@ -233,7 +234,7 @@ def start_run(cfg: DictConfig, episodes: list[str]) -> tuple[RunIdentity, RunLoc
 
 def remove_outputs(out_dir: Path, keep: RunIdentity | None) -> int:
     """Remove what earlier runs wrote into ``out_dir``: the report and plots (:data:`REPORT_FILES`) and
-    every episode record, trace and clips file, except, with ``keep``, the episodes that run finished.
+    every episode record, trace, clips and perceived-tracks file, except, with ``keep``, the episodes that run finished.
     Only these names are touched. Returns how many files went."""
     removed = 0
     for name in REPORT_FILES:
@@ -244,11 +245,16 @@ def remove_outputs(out_dir: Path, keep: RunIdentity | None) -> int:
     records = sorted((out_dir / EPISODES_DIR).glob("*.json")) if (out_dir / EPISODES_DIR).is_dir() else []
     traces = sorted((out_dir / TRACES_DIR).glob("*.csv")) if (out_dir / TRACES_DIR).is_dir() else []
     clips = sorted((out_dir / CLIPS_DIR).glob("*.npz")) if (out_dir / CLIPS_DIR).is_dir() else []
+    tracks = sorted((out_dir / PERCEIVED_DIR).glob("*.npz")) if (out_dir / PERCEIVED_DIR).is_dir() else []
     kept = set()
     if keep is not None:
         kept = {p.stem for p in records if (r := read_episode(p)) is not None and keep.owns(r)}
     for p in [*records, *traces, *clips]:
         if p.stem not in kept:
+            p.unlink()
+            removed += 1
+    for p in tracks:  # <episode>_<policy>.npz: kept with its episode
+        if not any(p.stem.startswith(f"{name}_") for name in kept):
             p.unlink()
             removed += 1
     return removed
