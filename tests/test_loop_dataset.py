@@ -96,7 +96,8 @@ def test_dataset_out_refuses_a_folder_that_is_not_a_dataset(tmp_path):
     busy.mkdir()
     (busy / "notes.txt").write_text("mine")
     cfg = compose_config("evaluate", [f"dataset_out={busy}"])
-    with pytest.raises(EvaluationError, match=r"dataset_out '.*busy' holds files no dataset writer wrote \(notes.txt\)"):
+    refused = r"dataset_out '.*busy' holds files no dataset writer wrote \(notes.txt\)"
+    with pytest.raises(EvaluationError, match=refused):
         check_dataset_out(cfg)
     check_dataset_out(compose_config("evaluate", [f"dataset_out={tmp_path / 'new'}"]))
     check_dataset_out(compose_config("evaluate"))  # unset: nothing to check
