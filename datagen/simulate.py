@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import gc
 import tempfile
+from contextlib import contextmanager
 from dataclasses import dataclass
 from itertools import chain
 from operator import itemgetter
@@ -15,6 +17,7 @@ from datagen.perturbations import Perturbations
 from datagen.road import Road
 from datagen.scenario import (
     DEFAULT_LENGTH,
+    EDGE_ID,
     Flow,
     SumoOptions,
     build_network,
@@ -38,24 +41,39 @@ class FlowRecording:
     lengths: np.ndarray  # (n,) vehicle lengths (m)
 
 
-def _step_flow(api, n_steps: int, first_frame: int, steps_per_second: int, second_hook, record: bool):
-    """Step SUMO ``n_steps`` times, calling ``second_hook(ids)`` once a simulated second; with ``record``,
-    return the per-step subscription dicts (vehicle -> {VAR_POSITION: (x, y)}) from ``first_frame`` on."""
+@contextmanager
+def _no_garbage_collection():
+    """Python's cyclic garbage collector off for the block. The recording keeps every frame's
+    subscription results (small acyclic dicts and tuples) until the end; each collection would walk all
+    of those kept so far, which costs more than the rest of the recorder's Python together."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
+def _step_flow(
+    api, n_steps: int, first_frame: int, steps_per_second: int, second_hook, record: bool, context_range: float
+):
+    """Step SUMO ``n_steps`` times, calling ``second_hook(ids)`` with the vehicles on the road once a
+    simulated second; with ``record``, return from ``first_frame`` on the per-step results
+    (vehicle -> {VAR_POSITION: (x, y)}) of one context subscription on the highway's edge: every vehicle
+    within ``context_range`` of it, sorted by id, in one libsumo call per step."""
     from libsumo import constants as tc
 
     frames = []
-    if record:
-        api.simulation.subscribe([tc.VAR_DEPARTED_VEHICLES_IDS])
-    for k in range(n_steps):
-        api.simulationStep()
-        second = (k + 1) % steps_per_second == 0
-        if record:
-            for vid in api.simulation.getSubscriptionResults()[tc.VAR_DEPARTED_VEHICLES_IDS]:
-                api.vehicle.subscribe(vid, [tc.VAR_POSITION])
-            if k >= first_frame:
-                frames.append(api.vehicle.getAllSubscriptionResults())
-        if second:
-            second_hook(frames[-1].keys() if record and k >= first_frame else api.vehicle.getIDList())
+    with _no_garbage_collection():
+        for k in range(n_steps):
+            if record and k == first_frame:  # SUMO computes nothing for the recording during the warm-up
+                api.edge.subscribeContext(EDGE_ID, tc.CMD_GET_VEHICLE_VARIABLE, context_range, [tc.VAR_POSITION])
+            api.simulationStep()
+            if record and k >= first_frame:
+                frames.append(api.edge.getContextSubscriptionResults(EDGE_ID))
+            if (k + 1) % steps_per_second == 0:
+                second_hook(api.vehicle.getIDList())
     return frames
 
 
@@ -103,7 +121,15 @@ def record_flow(
                 if on_second is not None:
                     on_second()
 
-            frames = _step_flow(api, n_steps, first_frame, int(round(1 / dt)), second_hook, record=not plain)
+            frames = _step_flow(
+                api,
+                n_steps,
+                first_frame,
+                int(round(1 / dt)),
+                second_hook,
+                record=not plain,
+                context_range=road.n_lanes * road.lane_width,
+            )
         finally:
             api.close()
     if plain:
