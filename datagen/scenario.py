@@ -9,6 +9,7 @@ Heterogeneous desired speeds come from each vehicle type's ``speedFactor`` distr
 
 from __future__ import annotations
 
+import functools
 import os
 import subprocess
 from dataclasses import dataclass, field
@@ -39,8 +40,10 @@ def sumo_binary(name: str) -> str:
     return str(path)
 
 
+@functools.cache
 def sumo_version() -> str:
-    """The installed SUMO's version line (recorded in meta.json)."""
+    """The installed SUMO's version line (recorded in meta.json); asked once per process (it starts
+    SUMO's binary, ~50-90 ms)."""
     out = subprocess.run([sumo_binary("sumo"), "--version"], capture_output=True, text=True, check=True)
     return out.stdout.splitlines()[0].strip()
 

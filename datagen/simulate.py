@@ -1,4 +1,4 @@
-"""Simulate one traffic flow in SUMO (libsumo, subscriptions) and record every vehicle's positions."""
+"""Simulate one traffic flow in SUMO (libsumo, in-process) and record every vehicle's positions."""
 
 from __future__ import annotations
 
@@ -7,7 +7,6 @@ import tempfile
 from contextlib import contextmanager
 from dataclasses import dataclass
 from itertools import chain
-from operator import itemgetter
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +16,6 @@ from datagen.perturbations import Perturbations
 from datagen.road import Road
 from datagen.scenario import (
     DEFAULT_LENGTH,
-    EDGE_ID,
     Flow,
     SumoOptions,
     build_network,
@@ -43,9 +41,9 @@ class FlowRecording:
 
 @contextmanager
 def _no_garbage_collection():
-    """Python's cyclic garbage collector off for the block. The recording keeps every frame's
-    subscription results (small acyclic dicts and tuples) until the end; each collection would walk all
-    of those kept so far, which costs more than the rest of the recorder's Python together."""
+    """Python's cyclic garbage collector off for the block. The recording keeps every frame's ids and
+    positions (acyclic tuples and lists) until the end; each collection would walk all of those kept so
+    far, which costs more than the rest of the recorder's Python together."""
     was_enabled = gc.isenabled()
     gc.disable()
     try:
@@ -55,38 +53,50 @@ def _no_garbage_collection():
             gc.enable()
 
 
-def _step_flow(
-    api, n_steps: int, first_frame: int, steps_per_second: int, second_hook, record: bool, context_range: float
-):
+def _step_flow(api, n_steps: int, first_frame: int, steps_per_second: int, second_hook, record: bool):
     """Step SUMO ``n_steps`` times, calling ``second_hook(ids)`` with the vehicles on the road once a
-    simulated second; with ``record``, return from ``first_frame`` on the per-step results
-    (vehicle -> {VAR_POSITION: (x, y)}) of one context subscription on the highway's edge: every vehicle
-    within ``context_range`` of it, sorted by id, in one libsumo call per step."""
-    from libsumo import constants as tc
+    simulated second; with ``record``, return from ``first_frame`` on every step's vehicle ids and their
+    positions (x, y), as two sequences per step.
 
+    The positions are libsumo's ``vehicle.getPosition`` of every id in ``vehicle.getIDList`` (direct C++
+    calls, ~0.3 us a vehicle): a per-vehicle or an edge context subscription of ``VAR_POSITION`` gives the
+    same numbers but costs SUMO more in every step than these calls and then as much again to hand its
+    results over, and SUMO's FCD output at the digits that keep the floats exact costs more to format and
+    to read back (``tests/bench/bench_record.py --routes`` measures the four side by side)."""
     frames = []
+    get_position = api.vehicle.getPosition
     with _no_garbage_collection():
         for k in range(n_steps):
-            if record and k == first_frame:  # SUMO computes nothing for the recording during the warm-up
-                api.edge.subscribeContext(EDGE_ID, tc.CMD_GET_VEHICLE_VARIABLE, context_range, [tc.VAR_POSITION])
             api.simulationStep()
-            if record and k >= first_frame:
-                frames.append(api.edge.getContextSubscriptionResults(EDGE_ID))
+            ids = api.vehicle.getIDList() if record and k >= first_frame else None
+            if ids is not None:
+                frames.append((ids, list(map(get_position, ids))))
             if (k + 1) % steps_per_second == 0:
-                second_hook(api.vehicle.getIDList())
+                second_hook(ids if ids is not None else api.vehicle.getIDList())
     return frames
 
 
-def _flatten(frames: list[dict], first_frame: int):
-    """Frame numbers, SUMO ids and positions of every (step, vehicle) sample, in C-level loops."""
-    from libsumo import constants as tc
-
-    counts = np.fromiter((len(f) for f in frames), dtype=np.int64, count=len(frames))
+def _flatten(frames: list[tuple], first_frame: int):
+    """Frame numbers, SUMO ids and positions (K, 2) of every (step, vehicle) sample, in C-level loops."""
+    counts = np.fromiter((len(ids) for ids, _ in frames), dtype=np.int64, count=len(frames))
     frame = np.repeat(np.arange(first_frame + 1, first_frame + 1 + len(frames), dtype=np.int64), counts)
-    ids = list(chain.from_iterable(frames))
-    get_pos = itemgetter(tc.VAR_POSITION)
-    pos = np.array(list(map(get_pos, chain.from_iterable(f.values() for f in frames))), dtype=np.float64)
+    ids = list(chain.from_iterable(ids for ids, _ in frames))
+    coords = chain.from_iterable(chain.from_iterable(pos for _, pos in frames))
+    pos = np.fromiter(coords, dtype=np.float64, count=2 * len(ids))
     return frame, ids, pos.reshape(-1, 2)
+
+
+def number_vehicles(frame: np.ndarray, ids: list[str]) -> tuple[np.ndarray, list[str]]:
+    """Vehicle numbers 1..n of the samples' SUMO ``ids``: in the order of the vehicles' first frame, those
+    first seen in the same frame in the order of their ids. Returns each sample's number and the SUMO id
+    of every number (index ``i - 1``)."""
+    codes, uniques = pd.factorize(pd.Series(ids, dtype=object), sort=False)  # in order of first sample
+    _, first_sample = np.unique(codes, return_index=True)
+    entry = frame[first_sample]
+    order = sorted(range(len(uniques)), key=lambda j: (entry[j], uniques[j]))
+    number = np.empty(len(uniques), dtype=np.int64)
+    number[order] = np.arange(1, len(uniques) + 1)
+    return number[codes], [str(uniques[j]) for j in order]
 
 
 def record_flow(
@@ -121,23 +131,13 @@ def record_flow(
                 if on_second is not None:
                     on_second()
 
-            frames = _step_flow(
-                api,
-                n_steps,
-                first_frame,
-                int(round(1 / dt)),
-                second_hook,
-                record=not plain,
-                context_range=road.n_lanes * road.lane_width,
-            )
+            frames = _step_flow(api, n_steps, first_frame, int(round(1 / dt)), second_hook, record=not plain)
         finally:
             api.close()
     if plain:
         return None
     frame, ids, pos = _flatten(frames, first_frame)
-    codes, uniques = pd.factorize(pd.Series(ids, dtype=object), sort=False)  # 1..n in order of appearance
-    veh = codes.astype(np.int64) + 1
-    sumo_ids = [str(u) for u in uniques]
+    veh, sumo_ids = number_vehicles(frame, ids)
     keep = pos[:, 0] >= min_lon
     frame, veh, pos = frame[keep], veh[keep], pos[keep]
     order = np.lexsort((frame, veh))

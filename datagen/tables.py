@@ -163,8 +163,7 @@ def split_tables(flows: list[FlowTables], samples: SampleSpec) -> dict[str, Spli
         sets, _ = flow_split(ft, samples)
         for name, ids in sets.items():
             rows = ft.traj[np.isin(ft.traj[:, 1].astype(np.int64), ids)]
-            needed = np.union1d(rows[:, 1], rows[:, N_TRAJ_META:].ravel()).astype(np.int64)
-            needed = needed[needed > 0]
+            needed = _named_vehicles(rows)
             parts[name].append((rows, {(ft.ds_id, int(v)): ft.tracks[(ft.ds_id, int(v))] for v in needed}))
     for name, items in parts.items():
         traj = np.vstack([r for r, _ in items]) if items else np.zeros((0, N_TRAJ_META))
@@ -173,6 +172,20 @@ def split_tables(flows: list[FlowTables], samples: SampleSpec) -> dict[str, Spli
             tracks.update(t)
         out[name] = SplitData(traj, Tracks.from_dict(tracks))
     return out
+
+
+def _named_vehicles(rows: np.ndarray) -> np.ndarray:
+    """The sorted vehicle ids (> 0) that ``traj`` rows name, as targets or in their grids: one pass over a
+    presence mask of the flow's (small, dense) vehicle numbers instead of sorting every grid cell."""
+    if len(rows) == 0:
+        return np.zeros(0, dtype=np.int64)
+    targets = rows[:, 1].astype(np.int64)
+    grid = rows[:, N_TRAJ_META:].astype(np.int64)
+    present = np.zeros(max(int(targets.max()), int(grid.max(initial=0))) + 1, dtype=bool)
+    present[targets] = True
+    present[grid] = True
+    present[0] = False  # an empty grid cell
+    return np.flatnonzero(present)
 
 
 def split_meta(flows: list[FlowTables], samples: SampleSpec) -> dict:
