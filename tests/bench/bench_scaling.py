@@ -347,10 +347,10 @@ def plot(result: dict, path: Path) -> None:
             ax.set(xlabel="traffic flow (veh/h)", ylabel="wall time (s)",
                    title=f"recording {result['config']['record_duration_s']:.0f} s")
         elif part == "control":
-            for policy, rows in result["control"].items():
+            for (policy, rows), color in zip(result["control"].items(), ("tab:blue", "tab:red"), strict=True):
                 x = [r["targets"] for r in rows]
-                ax.plot(x, [r["step_ms_median"] for r in rows], "o-", label=f"{policy}: step")
-                ax.plot(x, [r["predict_ms_median"] for r in rows], "x--", label=f"{policy}: predict")
+                ax.plot(x, [r["step_ms_median"] for r in rows], "o-", color=color, label=f"{policy}: step")
+                ax.plot(x, [r["predict_ms_median"] for r in rows], "x--", color=color, label=f"{policy}: predict")
             ax.set(xlabel="predicted targets per step", ylabel="median (ms)", title="controller step")
         else:
             rows = result["evaluation"]
@@ -393,6 +393,7 @@ def main() -> None:
             "eval_duration_s": args.eval_duration,
             "eval_episodes": f"{args.eval_flows} x {args.eval_seeds}",
             "cpus": os.cpu_count(),
+            "load_average_1min_start": round(os.getloadavg()[0], 2),
         }
     }
     if "record" not in skip:
@@ -403,6 +404,7 @@ def main() -> None:
         result["evaluation"] = bench_evaluation(
             args.n_jobs, args.eval_flows.split(","), args.eval_seeds, args.eval_duration
         )
+    result["config"]["load_average_1min_end"] = round(os.getloadavg()[0], 2)  # the machine's other work
     plot(result, args.out)
     result["figure"] = str(args.out.relative_to(ROOT) if args.out.is_relative_to(ROOT) else args.out)
     print(json.dumps(result))
