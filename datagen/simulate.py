@@ -42,8 +42,8 @@ class FlowRecording:
 @contextmanager
 def _no_garbage_collection():
     """Python's cyclic garbage collector off for the block. The recording keeps every frame's ids and
-    positions (acyclic tuples and lists) until the end; each collection would walk all of those kept so
-    far, which costs more than the rest of the recorder's Python together."""
+    positions (acyclic tuples and lists, freed by reference counting) until the end; the collections their
+    creation would trigger walk what was kept so far, a third more time for the Python that keeps them."""
     was_enabled = gc.isenabled()
     gc.disable()
     try:
@@ -59,10 +59,10 @@ def _step_flow(api, n_steps: int, first_frame: int, steps_per_second: int, secon
     positions (x, y), as two sequences per step.
 
     The positions are libsumo's ``vehicle.getPosition`` of every id in ``vehicle.getIDList`` (direct C++
-    calls, ~0.3 us a vehicle): a per-vehicle or an edge context subscription of ``VAR_POSITION`` gives the
-    same numbers but costs SUMO more in every step than these calls and then as much again to hand its
-    results over, and SUMO's FCD output at the digits that keep the floats exact costs more to format and
-    to read back (``tests/bench/bench_record.py --routes`` measures the four side by side)."""
+    calls, well under a microsecond a vehicle). A per-vehicle or an edge context subscription of
+    ``VAR_POSITION`` gives the same numbers but costs SUMO time in every step and then more to convert its
+    results to Python, and SUMO's FCD output at the digits that keep the floats exact costs more to format
+    and to read back (``tests/bench/bench_record.py --routes`` times them side by side)."""
     frames = []
     get_position = api.vehicle.getPosition
     with _no_garbage_collection():
