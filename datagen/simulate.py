@@ -1,11 +1,12 @@
-"""Simulate one traffic flow in SUMO (libsumo, subscriptions) and record every vehicle's positions."""
+"""Simulate one traffic flow in SUMO (libsumo, in-process) and record every vehicle's positions."""
 
 from __future__ import annotations
 
+import gc
 import tempfile
+from contextlib import contextmanager
 from dataclasses import dataclass
 from itertools import chain
-from operator import itemgetter
 from pathlib import Path
 
 import numpy as np
@@ -38,37 +39,64 @@ class FlowRecording:
     lengths: np.ndarray  # (n,) vehicle lengths (m)
 
 
-def _step_flow(api, n_steps: int, first_frame: int, steps_per_second: int, second_hook, record: bool):
-    """Step SUMO ``n_steps`` times, calling ``second_hook(ids)`` once a simulated second; with ``record``,
-    return the per-step subscription dicts (vehicle -> {VAR_POSITION: (x, y)}) from ``first_frame`` on."""
-    from libsumo import constants as tc
+@contextmanager
+def _no_garbage_collection():
+    """Python's cyclic garbage collector off for the block. The recording keeps every frame's ids and
+    positions (acyclic tuples and lists, freed by reference counting) until the end; the collections their
+    creation would trigger walk what was kept so far, a third more time for the Python that keeps them."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
 
+
+def _step_flow(api, n_steps: int, first_frame: int, steps_per_second: int, second_hook, record: bool):
+    """Step SUMO ``n_steps`` times, calling ``second_hook(ids)`` with the vehicles on the road once a
+    simulated second; with ``record``, return from ``first_frame`` on every step's vehicle ids and their
+    positions (x, y), as two sequences per step.
+
+    The positions are libsumo's ``vehicle.getPosition`` of every id in ``vehicle.getIDList`` (direct C++
+    calls, well under a microsecond a vehicle). A per-vehicle or an edge context subscription of
+    ``VAR_POSITION`` gives the same numbers but costs SUMO time in every step and then more to convert its
+    results to Python, and SUMO's FCD output at the digits that keep the floats exact costs more to format
+    and to read back (``tests/bench/bench_record.py --routes`` times them side by side)."""
     frames = []
-    if record:
-        api.simulation.subscribe([tc.VAR_DEPARTED_VEHICLES_IDS])
-    for k in range(n_steps):
-        api.simulationStep()
-        second = (k + 1) % steps_per_second == 0
-        if record:
-            for vid in api.simulation.getSubscriptionResults()[tc.VAR_DEPARTED_VEHICLES_IDS]:
-                api.vehicle.subscribe(vid, [tc.VAR_POSITION])
-            if k >= first_frame:
-                frames.append(api.vehicle.getAllSubscriptionResults())
-        if second:
-            second_hook(frames[-1].keys() if record and k >= first_frame else api.vehicle.getIDList())
+    get_position = api.vehicle.getPosition
+    with _no_garbage_collection():
+        for k in range(n_steps):
+            api.simulationStep()
+            ids = api.vehicle.getIDList() if record and k >= first_frame else None
+            if ids is not None:
+                frames.append((ids, list(map(get_position, ids))))
+            if (k + 1) % steps_per_second == 0:
+                second_hook(ids if ids is not None else api.vehicle.getIDList())
     return frames
 
 
-def _flatten(frames: list[dict], first_frame: int):
-    """Frame numbers, SUMO ids and positions of every (step, vehicle) sample, in C-level loops."""
-    from libsumo import constants as tc
-
-    counts = np.fromiter((len(f) for f in frames), dtype=np.int64, count=len(frames))
+def _flatten(frames: list[tuple], first_frame: int):
+    """Frame numbers, SUMO ids and positions (K, 2) of every (step, vehicle) sample, in C-level loops."""
+    counts = np.fromiter((len(ids) for ids, _ in frames), dtype=np.int64, count=len(frames))
     frame = np.repeat(np.arange(first_frame + 1, first_frame + 1 + len(frames), dtype=np.int64), counts)
-    ids = list(chain.from_iterable(frames))
-    get_pos = itemgetter(tc.VAR_POSITION)
-    pos = np.array(list(map(get_pos, chain.from_iterable(f.values() for f in frames))), dtype=np.float64)
+    ids = list(chain.from_iterable(ids for ids, _ in frames))
+    coords = chain.from_iterable(chain.from_iterable(pos for _, pos in frames))
+    pos = np.fromiter(coords, dtype=np.float64, count=2 * len(ids))
     return frame, ids, pos.reshape(-1, 2)
+
+
+def number_vehicles(frame: np.ndarray, ids: list[str]) -> tuple[np.ndarray, list[str]]:
+    """Vehicle numbers 1..n of the samples' SUMO ``ids``: in the order of the vehicles' first frame, those
+    first seen in the same frame in the order of their ids. Returns each sample's number and the SUMO id
+    of every number (index ``i - 1``)."""
+    codes, uniques = pd.factorize(pd.Series(ids, dtype=object), sort=False)  # in order of first sample
+    _, first_sample = np.unique(codes, return_index=True)
+    entry = frame[first_sample]
+    order = sorted(range(len(uniques)), key=lambda j: (entry[j], uniques[j]))
+    number = np.empty(len(uniques), dtype=np.int64)
+    number[order] = np.arange(1, len(uniques) + 1)
+    return number[codes], [str(uniques[j]) for j in order]
 
 
 def record_flow(
@@ -109,9 +137,7 @@ def record_flow(
     if plain:
         return None
     frame, ids, pos = _flatten(frames, first_frame)
-    codes, uniques = pd.factorize(pd.Series(ids, dtype=object), sort=False)  # 1..n in order of appearance
-    veh = codes.astype(np.int64) + 1
-    sumo_ids = [str(u) for u in uniques]
+    veh, sumo_ids = number_vehicles(frame, ids)
     keep = pos[:, 0] >= min_lon
     frame, veh, pos = frame[keep], veh[keep], pos[keep]
     order = np.lexsort((frame, veh))
