@@ -36,3 +36,17 @@ fallback_k_phi: 1.0  # project's choice
 fallback_brake: 2.0  # m/s^2, project's choice: fallback a = max(a_min, -fallback_brake)
 solver_options: {}   # project's choice: extra solver plugin options
 retry_solver: ipopt  # project's choice: cold second try when the first solver fails (null: none)
+# How the NLP is solved each step (README, Closed loop: the NMPC's schemes). converged: to convergence by
+# `solver` from the shifted previous solution; rti: real-time iteration, one Gauss-Newton SQP step from it
+# (controller/mpc/rti.py), the converged solve taking over when the step's QP fails or its constraint
+# residual exceeds rti_max_residual (and on the first step, with no previous solution to shift).
+scheme: converged    # project's choice: converged | rti
+rti_qp_solver: hpipm # project's choice: casadi.conic plugin with the OCP structure (hpipm or fatrop)
+rti_qp_options:      # project's choice: HPIPM's options (CasADi's names)
+  mode: speed_abs    # HPIPM's fastest preset (absolute IPM formulation)
+  iter_max: 50
+  res_g_max: 1.0e-6  # tolerances: stationarity, equality, inequality, complementarity
+  res_b_max: 1.0e-6
+  res_d_max: 1.0e-6
+  res_m_max: 1.0e-6
+rti_max_residual: 0.05  # project's choice: largest NLP constraint violation (m, m/s, rad) an RTI step may leave

@@ -46,6 +46,7 @@ import casadi as ca
 import numpy as np
 
 from controller.mpc.codegen import compiled_nlp
+from controller.mpc.rti import OCPStructure, RealTimeIteration
 from controller.mpc.vehicle import N_INPUT, N_STATE, Input, State, VehicleParams, VehicleState, casadi_rk4
 from datagen.road import Road
 
@@ -72,6 +73,9 @@ class Control(IntEnum):
     delta = Input.delta  # rad
     s_l = 2  # m, leader-distance hinge slack: s_l >= max(0, d_des - d_l)
     sigma = 3  # m/s, speed-bound slack: v_min - sigma <= u <= v_max + sigma
+
+
+SCHEMES = ("converged", "rti")  # control.scheme: the NLP solved to convergence, or real-time iteration
 
 
 def _x_at(k: int) -> slice:
@@ -119,6 +123,10 @@ class ControlParams:
     fallback_brake: float  # m/s^2, project's choice: the fallback brakes with max(a_min, -this)
     solver_options: dict  # extra plugin options (e.g. {"fatrop.mu_init": 0.1})
     retry_solver: str | None  # project's choice: second try (cold) when the first solver fails
+    scheme: str  # project's choice: "converged" (solve the NLP every step) or "rti" (one SQP iteration)
+    rti_qp_solver: str  # project's choice: casadi.conic plugin of the RTI's QP ("hpipm" or "fatrop")
+    rti_qp_options: dict  # project's choice: that plugin's own options
+    rti_max_residual: float  # project's choice: largest constraint violation an RTI step may leave
 
     def __post_init__(self) -> None:
         if (
@@ -136,6 +144,13 @@ class ControlParams:
             or self.retry_solver not in (None, "fatrop", "ipopt")
         ):
             raise ValueError(f"control: bad steering bounds or solver in {self}")
+        if self.scheme not in SCHEMES or self.rti_qp_solver not in ("hpipm", "fatrop"):
+            raise ValueError(
+                f"control: scheme must be one of {SCHEMES} and rti_qp_solver hpipm or fatrop, "
+                f"got {self.scheme!r}, {self.rti_qp_solver!r}"
+            )
+        if not self.rti_max_residual > 0:
+            raise ValueError(f"control: rti_max_residual must be > 0, got {self.rti_max_residual}")
 
     @property
     def delta_min(self) -> float:
@@ -152,7 +167,8 @@ class ControlResult:
 
     ``trajectory``: predicted ``(T + 1, 6)`` bicycle states (row 0 = the measurement), ``inputs``:
     ``(T, 2)`` planned ``[a, delta]``, ``leader_gap``: predicted ``d_l`` ``(T + 1,)`` (inf without a
-    leader); NaN on a fallback. ``status`` is the solver's.
+    leader); NaN on a fallback. ``status`` is the solver's. ``solve_ms`` is the whole call; with
+    ``scheme=rti`` the input is ready ``prepare_ms`` earlier (the feedback latency).
     """
 
     a: float
@@ -165,6 +181,8 @@ class ControlResult:
     fallback: bool
     iterations: int = -1
     cost: float = math.nan
+    scheme: str = "converged"  # what produced the input: "rti" (one SQP step) or "converged" (the NLP solve)
+    prepare_ms: float = 0.0  # RTI: the part of solve_ms spent preparing the next step (after the input)
 
 
 def _build_nlp(vp: VehicleParams, p: ControlParams, y_min: float, y_max: float) -> tuple[dict, dict]:
@@ -311,6 +329,19 @@ class LaneChangeController:
                 _solver_options(params, self._equality, params.retry_solver),
             )
         self.n_retries = 0
+        self.rti: RealTimeIteration | None = None
+        if params.scheme == "rti":
+            self.rti = RealTimeIteration(
+                "lanechange_rti",
+                nlp,
+                OCPStructure(N=params.T, nx=NX, nu=NW, ng=NG - NX),
+                params.rti_qp_solver,
+                params.rti_qp_options,
+                (params.compiler, params.codegen_flags, params.cache_dir) if params.codegen else None,
+            )
+            self.solver_name = f"rti:{params.rti_qp_solver}" + ("+codegen" if self.rti.compiled else "")
+        self.n_rti_steps = 0  # inputs given by an RTI step
+        self.n_rti_fallbacks = 0  # RTI steps replaced by the converged solve (QP trouble, residual)
         self._w: np.ndarray | None = None
         self._lam_g: np.ndarray | None = None
 
@@ -318,6 +349,8 @@ class LaneChangeController:
     def reset(self) -> None:
         """Forget the warm start (e.g. after a teleport)."""
         self._w = self._lam_g = None
+        if self.rti is not None:
+            self.rti.reset()
 
     def _initial_guess(self, X0: np.ndarray, U_prev: np.ndarray) -> np.ndarray:
         """Straight ahead in the current lane at the measured speed, the previous input held at stage 0."""
@@ -355,6 +388,71 @@ class LaneChangeController:
         stats = solver.stats()
         return sol, stats, str(stats.get("return_status", "unknown"))
 
+    def _converged(
+        self, X0: np.ndarray, U_prev: np.ndarray, x0_aug: np.ndarray, par: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, str, int, float]:
+        """The NLP solved to convergence (``scheme=converged``, and the RTI's fallback), warm-started from
+        the previous solution shifted by one stage; a cold retry with ``retry_solver`` when it fails.
+        Returns ``(w, lam_g, status, iterations, cost)``; raises when no solver succeeded."""
+        T = self.params.T
+        lbx, ubx = self._bounds["lbx"].copy(), self._bounds["ubx"].copy()
+        lbx[_x_at(0)] = ubx[_x_at(0)] = x0_aug
+        if self._w is None:
+            w0 = self._initial_guess(X0, U_prev)
+            lam_g0 = np.zeros(T * NG)
+        else:
+            w0 = self._shift(self._w, NSTAGE, NX)
+            w0[_x_at(0)] = x0_aug
+            lam_g0 = self._shift(self._lam_g, NG, 0)
+        args = dict(
+            x0=w0, lam_g0=lam_g0, p=par, lbx=lbx, ubx=ubx, lbg=self._bounds["lbg"], ubg=self._bounds["ubg"]
+        )
+        sol, stats, status = self._call(self.solver, args)
+        if not stats.get("success", False) and self.retry is not None:
+            self.n_retries += 1
+            log.debug(
+                "control: %s returned %s, retrying with %s",
+                self.params.solver,
+                status,
+                self.params.retry_solver,
+            )
+            args.update(x0=self._initial_guess(X0, U_prev), lam_g0=np.zeros(T * NG))
+            args["x0"][_x_at(0)] = x0_aug
+            sol, stats, status = self._call(self.retry, args)
+        w = np.asarray(sol["x"]).reshape(-1)
+        if not stats.get("success", False) or not np.all(np.isfinite(w)):
+            raise RuntimeError(f"solver returned {status}")
+        lam_g = np.asarray(sol["lam_g"]).reshape(-1)
+        return w, lam_g, status, int(stats.get("iter_count", -1)), float(sol["f"])
+
+    def _rti_step(self, x0_aug: np.ndarray, par: np.ndarray) -> tuple[tuple | None, tuple | None]:
+        """``scheme=rti``: one SQP step from the prepared (shifted) previous solution. Returns
+        ``(step, None)`` with ``step = (w, lam_g, status, qp_iterations, cost)``, or ``(None, rejected)``
+        when the caller must solve to convergence instead: nothing prepared yet (``rejected`` None), the QP
+        reported trouble or a non-finite step (None), or the step's constraint residual exceeds
+        ``rti_max_residual`` (``rejected``: that step, the caller's last resort before the safe command)."""
+        assert self.rti is not None
+        if not self.rti.prepared:
+            return None, None
+        b = self._bounds
+        try:
+            step = self.rti.feedback(x0_aug, par, b["lbx"], b["ubx"], b["lbg"], b["ubg"])
+        except Exception as exc:  # noqa: BLE001 - the converged solve takes over
+            self.n_rti_fallbacks += 1
+            log.debug("control: RTI step failed (%s); solving to convergence", exc)
+            return None, None
+        out = (step.w, step.lam_g, f"rti ({step.status})", step.qp_iterations, step.cost)
+        if step.ok and step.residual <= self.params.rti_max_residual:
+            self.n_rti_steps += 1
+            return out, None
+        self.n_rti_fallbacks += 1
+        log.debug(
+            "control: RTI step rejected (QP %s, residual %.3g); solving to convergence",
+            step.status,
+            step.residual,
+        )
+        return None, (out if step.ok and math.isfinite(step.residual) else None)
+
     # ------------------------------------------------------------------ main call
     def solve(
         self,
@@ -388,48 +486,35 @@ class LaneChangeController:
                     raise ValueError("leader prediction must hold T + 1 finite samples")
                 active = 1.0
             x0_aug = np.concatenate([X0, U_prev])
-            lbx, ubx = self._bounds["lbx"].copy(), self._bounds["ubx"].copy()
-            lbx[_x_at(0)] = ubx[_x_at(0)] = x0_aug
-            if self._w is None:
-                w0 = self._initial_guess(X0, U_prev)
-                lam_g0 = np.zeros(T * NG)
+            par = np.concatenate([[y_ref, active], lead])
+            step, rejected = self._rti_step(x0_aug, par) if self.rti is not None else (None, None)
+            scheme = "rti"
+            if step is not None:
+                w, lam_g, status, iterations, cost = step
             else:
-                w0 = self._shift(self._w, NSTAGE, NX)
-                w0[_x_at(0)] = x0_aug
-                lam_g0 = self._shift(self._lam_g, NG, 0)
-            args = dict(
-                x0=w0,
-                lam_g0=lam_g0,
-                p=np.concatenate([[y_ref, active], lead]),
-                lbx=lbx,
-                ubx=ubx,
-                lbg=self._bounds["lbg"],
-                ubg=self._bounds["ubg"],
-            )
-            sol, stats, status = self._call(self.solver, args)
-            if not stats.get("success", False) and self.retry is not None:
-                self.n_retries += 1
-                log.debug(
-                    "control: %s returned %s, retrying with %s",
-                    self.params.solver,
-                    status,
-                    self.params.retry_solver,
-                )
-                args.update(x0=self._initial_guess(X0, U_prev), lam_g0=np.zeros(T * NG))
-                args["x0"][_x_at(0)] = x0_aug
-                sol, stats, status = self._call(self.retry, args)
-            w = np.asarray(sol["x"]).reshape(-1)
-            if not stats.get("success", False) or not np.all(np.isfinite(w)):
-                raise RuntimeError(f"solver returned {status}")
+                try:
+                    w, lam_g, status, iterations, cost = self._converged(X0, U_prev, x0_aug, par)
+                    scheme = "converged"
+                except RuntimeError:
+                    if rejected is None:
+                        raise
+                    # the rejected RTI step (its QP solved, the residual too large) beats keep-lane braking
+                    w, lam_g, status, iterations, cost = rejected
             stages = w[:-NX].reshape(T, NSTAGE)  # row k: [x_k, w_k]
             traj = np.vstack([stages[:, STATE], w[_x_at(T)][STATE][None, :]])
             inputs = stages[:, NX:][:, INPUT]
             a = float(np.clip(inputs[0, Input.a], p.a_min, p.a_max))
             delta = float(np.clip(inputs[0, Input.delta], p.delta_min, p.delta_max))
             gap = (lead - traj[:, State.x]) if active else np.full(T + 1, np.inf)
-            self._w = w
-            self._lam_g = np.asarray(sol["lam_g"]).reshape(-1)
-            res = ControlResult(
+            self._w, self._lam_g = w, lam_g
+            prepare_ms = 0.0
+            if self.rti is not None:  # preparation of the next step, before its measurement arrives
+                t_prep = time.perf_counter()
+                w_bar = self._shift(w, NSTAGE, NX)
+                w_bar[_x_at(0)] = w[_x_at(1)]  # the state predicted for the next measurement
+                self.rti.prepare(w_bar, par)
+                prepare_ms = (time.perf_counter() - t_prep) * 1e3
+            return ControlResult(
                 a,
                 delta,
                 traj,
@@ -438,10 +523,11 @@ class LaneChangeController:
                 status,
                 (time.perf_counter() - t0) * 1e3,
                 False,
-                int(stats.get("iter_count", -1)),
-                float(sol["f"]),
+                iterations,
+                cost,
+                scheme,
+                prepare_ms,
             )
-            return res
         except Exception as exc:  # noqa: BLE001 - faults must not reach the closed loop
             self.n_fallbacks += 1
             self.reset()

@@ -5,7 +5,9 @@ solved, ``evaluate_all_lanes``), as closed-loop-like sequences (the headline ``d
 scenes move on 0.1 s per call, so warm starts are realistic) and as independent draws
 (``decision_iid_*``); the previous cold casadi.conic HiGHS solver runs side by side on the same inputs
 (``*_casadi_highs_*``); and a closed-loop lane-change sequence on the RK4 plant for the control
-(so its warm starts are realistic). Also times a plain CasADi Opti + IPOPT transcription of the control
+(so its warm starts are realistic); the real-time iteration (``control.scheme=rti``) on such a sequence
+with the converged solve of the same problems beside it (``control_rti_*``, ``control_converged_*``,
+``rti_*``: timings and suboptimality). Also times a plain CasADi Opti + IPOPT transcription of the control
 problem for a few solves. The LAST line printed is one JSON object.
 """
 
@@ -187,6 +189,57 @@ def bench_control(n: int, rng: np.random.Generator) -> dict:
     }
 
 
+def bench_rti(n: int, rng: np.random.Generator) -> dict:
+    """``scheme=rti`` against ``scheme=converged`` on the same closed-loop sequence: the plant follows the
+    RTI controller's input and, at every step, the converged controller solves the very same problem
+    (state, previous input, target lane, leader), warm-started along that trajectory. Timings of both, and
+    RTI's suboptimality: the relative cost gap (f(w_rti) - f(w*)) / f(w*) and the input difference."""
+    vp: VehicleParams = load("vehicle")
+    base: ControlParams = load("control")
+    road = load("road")
+    rti = LaneChangeController(dataclasses.replace(base, scheme="rti"), vp, road)
+    conv = LaneChangeController(dataclasses.replace(base, scheme="converged"), vp, road)
+    X = np.array([0.0, road.lane_center(1), 0.0, 25.0, 0.0, 0.0])
+    U = np.zeros(2)
+    t_rti, t_feedback, t_conv, gaps, da, ddelta, iters, residual_steps = [], [], [], [], [], [], [], 0
+    for k, (y_ref, lead) in enumerate(closed_loop_inputs(n + 1, base.T, base.T_s, rng)):
+        if lead[0] - 5.0 - X[0] < 20.0:  # as bench_control: the leader moves away if overtaken
+            lead = lead + (25.0 - (lead[0] - 5.0 - X[0]))
+        r = rti.solve(X, y_ref, lead, 5.0, U)
+        c = conv.solve(X, y_ref, lead, 5.0, U)
+        if k > 0:  # the first RTI call is a converged solve (nothing to shift yet)
+            t_rti.append(r.solve_ms)
+            t_feedback.append(r.solve_ms - r.prepare_ms)
+            t_conv.append(c.solve_ms)
+            if r.scheme == "rti" and not c.fallback:
+                gaps.append((r.cost - c.cost) / max(abs(c.cost), 1e-9))
+                da.append(abs(r.a - c.a))
+                ddelta.append(abs(r.delta - c.delta))
+                iters.append(r.iterations)
+        U = np.array([r.a, r.delta])
+        X = rk4_step(vp, X, U, base.T_s)
+    residual_steps = rti.n_rti_fallbacks
+    return {
+        "control_rti_ms_median": float(np.median(t_rti)),
+        "control_rti_ms_p99": float(np.percentile(t_rti, 99)),
+        "control_rti_feedback_ms_median": float(np.median(t_feedback)),
+        "control_rti_feedback_ms_p99": float(np.percentile(t_feedback, 99)),
+        "control_converged_ms_median": float(np.median(t_conv)),
+        "control_converged_ms_p99": float(np.percentile(t_conv, 99)),
+        "converged_over_rti_median": float(np.median(t_conv) / np.median(t_rti)),
+        "rti_max_input_diff": float(max(max(da), max(ddelta))),
+        "rti_max_accel_diff_mps2": float(max(da)),
+        "rti_max_steer_diff_deg": float(np.degrees(max(ddelta))),
+        "rti_cost_gap_median": float(np.median(gaps)),
+        "rti_cost_gap_max": float(np.max(gaps)),
+        "rti_qp_iters_median": float(np.median(iters)),
+        "rti_fallbacks_to_converged": residual_steps,
+        "rti_control_fallbacks": rti.n_fallbacks,
+        "rti_n_steps": len(t_rti),
+        "rti_solver": rti.solver_name,
+    }
+
+
 def opti_ipopt_baseline(n: int, rng: np.random.Generator) -> dict:
     """A plain Opti + IPOPT transcription of the same control problem (MX, no structure, no codegen)."""
     vp: VehicleParams = load("vehicle")
@@ -265,6 +318,7 @@ def main() -> None:
     out.update(bench_decision(250, rng, closed_loop=True))
     out.update(bench_decision(250, np.random.default_rng(2), closed_loop=False))
     out.update(bench_control(250, np.random.default_rng(1)))
+    out.update(bench_rti(250, np.random.default_rng(1)))
     out.update(opti_ipopt_baseline(8, np.random.default_rng(1)))
     out["baseline_over_control_median"] = out["baseline_opti_ipopt_ms_median"] / out["control_ms_median"]
     print(json.dumps(out))
