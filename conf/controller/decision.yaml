@@ -30,4 +30,9 @@ lp_solver_options:
   # (it would discard the basis). No "threads": HiGHS's thread scheduler is process-global and a run whose
   # "threads" differs from the one it was first started with fails; the serial dual simplex uses one anyway.
   highspy: {simplex_strategy: 1, presolve: "off"}
+# highspy, scenes without a usable basis (a new episode, a lane that just appeared, a restart): the simplex
+# starts from a basis at the plan holding one acceleration (LaneLP.crash_basis) instead of the slack basis.
+lp_crash_start: true
+lp_crash_options: {simplex_strategy: 4}   # primal simplex: that basis is primal feasible when the plan keeps the gaps
+lp_warm_max_change: 5.0     # m: a lane's gap bounds moved more than this since its last solve (not 0.1 s of driving): crash basis
 feasibility_tol: 1.0e-6      # project's choice: tolerance of the numpy constraint re-check

@@ -49,7 +49,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from controller.mpc.lp import HIGHSPY, CasadiLP, HighspyLP, resolve_lp_solver
+from controller.mpc.lp import BASIC, HIGHSPY, LOWER, UPPER, CasadiLP, HighspyLP, resolve_lp_solver
 from datagen.road import LEFT, Road
 
 log = logging.getLogger(__name__)
@@ -84,6 +84,11 @@ class DecisionParams:
     lp_fallback_solver: str  # project's choice: casadi.conic plugin if highspy is missing
     lp_warm_start: bool  # project's choice: highspy keeps each lane slot's basis
     lp_solver_options: dict  # project's choice: options per back-end ("highs": casadi.conic, "highspy")
+    lp_crash_start: bool  # project's choice (highspy): solves without a usable basis start from crash_basis
+    lp_crash_options: dict  # project's choice (highspy): options of the solves from the crash basis
+    lp_warm_max_change: (
+        float  # m, project's choice (highspy): scene change beyond which the crash basis is used
+    )
     feasibility_tol: float  # project's choice: slack on the recomputed constraints in checks
 
     def __post_init__(self) -> None:
@@ -285,6 +290,7 @@ class LaneLP:
         self._solvers: dict[tuple, CasadiLP | HighspyLP] = {}
         self.n_solves = 0
         self.n_iterations = 0
+        self._crash: dict[tuple[bool, bool], tuple[np.ndarray, np.ndarray]] = {}
 
     def structure(self, leader: bool, follower: bool) -> tuple[sp.csc_matrix, np.ndarray]:
         """The fixed matrix ``A`` (CSC) and cost vector ``c`` of one lane shape (built once)."""
@@ -344,7 +350,15 @@ class LaneLP:
             ubx = np.concatenate([np.full(T, p.a_max), np.full((nb - 1) * T, np.inf)])
             if self.backend == HIGHSPY:
                 self._solvers[key] = HighspyLP(
-                    A, c, lbx, ubx, dict(p.lp_solver_options.get(HIGHSPY, {})), p.lp_warm_start
+                    A,
+                    c,
+                    lbx,
+                    ubx,
+                    dict(p.lp_solver_options.get(HIGHSPY, {})),
+                    p.lp_warm_start,
+                    dict(p.lp_crash_options),
+                    p.lp_warm_max_change,
+                    slice(4 * T, A.shape[0]),  # the hinge and gap rows: metres of the scene
                 )
             else:
                 options = {k: v for k, v in p.lp_solver_options.items() if k != HIGHSPY}
@@ -382,6 +396,77 @@ class LaneLP:
             gap_ub.append(np.full(T - k0 + 1, np.inf))
         return np.concatenate(lba + gap_lb), np.concatenate(uba + gap_ub), cv, cs
 
+    def crash_basis(
+        self, ego: EgoLongState, leader: bool, follower: bool, lba: np.ndarray, uba: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """A simplex starting basis, ``(col_status, row_status)``, at the plan that holds one acceleration
+        over the horizon: the current one, or, where that would break a hard gap (``ds``, ``ds_f >=
+        ds_min``), the nearest one that keeps it, bound by the first gap row it meets; within
+        ``[a_min, a_max]``. Each slack sits at its kink (``e_v``, ``e_j``, ``m`` basic on their binding
+        row; ``m`` nonbasic at 0 with its row basic while its hinge is idle); ``a`` is basic with its jerk
+        rows binding (``a_k = a_{k-1}``; at k = 1 one jerk row and the binding gap row), or nonbasic at
+        the bound it was clipped to. Nonsingular by construction (block triangular: the jerk and gap rows
+        fix ``a``, then each slack's own row fixes it). The optimum usually changes the acceleration a
+        few times, so the primal simplex reaches it in a few pivots from here instead of hundreds from
+        the slack basis."""
+        p, T = self.p, self.p.T
+        A_a, gap_sum = self._crash_maps(leader, follower)
+        nb = 3 + leader + follower
+        n_gap = T - p.first_constrained_step + 1
+        g0 = (4 + leader + follower) * T  # first gap row
+        # the constant acceleration: a * gap_sum is each gap row's activity from a (ds_min rows bound it)
+        a_c, bind = float(np.clip(ego.a, p.a_min, p.a_max)), None
+        for i, upper in enumerate([True] * leader + [False] * follower):
+            rows_i = slice(g0 + i * n_gap, g0 + (i + 1) * n_gap)
+            limit = (uba if upper else lba)[rows_i] / gap_sum
+            k = int(np.argmin(limit) if upper else np.argmax(limit))
+            if (a_c > limit[k]) if upper else (a_c < limit[k]):
+                a_c, bind = float(limit[k]), rows_i.start + k
+                if upper:  # the leader's gap (safety) wins over the follower's when both bind
+                    break
+        at_min, at_max = a_c <= p.a_min, a_c >= p.a_max
+        if at_min or at_max:
+            a_c, bind = (p.a_min if at_min else p.a_max), None
+        a = np.full(T, a_c)
+        act = A_a @ a  # each row's activity from a alone (the slacks at 0)
+        cols = np.full(nb * T, LOWER)
+        rows = np.full(A_a.shape[0], BASIC)
+        cols[:T] = UPPER if at_max else (LOWER if at_min else BASIC)
+        # e_v (rows 0..2T): basic, binding on the side of v - v_ref
+        cols[T : 2 * T] = BASIC
+        low_binding = lba[:T] - act[:T] >= lba[T : 2 * T] - act[T : 2 * T]
+        rows[:T][low_binding] = LOWER
+        rows[T : 2 * T][~low_binding] = LOWER
+        # e_j (rows 2T..4T): basic; both rows bind where a is basic, except the one at k = 1 that the
+        # binding gap row replaces; else the larger one binds
+        cols[2 * T : 3 * T] = BASIC
+        r2, r3 = lba[2 * T : 3 * T] - act[2 * T : 3 * T], lba[3 * T : 4 * T] - act[3 * T : 4 * T]
+        both = np.full(T, cols[0] == BASIC)
+        if bind is not None:
+            both[0] = False
+            rows[bind] = UPPER if bind < g0 + leader * n_gap and leader else LOWER
+        rows[2 * T : 3 * T][both | (r2 >= r3)] = LOWER
+        rows[3 * T : 4 * T][both | (r3 > r2)] = LOWER
+        # hinges m1, m2 (rows 4T.., one block each): basic on their row while the hinge is active
+        for i in range(leader + follower):
+            r = slice((4 + i) * T, (5 + i) * T)
+            active = lba[r] - act[r] > 0.0
+            cols[(3 + i) * T : (4 + i) * T][active] = BASIC
+            rows[r][active] = LOWER
+        return cols, rows
+
+    def _crash_maps(self, leader: bool, follower: bool) -> tuple[np.ndarray, np.ndarray]:
+        """Per lane shape (built once): the rows' coefficients of ``a`` (dense) and each gap row's
+        activity per unit of a constant acceleration."""
+        key = (leader, follower)
+        if key not in self._crash:
+            A, _ = self.structure(leader, follower)
+            A_a = A[:, : self.p.T].toarray()
+            n_gap = (self.p.T - self.p.first_constrained_step + 1) * (leader + follower)
+            gap_sum = A_a[A_a.shape[0] - n_gap :].sum(axis=1)[: self.p.T - self.p.first_constrained_step + 1]
+            self._crash[key] = (A_a, gap_sum)
+        return self._crash[key]
+
     def solve(self, ego: EgoLongState, scene: LaneScene, current: bool) -> LanePlan:
         """Minimise the lane cost (relative coordinates, s0 = 0); J includes the fixed l = 0 term."""
         p, T = self.p, self.p.T
@@ -389,7 +474,10 @@ class LaneLP:
         follower = (not current) and scene.follower_pos is not None
         solver = self._solver(scene, current, leader, follower)
         lba, uba, cv, cs = self.row_bounds(ego, scene, leader, follower)
-        res = solver.solve(lba, uba)
+        if isinstance(solver, HighspyLP) and p.lp_crash_start:
+            res = solver.solve(lba, uba, lambda: self.crash_basis(ego, leader, follower, lba, uba))
+        else:
+            res = solver.solve(lba, uba)
         self.n_solves += 1
         self.n_iterations += res.iterations
         if not res.ok or res.z is None or not np.all(np.isfinite(res.z)):

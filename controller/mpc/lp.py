@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import casadi as ca
@@ -46,6 +47,14 @@ if highspy is not None:
 
 
 HIGHSPY = "highspy"
+
+# basis status of a column or row (HighspyLP.solve's ``basis``): basic, nonbasic at its lower / upper bound
+BASIC, LOWER, UPPER = 0, 1, 2
+_STATUS = (
+    (highspy.HighsBasisStatus.kBasic, highspy.HighsBasisStatus.kLower, highspy.HighsBasisStatus.kUpper)
+    if highspy is not None
+    else ()
+)
 
 
 def resolve_lp_solver(name: str, fallback: str) -> str:
@@ -112,10 +121,21 @@ class CasadiLP:
 class HighspyLP:
     """The same LP held in one persistent ``highspy.Highs`` instance; a call changes only the row bounds.
 
-    With ``warm_start`` the instance keeps the previous call's optimal basis: the matrix and the cost are
-    unchanged, so that basis stays *dual* feasible after the bound change and the dual simplex restarts
-    from it (the standard warm start for MPC re-solves, here the same lane 0.1 s later). After a failed
-    solve (infeasible lane, error) the basis is dropped and the next call starts cold.
+    Where the simplex starts:
+
+    - with ``warm_start``, from the previous call's optimal basis when the row bounds moved little
+      since (at most ``warm_max_change`` on the rows ``scene_rows``, those that carry the scene; always
+      without a crash basis to compare with): the matrix and the cost are unchanged, so that basis stays
+      *dual* feasible after the bound change and the dual simplex (``options``) restarts from it (the
+      standard warm start for MPC re-solves, here the same lane 0.1 s later);
+    - else, when the call offers a ``crash`` basis (a callable returning ``(col_status, row_status)`` in
+      :data:`BASIC`, :data:`LOWER`, :data:`UPPER`), from that basis with ``crash_options`` (the primal
+      simplex: a crash basis at a feasible plan is primal feasible): scenes unrelated to the previous
+      call's (a new episode, a lane that just appeared, a restart) start there;
+    - else cold, from HiGHS's slack basis.
+
+    After a failed solve (infeasible lane, error) the basis is dropped. Every path ends at the simplex's
+    optimum of the same LP (or its proof of infeasibility).
     """
 
     def __init__(
@@ -126,13 +146,19 @@ class HighspyLP:
         ubx: np.ndarray,
         options: dict,
         warm_start: bool,
+        crash_options: dict | None = None,
+        warm_max_change: float = math.inf,
+        scene_rows: slice = slice(0, 0),
     ) -> None:
         assert highspy is not None
         self.h = _QuietHighs()
         self.h.setOptionValue("output_flag", False)
-        for key, value in options.items():
+        self.options = dict(options)
+        self.crash_options = {**self.options, **(crash_options or {})}
+        for key, value in self.crash_options.items():  # checked once, both sets
             if self.h.setOptionValue(key, value) != highspy.HighsStatus.kOk:
                 raise ValueError(f"decision: bad highspy option {key}={value!r}")
+        self._set(self.options)
         lp = highspy.HighsLp()
         lp.num_col_, lp.num_row_ = A.shape[1], A.shape[0]
         lp.col_cost_ = np.asarray(c, dtype=float)
@@ -148,26 +174,70 @@ class HighspyLP:
             raise RuntimeError("decision: highspy rejected the LP")
         self.rows = np.arange(A.shape[0], dtype=np.int32)
         self.warm_start = warm_start
+        self.warm_max_change = warm_max_change
+        self.scene_rows = scene_rows
+        self._has_basis = False
+        self._last: tuple[np.ndarray, np.ndarray] | None = None
+        self.n_crash = 0  # solves started from a crash basis
 
-    def solve(self, lba: np.ndarray, uba: np.ndarray) -> LPResult:
+    def _set(self, options: dict) -> None:
+        for key, value in options.items():
+            self.h.setOptionValue(key, value)
+
+    def _change(self, lba: np.ndarray, uba: np.ndarray) -> float:
+        """The largest change of the scene rows' finite bounds since the last call."""
+        if self._last is None:
+            return math.inf
+        r = self.scene_rows
+        change = 0.0
+        for new, old in ((lba[r], self._last[0][r]), (uba[r], self._last[1][r])):
+            finite = np.isfinite(new) & np.isfinite(old)
+            if np.any(np.isfinite(new) != np.isfinite(old)):
+                return math.inf
+            if finite.any():
+                change = max(change, float(np.max(np.abs(new[finite] - old[finite]))))
+        return change
+
+    def solve(
+        self,
+        lba: np.ndarray,
+        uba: np.ndarray,
+        crash: Callable[[], tuple[np.ndarray, np.ndarray]] | None = None,
+    ) -> LPResult:
         h = self.h
-        if not self.warm_start:
-            h.clearSolver()
         h.changeRowsBounds(len(self.rows), self.rows, lba, uba)
-        run_status = h.run()
+        warm = self.warm_start and self._has_basis
+        if warm and crash is not None:
+            warm = self._change(lba, uba) <= self.warm_max_change
+        self._last = (np.array(lba, dtype=float), np.array(uba, dtype=float))
+        if warm:
+            return self._result(h.run())
+        h.clearSolver()
+        if crash is not None:
+            col_status, row_status = crash()
+            basis = highspy.HighsBasis()
+            basis.col_status = [_STATUS[c] for c in col_status]
+            basis.row_status = [_STATUS[r] for r in row_status]
+            basis.valid = True
+            if h.setBasis(basis) == highspy.HighsStatus.kOk:  # else (not a basis): cold
+                self.n_crash += 1
+                self._set(self.crash_options)
+                run_status = h.run()
+                self._set(self.options)
+                return self._result(run_status)
+            h.clearSolver()
+        return self._result(h.run())
+
+    def _result(self, run_status) -> LPResult:
+        h = self.h
+        iterations = int(h.getInfo().simplex_iteration_count)
         status = h.getModelStatus()
-        info = h.getInfo()
         ok = run_status != highspy.HighsStatus.kError and status == highspy.HighsModelStatus.kOptimal
+        self._has_basis = ok
         if not ok:
             h.clearSolver()
-            return LPResult(
-                False, h.modelStatusToString(status), None, math.inf, int(info.simplex_iteration_count)
-            )
+            return LPResult(False, h.modelStatusToString(status), None, math.inf, iterations)
         z = np.asarray(h.getSolution().col_value)
         return LPResult(
-            True,
-            h.modelStatusToString(status),
-            z,
-            float(info.objective_function_value),
-            int(info.simplex_iteration_count),
+            True, h.modelStatusToString(status), z, float(h.getInfo().objective_function_value), iterations
         )
