@@ -93,7 +93,10 @@ def bench_decision(n: int, rng: np.random.Generator, closed_loop: bool) -> dict:
     """Decision timings on ``n`` calls (after 5 warm-up calls), all deciders on the same inputs.
 
     ``dec``: every lane solved (``evaluate_all_lanes``, the headline figure); ``lazy``: Algorithm 1's
-    lanes only; ``ref``: every lane solved by the previous solver, cold casadi.conic HiGHS, for comparison.
+    lanes only; ``ref``: every lane solved by the previous solver, cold casadi.conic HiGHS, for comparison;
+    ``prev`` (``*_no_crash_*``): ``dec`` without the crash basis (the previous basis or the slack basis
+    only), the same-run baseline of the cold start. ``*_cpu_ms_*``: process CPU time (less sensitive to
+    other jobs on a shared machine than the wall-clock ``*_ms_*``).
     ``closed_loop``: :class:`DecisionSequence` inputs (warm starts as in the closed loop), else
     independent :func:`random_scenes` per call (warm starts from an unrelated LP).
     """
@@ -101,8 +104,10 @@ def bench_decision(n: int, rng: np.random.Generator, closed_loop: bool) -> dict:
     dec = LaneChangeDecision(params, load("road"))
     lazy = LaneChangeDecision(load("decision"), load("road"))
     ref = LaneChangeDecision(dataclasses.replace(params, lp_solver="highs"), load("road"))
+    prev = LaneChangeDecision(dataclasses.replace(params, lp_crash_start=False), load("road"))
     seq = DecisionSequence(rng, params.T, params.T_s)
     times, times_lazy, times_ref, n_lanes = [], [], [], []
+    times_prev, cpu, cpu_prev = [], [], []
     u_d, max_cost_diff = 0.0, 0.0
     for i in range(n + 5):
         if closed_loop:
@@ -110,7 +115,11 @@ def bench_decision(n: int, rng: np.random.Generator, closed_loop: bool) -> dict:
         else:
             ego = EgoLongState(s=1000.0, v=rng.uniform(20.0, 30.0), a=rng.uniform(-1, 1), j=0.0)
             scenes = random_scenes(rng, params.T, params.T_s, ego.s)
+        c0 = time.process_time()
         d = dec.decide(ego, 1, scenes)
+        c1 = time.process_time()
+        dp = prev.decide(ego, 1, scenes)
+        c2 = time.process_time()
         dl = lazy.decide(ego, 1, scenes)
         dr = ref.decide(ego, 1, scenes)
         u_d = d.u_d
@@ -121,6 +130,9 @@ def bench_decision(n: int, rng: np.random.Generator, closed_loop: bool) -> dict:
             times.append(d.solve_ms)
             times_lazy.append(dl.solve_ms)
             times_ref.append(dr.solve_ms)
+            times_prev.append(dp.solve_ms)
+            cpu.append((c1 - c0) * 1e3)
+            cpu_prev.append((c2 - c1) * 1e3)
             n_lanes.append(len(d.plans))
     tag = "" if closed_loop else "_iid"
     out = {
@@ -134,6 +146,12 @@ def bench_decision(n: int, rng: np.random.Generator, closed_loop: bool) -> dict:
         f"decision{tag}_casadi_highs_ms_p99": float(np.percentile(times_ref, 99)),
         f"decision{tag}_casadi_highs_lp_iterations_mean": ref.lp.n_iterations / max(ref.lp.n_solves, 1),
         f"decision{tag}_max_cost_diff_vs_casadi": max_cost_diff,
+        f"decision{tag}_cpu_ms_median": float(np.median(cpu)),
+        f"decision{tag}_no_crash_ms_median": float(np.median(times_prev)),
+        f"decision{tag}_no_crash_ms_p99": float(np.percentile(times_prev, 99)),
+        f"decision{tag}_no_crash_cpu_ms_median": float(np.median(cpu_prev)),
+        f"decision{tag}_no_crash_lp_iterations_mean": prev.lp.n_iterations / max(prev.lp.n_solves, 1),
+        f"decision{tag}_crash_starts": sum(getattr(s, "n_crash", 0) for s in dec.lp._solvers.values()),
         f"decision{tag}_fallbacks": dec.n_fallbacks,
         f"decision{tag}_n_solves": len(times),
     }
@@ -201,16 +219,24 @@ def bench_rti(n: int, rng: np.random.Generator) -> dict:
     conv = LaneChangeController(dataclasses.replace(base, scheme="converged"), vp, road)
     X = np.array([0.0, road.lane_center(1), 0.0, 25.0, 0.0, 0.0])
     U = np.zeros(2)
-    t_rti, t_feedback, t_conv, gaps, da, ddelta, iters, residual_steps = [], [], [], [], [], [], [], 0
+    t_rti, t_feedback, t_conv, gaps, da, ddelta, iters = [], [], [], [], [], [], []
+    cpu_rti, cpu_conv, t_rti_steps = [], [], []
     for k, (y_ref, lead) in enumerate(closed_loop_inputs(n + 1, base.T, base.T_s, rng)):
         if lead[0] - 5.0 - X[0] < 20.0:  # as bench_control: the leader moves away if overtaken
             lead = lead + (25.0 - (lead[0] - 5.0 - X[0]))
+        c0 = time.process_time()
         r = rti.solve(X, y_ref, lead, 5.0, U)
+        c1 = time.process_time()
         c = conv.solve(X, y_ref, lead, 5.0, U)
+        c2 = time.process_time()
         if k > 0:  # the first RTI call is a converged solve (nothing to shift yet)
+            cpu_rti.append((c1 - c0) * 1e3)
+            cpu_conv.append((c2 - c1) * 1e3)
             t_rti.append(r.solve_ms)
             t_feedback.append(r.solve_ms - r.prepare_ms)
             t_conv.append(c.solve_ms)
+            if r.scheme == "rti":
+                t_rti_steps.append(r.solve_ms)
             if r.scheme == "rti" and not c.fallback:
                 gaps.append((r.cost - c.cost) / max(abs(c.cost), 1e-9))
                 da.append(abs(r.a - c.a))
@@ -218,7 +244,6 @@ def bench_rti(n: int, rng: np.random.Generator) -> dict:
                 iters.append(r.iterations)
         U = np.array([r.a, r.delta])
         X = rk4_step(vp, X, U, base.T_s)
-    residual_steps = rti.n_rti_fallbacks
     return {
         "control_rti_ms_median": float(np.median(t_rti)),
         "control_rti_ms_p99": float(np.percentile(t_rti, 99)),
@@ -226,15 +251,20 @@ def bench_rti(n: int, rng: np.random.Generator) -> dict:
         "control_rti_feedback_ms_p99": float(np.percentile(t_feedback, 99)),
         "control_converged_ms_median": float(np.median(t_conv)),
         "control_converged_ms_p99": float(np.percentile(t_conv, 99)),
+        "control_rti_accepted_ms_p99": float(np.percentile(t_rti_steps, 99)),
+        "control_rti_cpu_ms_median": float(np.median(cpu_rti)),
+        "control_converged_cpu_ms_median": float(np.median(cpu_conv)),
         "converged_over_rti_median": float(np.median(t_conv) / np.median(t_rti)),
+        "converged_over_rti_cpu_median": float(np.median(cpu_conv) / np.median(cpu_rti)),
         "rti_max_input_diff": float(max(max(da), max(ddelta))),
         "rti_max_accel_diff_mps2": float(max(da)),
         "rti_max_steer_diff_deg": float(np.degrees(max(ddelta))),
         "rti_cost_gap_median": float(np.median(gaps)),
         "rti_cost_gap_max": float(np.max(gaps)),
         "rti_qp_iters_median": float(np.median(iters)),
-        "rti_fallbacks_to_converged": residual_steps,
+        "rti_fallbacks_to_converged": rti.n_rti_fallbacks,
         "rti_control_fallbacks": rti.n_fallbacks,
+        "converged_control_fallbacks": conv.n_fallbacks,
         "rti_n_steps": len(t_rti),
         "rti_solver": rti.solver_name,
     }
