@@ -32,7 +32,8 @@ lp_solver_options:
   highspy: {simplex_strategy: 1, presolve: "off"}
 # highspy, scenes without a usable basis (a new episode, a lane that just appeared, a restart): the simplex
 # starts from a basis at the plan holding one acceleration (LaneLP.crash_basis) instead of the slack basis.
-lp_crash_start: true
-lp_crash_options: {simplex_strategy: 4}   # primal simplex: that basis is primal feasible when the plan keeps the gaps
-lp_warm_max_change: 5.0     # m: a lane's gap bounds moved more than this since its last solve (not 0.1 s of driving): crash basis
+lp_crash_start: true         # project's choice
+lp_crash_options: {simplex_strategy: 4}  # project's choice: primal simplex (the crash basis keeps the gaps)
+lp_warm_max_change: 5.0      # m, project's choice: gap bounds moved more than this since the lane's last
+                             # solve (far more than 0.1 s of driving): the crash basis, not the previous one
 feasibility_tol: 1.0e-6      # project's choice: tolerance of the numpy constraint re-check

@@ -29,6 +29,11 @@ portable alternative. Warm-started from the previous solution shifted by one sta
 functions are generated as C, compiled with the system C compiler once and cached on disk (keyed by a
 hash of the generated code); without a compiler the solver runs on CasADi's virtual machine.
 
+How it is solved (``scheme``): ``converged`` solves this NLP to convergence every call; ``rti`` takes one
+Gauss-Newton SQP step on the very same NLP from the shifted previous solution (real-time iteration,
+:mod:`controller.mpc.rti`, HPIPM on the OCP structure above) and solves to convergence only when that
+step's QP fails or leaves a constraint residual above ``rti_max_residual`` (and at the first call).
+
 Faults never raise: a solver error, a non-converged / infeasible solve or a non-finite result returns a
 safe keep-lane command (:meth:`LaneChangeController.safe_command`) with ``fallback=True`` and increments
 ``n_fallbacks``.
