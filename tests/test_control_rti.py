@@ -57,9 +57,11 @@ def test_rti_iterations_converge_to_the_converged_solution(cp, vp):
     assert step.residual < 1e-6 and abs(step.cost - ref.cost) < 1e-6 * abs(ref.cost)
 
 
-def test_rti_tracks_the_converged_input_in_closed_loop(cp, vp):
+@pytest.mark.parametrize("preset", ["time_gap", "paper"])
+def test_rti_tracks_the_converged_input_in_closed_loop(vp, preset):
     """A lane change behind a slower leader on the RK4 plant driven by the RTI: at every step the RTI's
     input is close to the converged solve's on the very same state, and equal to it once settled."""
+    cp = _preset(preset)
     rti, conv = _controllers(cp, vp)
     X = np.array([0.0, ROAD.lane_center(1), 0.0, 25.0, 0.0, 0.0])
     U = np.zeros(2)
@@ -123,3 +125,21 @@ def test_scheme_is_checked(cp):
         dataclasses.replace(cp, scheme="fast")
     with pytest.raises(ValueError, match="rti_max_residual"):
         dataclasses.replace(cp, rti_max_residual=0.0)
+
+
+def test_leader_appearing_and_leaving_relinearises(cp, vp):
+    """The constraints' Jacobian depends on whether there is a leader (not on where it is): when one
+    appears or leaves between preparation and feedback, the feedback linearises again, and the step
+    stays close to the converged one."""
+    rti, conv = _controllers(cp, vp)
+    X = np.array([0.0, ROAD.lane_center(1), 0.0, 25.0, 0.0, 0.0])
+    U = np.zeros(2)
+    y_ref = float(ROAD.lane_center(1))
+    for k, present in enumerate([True, True, True, False, False, True, True]):
+        lead = _leader(cp, k, gap0=50.0) if present else None
+        r = rti.solve(X, y_ref, lead, 5.0, U)
+        c = conv.solve(X, y_ref, lead, 5.0, U)
+        assert not r.fallback and abs(r.a - c.a) < 0.05 and abs(r.delta - c.delta) < 1e-3
+        U = np.array([r.a, r.delta])
+        X = rk4_step(vp, X, U, cp.T_s)
+    assert rti.rti.n_relinearised == 2 and rti.n_rti_steps == 6 and rti.n_rti_fallbacks == 0
