@@ -1,5 +1,5 @@
-# python controller/evaluate.py [suite=full] [control=paper] [checkpoint=...] [flows=[...]] [seeds=[...]]
-#                               [duration=...] [policies=[...]] [out_dir=...] [gui=true] [hydra/launcher=ray]
+# python controller/evaluate.py [suite=full|scenarios] [scenario=cut_in] [control=paper] [checkpoint=...] [flows=[...]]
+#                               [seeds=[...]] [duration=...] [policies=[...]] [out_dir=...] [gui=true] [hydra/launcher=ray]
 # The paper's closed-loop experiment (paper, Simulation; README, 3.): on identical traffic (same flow, same seed), the ego is
 # driven by SUMO's own driver (sumo), by MPC + frozen-time prediction and by MPC + CS-LSTM prediction.
 # Episodes are (flow, seed) pairs, run in parallel through Hydra's multirun (joblib launcher here; the
@@ -21,7 +21,8 @@ defaults:
   - grid@dataset.grid: sumo         # dataset_out: the recorder's grid, labels and samples
   - labels@dataset.labels: default
   - samples@dataset.samples: default
-  - suite: default
+  - scenario: none              # conf/scenario: none (no scripted event), cut_in, leader_brake, slow_truck; README, Scenarios
+  - suite: default               # conf/suite: default, full, scenarios (every scenario, `scenarios` below), large, loop_data
   - _self_
   - hydra: default
   - override hydra/launcher: local   # conf/hydra/launcher/local.yaml: joblib, 2 workers
@@ -40,9 +41,18 @@ dataset_out: null
 dataset:
   format: npz         # npz | mat, as the recorder's
 
-episode:            # set per job by the sweeper below (one job = one flow and seed, every policy)
+episode:            # set per job by the sweeper below (one job = one scenario, flow and seed, every policy)
   flow: ${flows.0}
   seed: ${seeds.0}
+  scenario: ${scenario.name}
+# The scenarios a run sweeps: a suite's `scenarios: [...]` (their definitions in scenario_defs, e.g.
+# conf/suite/scenarios.yaml), else the one `scenario=` chooses.
+
+reaction:           # when the ego starts reacting to a scenario's event (results: reaction_time_s; README, Scenarios)
+  _target_: controller.loop.episode.ReactionParams
+  brake_mps2: -1.0  # m/s^2: a commanded acceleration below this is a reaction (braking)
+  before_s: 3.0     # s before the event's reference (the cut-in's line crossing, the brake onset) a reaction is looked for
+  after_s: 6.0      # s after it
 
 ego:
   _target_: controller.loop.sumo_env.EgoParams
@@ -123,6 +133,7 @@ hydra:
     subdir: ${hydra.job.num}
   sweeper:
     params:
+      episode.scenario: ${scenario_csv:${oc.select:scenarios,null},${scenario.name}}
       episode.flow: ${csv:${flows}}
       episode.seed: ${csv:${seeds}}
   callbacks:

@@ -3,6 +3,7 @@
 # of ego driving per policy; enough for the paired differences to tell about 0.1 m/s from noise).
 flows: [light, medium, dense, mixed]
 seeds: [1001, 1002, 1003, 1004, 1005, 1006]
+scenarios: null       # the one scenario= chooses (conf/suite/scenarios.yaml: every one)
 duration: 300.0
 out_dir: results/full
 figures_dir: controller/figures   # the README's table and plots are copied here

@@ -5,6 +5,7 @@
 #   python controller/evaluate.py suite=loop_data policies=[cslstm] dataset_out=data/loop
 flows: [light, medium, dense, mixed]
 seeds: [3001, 3002, 3003, 3004, 3005]
+scenarios: null       # the one scenario= chooses (conf/suite/scenarios.yaml: every one)
 duration: 300.0
 out_dir: results/loop_data
 figures_dir: null      # the README's figures stay those of suite=full

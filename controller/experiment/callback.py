@@ -26,6 +26,7 @@ from controller.experiment.config import (
     episode_name,
     evaluation_road,
     paired_params,
+    scenario_names,
     validate,
 )
 from controller.experiment.dataset import write_loop_dataset
@@ -50,7 +51,12 @@ class ReportCallback(Callback):
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
         try:
             validate(config)
-            episodes = [episode_name(str(f), int(s)) for f in config.flows for s in config.seeds]
+            episodes = [
+                episode_name(str(f), int(s), sc)
+                for sc in scenario_names(config)
+                for f in config.flows
+                for s in config.seeds
+            ]
             self.run, self.lock, notes = start_run(config, episodes)
         except (EvaluationError, RunError) as exc:
             sys.exit(f"error: {exc}")

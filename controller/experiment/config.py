@@ -2,9 +2,10 @@
 
 :func:`validate` runs every check that can fail before SUMO starts (flows, policies, numbers, the
 checkpoint) and raises :class:`EvaluationError` with one line; :func:`evaluation_road`,
-:func:`warmup_time`, :func:`ego_params`, :func:`make_predictor` and :func:`make_driver_factory` build
-an episode's road, traffic timing, ego, predictors and MPC drivers from it. Importing this module
-registers the resolvers the config uses (``csv``, ``neg``, ``ratio``).
+:func:`warmup_time`, :func:`ego_params`, :func:`make_predictor`, :func:`make_driver_factory` and
+:func:`make_scenario` build an episode's road, traffic timing, ego, predictors, MPC drivers and scripted
+event from it. Importing this module registers the resolvers the config uses (``csv``, ``neg``,
+``ratio``, ``scenario_csv``).
 """
 
 from __future__ import annotations
@@ -21,7 +22,8 @@ from omegaconf import DictConfig, OmegaConf
 from controller.experiment.paired import known_metrics
 from controller.experiment.report import SUMMARY_KEYS
 from controller.loop.driver import MPCDriver
-from controller.loop.episode import SUMO_POLICY
+from controller.loop.episode import EVENT_KEYS, SUMO_POLICY
+from controller.loop.scenarios import NO_SCENARIO, Scenario
 from controller.loop.sumo_env import EgoParams
 from controller.mpc.control import LaneChangeController
 from controller.mpc.decision import LaneChangeDecision
@@ -35,6 +37,10 @@ if not OmegaConf.has_resolver("neg"):
     OmegaConf.register_new_resolver("neg", lambda x: -float(x))
 if not OmegaConf.has_resolver("ratio"):
     OmegaConf.register_new_resolver("ratio", lambda a, b: float(a) / float(b))
+if not OmegaConf.has_resolver("scenario_csv"):  # the sweep's scenarios: a suite's list, else the one chosen
+    OmegaConf.register_new_resolver(
+        "scenario_csv", lambda names, chosen: ",".join(str(x) for x in names or [chosen])
+    )
 
 
 class EvaluationError(ValueError):
@@ -117,8 +123,51 @@ def validate(cfg: DictConfig) -> None:
     check_dataset_out(cfg)
     if cfg.gui and not os.environ.get("DISPLAY"):
         raise EvaluationError("gui=true needs a display (DISPLAY is not set): run without gui=true")
+    check_scenarios(cfg)
     for p in mpc_policies(cfg):
         make_predictor(cfg, p)  # loads and checks the checkpoint for cslstm
+
+
+def scenario_names(cfg: DictConfig) -> list[str]:
+    """The scenarios the run sweeps: a suite's ``scenarios`` list, else the one ``scenario=`` chose."""
+    names = cfg.get("scenarios")
+    return [str(n) for n in names] if names else [str(cfg.scenario.name)]
+
+
+def scenario_node(cfg: DictConfig, name: str) -> DictConfig:
+    """The definition of scenario ``name``: ``scenario_defs.<name>`` (a suite's), else ``scenario`` when it
+    is that one; a one-line :class:`EvaluationError` otherwise."""
+    defs = cfg.get("scenario_defs") or {}
+    if name in defs:
+        return defs[name]
+    if str(cfg.scenario.name) == name:
+        return cfg.scenario
+    known = sorted({*defs, str(cfg.scenario.name)})
+    raise EvaluationError(
+        f"unknown scenario '{name}' in scenarios: choose from {known}, or run one with scenario={name} "
+        "(conf/scenario/*.yaml)"
+    )
+
+
+def make_scenario(cfg: DictConfig, name: str) -> Scenario | None:
+    """The scripted event of scenario ``name`` (None: ``none``, today's traffic as it is)."""
+    if name == NO_SCENARIO:
+        return None
+    return build_checked(scenario_node(cfg, name), _convert_="all")
+
+
+def check_scenarios(cfg: DictConfig) -> None:
+    """Each scenario of the run named once, defined, and its values valid (one line), and the reaction's."""
+    names = scenario_names(cfg)
+    twice = [n for i, n in enumerate(names) if n in names[:i]]
+    if twice:
+        raise EvaluationError(f"scenarios lists {twice[0]} twice: each runs once")
+    for name in names:
+        sc = make_scenario(cfg, name)
+        if sc is not None and sc.name != name:
+            raise EvaluationError(f"scenario_defs.{name} is named '{sc.name}': the key and its name must agree")
+    if any(n != NO_SCENARIO for n in names):
+        build_checked(cfg.reaction)
 
 
 def check_consistency(cfg: DictConfig) -> None:
@@ -140,7 +189,7 @@ def check_report(cfg: DictConfig, known_policies: list[str]) -> None:
                 f"report.pairs: {list(pair)} is not a pair of policies from {known_policies}"
             )
     dt = float(cfg.sumo.step_length)
-    known = known_metrics(SUMMARY_KEYS, [f"{h * dt:g}s" for h in cfg.loop.score_horizons_frames])
+    known = known_metrics((*SUMMARY_KEYS, *EVENT_KEYS), [f"{h * dt:g}s" for h in cfg.loop.score_horizons_frames])
     for m in cfg.report.metrics or []:
         if m not in known:
             raise EvaluationError(f"unknown metric '{m}' in report.metrics: choose from {known}")
@@ -179,11 +228,11 @@ def make_predictor(cfg: DictConfig, policy: str):
     return build_checked(cfg.predictors[policy])
 
 
-def build_checked(node: DictConfig):
-    """``instantiate(node)``; the one-line ValueError its class raises (Hydra wraps it) as an
+def build_checked(node: DictConfig, **kwargs):
+    """``instantiate(node, **kwargs)``; the one-line ValueError its class raises (Hydra wraps it) as an
     :class:`EvaluationError`."""
     try:
-        return instantiate(node)
+        return instantiate(node, **kwargs)
     except Exception as exc:  # the config classes raise one-line ValueErrors; Hydra wraps them
         cause = exc
         while getattr(cause, "__cause__", None) is not None:
@@ -237,9 +286,10 @@ def ego_params(cfg: DictConfig, sumo_drives: bool = True) -> EgoParams:
     return EgoParams(**d, sumo_attributes=tuple(attrs.items()) if sumo_drives else ())
 
 
-def episode_name(flow: str, seed: int) -> str:
-    """An episode's file name in ``out_dir/episodes`` and ``out_dir/traces``."""
-    return f"{flow}_s{seed}"
+def episode_name(flow: str, seed: int, scenario: str = NO_SCENARIO) -> str:
+    """An episode's file name in ``out_dir/episodes`` and ``out_dir/traces``: ``<flow>_s<seed>``, with a
+    scenario ``<scenario>_<flow>_s<seed>``."""
+    return f"{flow}_s{seed}" if scenario == NO_SCENARIO else f"{scenario}_{flow}_s{seed}"
 
 
 def parallel_jobs() -> int:

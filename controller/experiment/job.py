@@ -1,9 +1,11 @@
-"""The evaluation's Hydra job: one (flow, seed) episode with every policy on the same traffic.
+"""The evaluation's Hydra job: one (scenario, flow, seed) episode with every policy on the same traffic.
 
-Hydra runs :func:`run_job` once per (flow, seed) of the multirun (``controller/evaluate.py``). It writes
-``out_dir/episodes/<flow>_s<seed>.json`` (with the run's id and config digest, and the SHA-256 of the
-trace) and ``out_dir/traces/<flow>_s<seed>.csv`` (atomically), and then re-aggregates the run's finished
-episodes into ``out_dir/results.json``, so an interrupted run keeps what it finished
+Hydra runs :func:`run_job` once per (scenario, flow, seed) of the multirun (``controller/evaluate.py``;
+the scenario ``none`` unless one is chosen, :mod:`controller.loop.scenarios`). It writes
+``out_dir/episodes/<flow>_s<seed>.json`` (``<scenario>_<flow>_s<seed>`` with a scenario; with the run's
+id and config digest, and the SHA-256 of the trace) and ``out_dir/traces/<flow>_s<seed>.csv``
+(atomically), and then re-aggregates the run's finished episodes into ``out_dir/results.json``, so an
+interrupted run keeps what it finished
 (:mod:`controller.experiment.callback` aggregates, prints and plots once more at the end). It works only
 for the run that owns ``out_dir`` (:mod:`controller.experiment.run`): a job whose launch no longer owns
 the folder writes nothing, a job whose parent is the leader ends with it
@@ -30,6 +32,7 @@ from controller.experiment.config import (
     episode_name,
     evaluation_road,
     make_driver_factory,
+    make_scenario,
     paired_params,
     parallel_jobs,
     warmup_time,
@@ -41,6 +44,7 @@ from controller.loop.clips import ClipRecorder, clips_npz, clips_path
 from controller.loop.episode import SUMO_POLICY, EpisodeSpec, LoopParams, failed_episode, run_episode
 from controller.loop.gui import SumoGui
 from controller.loop.recording import PerceivedTracks
+from controller.loop.scenarios import NO_SCENARIO
 from datagen.files import atomic_write_bytes, atomic_write_text
 from datagen.perturbations import Perturbations
 from datagen.scenario import Flow
@@ -54,7 +58,8 @@ def run_job(cfg: DictConfig) -> dict | None:
     Returns the episode record (None: the folder belongs to another launch, nothing was written)."""
     out_dir = Path(cfg.out_dir)
     flow_name, seed = str(cfg.episode.flow), int(cfg.episode.seed)
-    name = episode_name(flow_name, seed)
+    scenario_name = str(cfg.episode.get("scenario", NO_SCENARIO))
+    name = episode_name(flow_name, seed, scenario_name)
     run = job_run(out_dir)
     if run is None:
         log.error("%s: %s belongs to another run now; this job writes nothing", name, out_dir)
@@ -75,7 +80,10 @@ def run_job(cfg: DictConfig) -> dict | None:
     perturb = Perturbations.from_config(cfg.perturbations)
     ego = ego_params(cfg)
     loop: LoopParams = instantiate(cfg.loop)
+    scenario = make_scenario(cfg, scenario_name)  # None: no scripted event
+    reaction = instantiate(cfg.reaction) if scenario is not None else None
     spec_kw = dict(
+        scenario=scenario,
         flow=flow,
         seed=seed,
         duration=float(cfg.duration),
@@ -86,6 +94,7 @@ def run_job(cfg: DictConfig) -> dict | None:
         "flow": flow_name,
         "seed": seed,
         "duration_s": float(cfg.duration),
+        **({"scenario": scenario_name} if scenario is not None else {}),
         "run_id": run.run_id,
         "config_digest": run.config_digest,
         "attempt": run.attempt,
@@ -128,6 +137,7 @@ def run_job(cfg: DictConfig) -> dict | None:
                 progress=tick,
                 hooks=(recorder,),
                 tracks=tracks,
+                reaction=reaction,
             )
             clips[policy] = recorder.arrays()
             if tracks is not None:  # the dataset is written at the end of the run

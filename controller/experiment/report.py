@@ -59,6 +59,16 @@ SAFETY_POOLING = {
 }
 """How a policy's summary pools the episodes' safety keys (the headway is pooled over every step)."""
 
+EVENT_POOLING = {
+    "hard_brake_max_mps2": max,
+    "reaction_counted": sum,
+    "reaction_excluded": sum,
+    "reaction_none": sum,
+    "event_missed": sum,
+}
+"""How a policy's summary pools a scenario's event keys (README, Scenarios); ``reaction_time_s`` is the
+median over the episodes' counted events."""
+
 
 def _load_episodes(out_dir: Path, run: RunIdentity | None) -> tuple[dict[str, dict], list[str]]:
     """The episode records of ``run`` by name (every readable one without a run), and the names of the
@@ -136,6 +146,7 @@ def summarize_policy(episodes: list[dict], traces: pd.DataFrame, policy: str) ->
         out[key] = float(np.sqrt(np.sum(r[ok] ** 2 * n[ok]) / np.sum(n[ok]))) if ok.any() else math.nan
         out[n_key] = int(n.sum())
     out |= _pool_safety(done, tr)
+    out |= _pool_events(done)
     if len(tr):
         jerk = tr.groupby("episode")["jerk"].apply(lambda s: s.iloc[1:]).to_numpy()
         out["rms_jerk_mps3"] = float(np.sqrt(np.mean(jerk**2))) if len(jerk) else 0.0
@@ -168,6 +179,72 @@ def _pool_safety(done: list[dict], tr: pd.DataFrame) -> dict:
             vals = [_float(d[key]) for d in done if key in d]
             out[key] = float(np.nanmedian(vals)) if vals and not np.all(np.isnan(vals)) else math.nan
     return out
+
+
+def _pool_events(done: list[dict]) -> dict:
+    """A scenario's event keys over a policy's episodes (none where no episode had a scenario)."""
+    if not any("reaction_time_s" in d for d in done):
+        return {}
+    out = {}
+    for key, pool in EVENT_POOLING.items():
+        vals = [_float(d[key]) for d in done if key in d and not math.isnan(_float(d[key]))]
+        out[key] = (int(pool(vals)) if pool is sum else float(pool(vals))) if vals else math.nan
+    times = [_float(d["reaction_time_s"]) for d in done if "reaction_time_s" in d]
+    times = [t for t in times if math.isfinite(t)]
+    out["reaction_time_s"] = float(np.median(times)) if times else math.nan
+    return out
+
+
+def scenario_sections(
+    episodes: list[dict], traces: pd.DataFrame, policies: list[str], paired: PairedParams | None
+) -> dict:
+    """``{scenario: {"summary": {policy: summary}, "paired": ...}}`` over the episodes that ran a scenario
+    (empty when none did)."""
+    names = sorted({e["scenario"] for e in episodes if "scenario" in e})
+    out = {}
+    for name in names:
+        eps = [e for e in episodes if e.get("scenario") == name]
+        keys = {episode_name_of(e) for e in eps}
+        tr = traces[traces["episode"].isin(keys)] if len(traces) else traces
+        section = {"summary": {p: summarize_policy(eps, tr, p) for p in policies}}
+        if paired is not None:
+            section["paired"] = paired_section(eps, policies, paired)
+        out[name] = section
+    return out
+
+
+def episode_name_of(record: dict) -> str:
+    """The episode file name of a record (``controller.experiment.config.episode_name``)."""
+    base = f"{record['flow']}_s{record['seed']}"
+    return f"{record['scenario']}_{base}" if "scenario" in record else base
+
+
+def scenario_table(sections: dict) -> str:
+    """Markdown: per scenario and policy, the figures of README, Scenarios."""
+    cols = [
+        ("collisions", "coll", "{}"),
+        ("min_gap_m", "min gap m", "{:.1f}"),
+        ("min_ttc_s", "min TTC s", "{:.1f}"),
+        ("rear_min_gap_m", "rear gap m", "{:.1f}"),
+        ("rear_min_ttc_s", "rear TTC s", "{:.1f}"),
+        ("gap_violation_s", "gap<2b s", "{:.1f}"),
+        ("cut_in_gap_violation_s", "cut-in s", "{:.1f}"),
+        ("hard_brake_max_mps2", "hardest brake m/s2", "{:.2f}"),
+        ("lane_change_aborts", "LC aborts", "{}"),
+        ("reaction_time_s", "reaction s", "{:+.1f}"),
+        ("reaction_counted", "counted", "{}"),
+        ("reaction_excluded", "excluded", "{}"),
+        ("reaction_none", "no reaction", "{}"),
+        ("event_missed", "no event", "{}"),
+        ("mean_speed_mps", "speed m/s", "{:.2f}"),
+    ]
+    lines = []
+    for name, section in sections.items():
+        table = _table(section["summary"], cols).splitlines()
+        if not lines:
+            lines += ["| scenario " + table[0], "|---" + table[1]]
+        lines += [f"| {name} " + row for row in table[2:]]
+    return "\n".join(lines)
 
 
 def safety_table(summary: dict) -> str:
@@ -325,7 +402,12 @@ def _aggregate(
         results["left_out"] = left_out
     if paired is not None:
         results["paired"] = paired_section(episodes, policies, paired)
+    sections = scenario_sections(episodes, traces, policies, paired)
+    if sections:
+        results["scenarios"] = sections
     tables = [comparison_table(summary), safety_table(summary), prediction_table(summary)]
+    if sections:
+        tables.append("per scenario (README, Scenarios)\n\n" + scenario_table(sections))
     if results.get("paired"):
         tables.append(
             f"paired differences per episode (same flow and seed): mean [{paired.ci_key} bootstrap] "

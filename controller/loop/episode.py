@@ -19,6 +19,7 @@ from controller.loop.driver import StepInfo
 from controller.loop.hooks import EpisodeHook, StepView
 from controller.loop.perception import Neighbour, Perception, PerceptionParams
 from controller.loop.recording import PerceivedTracks
+from controller.loop.scenarios import EgoPose, EventScript, Scenario
 from controller.loop.sumo_env import EGO_ID, EgoParams, SumoEpisode, rectangles_overlap
 from controller.mpc.vehicle import Input, State
 from datagen.perturbations import Perturbations
@@ -44,6 +45,22 @@ class LoopParams:
     lane_change_rear_window_s: float  # s after each ego lane change in which the new follower is watched
 
 
+@dataclass(frozen=True)
+class ReactionParams:
+    """conf/evaluate.yaml ``reaction``: when the ego starts reacting to a scripted event (README, Scenarios)."""
+
+    brake_mps2: float  # m/s^2 (< 0): a commanded acceleration below this is a reaction (braking)
+    before_s: float  # s before the event's reference from which a reaction is looked for
+    after_s: float  # s after it until which a reaction is looked for
+
+    def __post_init__(self) -> None:
+        if not self.brake_mps2 < 0 or not self.before_s >= 0 or not self.after_s > 0:
+            raise ValueError(
+                f"reaction: need brake_mps2 < 0, before_s >= 0 and after_s > 0, got {self.brake_mps2}, "
+                f"{self.before_s}, {self.after_s}"
+            )
+
+
 @dataclass
 class EpisodeSpec:
     flow: Flow
@@ -53,6 +70,7 @@ class EpisodeSpec:
     warmup_time: float  # s of traffic before the ego enters
     traffic_tail_s: float  # s of traffic demand after the episode's end (conf/evaluate.yaml evaluation)
     scripted: tuple = ()  # vehicles inserted with the ego (test scenarios; sumo_env.InsertedVehicle)
+    scenario: Scenario | None = None  # a scripted event near the ego (controller/loop/scenarios.py)
 
 
 class PredictionScore:
@@ -123,13 +141,16 @@ def run_episode(
     hooks: Sequence[EpisodeHook] = (),
     slowdowns: list | None = None,
     tracks: PerceivedTracks | None = None,
+    reaction: ReactionParams | None = None,
 ) -> tuple[dict, pd.DataFrame]:
     """Run one policy on one flow and seed; returns (summary, per-step trace). ``make_driver()`` builds
     the :class:`MPCDriver` (None for the ``sumo`` policy). ``gui``: run in sumo-gui and draw there (a
     hook itself); ``hooks``: further observers of every step (:mod:`controller.loop.hooks`);
     ``slowdowns``, when given, receives the episode's :class:`datagen.perturbations.SlowDowns` (every
     vehicle's random slow-downs and its time on the road); ``tracks`` (optional) gets every step's perceived
-    positions, the warm-up's included, frames numbered by SUMO's step (``dataset_out``)."""
+    positions, the warm-up's included, frames numbered by SUMO's step (``dataset_out``). With
+    ``spec.scenario`` its script runs every step and the summary adds :func:`event_summary` (``reaction``
+    says how the ego's reaction is found)."""
     hooks = (*hooks, gui) if gui is not None else tuple(hooks)
     dt = opts.step_length
     n_steps = int(round(spec.duration / dt))
@@ -144,8 +165,10 @@ def run_episode(
         end_time=spec.warmup_time + spec.duration + spec.traffic_tail_s,
         context_range=loop.context_range,
         gui=gui,
+        eager_insert=spec.scenario is not None,
     )
     rows = []
+    script: EventScript | None = spec.scenario.script(road) if spec.scenario is not None else None
     wall0 = time.perf_counter()
     try:
         env.warm_up()
@@ -260,6 +283,8 @@ def run_episode(
                 )
                 for hook in hooks:
                     hook.step(env, view)
+            if script is not None:  # the event acts on SUMO before its step, like the ego's placement
+                script.step(env, EgoPose(t, x, ego_lane, speed))
             prev_accel = accel
             prev_ego_lane = ego_lane
             ids, lanes, *_ = perception.scene_members()
@@ -281,7 +306,12 @@ def run_episode(
         k.replace("prediction_", "baseline_prediction_"): v for k, v in baseline_score.summary().items()
     }
     safety = safety_summary(trace, dt, loop)
-    return summarize(trace, dt, loop, wall) | safety | score.summary() | baseline, trace
+    out = summarize(trace, dt, loop, wall) | safety | score.summary() | baseline
+    if script is not None:
+        if reaction is None:
+            raise ValueError("run_episode: a scenario needs the reaction parameters (conf/evaluate.yaml reaction)")
+        out |= event_summary(trace, script, reaction)
+    return out, trace
 
 
 def summarize(trace: pd.DataFrame, dt: float, loop: LoopParams, wall_s: float) -> dict:
@@ -375,6 +405,60 @@ SAFETY_KEYS = (
     "lane_change_aborts",
 )
 """The per-episode keys of :func:`safety_summary`."""
+
+
+EVENT_KEYS = (
+    "hard_brake_max_mps2",
+    "reaction_time_s",
+    "reaction_counted",
+    "reaction_excluded",
+    "reaction_none",
+    "event_missed",
+)
+"""The per-episode keys of :func:`event_summary` (with a scenario only), besides its event log."""
+
+
+def event_summary(trace: pd.DataFrame, script: EventScript, params: ReactionParams) -> dict:
+    """The scenario's figures of one episode: the hardest ego braking, and when the ego started reacting
+    to the event (:func:`reaction_time`); ``events`` is the script's log, ``event_reference_s`` the
+    event's reference time (s since the take-over; NaN: the event did not happen, ``event_missed``)."""
+    accel = trace["accel"].to_numpy(float) if len(trace) else np.zeros(0)
+    out = {"hard_brake_max_mps2": float(max(0.0, -np.min(accel))) if len(accel) else math.nan}
+    ref = script.reference_s
+    out["event_reference_s"] = ref
+    out["event_missed"] = int(math.isnan(ref))
+    status, rt = ("missed", math.nan) if math.isnan(ref) else reaction_time(trace, ref, params)
+    out["reaction_time_s"] = rt
+    out["reaction_counted"] = int(status == "counted")
+    out["reaction_excluded"] = int(status == "excluded")
+    out["reaction_none"] = int(status == "none")
+    out["events"] = list(script.log)
+    return out
+
+
+def reaction_time(trace: pd.DataFrame, reference_s: float, params: ReactionParams) -> tuple[str, float]:
+    """When the ego starts reacting to an event at ``reference_s`` (s, the trace's ``t``): the first step
+    from ``before_s`` before it to ``after_s`` after it at which its commanded acceleration drops below
+    ``brake_mps2`` or it starts a lane change away (its target lane, or its lane, differs from the lane
+    it was in), minus ``reference_s`` (negative: before). Returns (status, seconds): ``counted`` with
+    the time; ``excluded`` (NaN) when at the window's start the ego was already braking or changing
+    lanes; ``none`` (NaN) when it did neither within the window."""
+    t = trace["t"].to_numpy(float)
+    win = np.flatnonzero((t >= reference_s - params.before_s - 1e-9) & (t <= reference_s + params.after_s + 1e-9))
+    if not len(win):
+        return "none", math.nan
+    accel = trace["accel"].to_numpy(float)[win]
+    lane = trace["lane"].to_numpy(int)[win]
+    target = trace["target_lane"].to_numpy(int)[win]
+    lane0 = lane[0]
+    changing = (target != lane0) | (lane != lane0)
+    braking = accel < params.brake_mps2
+    if braking[0] or changing[0]:
+        return "excluded", math.nan
+    react = np.flatnonzero(braking | changing)
+    if not len(react):
+        return "none", math.nan
+    return "counted", float(t[win[react[0]]] - reference_s)
 
 
 def time_headway(leader_gap: np.ndarray, speed: np.ndarray) -> np.ndarray:

@@ -55,7 +55,8 @@ class EgoParams:
 
 class InsertedVehicle(Protocol):
     """A vehicle a scenario inserts beside the ego (:meth:`SumoEpisode.add_scripted`): it drives at its
-    desired ``speed`` (m/s) in its ``lane`` and never changes lanes."""
+    desired ``speed`` (m/s) in its ``lane``, never changes lanes on its own and draws no random slow-downs.
+    Optional ``vclass`` (SUMO vehicle class) and ``decel`` (m/s^2, its maximum comfortable deceleration)."""
 
     id: str
     depart_x: float  # m, front bumper
@@ -90,9 +91,13 @@ class SumoEpisode:
         end_time: float,
         context_range: float,
         gui: SumoGui | None = None,
+        eager_insert: bool = False,
     ) -> None:
         """``gui``: run in sumo-gui, which :meth:`SumoGui.open` starts (or reloads in the window it has
-        open) and which stays open for the next episode when this one closes."""
+        open) and which stays open for the next episode when this one closes. ``eager_insert``: SUMO
+        tries every pending vehicle each step (``--eager-insert``), so that a scripted vehicle waiting for
+        room never delays the flow's own insertions (by default a vehicle that finds no room holds back
+        every later one on its edge, the flow's too); set for scenarios (controller/loop/scenarios.py)."""
         self.road, self.ego, self.opts = road, ego, opts
         self.gui = gui
         self.slowdowns = perturbations.process(seed, road.speed_limit)  # per-vehicle generators
@@ -114,8 +119,11 @@ class SumoEpisode:
             "--time-to-teleport",
             "-1",
         ]
+        if eager_insert:
+            cmd += ["--eager-insert", "true"]
         self.api = gui.open(cmd) if gui is not None else start_sumo(cmd)
         self.step_index = 0
+        self.scripted: set[str] = set()  # vehicles a scenario drives: no random slow-downs
         self.steps_per_second = int(round(1.0 / opts.step_length))
 
     # ------------------------------------------------------------------------------- stepping
@@ -123,7 +131,7 @@ class SumoEpisode:
         self.api.simulationStep()
         self.step_index += 1
         if self.step_index % self.steps_per_second == 0:
-            ids = [v for v in self.api.vehicle.getIDList() if v != EGO_ID]
+            ids = [v for v in self.api.vehicle.getIDList() if v != EGO_ID and v not in self.scripted]
             self.slowdowns.apply(self.api, ids)
 
     def warm_up(self) -> None:
@@ -167,7 +175,8 @@ class SumoEpisode:
             api.vehicle.subscribeContext(EGO_ID, tc.CMD_GET_VEHICLE_VARIABLE, self.context_range, variables)
 
     def add_scripted(self, vehicles: Iterable[InsertedVehicle]) -> None:
-        """Insert scenario vehicles now (e.g. a slow truck ahead of the ego)."""
+        """Insert scenario vehicles now (e.g. a slow truck ahead of the ego); SUMO inserts each at the
+        next step where it finds room (:meth:`on_road` tells, :meth:`cancel` withdraws one)."""
         api = self.api
         for v in vehicles:
             vtype = f"scripted_{v.id}"
@@ -175,6 +184,10 @@ class SumoEpisode:
             api.vehicletype.setLength(vtype, v.length)
             api.vehicletype.setMaxSpeed(vtype, v.speed)
             api.vehicletype.setSpeedDeviation(vtype, 0.0)  # draws no speed factor from SUMO's generator
+            if getattr(v, "vclass", None):
+                api.vehicletype.setVehicleClass(vtype, v.vclass)
+            if getattr(v, "decel", None):
+                api.vehicletype.setDecel(vtype, v.decel)
             api.vehicle.add(
                 v.id,
                 ROUTE_ID,
@@ -185,6 +198,63 @@ class SumoEpisode:
                 departSpeed=f"{v.speed:.2f}",
             )
             api.vehicle.setLaneChangeMode(v.id, 0)
+            self.scripted.add(v.id)
+
+    # ------------------------------------------------------------------ scripted events (scenarios.py)
+    def on_road(self, vid: str) -> bool:
+        """Whether ``vid`` is driving (inserted and not yet arrived)."""
+        return vid in self.api.vehicle.getIDList()
+
+    def cancel(self, vid: str) -> None:
+        """Withdraw a scripted vehicle, inserted or still waiting for room."""
+        self.api.vehicle.remove(vid)
+
+    def vehicle_state(self, vid: str) -> tuple[float, float, float]:
+        """``vid``'s front bumper x (m), lateral position y (m) and speed (m/s) now."""
+        x, y = self.api.vehicle.getPosition(vid)
+        return float(x), float(y), float(self.api.vehicle.getSpeed(vid))
+
+    def vehicle_lane(self, vid: str) -> int:
+        return int(self.api.vehicle.getLaneIndex(vid))
+
+    def vehicle_accel(self, vid: str) -> float:
+        """``vid``'s acceleration over the last step (m/s^2, < 0 when braking)."""
+        return float(self.api.vehicle.getAcceleration(vid))
+
+    def ego_leader(self, max_gap: float) -> tuple[str, float] | None:
+        """SUMO's leader of the ego in its lane within ``max_gap`` (m, bumper to bumper) and the gap."""
+        leader = self.api.vehicle.getLeader(EGO_ID, max_gap)
+        if not leader or not leader[0]:
+            return None
+        gap = float(leader[1]) + float(self.api.vehicle.getMinGap(EGO_ID))  # TraCI's distance is past minGap
+        return (leader[0], gap) if gap <= max_gap else None
+
+    def take_over(self, vid: str) -> None:
+        """A background vehicle becomes a scenario's: it keeps its lane and draws no more slow-downs."""
+        self.api.vehicle.setLaneChangeMode(vid, 0)
+        self.scripted.add(vid)
+
+    def change_lane(self, vid: str, lane: int, duration: float) -> None:
+        """Move ``vid`` into ``lane`` with SUMO's lateral motion (``--lanechange.duration``), regardless
+        of the gaps there (lane-change mode 0: a TraCI request is carried out without regard to others),
+        and hold it there for ``duration`` s."""
+        self.api.vehicle.setLaneChangeMode(vid, 0)
+        self.api.vehicle.changeLane(vid, lane, duration)
+
+    def slow_down(self, vid: str, speed: float, duration: float) -> None:
+        """Change ``vid``'s speed linearly to ``speed`` (m/s) over ``duration`` s (TraCI ``slowDown``)."""
+        self.api.vehicle.slowDown(vid, speed, duration)
+
+    def set_decel(self, vid: str, decel: float) -> None:
+        """Let ``vid`` brake at least at ``decel`` (m/s^2; its maximum comfortable deceleration)."""
+        self.api.vehicle.setDecel(vid, max(decel, float(self.api.vehicle.getDecel(vid))))
+
+    def hold_speed(self, vid: str, speed: float) -> None:
+        self.api.vehicle.setSpeed(vid, speed)
+
+    def release_speed(self, vid: str) -> None:
+        """Hand ``vid``'s speed back to its car-following model."""
+        self.api.vehicle.setSpeed(vid, -1.0)
 
     def take_over_ego(self) -> None:
         """Switch SUMO's own driving of the ego off: from now on it is placed by :meth:`place_ego`."""

@@ -1,0 +1,2 @@
+# No scripted event: the evaluation's traffic as it is (the default; README, Scenarios).
+name: none

@@ -1,0 +1,192 @@
+"""Scripted events near the ego (controller/loop/scenarios.py): the reaction time on hand-built traces,
+each event in a short real SUMO episode, identical background traffic between policies, the CLI."""
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+from conftest import ROOT, compose_config
+from hydra.utils import instantiate
+
+from controller.experiment.config import (
+    EvaluationError,
+    check_group_overrides,
+    ego_params,
+    evaluation_road,
+    make_driver_factory,
+    make_scenario,
+    validate,
+    warmup_time,
+)
+from controller.loop.episode import EVENT_KEYS, EpisodeSpec, ReactionParams, reaction_time, run_episode
+from datagen.perturbations import Perturbations
+from datagen.scenario import Flow
+
+PARAMS = ReactionParams(brake_mps2=-1.0, before_s=3.0, after_s=6.0)
+
+
+def _trace(accel, lane=None, target=None, dt=0.1):
+    n = len(accel)
+    lane = np.ones(n, int) if lane is None else np.asarray(lane)
+    target = lane if target is None else np.asarray(target)
+    return pd.DataFrame({"t": np.arange(n) * dt, "accel": accel, "lane": lane, "target_lane": target})
+
+
+def test_reaction_time_braking_before_and_after_the_reference():
+    accel = np.zeros(200)
+    accel[80:] = -2.0  # brakes from t = 8.0 s
+    assert reaction_time(_trace(accel), 10.0, PARAMS) == ("counted", pytest.approx(-2.0))
+    assert reaction_time(_trace(accel), 7.5, PARAMS) == ("counted", pytest.approx(0.5))
+    accel[80:] = -0.9  # above the threshold: no reaction
+    assert reaction_time(_trace(accel), 10.0, PARAMS) == ("none", pytest.approx(math.nan, nan_ok=True))
+
+
+def test_reaction_time_a_lane_change_away_counts_and_already_braking_is_excluded():
+    lane, target = np.ones(200, int), np.ones(200, int)
+    target[115:] = 2  # the decision picks the left lane at t = 11.5 s, the lane follows later
+    lane[135:] = 2
+    status, rt = reaction_time(_trace(np.zeros(200), lane, target), 10.0, PARAMS)
+    assert status == "counted" and rt == pytest.approx(1.5)
+    accel = np.full(200, -1.5)  # braking all along: not a reaction to this event
+    status, rt = reaction_time(_trace(accel), 10.0, PARAMS)
+    assert status == "excluded" and math.isnan(rt)
+    target[:] = 2  # already changing lanes at the window's start
+    assert reaction_time(_trace(np.zeros(200), lane, target), 10.0, PARAMS)[0] == "excluded"
+
+
+def _episode(cfg, scenario, policy, duration, slowdowns=None):
+    road = evaluation_road(cfg)
+    summary, trace = run_episode(
+        EpisodeSpec(
+            flow=Flow.from_config("medium", cfg.flow_defs.medium),
+            seed=1001,
+            duration=duration,
+            policy=policy,
+            warmup_time=warmup_time(cfg, road),
+            traffic_tail_s=float(cfg.evaluation.traffic_tail_s),
+            scenario=make_scenario(cfg, scenario),
+        ),
+        road,
+        instantiate(cfg.sumo, extra_args=()),
+        Perturbations.from_config(cfg.perturbations),
+        ego_params(cfg),
+        instantiate(cfg.loop),
+        instantiate(cfg.perception),
+        make_driver=None if policy == "sumo" else make_driver_factory(cfg, policy, road),
+        slowdowns=slowdowns,
+        reaction=instantiate(cfg.reaction),
+    )
+    return summary, trace, road
+
+
+def _events(summary):
+    return {e["event"]: e for e in summary["events"]}
+
+
+def test_cut_in_vehicle_crosses_into_the_egos_lane_with_sumos_lateral_motion():
+    cfg = compose_config("evaluate", ["scenario=cut_in", "duration=20"])
+    summary, trace, road = _episode(cfg, "cut_in", "sumo", 20.0)
+    ev = _events(summary)
+    assert {"inserted", "lane change", "crossed"} <= set(ev), summary["events"]
+    t_change, t_cross = ev["lane change"]["t_s"], ev["crossed"]["t_s"]
+    ego_lane = int(trace.loc[np.isclose(trace["t"], t_change), "lane"].iloc[0])
+    assert ev["lane change"]["to_lane"] == ego_lane and abs(ev["inserted"]["lane"] - ego_lane) == 1
+    # SUMO moves it over lanechange.duration (3 s): its center reaches the line about half-way, not at once
+    assert 0.8 <= t_cross - t_change <= 2.5
+    assert ev["lane change"]["gap_m"] <= cfg.scenario.trigger_gap_m + 1.0
+    assert summary["event_reference_s"] == pytest.approx(t_cross)
+    assert summary["event_missed"] == 0 and summary["collisions"] == 0
+    assert summary["reaction_counted"] + summary["reaction_excluded"] + summary["reaction_none"] == 1
+    assert all(k in summary for k in EVENT_KEYS) and math.isfinite(summary["hard_brake_max_mps2"])
+
+
+def test_leader_brakes_at_about_4_mps2_after_easing_off():
+    cfg = compose_config("evaluate", ["scenario=leader_brake", "duration=25"])
+    summary, _, _ = _episode(cfg, "leader_brake", "sumo", 25.0)
+    ev = _events(summary)
+    assert {"leader", "ease off", "brake", "released"} <= set(ev), summary["events"]
+    assert ev["brake"]["t_s"] - ev["ease off"]["t_s"] == pytest.approx(cfg.scenario.ease_s, abs=0.05)
+    assert ev["released"]["decel_max_mps2"] == pytest.approx(cfg.scenario.brake_decel_mps2, abs=0.3)
+    assert ev["released"]["speed_mps"] == pytest.approx(cfg.scenario.brake_to_mps, abs=0.5)
+    assert summary["event_reference_s"] == pytest.approx(ev["brake"]["t_s"])
+
+
+def test_slow_truck_is_inserted_ahead_and_slows_to_its_speed():
+    cfg = compose_config("evaluate", ["scenario=slow_truck", "duration=20"])
+    summary, _, _ = _episode(cfg, "slow_truck", "sumo", 20.0)
+    ev = _events(summary)
+    assert {"inserted", "slow"} <= set(ev), summary["events"]
+    assert cfg.scenario.ahead_m - 5.0 <= ev["inserted"]["gap_m"] <= 110.0  # inside the perception range
+    assert ev["inserted"]["neighbours"] >= 1  # the neighbour lanes are busier than the flow alone
+    assert ev["slow"]["speed_mps"] == pytest.approx(cfg.scenario.speed_mps, abs=0.1)
+    assert summary["event_reference_s"] == pytest.approx(ev["inserted"]["t_s"])
+
+
+def test_background_traffic_is_identical_between_policies_in_a_scenario():
+    cfg = compose_config("evaluate", ["scenario=cut_in", "duration=15"])
+    schedules = {}
+    for policy in ("sumo", "frozen_time"):
+        got = []
+        summary, _, _ = _episode(cfg, "cut_in", policy, 15.0, slowdowns=got)
+        assert "lane change" in _events(summary), summary["events"]
+        schedules[policy] = got[0]
+    a, b = schedules["sumo"], schedules["frozen_time"]
+    assert not any(v.startswith("cut_in") for v in a.schedule)  # the scripted car draws no slow-downs
+    both = set(a.seen) & set(b.seen)
+    assert len(both) > 20
+    for vid in both:  # every background vehicle: the same slow-downs while it was on the road under both
+        until = min(a.seen[vid][1], b.seen[vid][1])
+        sa = [s for s in a.schedule.get(vid, []) if s.time_s <= until]
+        sb = [s for s in b.schedule.get(vid, []) if s.time_s <= until]
+        assert sa == sb, vid
+
+
+def test_unknown_scenarios_are_one_line_errors_before_sumo():
+    with pytest.raises(EvaluationError, match="unknown scenario=sideswipe"):
+        check_group_overrides(["scenario=sideswipe"], ROOT / "conf")
+    cfg = compose_config("evaluate", ["scenarios=[cut_in]"])  # no definition under scenario_defs
+    with pytest.raises(EvaluationError, match="unknown scenario 'cut_in'"):
+        validate(cfg)
+    cfg = compose_config("evaluate", ["scenario=cut_in", "scenario.side=up"])
+    with pytest.raises(EvaluationError, match="side must be left or right"):
+        validate(cfg)
+
+
+def test_suite_scenarios_sweeps_every_scenario():
+    cfg = compose_config("evaluate", ["suite=scenarios"])
+    assert list(cfg.scenarios) == ["cut_in", "leader_brake", "slow_truck"]
+    assert {make_scenario(cfg, n).name for n in cfg.scenarios} == set(cfg.scenarios)
+    assert make_scenario(compose_config("evaluate"), "none") is None
+
+
+def test_cut_in_cli_writes_the_scenario_keys(tmp_path):
+    out = tmp_path / "out"
+    cmd = [
+        sys.executable,
+        "controller/evaluate.py",
+        "scenario=cut_in",
+        "flows=[medium]",
+        "seeds=[1001]",
+        "duration=16",
+        "policies=[sumo,frozen_time]",
+        f"out_dir={out}",
+        "hydra.launcher.n_jobs=1",
+        "progress=false",
+    ]
+    res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    results = json.loads((out / "results.json").read_text())
+    (episode,) = results["episodes"]
+    assert episode["scenario"] == "cut_in" and (out / "episodes" / "cut_in_medium_s1001.json").is_file()
+    for policy in ("sumo", "frozen_time"):
+        s = results["scenarios"]["cut_in"]["summary"][policy]
+        assert s == results["summary"][policy]  # one scenario: its summary is the run's
+        for key in ("hard_brake_max_mps2", "reaction_counted", "reaction_excluded", "event_missed"):
+            assert math.isfinite(float(s[key])), (policy, key, s[key])
+        assert s["event_missed"] == 0
+        assert any(e["event"] == "crossed" for e in episode["policies"][policy]["events"])
+    assert "frozen_time-sumo" in results["scenarios"]["cut_in"]["paired"]
