@@ -75,3 +75,30 @@ def test_section_covers_every_metric_of_the_configured_pairs():
     assert "cslstm-frozen_time" not in paired_section(eps, ["sumo", "frozen_time"], PARAMS)
     table = paired_table(sec)
     assert "| mean_speed_mps | +0.150 [" in table and "n 4" in table
+
+
+def test_two_runs_are_compared_per_policy_on_their_shared_episodes(tmp_path):
+    import json
+
+    from controller.experiment.paired import compare_runs, main
+
+    def run(speeds: dict) -> dict:
+        eps = [
+            {"flow": f, "seed": s, "policies": {"cslstm": {"mean_speed_mps": v, "lane_changes": 1}}}
+            for (f, s), v in speeds.items()
+        ]
+        return {"summary": {"cslstm": {}}, "episodes": eps}
+
+    a = run({("dense", 1): 25.0, ("dense", 2): 24.0, ("mixed", 1): 23.0})
+    b = run({("dense", 1): 24.5, ("dense", 2): 24.0, ("light", 9): 30.0})  # shares two episodes with a
+    out = compare_runs(a, b, PARAMS)
+    speed = out["cslstm: A-B"]["mean_speed_mps"]
+    assert speed["n"] == 2 and speed["mean"] == pytest.approx(0.25)
+    assert out["cslstm: A-B"]["lane_changes"]["mean"] == 0.0
+    for name, r in (("a", a), ("b", b)):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "results.json").write_text(json.dumps(r))
+    main([str(tmp_path / "a"), str(tmp_path / "b"), "--json", str(tmp_path / "ab.json")])
+    assert json.loads((tmp_path / "ab.json").read_text())["cslstm: A-B"]["mean_speed_mps"]["n"] == 2
+    with pytest.raises(SystemExit, match="cannot read results"):
+        main([str(tmp_path / "a"), str(tmp_path / "missing")])

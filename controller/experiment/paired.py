@@ -179,3 +179,86 @@ def paired_table(paired: dict, ci_key: str = "ci95") -> str:
             cells.append(f"{_fmt(s['mean'])} [{_fmt(lo)}, {_fmt(hi)}] ({p_txt}, n {s['n']})")
         lines.append(f"| {m} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def compare_runs(run_a: dict, run_b: dict, params: PairedParams, policies: list[str] | None = None) -> dict:
+    """Two runs' ``results.json`` contents on the same episodes (e.g. the NMPC's two schemes): per policy
+    both ran, ``{"<policy>: A-B": {metric: statistic}}`` over the episodes (flow, seed, scenario) both
+    finished. Each run's traffic is identical by construction, so the comparison is paired as within one
+    run."""
+
+    def key(e: dict) -> tuple:
+        return (e.get("scenario"), e["flow"], int(e["seed"]))
+
+    b_by_key = {key(e): e for e in run_b["episodes"]}
+    both = [(e, b_by_key[key(e)]) for e in run_a["episodes"] if key(e) in b_by_key]
+    names = policies or [p for p in run_a["summary"] if p in run_b["summary"]]
+    merged = [
+        {
+            "policies": {
+                **{f"{p}@A": ea["policies"][p] for p in names if p in ea["policies"]},
+                **{f"{p}@B": eb["policies"][p] for p in names if p in eb["policies"]},
+            }
+        }
+        for ea, eb in both
+    ]
+    pairs = tuple((f"{p}@A", f"{p}@B") for p in names)
+    section = paired_section(merged, [x for pair in pairs for x in pair], _with_pairs(params, pairs))
+    named = zip(names, pairs, strict=True)
+    return {f"{p}: A-B": section[pair_name(a, b)] for p, (a, b) in named if pair_name(a, b) in section}
+
+
+def _with_pairs(params: PairedParams, pairs: tuple) -> PairedParams:
+    from dataclasses import replace
+
+    return replace(params, pairs=pairs)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m controller.experiment.paired RUN_A RUN_B``: paired differences A - B per policy between
+    two evaluation runs (their out_dirs or results.json files) on the same flows and seeds, with the
+    statistics settings of conf/evaluate.yaml's ``report``."""
+    import argparse
+    import json
+    import sys
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    ap = argparse.ArgumentParser(prog="python -m controller.experiment.paired", description=main.__doc__)
+    ap.add_argument("run_a", help="out_dir (or results.json) of run A")
+    ap.add_argument("run_b", help="out_dir (or results.json) of run B")
+    ap.add_argument("--policies", nargs="*", default=None, help="the policies to compare (default: both ran)")
+    ap.add_argument("--metrics", nargs="*", default=None, help="the metrics (default: every one)")
+    ap.add_argument("--json", default=None, help="also write the statistics to this file")
+    args = ap.parse_args(argv)
+    runs = []
+    for r in (args.run_a, args.run_b):
+        p = Path(r) / "results.json" if Path(r).is_dir() else Path(r)
+        try:
+            runs.append(json.loads(p.read_text()))
+        except (OSError, ValueError) as exc:
+            sys.exit(f"error: cannot read results '{p}' ({exc}): give an evaluation's out_dir or results.json")
+    conf = OmegaConf.load(Path(__file__).resolve().parents[2] / "conf" / "evaluate.yaml").report
+    params = PairedParams(
+        pairs=(),
+        metrics=tuple(args.metrics) if args.metrics else None,
+        confidence_level=float(conf.confidence_level),
+        n_resamples=int(conf.n_resamples),
+        random_state=int(conf.random_state),
+        method=str(conf.method),
+    )
+    out = compare_runs(runs[0], runs[1], params, args.policies)
+    if not out:
+        sys.exit("error: the two runs share no policy and episode: compare runs of the same flows and seeds")
+    print(f"paired differences A - B per episode, A = {args.run_a}, B = {args.run_b}: mean [{params.ci_key} "
+          "bootstrap] (Wilcoxon signed-rank p, episodes)\n")
+    print(paired_table(out, params.ci_key))
+    if args.json:
+        from datagen.files import atomic_write_text
+
+        atomic_write_text(Path(args.json), json.dumps(out, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
