@@ -15,6 +15,7 @@ defaults:
   - control: time_gap           # conf/control: time_gap (hinge at d0 + t_h u, Table I) or paper (d_safe = 3b); README 3.
   - predictor@predictors.frozen_time: frozen_time
   - predictor@predictors.cslstm: cslstm
+  - prediction: envelope        # conf/prediction: envelope (predicted lanes, margins; README 3.) or paper (the paper's)
   - sumo: default
   - perturbations: default
   - gui_view: default

@@ -229,6 +229,12 @@ def _jit_load(path: Path) -> tuple[torch.jit.ScriptModule, str]:
     return model, text.decode() if isinstance(text, bytes) else str(text)
 
 
+def read_embedded(path: str | os.PathLike) -> dict:
+    """The sidecar embedded in the TorchScript file ``path`` (checked as :func:`load` checks it, without
+    running the model): for readers of its metadata alone, e.g. frozen time's calibration."""
+    return load(path)[1]
+
+
 def record_problem(meta: dict, model) -> str | None:
     """Where ``meta`` contradicts what the model records about itself (its grid's cells and lanes, the
     history and future lengths, d_s, and every size in ``meta["model"]`` the model keeps as an

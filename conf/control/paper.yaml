@@ -36,3 +36,10 @@ fallback_k_phi: 1.0  # project's choice
 fallback_brake: 2.0  # m/s^2, project's choice: fallback a = max(a_min, -fallback_brake)
 solver_options: {}   # project's choice: extra solver plugin options
 retry_solver: ipopt  # project's choice: cold second try when the first solver fails (null: none)
+# Rear gap during a lane change (project's choice; the paper's NMPC ignores the target lane's follower):
+# a hinge lambda_r max(0, d_safe_rear + t_h_rear v_f - d_r) on the predicted target-lane follower, and the
+# change given up when the predicted target gap falls below rear_abort_gap before the ego has crossed.
+lambda_r: 0.0        # off: the paper's NMPC (control=time_gap turns it on)
+d_safe_rear: ${decision.d_safe}   # m
+t_h_rear: 0.0        # s
+rear_abort_gap: null # m, null: a lane change is never given up (the paper's)

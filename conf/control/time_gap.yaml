@@ -9,3 +9,12 @@ defaults:
 
 d_safe: ${decision.d0}   # m, Table I: standstill reference following distance d0
 t_h: ${decision.t_h}     # s, Table I: time headway during car-following
+
+# The follower-aware lane change (README, Closed loop): the target lane's predicted follower kept behind
+# the decision's own desired follower gap ds_d,f = d0 + t_h v_f (Table I), by a hinge weighted as the
+# leader's (lambda_l, Table III); the change is given up when the predicted gap to it falls below the
+# decision's hard bound 2b (ds_min, Constraints) before the ego has crossed the lane line.
+lambda_r: ${control.lambda_l}
+d_safe_rear: ${decision.d0}
+t_h_rear: ${decision.t_h}
+rear_abort_gap: ${decision.ds_min}

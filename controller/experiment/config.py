@@ -111,14 +111,19 @@ def validate(cfg: DictConfig) -> None:
             if problem is not None:
                 raise EvaluationError(problem)
     check_consistency(cfg)
-    for key in ("clips", "animation", "gui_view"):  # checked on construction (one line)
+    for key in ("clips", "animation", "gui_view", "prediction"):  # checked on construction (one line)
         build_checked(cfg[key])
     check_report(cfg, known_policies)
     check_dataset_out(cfg)
     if cfg.gui and not os.environ.get("DISPLAY"):
         raise EvaluationError("gui=true needs a display (DISPLAY is not set): run without gui=true")
     for p in mpc_policies(cfg):
-        make_predictor(cfg, p)  # loads and checks the checkpoint for cslstm
+        predictor = make_predictor(cfg, p)  # loads and checks the checkpoint for cslstm
+        if cfg.prediction.margin != "none":  # the margins' validation RMSE must be stored
+            try:
+                predictor.calibrated()
+            except ValueError as exc:
+                raise EvaluationError(f"prediction.margin={cfg.prediction.margin}: {exc}") from None
 
 
 def check_consistency(cfg: DictConfig) -> None:
@@ -225,6 +230,7 @@ def make_driver_factory(cfg: DictConfig, policy: str, road: Road):
             ego=ego_params(cfg, sumo_drives=False),
             settle_tol_y=float(cfg.loop.settle_tol_y),
             baseline=baseline,  # frozen time, scored beside the policy's predictor on the same scenes
+            prediction=instantiate(cfg.prediction),  # how the predictions enter the lane envelopes
         )
 
     return make

@@ -3,6 +3,16 @@
 :class:`MPCDriver` is built once per episode from a predictor, the lane-change decision (Algorithm 1),
 the lane-change NMPC and the bicycle-model plant; :meth:`MPCDriver.step` takes the perception of one
 0.1 s step and advances the plant's state, returning what it decided (:class:`StepInfo`).
+
+Each step every perceived vehicle that could be in the ego's, the left or the right lane within the
+horizon is predicted in one batched call, and the predictions become per-lane, per-step leader and
+follower envelopes (:mod:`controller.loop.lanes`, settings ``prediction``: ``use``, ``margin``,
+``kappa``, ``occupancy``). They feed the decision's LP per lane and the NMPC: its leader hinge on the
+nearer of the current and target lanes' leaders at every step and, during a lane change, its rear-gap
+hinge on the target lane's follower; a change whose predicted gap to that follower falls below
+``rear_abort_gap`` before the ego has crossed the lane line is given up, back to the lane it left
+(``StepInfo.aborted``; counted by the episode's ``lane_change_aborts``). The decision's ``u_d`` is not
+applied: the inputs are the NMPC's.
 """
 
 from __future__ import annotations
@@ -12,12 +22,26 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from controller.loop.perception import LaneNeighbours, Neighbour, Perception
+from controller.loop.lanes import (
+    Forecast,
+    LaneEnvelope,
+    PredictionParams,
+    candidates,
+    lane_envelopes,
+    mode_paths,
+)
+from controller.loop.perception import LaneNeighbours, Perception
 from controller.loop.sumo_env import EgoParams
 from controller.mpc.control import ControlResult, LaneChangeController
 from controller.mpc.decision import EgoLongState, LaneChangeDecision, LaneScene
 from controller.mpc.vehicle import N_INPUT, BicyclePlant, Input, State, VehicleParams
 from datagen.road import Road
+
+PAPER_PREDICTION = PredictionParams(
+    use="most_likely", p_min=0.0, margin="none", kappa=0.0, occupancy="current", lane_reach=2, default_width=1.8
+)
+"""conf/prediction/paper.yaml: the paper's most likely maneuver, no margin, each vehicle in its current
+lane (the driver's default where none is given)."""
 
 
 @dataclass
@@ -29,6 +53,7 @@ class StepInfo:
     decision_fallback: bool = False
     prediction_fallbacks: int = 0
     delta: float = math.nan
+    aborted: bool = False  # a lane change given up this step (the target lane's follower closing in)
 
 
 class MPCDriver:
@@ -48,12 +73,23 @@ class MPCDriver:
         ego: EgoParams,
         settle_tol_y: float,
         baseline=None,
+        prediction: PredictionParams = PAPER_PREDICTION,
     ) -> None:
         """``baseline``: a second predictor run on the same targets for the record only (the loop scores
         it beside ``predictor``: frozen time on the very same scenes); it does not drive. Passing the
         predictor itself scores it twice without predicting twice. ``settle_tol_y``: decisions are taken
-        only within this lateral distance (m) of the target lane's center."""
+        only within this lateral distance (m) of the target lane's center. ``prediction``: how the
+        predictions enter the lane envelopes (conf/prediction). A margin from the validation RMSE that
+        the predictor's sidecar lacks is refused here, in one line."""
         self.predictor, self.decision, self.controller = predictor, decision, controller
+        self.prediction = prediction
+        if prediction.use != "most_likely":
+            predictor.keep_modes = True  # the modes are decoded in the same call
+        self._rmse = self._fallback_rmse = None
+        if prediction.margin != "none":
+            self._rmse, self._fallback_rmse = predictor.calibrated()
+        self.last_envelopes: dict[int, LaneEnvelope] = {}
+        """The lanes' predicted leader and follower envelopes of the last step (by lane index)."""
         self.baseline = baseline
         self.last_predictions: dict[int, np.ndarray] = {}
         self.last_baseline: dict[int, np.ndarray] = {}
@@ -77,24 +113,62 @@ class MPCDriver:
         self.u_prev = np.zeros(N_INPUT)
         self.a_prev2 = 0.0
         self.target_lane = int(self.road.lane_of(self.X[State.y]))
+        self.lane_change_from: int | None = None  # the lane a change in progress left
         self.controller.reset()
 
-    def _long(self, predictions: dict[int, np.ndarray], nb: Neighbour | None) -> np.ndarray | None:
-        if nb is None:
-            return None
-        traj = predictions[nb.vid]
-        return np.r_[nb.pos, traj[: self.T, 1]]
+    def _margin(self, fallback: bool, spread: np.ndarray | None) -> np.ndarray:
+        """``(M, T, 2)`` or ``(T, 2)`` margin ``[lat, lon]`` at frames 1..T of one vehicle's paths."""
+        p = self.prediction
+        if p.margin == "none":
+            return np.zeros((self.T, 2))
+        rmse = self._fallback_rmse if fallback else self._rmse
+        if p.margin == "sigma" and spread is not None and np.all(np.isfinite(spread)):
+            return spread[..., : self.T, :]
+        return rmse[: self.T]
+
+    def _forecasts(self, result, now: np.ndarray, ids: list[int], lengths, widths) -> list[Forecast]:
+        """Each predicted vehicle's trajectories (``prediction.use``) and margins over k = 0..T."""
+        p, T = self.prediction, self.T
+        out = []
+        for i, vid in enumerate(ids):
+            fb = bool(result.fallback_mask[i]) if len(result.fallback_mask) else False
+            if p.use != "most_likely" and result.mode_positions is not None and not fb:
+                paths, spread = mode_paths(
+                    result.mode_positions[i, :, :T], result.mode_probs[i], result.mode_sigma[i, :, :T], p.use, p.p_min
+                )
+            else:
+                paths = result.positions[i : i + 1, :T]
+                spread = None if result.sigma is None or fb else result.sigma[i : i + 1, :T]
+            margin = np.broadcast_to(self._margin(fb, spread), paths.shape)
+            m = len(paths)
+            out.append(
+                Forecast(
+                    vid,
+                    np.concatenate([np.broadcast_to(now[i], (m, 1, 2)), paths], axis=1),
+                    np.concatenate([np.zeros((m, 1, 2)), margin], axis=1),
+                    float(lengths[i]),
+                    float(widths[i]) if np.isfinite(widths[i]) else p.default_width,
+                )
+            )
+        return out
+
+    @staticmethod
+    def _series(a: np.ndarray) -> np.ndarray | None:
+        """A per-step envelope, or None where no vehicle is at any step."""
+        return a if np.any(np.isfinite(a)) else None
 
     def step(self, perception: Perception, nbrs: LaneNeighbours) -> StepInfo:
         info = StepInfo()
+        p, T = self.prediction, self.T
         lane = int(self.road.lane_of(self.X[State.y]))
-        # 1. Predict the leaders (left, own, right) and the neighbour lanes' followers.
-        wanted = [nb for nb in nbrs.leaders.values() if nb is not None]
-        wanted += [nb for off, nb in nbrs.followers.items() if nb is not None and off != 0]
+        # 1. Predict every perceived vehicle that could be in the ego's or a neighbour lane, in one call.
+        members, lanes, lat, lon, _, lengths = perception.scene_members()
+        sel = 1 + candidates(lane, lanes[1:], p.lane_reach)  # the ego (row 0) is no target
+        ids = [int(members[i]) for i in sel]
         predictions: dict[int, np.ndarray] = {}
         self.last_predictions, self.last_baseline, self.last_modes = predictions, {}, {}
-        if wanted:
-            ids = sorted({nb.vid for nb in wanted})
+        forecasts: list[Forecast] = []
+        if ids:
             scene = perception.scene()
             result = self.predictor.predict(scene, np.array(ids))
             info.prediction_fallbacks = int(result.fallbacks)
@@ -107,18 +181,26 @@ class MPCDriver:
             elif self.baseline is not None:
                 base = self.baseline.predict(scene, np.array(ids)).positions
                 self.last_baseline = {v: base[i] for i, v in enumerate(ids)}
-        # 2. Decide (Algorithm 1) only while driving straight in the target lane.
+            now = np.c_[lat[sel], lon[sel]]
+            forecasts = self._forecasts(result, now, ids, lengths[sel], perception.member_widths()[sel])
+        # 2. The lanes' predicted leaders and followers over k = 0..T.
+        env = lane_envelopes(
+            forecasts, float(lon[0]), list(nbrs.lanes.values()), self.road, p.kappa, self.dt, T + 1, p.occupancy
+        )
+        self.last_envelopes = env
+        # 3. Decide (Algorithm 1) only while driving straight in the target lane.
         settled = abs(self.X[State.y] - float(self.road.lane_center(self.target_lane))) < self.settle_tol_y
         if settled:
+            self.lane_change_from = None
             scenes = {}
-            for off, ln in nbrs.lanes.items():
-                lead, foll = nbrs.leaders[off], nbrs.followers[off]
+            for ln, e in env.items():
+                follower = self._series(e.follower_front) if ln != lane else None
                 scenes[ln] = LaneScene(
                     lane=ln,
-                    leader_pos=self._long(predictions, lead),
-                    leader_length=lead.length if lead else self.ego.length,
-                    follower_pos=self._long(predictions, foll) if off != 0 else None,
-                    follower_length=foll.length if foll else self.ego.length,
+                    leader_pos=self._series(e.leader_rear),
+                    leader_length=0.0,  # the envelope holds rear bumpers
+                    follower_pos=follower,
+                    follower_speed=e.follower_speed if follower is not None else None,
                 )
             a_now = self.u_prev[Input.a]
             ego_long = EgoLongState(
@@ -127,26 +209,48 @@ class MPCDriver:
             d = self.decision.decide(ego_long, lane, scenes)
             info.l_sw, info.costs, info.decision_fallback = d.l_sw, d.costs, d.fallback
             if d.l_sw != 0:
+                self.lane_change_from = lane
                 self.target_lane = lane + d.l_sw
+        # 4. Control towards the target lane's center, minding at each step the nearer of the current and
+        #    target lanes' leaders and, during a change, the target lane's follower behind the rear gap.
+        res = self._control(env, lane)
+        cp = self.controller.params
+        if (
+            self.lane_change_from is not None
+            and lane == self.lane_change_from  # not yet across the lane line
+            and cp.rear_abort_gap is not None
+            and not res.fallback
+            and np.min(res.rear_gap) < cp.rear_abort_gap
+        ):
+            self.target_lane, self.lane_change_from = self.lane_change_from, None
+            info.aborted = True
+            res = self._control(env, lane)
         info.target_lane = self.target_lane
-        # 3. Control towards the target lane's center, minding the nearer of the current and target leaders.
-        off_target = self.target_lane - lane
-        leaders = [nbrs.leaders.get(0)] + ([nbrs.leaders.get(off_target)] if off_target else [])
-        leaders = [nb for nb in leaders if nb is not None]
-        lead = min(leaders, key=lambda nb: nb.gap) if leaders else None
-        res = self.controller.solve(
-            self.X,
-            float(self.road.lane_center(self.target_lane)),
-            leader_pos=self._long(predictions, lead),
-            leader_length=lead.length if lead else self.ego.length,
-            u_prev=self.u_prev,
-        )
         self.last_control = res
         info.control_fallback = res.fallback
         info.delta = res.delta
-        # 4. The plant.
+        # 5. The plant.
         U = np.array([res.a, res.delta])
         self.plant.step(U)
         self.a_prev2 = self.u_prev[Input.a]
         self.u_prev = U
         return info
+
+    def _control(self, env: dict[int, LaneEnvelope], lane: int) -> ControlResult:
+        """One NMPC solve towards the target lane with the envelopes' leader and (during a change) follower."""
+        rears = [env[ln].leader_rear for ln in {lane, self.target_lane} if ln in env]
+        lead = np.fmin.reduce(rears) if rears else np.full(self.T + 1, np.nan)
+        foll = speed = None
+        if self.lane_change_from is not None and self.target_lane in env:
+            e = env[self.target_lane]
+            foll = self._series(e.follower_front)
+            speed = e.follower_speed if foll is not None else None
+        return self.controller.solve(
+            self.X,
+            float(self.road.lane_center(self.target_lane)),
+            leader_pos=self._series(lead),
+            leader_length=0.0,  # the envelope holds rear bumpers
+            u_prev=self.u_prev,
+            follower_pos=foll,
+            follower_speed=speed,
+        )

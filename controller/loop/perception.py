@@ -58,6 +58,7 @@ class Observation:
     lon: np.ndarray
     speed: np.ndarray
     length: np.ndarray
+    width: np.ndarray | None = None  # m, where the source gives it (the lane envelopes' footprints)
 
 
 class Perception:
@@ -134,7 +135,14 @@ class Perception:
         lon = np.r_[ego_lon, o.lon[near]]
         speed = np.r_[np.nan, o.speed[near]]
         length = np.r_[self.ego_length, o.length[near]]
+        width = o.width[near] if o.width is not None else np.full(int(near.sum()), np.nan)
+        self._widths = np.r_[np.nan, width]
         return ids, self.road.lane_of(lat), lat, lon, speed, length
+
+    def member_widths(self) -> np.ndarray:
+        """Widths (m) of the :meth:`scene_members` in their order (NaN: not given; the ego's is NaN)."""
+        self.scene_members()
+        return self._widths
 
     def scene(self) -> PerceivedScene:
         """The :class:`PerceivedScene` the predictors take: the ego first, unless ``include_ego`` is off

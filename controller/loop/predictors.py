@@ -40,16 +40,24 @@ class PredictionResult:
     """``positions (k, horizon, 2)``: absolute ``[localX, localY]`` at now + 0.1 s .. now + horizon x 0.1 s
     of the k targets (in the order asked); ``fallbacks``: how many of them got frozen time instead.
 
-    Only from a predictor with ``keep_modes`` that has maneuver modes (the CS-LSTM; for drawing them):
-    ``modes (k, K, P, 2)`` the mean of each of the K maneuver modes at the model's own P output points
-    (absolute, NaN for a target that got frozen time) and ``mode_probs (k, K)`` their probabilities;
-    ``positions`` is then the most likely mode, as without ``keep_modes``."""
+    ``sigma (k, horizon, 2)``: the Gaussian spread ``[sigma_lat, sigma_lon]`` of ``positions`` where the
+    model has one (the CS-LSTM; NaN for a target that got frozen time), else None.
+
+    Only from a predictor with ``keep_modes`` that has maneuver modes (the CS-LSTM): ``modes (k, K, P, 2)``
+    the mean of each of the K maneuver modes at the model's own P output points (absolute, NaN for a
+    target that got frozen time; for drawing them), ``mode_probs (k, K)`` their probabilities, and
+    ``mode_positions``, ``mode_sigma (k, K, horizon, 2)`` the modes' means and spreads at every frame (for
+    the lane envelopes, :mod:`controller.loop.lanes`); ``positions`` is then the most likely mode, as
+    without ``keep_modes``."""
 
     positions: np.ndarray
     fallbacks: int = 0
     fallback_mask: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     modes: np.ndarray | None = None
     mode_probs: np.ndarray | None = None
+    sigma: np.ndarray | None = None
+    mode_positions: np.ndarray | None = None
+    mode_sigma: np.ndarray | None = None
 
 
 class Predictor(ABC):
@@ -60,10 +68,26 @@ class Predictor(ABC):
     dt: float  # s between frames
     keep_modes: bool = False
     """Also return every maneuver mode (:class:`PredictionResult` ``modes``) where the model has them: set
-    by whoever draws them (sumo-gui), off in the evaluation."""
+    by whoever draws them (sumo-gui) and by a driver that enters the modes into its lane envelopes
+    (``prediction.use`` weighted or modes)."""
+    rmse: np.ndarray | None = None
+    """``(horizon, 2)`` validation RMSE ``[lateral, longitudinal]`` (m) at frames 1..horizon of this
+    predictor (the sidecar's ``calibration``, :mod:`cslstm.calibrate`), or None where none is stored."""
+    fallback_rmse: np.ndarray | None = None
+    """The same for the targets that get frozen time instead (the CS-LSTM's fallback), or None."""
 
     @abstractmethod
     def predict(self, scene: PerceivedScene, targets: Sequence[int] | np.ndarray) -> PredictionResult: ...
+
+    def calibrated(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(rmse, fallback_rmse)`` for ``prediction.margin=rmse`` (and ``sigma``'s fallback); a one-line
+        ``ValueError`` saying how to store them where the sidecar has none."""
+        if self.rmse is None or self.fallback_rmse is None:
+            raise ValueError(
+                f"predictor {self.name}: no validation RMSE per step stored in the checkpoint's sidecar; "
+                "store it with python cslstm/calibrate.py checkpoint=..."
+            )
+        return self.rmse, self.fallback_rmse
 
 
 class FrozenTimePredictor(Predictor):
@@ -71,10 +95,29 @@ class FrozenTimePredictor(Predictor):
 
     name = "frozen_time"
 
-    def __init__(self, horizon: int, velocity_frames: int, frame_rate_hz: float) -> None:
+    def __init__(
+        self,
+        horizon: int,
+        velocity_frames: int,
+        frame_rate_hz: float,
+        calibration: str | os.PathLike | None = None,
+    ) -> None:
+        """``calibration``: a CS-LSTM export whose sidecar holds frozen time's validation RMSE per step
+        (:mod:`cslstm.calibrate`: measured on the same validation split as the CS-LSTM's), or None."""
         self.horizon = int(horizon)
         self.velocity_frames = int(velocity_frames)
         self.dt = 1.0 / float(frame_rate_hz)
+        self.calibration = calibration
+
+    def calibrated(self) -> tuple[np.ndarray, np.ndarray]:
+        """Frozen time's own validation RMSE, read from ``calibration`` on first use (so that a run
+        without margins never needs the file)."""
+        if self.rmse is None and self.calibration is not None:
+            from cslstm.calibrate import stored_rmse
+            from cslstm.export import read_embedded
+
+            self.rmse = self.fallback_rmse = stored_rmse(read_embedded(self.calibration), self.name, self.horizon)
+        return super().calibrated()
 
     def predict(self, scene: PerceivedScene, targets) -> PredictionResult:
         rows = scene.rows(targets)
@@ -167,6 +210,10 @@ class CSLSTMPredictor(Predictor):
         self._lo = np.floor(k).astype(np.int64)
         self._hi = np.minimum(self._lo + 1, int(m["t_f"]) // self.d_s)
         self._frac = (k - self._lo)[None, :, None]
+        from cslstm.calibrate import stored_rmse
+
+        self.rmse = stored_rmse(m, "cslstm", self.horizon)
+        self.fallback_rmse = stored_rmse(m, "frozen_time", self.horizon)
 
     # ------------------------------------------------------------------------------------ inputs
     def observed_frames(self, h: np.ndarray) -> np.ndarray:
@@ -220,24 +267,40 @@ class CSLSTMPredictor(Predictor):
         usable = self.observed_frames(h) >= self.min_history
         fallback = ~usable
         use = np.flatnonzero(usable)
-        modes = probs = None
+        sigma = np.full(out.shape, np.nan)
+        modes = probs = mode_pos = mode_sig = None
         if len(use):
+            now = h[use, -1]
             if self.keep_modes:  # one call decodes every mode; the most likely one drives, as below
-                all_rel, all_p = self.model_modes(scene, rows[use])  # (B, K, T_f', 2), (B, K)
-                rel = all_rel[np.arange(len(use)), np.argmax(all_p, axis=1)]
+                all_rel, all_sig, all_p = self.model_modes(scene, rows[use])  # (B, K, T_f', 2) x 2, (B, K)
+                best = np.argmax(all_p, axis=1)
+                rel, sig = all_rel[np.arange(len(use)), best], all_sig[np.arange(len(use)), best]
+                K = all_p.shape[1]
                 modes = np.full((len(rows), *all_rel.shape[1:]), np.nan)
-                probs = np.full((len(rows), all_p.shape[1]), np.nan)
-                modes[use] = h[use, -1][:, None, None, :] + all_rel
+                probs = np.full((len(rows), K), np.nan)
+                modes[use] = now[:, None, None, :] + all_rel
                 probs[use] = all_p
+                flat = lambda a: a.reshape(-1, *a.shape[2:])  # noqa: E731 - (B, K, ...) -> (B K, ...)
+                mode_pos = np.full((len(rows), K, self.horizon, 2), np.nan)
+                mode_sig = np.full((len(rows), K, self.horizon, 2), np.nan)
+                mode_pos[use] = (np.repeat(now, K, axis=0)[:, None, :] + self._frames(flat(all_rel))).reshape(
+                    len(use), K, self.horizon, 2
+                )
+                mode_sig[use] = self._frames(flat(all_sig)).reshape(len(use), K, self.horizon, 2)
             else:
-                rel = self.model_means(scene, rows[use])  # (B, T_f', 2) scene units, relative
-            pts = np.concatenate([np.zeros((len(use), 1, 2)), rel], axis=1)
-            interp = pts[:, self._lo] * (1.0 - self._frac) + pts[:, self._hi] * self._frac
-            pred = h[use, -1][:, None, :] + interp
+                rel, sig = self.model_means(scene, rows[use])  # (B, T_f', 2) scene units, relative
+            pred = now[:, None, :] + self._frames(rel)
             ok = np.all(np.isfinite(pred), axis=(1, 2))
             out[use[ok]] = pred[ok]
+            sigma[use[ok]] = self._frames(sig)[ok]
             fallback[use[~ok]] = True
-        return PredictionResult(out, int(fallback.sum()), fallback, modes, probs)
+        return PredictionResult(out, int(fallback.sum()), fallback, modes, probs, sigma, mode_pos, mode_sig)
+
+    def _frames(self, pts: np.ndarray) -> np.ndarray:
+        """The model's points ``(B, T_f', 2)`` (frames d_s, 2 d_s, ..., relative) linearly interpolated to
+        every frame 1..horizon, from 0 at now."""
+        pts = np.concatenate([np.zeros((len(pts), 1, 2)), pts], axis=1)
+        return pts[:, self._lo] * (1.0 - self._frac) + pts[:, self._hi] * self._frac
 
     def _run(self, method, inputs):
         """``method(*inputs)`` under inference mode with the configured torch threads."""
@@ -252,21 +315,27 @@ class CSLSTMPredictor(Predictor):
             if self.num_threads:
                 torch.set_num_threads(prev)
 
-    def _to_scene(self, mu) -> np.ndarray:
-        """Model means ``(..., 2)`` (torch, model units and lateral axis) -> scene units and axis."""
+    def _to_scene(self, mu, spread: bool = False) -> np.ndarray:
+        """Model means ``(..., 2)`` (torch, model units and lateral axis) -> scene units and axis;
+        ``spread``: standard deviations (units only, no sign)."""
         mu = mu.double().numpy() / self.scale
-        mu[..., 0] *= self.lat_sign
+        if not spread:
+            mu[..., 0] *= self.lat_sign
         return mu
 
-    def model_means(self, scene: PerceivedScene, rows: np.ndarray) -> np.ndarray:
-        """The most likely maneuver's mean future ``(B, T_f', 2)`` relative to each target, in scene units."""
+    def model_means(self, scene: PerceivedScene, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The most likely maneuver's mean future ``(B, T_f', 2)`` relative to each target, in scene units,
+        and its Gaussian spread ``[sigma_lat, sigma_lon]`` likewise."""
         fut, _, _ = self._run(self.model, self.inputs(scene, rows))
-        return self._to_scene(fut[:, :, 0:2]).transpose(1, 0, 2)
+        mu = self._to_scene(fut[:, :, 0:2]).transpose(1, 0, 2)
+        return mu, self._to_scene(fut[:, :, 2:4], spread=True).transpose(1, 0, 2)
 
-    def model_modes(self, scene: PerceivedScene, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def model_modes(self, scene: PerceivedScene, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Every maneuver mode's mean future ``(B, K, T_f', 2)`` relative to each target, in scene units,
-        and the modes' probabilities ``(B, K)`` (the export's ``predict_modes``; mode = lon x 3 + lat)."""
+        its spread likewise, and the modes' probabilities ``(B, K)`` (the export's ``predict_modes``;
+        mode = lon x 3 + lat)."""
         modes, lat_p, lon_p = self._run(self.model.predict_modes, self.inputs(scene, rows))
         mu = self._to_scene(modes[..., 0:2]).transpose(2, 0, 1, 3)  # (K, T', B, 2) -> (B, K, T', 2)
+        sig = self._to_scene(modes[..., 2:4], spread=True).transpose(2, 0, 1, 3)
         probs = lon_p.double().numpy()[:, :, None] * lat_p.double().numpy()[:, None, :]  # (B, lon, lat)
-        return mu, probs.reshape(len(rows), -1)
+        return mu, sig, probs.reshape(len(rows), -1)

@@ -204,14 +204,15 @@ class SumoEpisode:
         self._context = res
         ids = [k for k in res if k != EGO_ID]
         pos = np.array([res[k][tc.VAR_POSITION] for k in ids], dtype=float).reshape(-1, 2)
+        width = np.array([res[k][tc.VAR_WIDTH] for k in ids], dtype=float)
         obs = Observation(
             ids=ids,
             lat=pos[:, 1],
             lon=pos[:, 0],
             speed=np.array([res[k][tc.VAR_SPEED] for k in ids], dtype=float),
             length=np.array([res[k][tc.VAR_LENGTH] for k in ids], dtype=float),
+            width=width,
         )
-        width = np.array([res[k][tc.VAR_WIDTH] for k in ids], dtype=float)
         return obs, width
 
     def imposed_decelerations(self) -> dict[str, float]:

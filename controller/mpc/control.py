@@ -6,6 +6,7 @@ Cost over the horizon (paper, eq. J of Lane-change Control)::
       + sum_{k=0..T-1} lambda_delta delta_k^2 + lambda_a a_k^2
                        + lambda_ddelta (delta_k - delta_{k-1})^2 + lambda_da (a_k - a_{k-1})^2
       + w_v sigma_k                                  (project's choice: softened speed bounds)
+      + lambda_r max(0, d_des,r,k - d_r,k)           (project's choice: the target lane's follower)
 
 ``d_l,k = leader_pos_k - leader_length - x_k`` (bumper to bumper: the model's ``x`` is the ego's
 front-bumper position). The hinge's desired gap is ``d_des,k = d_safe + t_h u_k``: the paper's constant
@@ -15,7 +16,14 @@ constant hinge exactly (no speed term is built). ``delta_{-1}, a_{-1}`` are the 
 Delta terms penalise the change from what the vehicle is doing now (the paper's sums start one step
 later; project's choice). The state terms start at k = 1 since X_0 is the measurement. The hinge
 ``max(0, lambda_l (d_des - d_l))`` is exact via a slack ``s_l >= 0, s_l >= d_des - d_l`` with linear
-cost ``lambda_l s_l``.
+cost ``lambda_l s_l``. The leader is given per step (a predicted lane envelope, :mod:`controller.loop.lanes`):
+a step without one leaves the hinge idle there.
+
+Rear gap (follower-aware lane changes; not in the paper, whose NMPC ignores the target lane's follower;
+``lambda_r = 0`` in ``control=paper``): during a lane change the predicted follower of the target lane
+(front bumper ``f_k``, speed ``v_f,k``) is kept behind ``d_r,k = x_k - b - f_k >= d_des,r,k =
+d_safe_rear + t_h_rear v_f,k`` by the same exact hinge, slack ``s_r``, linear cost ``lambda_r s_r``;
+``rear_abort_gap`` is the gap below which the driver gives the change up (:mod:`controller.loop.driver`).
 
 Constraints: ``u in [v_min, v_max]`` softened by ``sigma >= 0`` (``v_min - sigma <= u <= v_max + sigma``,
 so a leader slower than v_min never makes the problem infeasible), ``y in [y_min, y_max]`` (the
@@ -54,11 +62,12 @@ log = logging.getLogger(__name__)
 # Stage layout of the NLP's variables, stage-ordered for fatrop: w = [x_0, w_0, x_1, w_1, ..., w_{T-1}, x_T]
 #   x_k = [x, y, phi, u, v, omega, a_prev, delta_prev]  augmented state: the bicycle state X_k (State),
 #                                                       then the input applied one step before
-#   w_k = [a, delta, s_l, sigma]                        stage controls: the input U_k (Input), then the
-#                                                       slacks of the leader hinge and the speed bounds
+#   w_k = [a, delta, s_l, sigma, s_r]                   stage controls: the input U_k (Input), then the
+#                                                       slacks of the leader hinge, the speed bounds and
+#                                                       the rear-gap hinge
 NX = N_STATE + N_INPUT  # augmented state
-NW = N_INPUT + 2  # stage controls
-NG = NX + 3  # per-stage constraints: dynamics (NX), hinge, speed low, speed high
+NW = N_INPUT + 3  # stage controls
+NG = NX + 4  # per-stage constraints: dynamics (NX), hinge, speed low, speed high, rear hinge
 NSTAGE = NX + NW
 STATE = slice(0, N_STATE)  # X_k in x_k
 PREV_INPUT = slice(N_STATE, NX)  # [a_prev, delta_prev] in x_k
@@ -72,6 +81,7 @@ class Control(IntEnum):
     delta = Input.delta  # rad
     s_l = 2  # m, leader-distance hinge slack: s_l >= max(0, d_des - d_l)
     sigma = 3  # m/s, speed-bound slack: v_min - sigma <= u <= v_max + sigma
+    s_r = 4  # m, rear-gap hinge slack: s_r >= max(0, d_des,r - d_r)
 
 
 def _x_at(k: int) -> slice:
@@ -119,6 +129,10 @@ class ControlParams:
     fallback_brake: float  # m/s^2, project's choice: the fallback brakes with max(a_min, -this)
     solver_options: dict  # extra plugin options (e.g. {"fatrop.mu_init": 0.1})
     retry_solver: str | None  # project's choice: second try (cold) when the first solver fails
+    lambda_r: float = 0.0  # project's choice: rear-gap hinge weight (the paper has none: 0)
+    d_safe_rear: float = 0.0  # m, the rear hinge's desired gap at standstill
+    t_h_rear: float = 0.0  # s, its time gap on the follower's speed: d_des,r = d_safe_rear + t_h_rear v_f
+    rear_abort_gap: float | None = None  # m: a change whose predicted rear gap falls below this is given up
 
     def __post_init__(self) -> None:
         if (
@@ -128,6 +142,9 @@ class ControlParams:
             or self.a_min >= self.a_max
             or self.d_safe < 0
             or self.t_h < 0
+            or self.lambda_r < 0
+            or self.d_safe_rear < 0
+            or self.t_h_rear < 0
         ):
             raise ValueError(f"control: inconsistent parameters {self}")
         if (
@@ -152,7 +169,8 @@ class ControlResult:
 
     ``trajectory``: predicted ``(T + 1, 6)`` bicycle states (row 0 = the measurement), ``inputs``:
     ``(T, 2)`` planned ``[a, delta]``, ``leader_gap``: predicted ``d_l`` ``(T + 1,)`` (inf without a
-    leader); NaN on a fallback. ``status`` is the solver's.
+    leader), ``rear_gap``: predicted ``d_r`` to the given follower (inf at steps without one); NaN on a
+    fallback. ``status`` is the solver's.
     """
 
     a: float
@@ -165,6 +183,7 @@ class ControlResult:
     fallback: bool
     iterations: int = -1
     cost: float = math.nan
+    rear_gap: np.ndarray | None = None
 
 
 def _build_nlp(vp: VehicleParams, p: ControlParams, y_min: float, y_max: float) -> tuple[dict, dict]:
@@ -172,11 +191,13 @@ def _build_nlp(vp: VehicleParams, p: ControlParams, y_min: float, y_max: float) 
     T = p.T
     F = casadi_rk4(vp, p.T_s)
 
-    # ---- parameters: the target lane's center and the leader's predicted rear bumper --------------------
+    # ---- parameters: the target lane's center, the leader's predicted rear bumper, the follower's bound --
     y_ref = ca.SX.sym("y_ref")
+    active = ca.SX.sym("leader_active", T + 1)  # per step: 1 with a leader, 0 without (the hinge idle)
     lead = ca.SX.sym("leader_rear", T + 1)  # leader_pos - leader_length at k = 0..T
-    active = ca.SX.sym("leader_active")  # 1 with a leader, 0 without (the hinge is then idle)
-    par = ca.vertcat(y_ref, active, lead)
+    rear_on = ca.SX.sym("follower_active", T + 1)  # per step: 1 with a target-lane follower during a change
+    rear = ca.SX.sym("rear_bound", T + 1)  # f_k + b + d_des,r,k: the smallest ego x keeping the rear gap
+    par = ca.vertcat(y_ref, active, lead, rear_on, rear)
 
     # ---- variables: augmented states x_0..x_T and stage controls w_0..w_{T-1} ----------------------------
     xs = [ca.SX.sym(f"x_{k}", NX) for k in range(T + 1)]
@@ -189,17 +210,18 @@ def _build_nlp(vp: VehicleParams, p: ControlParams, y_min: float, y_max: float) 
     # ---- hinge and soft speed bounds, on the state each stage's input reaches ---------------------------
     path = []
     for k in range(T):
-        _, _, s_l, sigma = ca.vertsplit(ws[k])
+        _, _, s_l, sigma, s_r = ca.vertsplit(ws[k])
         x_next, _, _, u_next, _, _ = ca.vertsplit(X_next[k])
         d_l = lead[k + 1] - x_next  # bumper-to-bumper gap to the leader
         d_des = p.d_safe + p.t_h * u_next if p.t_h else p.d_safe  # the hinge's desired gap d_des,k+1
         path.append(
             ca.vertcat(
-                s_l - active * (d_des - d_l),  # s_l >= d_des - d_l (with a leader)
+                s_l - active[k + 1] * (d_des - d_l),  # s_l >= d_des - d_l (with a leader)
                 u_next + sigma,  # v_min <= u + sigma
-                u_next - sigma,
+                u_next - sigma,  # u - sigma <= v_max
+                s_r - rear_on[k + 1] * (rear[k + 1] - x_next),  # s_r >= d_des,r - d_r (with a follower)
             )
-        )  # u - sigma <= v_max
+        )
 
     # ---- cost (paper, eq. J of Lane-change Control): inputs and their changes per stage, state from k = 1 -
     def tracking(x_k: ca.SX) -> ca.SX:
@@ -208,7 +230,7 @@ def _build_nlp(vp: VehicleParams, p: ControlParams, y_min: float, y_max: float) 
 
     J = 0
     for k in range(T):
-        a, delta, s_l, sigma = ca.vertsplit(ws[k])
+        a, delta, s_l, sigma, s_r = ca.vertsplit(ws[k])
         a_prev, delta_prev = ca.vertsplit(xs[k][PREV_INPUT])
         J += (
             p.lambda_delta * delta**2
@@ -217,6 +239,7 @@ def _build_nlp(vp: VehicleParams, p: ControlParams, y_min: float, y_max: float) 
             + p.lambda_da * (a - a_prev) ** 2
             + p.lambda_l * s_l
             + p.w_v_soft * sigma
+            + p.lambda_r * s_r
         )
         if k > 0:
             J += tracking(xs[k])
@@ -230,9 +253,9 @@ def _build_nlp(vp: VehicleParams, p: ControlParams, y_min: float, y_max: float) 
     lb_w, ub_w = np.zeros(NW), np.full(NW, np.inf)
     lb_w[Control.a], ub_w[Control.a] = p.a_min, p.a_max
     lb_w[Control.delta], ub_w[Control.delta] = p.delta_min, p.delta_max
-    # per stage: dynamics (= 0), then hinge (>= 0), speed low (>= v_min), speed high (<= v_max)
-    lb_g = np.concatenate([np.zeros(NX), [0.0, p.v_min, -np.inf]])
-    ub_g = np.concatenate([np.zeros(NX), [np.inf, np.inf, p.v_max]])
+    # per stage: dynamics (= 0), then hinge (>= 0), speed low (>= v_min), speed high (<= v_max), rear (>= 0)
+    lb_g = np.concatenate([np.zeros(NX), [0.0, p.v_min, -np.inf, 0.0]])
+    ub_g = np.concatenate([np.zeros(NX), [np.inf, np.inf, p.v_max, np.inf]])
 
     # ---- the NLP, stage by stage: w = [x_0, w_0, x_1, ..., x_T], g = [dynamics_k, path_k for each k] -----
     w = [xs[0]] + [v for k in range(T) for v in (ws[k], xs[k + 1])]
@@ -363,13 +386,18 @@ class LaneChangeController:
         leader_pos: np.ndarray | None = None,
         leader_length: float = 5.0,
         u_prev: tuple[float, float] | np.ndarray = (0.0, 0.0),
+        follower_pos: np.ndarray | None = None,
+        follower_speed: np.ndarray | None = None,
     ) -> ControlResult:
         """One NMPC step.
 
         ``state``: the measured bicycle state; ``y_ref``: the target lane's center
         (``road.lane_center(lane)``); ``leader_pos``: predicted front-bumper x of the (target-lane)
-        leader, ``(T + 1,)`` at ``T_s`` spacing, index 0 = now, or None; ``u_prev``: the input applied at
-        the previous step ``[a, delta]``. Returns a :class:`ControlResult`; never raises.
+        leader, ``(T + 1,)`` at ``T_s`` spacing, index 0 = now, NaN at steps without one, or None;
+        ``u_prev``: the input applied at the previous step ``[a, delta]``; ``follower_pos``,
+        ``follower_speed``: the target lane's predicted follower during a lane change (front bumper x and
+        speed, ``(T + 1,)``, NaN at steps without one, or None), kept behind the rear gap when
+        ``lambda_r > 0``. Returns a :class:`ControlResult`; never raises.
         """
         t0 = time.perf_counter()
         p, T = self.params, self.params.T
@@ -379,14 +407,21 @@ class LaneChangeController:
         try:
             if X0.size != N_STATE or not np.all(np.isfinite(X0)) or not np.all(np.isfinite(U_prev)):
                 raise ValueError(f"non-finite or malformed state/input {X0}, {U_prev}")
-            if leader_pos is None:
-                lead = np.zeros(T + 1)
-                active = 0.0
-            else:
-                lead = np.asarray(leader_pos, dtype=float).reshape(-1)[: T + 1] - leader_length
-                if lead.size < T + 1 or not np.all(np.isfinite(lead)):
-                    raise ValueError("leader prediction must hold T + 1 finite samples")
-                active = 1.0
+            lead, active = self._per_step(leader_pos, "leader")
+            lead = lead - leader_length
+            rear, rear_on = self._per_step(follower_pos, "follower")
+            rear_front = np.where(rear_on > 0, rear, np.nan)
+            if follower_pos is not None:
+                if follower_speed is None:
+                    v_f = np.gradient(np.asarray(follower_pos, float).reshape(-1)[: T + 1], p.T_s)
+                else:
+                    v_f = np.asarray(follower_speed, float).reshape(-1)[: T + 1]
+                v_f = np.where(rear_on > 0, v_f, 0.0)
+                if v_f.size < T + 1 or not np.all(np.isfinite(v_f)):
+                    raise ValueError("follower speed must hold T + 1 samples, finite where the follower is")
+                d_des_r = p.d_safe_rear + p.t_h_rear * v_f  # the rear hinge's desired gap d_des,r,k
+                rear = np.where(rear_on > 0, rear + self.vehicle.b + d_des_r, 0.0)
+            rear_on = rear_on * (p.lambda_r > 0)
             x0_aug = np.concatenate([X0, U_prev])
             lbx, ubx = self._bounds["lbx"].copy(), self._bounds["ubx"].copy()
             lbx[_x_at(0)] = ubx[_x_at(0)] = x0_aug
@@ -400,7 +435,7 @@ class LaneChangeController:
             args = dict(
                 x0=w0,
                 lam_g0=lam_g0,
-                p=np.concatenate([[y_ref, active], lead]),
+                p=np.concatenate([[y_ref], active, lead, rear_on, rear]),
                 lbx=lbx,
                 ubx=ubx,
                 lbg=self._bounds["lbg"],
@@ -426,7 +461,8 @@ class LaneChangeController:
             inputs = stages[:, NX:][:, INPUT]
             a = float(np.clip(inputs[0, Input.a], p.a_min, p.a_max))
             delta = float(np.clip(inputs[0, Input.delta], p.delta_min, p.delta_max))
-            gap = (lead - traj[:, State.x]) if active else np.full(T + 1, np.inf)
+            gap = np.where(active > 0, lead - traj[:, State.x], np.inf)
+            rear_gap = np.where(np.isfinite(rear_front), traj[:, State.x] - self.vehicle.b - rear_front, np.inf)
             self._w = w
             self._lam_g = np.asarray(sol["lam_g"]).reshape(-1)
             res = ControlResult(
@@ -440,6 +476,7 @@ class LaneChangeController:
                 False,
                 int(stats.get("iter_count", -1)),
                 float(sol["f"]),
+                rear_gap,
             )
             return res
         except Exception as exc:  # noqa: BLE001 - faults must not reach the closed loop
@@ -457,4 +494,17 @@ class LaneChangeController:
                 f"fallback: {exc}",
                 (time.perf_counter() - t0) * 1e3,
                 True,
+                rear_gap=np.full(T + 1, np.nan),
             )
+
+    def _per_step(self, pos: np.ndarray | None, what: str) -> tuple[np.ndarray, np.ndarray]:
+        """A per-step prediction ``(T + 1,)`` as the NLP's parameters: the values (0 where NaN) and the
+        steps where the vehicle is (1) or not (0, its hinge idle there); all 0 for None."""
+        T = self.params.T
+        if pos is None:
+            return np.zeros(T + 1), np.zeros(T + 1)
+        a = np.asarray(pos, dtype=float).reshape(-1)[: T + 1]
+        if a.size < T + 1 or np.any(np.isinf(a)):
+            raise ValueError(f"{what} prediction must hold T + 1 samples, finite or NaN")
+        on = np.isfinite(a)
+        return np.where(on, a, 0.0), on.astype(float)

@@ -108,7 +108,9 @@ class LaneScene:
     """One candidate lane as the decision sees it (positions are front bumpers, along +x, metres).
 
     ``leader_pos`` / ``follower_pos`` are predicted positions over the horizon, shape ``(T + 1,)``,
-    index 0 = now, ``T_s`` apart (produced by a predictor elsewhere); ``None`` = no such vehicle.
+    index 0 = now, ``T_s`` apart (produced by a predictor elsewhere); ``None`` = no such vehicle; NaN at
+    a step = no such vehicle at that step (a predicted lane envelope: a vehicle that arrives in or leaves
+    the lane during the horizon), its gap term and gap bound are then idle there.
     ``follower_speed`` (``(T + 1,)``) feeds ``ds_d,f = d0 + t_h v_f``; when missing it is taken from the
     finite differences of ``follower_pos``.
     """
@@ -154,7 +156,9 @@ class Decision:
     """Output of :meth:`LaneChangeDecision.decide`.
 
     ``l_sw``: 0 keep, +1 left, -1 right (Algorithm 1); ``u_d``: desired acceleration u(0) of the chosen
-    lane's plan; ``costs``: J per l_sw in {-1, 0, +1}, inf where infeasible / absent / not evaluated;
+    lane's plan, reported but not applied: the closed loop's inputs are the NMPC's
+    (:mod:`controller.mpc.control`), which the decision only hands its target lane;
+    ``costs``: J per l_sw in {-1, 0, +1}, inf where infeasible / absent / not evaluated;
     ``considered``: the current leader is within ds_ref; ``fallback``: no finite plan for the kept lane
     (or a solver error), ``u_d`` is then the safe ``a_min`` brake.
     """
@@ -210,13 +214,13 @@ def lane_cost(trajectory: np.ndarray, scene: LaneScene, params: DecisionParams, 
     """The paper's lane cost J of a given ``[s, v, a, j]`` trajectory ``(T + 1, 4)`` (numpy, no LP)."""
     s, v, _, j = trajectory.T
     terms = np.abs(v - params.v_ref) / params.v_ref + params.lambda_j * np.abs(j)
-    if scene.leader_pos is not None:
+    if scene.leader_pos is not None:  # np.fmax: a step without a leader (NaN) adds nothing
         ds = leader_gap(s, scene.leader_pos, scene.leader_length)
-        terms = terms + params.lambda_1 * np.maximum(0.0, (desired_gap(v, params) - ds) / params.ds_ref)
+        terms = terms + params.lambda_1 * np.fmax(0.0, (desired_gap(v, params) - ds) / params.ds_ref)
     if not current and scene.follower_pos is not None:
         ds_f = follower_gap(s, scene.follower_pos, params.b)
         v_f = follower_speed_of(scene, params.T_s)
-        terms = terms + params.lambda_2 * np.maximum(0.0, (desired_gap(v_f, params) - ds_f) / params.ds_ref)
+        terms = terms + params.lambda_2 * np.fmax(0.0, (desired_gap(v_f, params) - ds_f) / params.ds_ref)
     return float(params.weight * terms.sum())
 
 
@@ -228,10 +232,12 @@ def lane_constraints_met(
     s, _, a, _ = trajectory.T
     tol = params.feasibility_tol
     ok = bool(np.all(a[1:] >= params.a_min - tol) and np.all(a[1:] <= params.a_max + tol))
-    if scene.leader_pos is not None:
-        ok &= bool(np.all(leader_gap(s, scene.leader_pos, scene.leader_length)[k0:] >= params.ds_min - tol))
+    if scene.leader_pos is not None:  # NaN: no leader at that step
+        ds = leader_gap(s, scene.leader_pos, scene.leader_length)[k0:]
+        ok &= bool(np.all(np.isnan(ds) | (ds >= params.ds_min - tol)))
     if not current and scene.follower_pos is not None:
-        ok &= bool(np.all(follower_gap(s, scene.follower_pos, params.b)[k0:] >= params.ds_min - tol))
+        ds_f = follower_gap(s, scene.follower_pos, params.b)[k0:]
+        ok &= bool(np.all(np.isnan(ds_f) | (ds_f >= params.ds_min - tol)))
     return ok
 
 
@@ -261,7 +267,9 @@ class LaneLP:
         ds >= ds_min,  ds_f >= ds_min         (k >= first_constrained_step)
         a_min <= a <= a_max,  e, m >= 0
 
-    The matrix and cost are fixed per shape; a call only sets the row bounds. Solved by
+    The matrix and cost are fixed per shape; a call only sets the row bounds. A step without the leader
+    or follower (NaN in its prediction) gets an infinite bound on its rows: the slack's cost pushes it
+    to 0 and the gap bound is void there. Solved by
     :class:`HighspyLP` (warm-started HiGHS dual simplex, one per lane slot and shape) or
     :class:`CasadiLP` (``casadi.conic``, cold), per ``lp_solver`` (:func:`resolve_lp_solver`).
     """
@@ -369,24 +377,24 @@ class LaneLP:
         gap_ub: list[np.ndarray] = []
         if leader:
             lead = _horizon(scene.leader_pos, T) - ego.s - scene.leader_length  # rear bumper
-            lba.append(p.d0 - lead[1:] + p.t_h * cv + cs)
+            lba.append(_void(p.d0 - lead[1:] + p.t_h * cv + cs, -np.inf))
             uba.append(np.full(T, np.inf))
             gap_lb.append(np.full(T - k0 + 1, -np.inf))
-            gap_ub.append(lead[k0:] - p.ds_min - cs[k0 - 1 :])
+            gap_ub.append(_void(lead[k0:] - p.ds_min - cs[k0 - 1 :], np.inf))
         if follower:
             fol = _horizon(scene.follower_pos, T) - ego.s
             v_f = _horizon(follower_speed_of(scene, p.T_s), T)
-            lba.append(p.d0 + p.t_h * v_f[1:] + p.b + fol[1:] - cs)
+            lba.append(_void(p.d0 + p.t_h * v_f[1:] + p.b + fol[1:] - cs, -np.inf))
             uba.append(np.full(T, np.inf))
-            gap_lb.append(fol[k0:] + p.b + p.ds_min - cs[k0 - 1 :])
+            gap_lb.append(_void(fol[k0:] + p.b + p.ds_min - cs[k0 - 1 :], -np.inf))
             gap_ub.append(np.full(T - k0 + 1, np.inf))
         return np.concatenate(lba + gap_lb), np.concatenate(uba + gap_ub), cv, cs
 
     def solve(self, ego: EgoLongState, scene: LaneScene, current: bool) -> LanePlan:
         """Minimise the lane cost (relative coordinates, s0 = 0); J includes the fixed l = 0 term."""
         p, T = self.p, self.p.T
-        leader = scene.leader_pos is not None
-        follower = (not current) and scene.follower_pos is not None
+        leader = _present(scene.leader_pos)
+        follower = (not current) and _present(scene.follower_pos)
         solver = self._solver(scene, current, leader, follower)
         lba, uba, cv, cs = self.row_bounds(ego, scene, leader, follower)
         res = solver.solve(lba, uba)
@@ -417,6 +425,16 @@ class LaneLP:
             follower_length=scene.follower_length,
         )
         return lane_cost(x0, sub, self.p, current)
+
+
+def _present(a: np.ndarray | None) -> bool:
+    """A vehicle at some step of the horizon (not None, not all NaN)."""
+    return a is not None and bool(np.any(np.isfinite(np.asarray(a, dtype=float))))
+
+
+def _void(bound: np.ndarray, free: float) -> np.ndarray:
+    """``bound`` with its NaN entries (steps without the vehicle) replaced by ``free`` (+-inf)."""
+    return np.where(np.isnan(bound), free, bound)
 
 
 def _horizon(a: np.ndarray, T: int) -> np.ndarray:

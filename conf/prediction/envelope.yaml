@@ -1,0 +1,12 @@
+# prediction=envelope (the evaluation's default): predicted lane occupancy over the horizon (README 3.),
+# every perceived vehicle in or next to the ego's lanes predicted in one call and entering the lane whose
+# footprint it is predicted to overlap at each step, with margins from each predictor's own measured
+# error. The values below are the best mean speed at no loss of safety on short runs (README 3.).
+defaults:
+  - paper
+  - _self_
+
+use: most_likely
+margin: rmse
+kappa: 1.0
+occupancy: predicted
