@@ -124,7 +124,9 @@ def run(cfg: DictConfig) -> dict:
             if len(cal["frames"]) >= 25
             else f"{p}: {cal[p]}"
         )
-    print(f"stored the calibration of {cal['n_samples']} {cfg.split} samples in '{path}' (the weights unchanged)")
+    print(
+        f"stored the calibration of {cal['n_samples']} {cfg.split} samples in '{path}' (the weights unchanged)"
+    )
     return cal
 
 

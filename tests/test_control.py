@@ -134,3 +134,44 @@ def test_fallback_on_solver_failure(ctrl, cp, mode):
     assert r.delta < 0  # steers back to the current lane's center (y = -4.8) and unwinds the yaw
     r = ctrl.solve(X * np.nan, -1.6, None, 5.0, (0.0, 0.0))
     assert r.fallback and ctrl.n_fallbacks == 2 and math.isfinite(r.a) and math.isfinite(r.delta)
+
+
+def test_a_leader_given_per_step_leaves_the_hinge_idle_where_it_is_missing(ctrl, vp, cp):
+    """A leader predicted only from step 20 on (a cut-in): the same plan as that leader far away before."""
+    X0 = np.array([0.0, ROAD.lane_center(1), 0.0, 25.0, 0.0, 0.0])
+    t = np.arange(cp.T + 1) * cp.T_s
+    lead = 5.0 + 18.0 + 20.0 * t
+    gappy, far = lead.copy(), lead.copy()
+    gappy[:20], far[:20] = np.nan, 1e4
+    a = ctrl.solve(X0, float(ROAD.lane_center(1)), gappy, 5.0, (0.0, 0.0))
+    ctrl.reset()
+    b = ctrl.solve(X0, float(ROAD.lane_center(1)), far, 5.0, (0.0, 0.0))
+    assert not a.fallback and not b.fallback
+    np.testing.assert_allclose(a.trajectory, b.trajectory, atol=1e-4)
+    assert np.isinf(a.leader_gap[:20]).all() and np.isfinite(a.leader_gap[20:]).all()
+    ctrl.reset()
+    free = ctrl.solve(X0, float(ROAD.lane_center(1)), None, 5.0, (0.0, 0.0))
+    assert a.a < free.a - 0.5  # the arriving leader brakes the plan
+
+
+def test_the_rear_hinge_keeps_the_target_lanes_follower_behind(vp):
+    """control=time_gap during a lane change, a faster follower 20 m behind in the target lane: with the
+    rear hinge the NMPC speeds up and plans a larger gap to it than the paper's NMPC, which ignores it."""
+    tg = _preset("time_gap")
+    assert tg.lambda_r > 0 and tg.rear_abort_gap == 10.0  # 2b
+    paper = dataclasses.replace(tg, lambda_r=0.0)
+    X0 = np.array([0.0, ROAD.lane_center(1), 0.0, 24.0, 0.0, 0.0])
+    t = np.arange(tg.T + 1) * tg.T_s
+    follower = -5.0 - 20.0 + 27.0 * t  # front bumper, 20 m behind the ego's rear at 27 m/s
+    y_ref = float(ROAD.lane_center(2))
+    rear = LaneChangeController(tg, vp, ROAD).solve(
+        X0, y_ref, None, 5.0, (0.0, 0.0), follower, np.full(tg.T + 1, 27.0)
+    )
+    plain = LaneChangeController(paper, vp, ROAD).solve(
+        X0, y_ref, None, 5.0, (0.0, 0.0), follower, np.full(tg.T + 1, 27.0)
+    )
+    assert not rear.fallback and not plain.fallback
+    np.testing.assert_allclose(rear.rear_gap, rear.trajectory[:, 0] - vp.b - follower, atol=1e-9)
+    assert rear.a > plain.a + 0.5
+    assert rear.rear_gap.min() > plain.rear_gap.min() + 1.0
+    assert rear.rear_gap[-1] > plain.rear_gap[-1] + 5.0

@@ -11,10 +11,11 @@ d_safe: ${decision.d0}   # m, Table I: standstill reference following distance d
 t_h: ${decision.t_h}     # s, Table I: time headway during car-following
 
 # The follower-aware lane change (README, Closed loop): the target lane's predicted follower kept behind
-# the decision's own desired follower gap ds_d,f = d0 + t_h v_f (Table I), by a hinge weighted as the
-# leader's (lambda_l, Table III); the change is given up when the predicted gap to it falls below the
-# decision's hard bound 2b (ds_min, Constraints) before the ego has crossed the lane line.
-lambda_r: ${control.lambda_l}
+# the decision's own desired follower gap ds_d,f = d0 + t_h v_f (Table I), by a hinge of its own weight
+# (project's choice: against lambda_v it speeds the ego up by up to ~2 m/s^2); the change is given up
+# when the predicted gap to it falls below the decision's hard bound 2b (ds_min, Constraints) before the
+# ego has crossed the lane line.
+lambda_r: 10.0      # per m and step; larger weights (20 and more) stall fatrop past max_iter on cold starts
 d_safe_rear: ${decision.d0}
 t_h_rear: ${decision.t_h}
 rear_abort_gap: ${decision.ds_min}

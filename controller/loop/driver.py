@@ -38,7 +38,13 @@ from controller.mpc.vehicle import N_INPUT, BicyclePlant, Input, State, VehicleP
 from datagen.road import Road
 
 PAPER_PREDICTION = PredictionParams(
-    use="most_likely", p_min=0.0, margin="none", kappa=0.0, occupancy="current", lane_reach=2, default_width=1.8
+    use="most_likely",
+    p_min=0.0,
+    margin="none",
+    kappa=0.0,
+    occupancy="current",
+    lane_reach=2,
+    default_width=1.8,
 )
 """conf/prediction/paper.yaml: the paper's most likely maneuver, no margin, each vehicle in its current
 lane (the driver's default where none is given)."""
@@ -134,7 +140,11 @@ class MPCDriver:
             fb = bool(result.fallback_mask[i]) if len(result.fallback_mask) else False
             if p.use != "most_likely" and result.mode_positions is not None and not fb:
                 paths, spread = mode_paths(
-                    result.mode_positions[i, :, :T], result.mode_probs[i], result.mode_sigma[i, :, :T], p.use, p.p_min
+                    result.mode_positions[i, :, :T],
+                    result.mode_probs[i],
+                    result.mode_sigma[i, :, :T],
+                    p.use,
+                    p.p_min,
                 )
             else:
                 paths = result.positions[i : i + 1, :T]
@@ -157,11 +167,14 @@ class MPCDriver:
         """A per-step envelope, or None where no vehicle is at any step."""
         return a if np.any(np.isfinite(a)) else None
 
-    def step(self, perception: Perception, nbrs: LaneNeighbours) -> StepInfo:
-        info = StepInfo()
+    def predict_lanes(
+        self, perception: Perception, nbrs: LaneNeighbours, info: StepInfo
+    ) -> dict[int, LaneEnvelope]:
+        """Predict every perceived vehicle that could be in the ego's or a neighbour lane within the horizon
+        (one batched call) and return the lanes' leader and follower envelopes over k = 0..T (by lane
+        index, the lanes of ``nbrs``); ``info`` gets the prediction fallbacks."""
         p, T = self.prediction, self.T
         lane = int(self.road.lane_of(self.X[State.y]))
-        # 1. Predict every perceived vehicle that could be in the ego's or a neighbour lane, in one call.
         members, lanes, lat, lon, _, lengths = perception.scene_members()
         sel = 1 + candidates(lane, lanes[1:], p.lane_reach)  # the ego (row 0) is no target
         ids = [int(members[i]) for i in sel]
@@ -183,25 +196,44 @@ class MPCDriver:
                 self.last_baseline = {v: base[i] for i, v in enumerate(ids)}
             now = np.c_[lat[sel], lon[sel]]
             forecasts = self._forecasts(result, now, ids, lengths[sel], perception.member_widths()[sel])
-        # 2. The lanes' predicted leaders and followers over k = 0..T.
         env = lane_envelopes(
-            forecasts, float(lon[0]), list(nbrs.lanes.values()), self.road, p.kappa, self.dt, T + 1, p.occupancy
+            forecasts,
+            float(lon[0]),
+            list(nbrs.lanes.values()),
+            self.road,
+            p.kappa,
+            self.dt,
+            T + 1,
+            p.occupancy,
         )
         self.last_envelopes = env
+        return env
+
+    def lane_scenes(self, env: dict[int, LaneEnvelope], lane: int) -> dict[int, LaneScene]:
+        """The decision's :class:`LaneScene` per lane from the envelopes (NaN: no vehicle at that step; the
+        current lane's follower is not given, paper: "the following vehicle should be ignored")."""
+        scenes = {}
+        for ln, e in env.items():
+            follower = self._series(e.follower_front) if ln != lane else None
+            scenes[ln] = LaneScene(
+                lane=ln,
+                leader_pos=self._series(e.leader_rear),
+                leader_length=0.0,  # the envelope holds rear bumpers
+                follower_pos=follower,
+                follower_speed=e.follower_speed if follower is not None else None,
+            )
+        return scenes
+
+    def step(self, perception: Perception, nbrs: LaneNeighbours) -> StepInfo:
+        info = StepInfo()
+        lane = int(self.road.lane_of(self.X[State.y]))
+        # 1.-2. Predict, and the lanes' predicted leaders and followers over k = 0..T.
+        env = self.predict_lanes(perception, nbrs, info)
         # 3. Decide (Algorithm 1) only while driving straight in the target lane.
         settled = abs(self.X[State.y] - float(self.road.lane_center(self.target_lane))) < self.settle_tol_y
         if settled:
             self.lane_change_from = None
-            scenes = {}
-            for ln, e in env.items():
-                follower = self._series(e.follower_front) if ln != lane else None
-                scenes[ln] = LaneScene(
-                    lane=ln,
-                    leader_pos=self._series(e.leader_rear),
-                    leader_length=0.0,  # the envelope holds rear bumpers
-                    follower_pos=follower,
-                    follower_speed=e.follower_speed if follower is not None else None,
-                )
+            scenes = self.lane_scenes(env, lane)
             a_now = self.u_prev[Input.a]
             ego_long = EgoLongState(
                 s=self.X[State.x], v=self.X[State.u], a=a_now, j=(a_now - self.a_prev2) / self.dt

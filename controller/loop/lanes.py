@@ -55,7 +55,9 @@ class PredictionParams:
         if self.margin not in MARGINS:
             raise ValueError(f"prediction.margin '{self.margin}' unknown: use one of {list(MARGINS)}")
         if self.occupancy not in OCCUPANCIES:
-            raise ValueError(f"prediction.occupancy '{self.occupancy}' unknown: use one of {list(OCCUPANCIES)}")
+            raise ValueError(
+                f"prediction.occupancy '{self.occupancy}' unknown: use one of {list(OCCUPANCIES)}"
+            )
         if not 0.0 <= self.p_min <= 1.0:
             raise ValueError(f"prediction.p_min must lie in [0, 1], got {self.p_min}")
         if self.kappa < 0 or self.lane_reach < 0 or self.default_width <= 0:
@@ -170,7 +172,8 @@ def lane_envelopes(
                 inside = np.full(lat[i].shape, here)
             else:
                 half = f.width / 2.0 + kappa * f.margin[..., 0]
-                inside = (lat[i] + half > lo) & (lat[i] - half < hi)  # (M, n): the footprint overlaps the lane
+                # (M, n): the footprint overlaps the lane
+                inside = (lat[i] + half > lo) & (lat[i] - half < hi)
             if not inside.any():
                 continue
             if f.paths[0, 0, 1] > ego_lon:  # ahead now: a leader candidate
