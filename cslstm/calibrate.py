@@ -43,11 +43,12 @@ def calibration(
     t_f: int,
     d_s: int,
     length_to_m: float,
-    velocity_frames: int,
     batch_size: int,
+    velocity_frames: int = 1,
 ) -> dict:
     """Per-step validation RMSE (m) of ``model`` and of frozen time on the samples of ``ds`` (a
-    :class:`cslstm.data.TrajectoryBatches`), at every model output point ``d_s, 2 d_s, ..., t_f``."""
+    :class:`cslstm.data.TrajectoryBatches`), at every model output point ``d_s, 2 d_s, ..., t_f``
+    (``velocity_frames``: frozen time's, as :func:`cslstm.metrics.evaluate_split` takes it)."""
     frames = list(range(d_s, t_f + 1, d_s))
     res = metrics.evaluate_split(
         model,
@@ -117,12 +118,14 @@ def run(cfg: DictConfig) -> dict:
     )
     cal = {"split": str(cfg.split), "dataset_digest": (meta or {}).get("digest"), **cal}
     ex.save_with_sidecar(model, path, side | {"calibration": cal})
+    rate = int(round(float(side["frame_rate_hz"])))
+    one_s = cal["frames"].index(rate) if rate in cal["frames"] else 0
     for p in PREDICTORS:
+        r = cal[p]
         print(
-            f"{p}: validation RMSE 1 s lon {cal[p]['lon'][4]:.3f} m lat {cal[p]['lat'][4]:.3f} m, "
-            f"5 s lon {cal[p]['lon'][-1]:.3f} m lat {cal[p]['lat'][-1]:.3f} m"
-            if len(cal["frames"]) >= 25
-            else f"{p}: {cal[p]}"
+            f"{p}: validation RMSE at {cal['frames'][one_s]} frames lon {r['lon'][one_s]:.3f} m lat "
+            f"{r['lat'][one_s]:.3f} m, at {cal['frames'][-1]} frames lon {r['lon'][-1]:.3f} m "
+            f"lat {r['lat'][-1]:.3f} m"
         )
     print(
         f"stored the calibration of {cal['n_samples']} {cfg.split} samples in '{path}' (the weights unchanged)"

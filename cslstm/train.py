@@ -32,7 +32,7 @@ from hydra.errors import InstantiationException
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 
-from cslstm import export, metrics
+from cslstm import calibrate, export, metrics
 from cslstm.export import CheckpointError
 from datagen.dataset import DatasetError
 from datagen.files import output_dir_problem, output_file_problem
@@ -154,6 +154,24 @@ def evaluate_on(cfg: DictConfig, dm, net, split: str) -> dict:
     )
 
 
+def calibrate_on(cfg: DictConfig, dm, net, split: str) -> dict:
+    """The per-step RMSE of ``net`` and of frozen time on ``split`` (:func:`cslstm.calibrate.calibration`),
+    stored in the sidecar for the closed loop's margins (``prediction.margin=rmse``)."""
+    dm.prepare(split)
+    d = cfg.data
+    cal = calibrate.calibration(
+        net,
+        dm.splits[split],
+        frame_rate_hz=float(d.frame_rate_hz),
+        t_h=int(d.t_h),
+        t_f=int(d.t_f),
+        d_s=int(d.d_s),
+        length_to_m=dm.length_to_m,
+        batch_size=int(d.eval_batch_size),
+    )
+    return {"split": split, "dataset_digest": (dm.meta or {}).get("digest"), **cal}
+
+
 def candidate_path(path: Path) -> Path:
     return path.with_name(path.stem + CANDIDATE_SUFFIX + path.suffix)
 
@@ -216,6 +234,7 @@ def run(cfg: DictConfig, extra_callbacks: tuple = ()) -> dict | None:
     print(metrics.axis_table(test))
     sidecar = export.build_sidecar(cfg, inputs, dataset_meta=dm.meta, run=outcome, test_metrics=test)
     if cfg.export:
+        sidecar["calibration"] = calibrate_on(cfg, dm, net, "val")
         _, line = export_model(cfg, net, sidecar, evaluate_on(cfg, dm, net, "val"))
         print(f"{line}; best epoch {outcome['best_epoch']}")
     return sidecar

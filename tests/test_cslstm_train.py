@@ -286,6 +286,32 @@ def test_train_exports_a_sidecar_with_test_metrics(tmp_path, synth):
     assert t["horizons_s"] == [1, 2, 3, 4, 5] and len(t["rmse_m"]["cslstm"]) == 5 and t["n_samples"] > 0
     assert all(np.isfinite(t["rmse_m"]["frozen_time"]))
     assert (tmp_path / "ck" / "best.ckpt").exists() and (tmp_path / "ck" / "last.ckpt").exists()
+    # the closed loop's margins: validation RMSE per step of the model and of frozen time, stored at export
+    cal = meta["calibration"]
+    assert cal["split"] == "val" and cal["frames"] == list(range(2, 51, 2)) and cal["n_samples"] > 0
+    for p in ("cslstm", "frozen_time"):
+        assert all(len(cal[p][a]) == 25 and np.all(np.isfinite(cal[p][a])) for a in ("lon", "lat"))
+    assert cal["frozen_time"]["lon"][-1] > cal["frozen_time"]["lon"][0] > 0
+    # cslstm/calibrate.py stores the same into the export, the weights unchanged
+    from cslstm import export as ex
+    from cslstm.calibrate import run as calibrate
+    from cslstm.calibrate import stored_rmse
+
+    weights = {k: v.clone() for k, v in torch.jit.load(str(pt)).state_dict().items()}
+    again = calibrate(compose_config("cslstm_calibrate", [f"checkpoint={pt}", f"data.root={synth}"]))
+    model, side2 = ex.load(pt)
+    assert side2["calibration"] == again and side2 == json.loads(pt.with_suffix(".json").read_text())
+    assert {k: v for k, v in side2.items() if k != "calibration"} == {
+        k: v for k, v in meta.items() if k != "calibration"
+    }
+    for p in ("cslstm", "frozen_time"):
+        for a in ("lon", "lat"):
+            assert again[p][a] == pytest.approx(cal[p][a], rel=1e-5, abs=1e-9)
+    assert all(torch.equal(v, weights[k]) for k, v in model.state_dict().items())
+    rmse = stored_rmse(side2, "frozen_time", 50)  # per frame 1..50: [lat, lon], linear between points
+    assert rmse.shape == (50, 2)
+    assert rmse[1, 1] == pytest.approx(again["frozen_time"]["lon"][0])
+    assert rmse[0, 1] == pytest.approx(rmse[1, 1] / 2)
     # the evaluation script on that export
     from cslstm.evaluate import run as evaluate
 
