@@ -10,8 +10,11 @@ recorder's coordinates), the positions of the ``targets`` over the next ``horizo
   training: the social grid from :func:`datagen.grid.social_grid` (as the recorder builds it), histories
   at the sidecar's points (:func:`cslstm.model.history_offsets` of its ``t_h``, ``d_s``, ``last_step``)
   relative to each target, NaN where a vehicle was not yet observed (the model pads them, as in training),
-  all targets in one batched call, the most likely maneuver's mean (what the paper's MPC uses), linearly
-  interpolated back to 0.1 s, units and the lateral axis converted per the sidecar. A vehicle observed for
+  all targets in one batched call, the most likely maneuver's mean (what the paper's MPC uses) and its
+  Gaussian spread (with ``keep_modes``: every maneuver mode's, for the lane envelopes' ``use=weighted`` /
+  ``modes``), linearly interpolated back to 0.1 s, units and the lateral axis converted per the sidecar.
+  Each predictor carries its validation RMSE per step (``rmse``, the sidecar's ``calibration``) for the
+  lane envelopes' margins (:mod:`controller.loop.lanes`). A vehicle observed for
   fewer than the sidecar's ``min_history`` frames is dropped as a neighbour (as in training) and, as a
   target, gets frozen time instead, as does a target whose prediction is not finite; both are counted in
   ``fallbacks``.
