@@ -42,7 +42,8 @@ def test_rti_iterations_converge_to_the_converged_solution(cp, vp):
     y_ref, lead, U = float(ROAD.lane_center(2)), _leader(cp, 0), np.zeros(2)
     ref = conv.solve(X, y_ref, lead, 5.0, U)
     assert not ref.fallback and ref.scheme == "converged"
-    par = np.concatenate([[y_ref, 1.0], lead - 5.0])
+    n = cp.T + 1  # the NLP's parameters: y_ref, the leader per step (on, rear bumper), no follower
+    par = np.concatenate([[y_ref], np.ones(n), lead - 5.0, np.zeros(n), np.zeros(n)])
     x0 = np.concatenate([X, U])
     b = rti._bounds
     w = rti._initial_guess(X, U)

@@ -50,3 +50,10 @@ rti_qp_options:      # project's choice: HPIPM's options (CasADi's names)
   res_d_max: 1.0e-6
   res_m_max: 1.0e-6
 rti_max_residual: 0.05  # project's choice: largest NLP constraint violation (m, m/s, rad) an RTI step may leave
+# Rear gap during a lane change (project's choice; the paper's NMPC ignores the target lane's follower):
+# a hinge lambda_r max(0, d_safe_rear + t_h_rear v_f - d_r) on the predicted target-lane follower, and the
+# change given up when the predicted target gap falls below rear_abort_gap before the ego has crossed.
+lambda_r: 0.0        # off: the paper's NMPC (control=time_gap turns it on)
+d_safe_rear: ${decision.d_safe}   # m
+t_h_rear: 0.0        # s
+rear_abort_gap: null # m, null: a lane change is never given up (the paper's)
