@@ -94,13 +94,7 @@ def run(cfg: DictConfig) -> dict:
     units = str(cfg.data.units)
     ex.check_against(side, path, grid=cfg.data.grid, frame_rate_hz=float(cfg.data.frame_rate_hz), units=units)
     meta = check_metas(cfg.data)
-    win = Windows(
-        int(side["t_h"]),
-        int(side["t_f"]),
-        int(side["d_s"]),
-        int(side.get("last_step", side["d_s"])),
-        int(side.get("min_history", side["t_h"])),
-    )
+    win = Windows.from_sidecar(side)  # the sidecar's history layout
     data, where = load_union(cfg.data, str(cfg.split))
     ds = TrajectoryBatches(data, win, int(cfg.data.grid.cells), where)
     if len(ds) == 0:

@@ -78,6 +78,18 @@ class Windows:
                 "(the last two history points are always observed)"
             )
 
+    @classmethod
+    def from_sidecar(cls, side: dict) -> Windows:
+        """The history layout an export's sidecar names (an older sidecar without ``last_step`` /
+        ``min_history``: the reference's layout, full histories only)."""
+        return cls(
+            int(side["t_h"]),
+            int(side["t_f"]),
+            int(side["d_s"]),
+            int(side.get("last_step", side["d_s"])),
+            int(side.get("min_history", side["t_h"])),
+        )
+
     @property
     def hist_len(self) -> int:
         return self.t_h // self.d_s + 1

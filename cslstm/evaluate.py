@@ -54,14 +54,7 @@ def run(cfg: DictConfig) -> dict:
             str(side["dataset"]["digest"])[:12],
             digest[:12],
         )
-    # the sidecar's history layout (absent in older sidecars: the reference's, full histories only)
-    win = Windows(
-        int(side["t_h"]),
-        int(side["t_f"]),
-        int(side["d_s"]),
-        int(side.get("last_step", side["d_s"])),
-        int(side.get("min_history", side["t_h"])),
-    )
+    win = Windows.from_sidecar(side)  # the sidecar's history layout
     data, path = load_union(cfg.data, str(cfg.split))
     ds = TrajectoryBatches(data, win, int(cfg.data.grid.cells), path)
     if len(ds) == 0:
