@@ -175,3 +175,19 @@ def test_the_rear_hinge_keeps_the_target_lanes_follower_behind(vp):
     assert rear.a > plain.a + 0.5
     assert rear.rear_gap.min() > plain.rear_gap.min() + 1.0
     assert rear.rear_gap[-1] > plain.rear_gap[-1] + 5.0
+
+
+@pytest.mark.parametrize("v0, gap, v_l", [(22.0, 30.0, 16.0), (25.0, 15.0, 20.0)])
+def test_a_cold_start_with_the_leader_inside_the_desired_gap_is_solved_not_braked_blindly(vp, v0, gap, v_l):
+    """No previous solution and a leader well inside d0 + t_h u: the warm-start cap of iterations is not
+    enough from the straight-ahead guess, the cold retry's is; the NMPC brakes as hard as it needs
+    (a_min) instead of the fallback's moderate braking."""
+    cp = _preset("time_gap")
+    ctrl = LaneChangeController(cp, vp, ROAD)
+    y = float(ROAD.lane_center(1))
+    t = np.arange(cp.T + 1) * cp.T_s
+    res = ctrl.solve(np.array([0.0, y, 0.0, v0, 0.0, 0.0]), y, 5.0 + gap + v_l * t, 5.0, np.zeros(2))
+    assert not res.fallback and ctrl.n_retries == 1
+    assert res.a == pytest.approx(cp.a_min, abs=1e-3) and res.a < -cp.fallback_brake
+    capped = LaneChangeController(dataclasses.replace(cp, retry_max_iter=cp.max_iter), vp, ROAD)
+    assert capped.solve(np.array([0.0, y, 0.0, v0, 0.0, 0.0]), y, 5.0 + gap + v_l * t, 5.0, np.zeros(2)).fallback

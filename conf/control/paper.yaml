@@ -36,6 +36,8 @@ fallback_k_phi: 1.0  # project's choice
 fallback_brake: 2.0  # m/s^2, project's choice: fallback a = max(a_min, -fallback_brake)
 solver_options: {}   # project's choice: extra solver plugin options
 retry_solver: ipopt  # project's choice: cold second try when the first solver fails (null: none)
+retry_max_iter: 300  # project's choice: the cold retry's cap; a cold start from the straight-ahead guess
+                     # with the leader inside the desired gap needs ~100-250 iterations (50 failed, then braked)
 # How the NLP is solved each step (README, Closed loop: how the NMPC is solved). converged: to convergence by
 # `solver` from the shifted previous solution; rti: real-time iteration, one Gauss-Newton SQP step from it
 # (controller/mpc/rti.py), the converged solve taking over when the step's QP fails or its constraint

@@ -146,6 +146,7 @@ class ControlParams:
     d_safe_rear: float = 0.0  # m, the rear hinge's desired gap at standstill
     t_h_rear: float = 0.0  # s, its time gap on the follower's speed: d_des,r = d_safe_rear + t_h_rear v_f
     rear_abort_gap: float | None = None  # m: a change whose predicted rear gap falls below this is given up
+    retry_max_iter: int = 300  # project's choice: the cold retry's iteration cap (a cold start needs ~100-250)
 
     def __post_init__(self) -> None:
         if (
@@ -158,6 +159,7 @@ class ControlParams:
             or self.lambda_r < 0
             or self.d_safe_rear < 0
             or self.t_h_rear < 0
+            or self.retry_max_iter < 1
         ):
             raise ValueError(f"control: inconsistent parameters {self}")
         if (
@@ -294,14 +296,14 @@ def _build_nlp(vp: VehicleParams, p: ControlParams, y_min: float, y_max: float) 
     return nlp, bounds
 
 
-def _solver_options(p: ControlParams, equality: list[bool], solver: str) -> dict:
+def _solver_options(p: ControlParams, equality: list[bool], solver: str, max_iter: int) -> dict:
     if solver == "fatrop":
         opts = {
             "structure_detection": "auto",
             "equality": equality,
             "print_time": False,
             "fatrop.print_level": 0,
-            "fatrop.max_iter": p.max_iter,
+            "fatrop.max_iter": max_iter,
             "fatrop.tol": p.tol,
         }
     else:
@@ -309,7 +311,7 @@ def _solver_options(p: ControlParams, equality: list[bool], solver: str) -> dict
             "print_time": False,
             "ipopt.print_level": 0,
             "ipopt.sb": "yes",
-            "ipopt.max_iter": p.max_iter,
+            "ipopt.max_iter": max_iter,
             "ipopt.tol": p.tol,
             "ipopt.warm_start_init_point": "yes",
         }
@@ -331,7 +333,7 @@ class LaneChangeController:
         self._equality = [
             bool(lo == hi) for lo, hi in zip(self._bounds["lbg"], self._bounds["ubg"], strict=True)
         ]
-        opts = _solver_options(params, self._equality, params.solver)
+        opts = _solver_options(params, self._equality, params.solver, params.max_iter)
         name = f"lanechange_nmpc_{params.solver}"
         so = (
             compiled_nlp(
@@ -355,7 +357,7 @@ class LaneChangeController:
                 f"lanechange_nmpc_retry_{params.retry_solver}",
                 params.retry_solver,
                 nlp,
-                _solver_options(params, self._equality, params.retry_solver),
+                _solver_options(params, self._equality, params.retry_solver, params.retry_max_iter),
             )
         self.n_retries = 0
         self.rti: RealTimeIteration | None = None
