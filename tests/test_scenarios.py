@@ -190,3 +190,22 @@ def test_cut_in_cli_writes_the_scenario_keys(tmp_path):
         assert s["event_missed"] == 0
         assert any(e["event"] == "crossed" for e in episode["policies"][policy]["events"])
     assert "frozen_time-sumo" in results["scenarios"]["cut_in"]["paired"]
+
+
+def test_the_mpc_with_lateral_prediction_brakes_before_the_cut_in_crosses_the_line():
+    """cut_in under the MPC with the default predicted lanes (frozen time: constant lateral velocity from
+    the last frame): the drifting car enters the ego's lane envelope before its center crosses the line,
+    so the ego's commanded deceleration passes -1 m/s^2 before the crossing."""
+    cfg = compose_config("evaluate", ["scenario=cut_in", "duration=20", "control.scheme=rti"])
+    assert cfg.prediction.occupancy == "predicted"
+    summary, trace, _ = _episode(cfg, "cut_in", "frozen_time", 20.0)
+    t_cross = _events(summary)["crossed"]["t_s"]
+    assert summary["reaction_counted"] == 1 and summary["reaction_time_s"] < 0, summary["events"]
+    braking = trace.loc[trace["accel"] < cfg.reaction.brake_mps2, "t"]
+    assert len(braking) and braking.iloc[0] < t_cross
+    assert summary["collisions"] == 0
+    # the paper's occupancy (each vehicle a point in its current lane): no reaction before the crossing
+    paper = compose_config("evaluate", ["scenario=cut_in", "duration=20", "control.scheme=rti", "prediction=paper"])
+    late, _, _ = _episode(paper, "cut_in", "frozen_time", 20.0)
+    assert late["reaction_time_s"] >= 0 > summary["reaction_time_s"]
+    assert late["min_gap_m"] < summary["min_gap_m"]
