@@ -127,6 +127,49 @@ def compare_routes(job, repeats: int) -> dict:
     return out
 
 
+def time_recording(job, cfg, flow, repeats: int) -> dict:
+    """Plain SUMO stepping, the recorder's simulation and the recorder with its tables and writing of
+    ``flow`` (``job``'s road, seed, duration and output), interleaved ``repeats`` times so that machine
+    noise hits all three alike: the medians (s), their ratios to plain SUMO, and the rows and vehicle
+    frames recorded."""
+    from datagen.job import build_meta
+    from datagen.simulate import record_flow
+    from datagen.tables import flow_tables, split_tables
+    from datagen.writer import write_dataset
+
+    kw = dict(
+        flow=flow,
+        road=job.road,
+        seed=job.seed,
+        duration=job.duration,
+        warmup_time=job.warmup_time,
+        min_lon=job.road.warmup - job.grid.half_range,
+        opts=job.sumo,
+        perturbations=job.perturbations,
+    )
+    plain, sim, full = [], [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        record_flow(**kw, plain=True)
+        plain.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        rec = record_flow(**kw)
+        sim.append(time.perf_counter() - t0)
+        tables = flow_tables(rec, 1, job.road, job.grid, job.labels, job.samples)
+        splits = split_tables([tables], job.samples)
+        write_dataset(job.out_dir, job.fmt, splits, build_meta(job, cfg, [tables], splits, [{"vehicles": 0}]))
+        full.append(time.perf_counter() - t0)
+    return {
+        "plain_sumo_s": round(statistics.median(plain), 3),
+        "record_sim_s": round(statistics.median(sim), 3),
+        "record_total_s": round(statistics.median(full), 3),
+        "ratio_sim": round(statistics.median(s / p for s, p in zip(sim, plain, strict=True)), 3),
+        "ratio_total": round(statistics.median(f / p for f, p in zip(full, plain, strict=True)), 3),
+        "vehicle_frames": int(len(rec.frame)),
+        "rows": int(len(tables.traj)),
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--flow", default="dense")
@@ -136,10 +179,7 @@ def main() -> None:
     ap.add_argument("--routes", action="store_true", help="also time SUMO's ways of handing positions over")
     args = ap.parse_args()
 
-    from datagen.job import build_meta, parse_job, record
-    from datagen.simulate import record_flow
-    from datagen.tables import flow_tables, split_tables
-    from datagen.writer import write_dataset
+    from datagen.job import parse_job, record
 
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base=None):
         tmp = Path(tempfile.mkdtemp(prefix="bench-record-"))
@@ -154,40 +194,11 @@ def main() -> None:
             ],
         )
         job = parse_job(cfg)
-        flow = job.flows[0]
-        kw = dict(
-            flow=flow,
-            road=job.road,
-            seed=job.seed,
-            duration=job.duration,
-            warmup_time=job.warmup_time,
-            min_lon=job.road.warmup - job.grid.half_range,
-            opts=job.sumo,
-            perturbations=job.perturbations,
-        )
-        plain, sim, full = [], [], []
-        rows = 0
-        for _ in range(args.repeats):  # interleaved, so that machine noise hits both alike
-            t0 = time.perf_counter()
-            record_flow(**kw, plain=True)
-            plain.append(time.perf_counter() - t0)
-            t0 = time.perf_counter()
-            rec = record_flow(**kw)
-            sim.append(time.perf_counter() - t0)
-            tables = flow_tables(rec, 1, job.road, job.grid, job.labels, job.samples)
-            splits = split_tables([tables], job.samples)
-            write_dataset(job.out_dir, job.fmt, splits, build_meta(job, cfg, [tables], splits, [{"vehicles": 0}]))
-            full.append(time.perf_counter() - t0)
-            rows = len(tables.traj)
+        timing = time_recording(job, cfg, job.flows[0], args.repeats)
         result = {
             "scenario": f"{args.flow}, {job.warmup_time:.0f} s warm-up + {args.duration:.0f} s recorded",
             "repeats": args.repeats,
-            "plain_sumo_s": round(statistics.median(plain), 3),
-            "record_sim_s": round(statistics.median(sim), 3),
-            "record_total_s": round(statistics.median(full), 3),
-            "ratio_sim": round(statistics.median(s / p for s, p in zip(sim, plain, strict=True)), 3),
-            "ratio_total": round(statistics.median(f / p for f, p in zip(full, plain, strict=True)), 3),
-            "rows": rows,
+            **timing,
             "target_ratio_sim": 1.25,
             "target_ratio_total": 1.6,
         }

@@ -75,10 +75,9 @@ def _median_ms(samples: list[float]) -> float:
 def bench_record(densities: list[int], duration: float, repeats: int) -> list[dict]:
     from hydra import compose, initialize_config_dir
 
-    from datagen.job import build_meta, parse_job
+    from datagen.job import parse_job
     from datagen.simulate import record_flow
-    from datagen.tables import flow_tables, split_tables
-    from datagen.writer import write_dataset
+    from tests.bench.bench_record import time_recording
 
     tmp = Path(tempfile.mkdtemp(prefix="bench-scaling-"))
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base=None):
@@ -92,41 +91,7 @@ def bench_record(densities: list[int], duration: float, repeats: int) -> list[di
     out = []
     for vph in densities:
         flow = dataclasses.replace(job.flows[0], vehs_per_hour=float(vph))
-        kw = dict(
-            flow=flow,
-            road=job.road,
-            seed=job.seed,
-            duration=job.duration,
-            warmup_time=job.warmup_time,
-            min_lon=job.road.warmup - job.grid.half_range,
-            opts=job.sumo,
-            perturbations=job.perturbations,
-        )
-        plain, sim, total = [], [], []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            record_flow(**kw, plain=True)
-            plain.append(time.perf_counter() - t0)
-            t0 = time.perf_counter()
-            rec = record_flow(**kw)
-            sim.append(time.perf_counter() - t0)
-            tables = flow_tables(rec, 1, job.road, job.grid, job.labels, job.samples)
-            splits = split_tables([tables], job.samples)
-            meta = build_meta(job, cfg, [tables], splits, [{"vehicles": 0}])
-            write_dataset(job.out_dir, job.fmt, splits, meta)
-            total.append(time.perf_counter() - t0)
-        out.append(
-            {
-                "vehs_per_hour": vph,
-                "plain_sumo_s": round(statistics.median(plain), 3),
-                "record_sim_s": round(statistics.median(sim), 3),
-                "record_total_s": round(statistics.median(total), 3),
-                "ratio_sim": round(statistics.median(s / p for s, p in zip(sim, plain, strict=True)), 3),
-                "ratio_total": round(statistics.median(t / p for t, p in zip(total, plain, strict=True)), 3),
-                "vehicle_frames": int(len(rec.frame)),
-                "rows": int(len(tables.traj)),
-            }
-        )
+        out.append({"vehs_per_hour": vph, **time_recording(job, cfg, flow, repeats)})
         print(f"record {vph} veh/h: {out[-1]}", file=sys.stderr)
     return out
 
