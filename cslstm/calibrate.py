@@ -87,18 +87,14 @@ def stored_rmse(sidecar: dict, predictor: str, horizon: int) -> np.ndarray | Non
 
 
 def run(cfg: DictConfig) -> dict:
-    from cslstm.data import TrajectoryBatches, Windows, check_metas, length_to_m, load_union  # lightning
+    from cslstm.data import check_metas, export_samples, length_to_m  # lightning
 
     path = str(cfg.checkpoint)
     model, side = ex.load(path)
     units = str(cfg.data.units)
     ex.check_against(side, path, grid=cfg.data.grid, frame_rate_hz=float(cfg.data.frame_rate_hz), units=units)
     meta = check_metas(cfg.data)
-    win = Windows.from_sidecar(side)  # the sidecar's history layout
-    data, where = load_union(cfg.data, str(cfg.split))
-    ds = TrajectoryBatches(data, win, int(cfg.data.grid.cells), where)
-    if len(ds) == 0:
-        raise DatasetError(f"'{where}': no usable samples to calibrate on")
+    ds, win = export_samples(cfg.data, side, str(cfg.split), " to calibrate on")
     cal = calibration(
         model,
         ds,

@@ -482,6 +482,18 @@ def load_union(cfg, split: str) -> tuple[SplitData, str]:
     return merge_splits(parts), " + ".join(paths)
 
 
+def export_samples(cfg, side: dict, split: str, purpose: str = "") -> tuple[TrajectoryBatches, Windows]:
+    """The samples of ``split`` of every folder of ``cfg.root`` (``data``) cut to the history layout an
+    export's sidecar names (:meth:`Windows.from_sidecar`), and that layout; a split without a usable
+    sample is a :class:`DatasetError` (``purpose`` ends its message, e.g. " to calibrate on")."""
+    win = Windows.from_sidecar(side)
+    data, path = load_union(cfg, split)
+    ds = TrajectoryBatches(data, win, int(cfg.grid.cells), path)
+    if len(ds) == 0:
+        raise DatasetError(f"'{path}': no usable samples{purpose}")
+    return ds, win
+
+
 def check_metas(cfg) -> dict | None:
     """:func:`check_meta` of every folder of ``data.root``: its meta.json (one folder), None (NGSIM files),
     or for several the combined ``digest`` (of their digests in order) with each folder's."""

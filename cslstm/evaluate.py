@@ -34,7 +34,7 @@ log = logging.getLogger("cslstm.evaluate")
 
 
 def run(cfg: DictConfig) -> dict:
-    from cslstm.data import TrajectoryBatches, Windows, check_metas, length_to_m, load_union  # lightning
+    from cslstm.data import check_metas, export_samples, length_to_m  # lightning
 
     problem = output_dir_problem(str(cfg.out_dir), "out_dir")
     if problem is not None:
@@ -54,38 +54,27 @@ def run(cfg: DictConfig) -> dict:
             str(side["dataset"]["digest"])[:12],
             digest[:12],
         )
-    win = Windows.from_sidecar(side)  # the sidecar's history layout
-    data, path = load_union(cfg.data, str(cfg.split))
-    ds = TrajectoryBatches(data, win, int(cfg.data.grid.cells), path)
-    if len(ds) == 0:
-        raise DatasetError(f"'{path}': no usable samples")
+    ds, win = export_samples(cfg.data, side, str(cfg.split))
     rate = float(side["frame_rate_hz"])
     vf = int(cfg.frozen_time.velocity_frames)
-    res = metrics.evaluate_split(
-        model,
-        ds,
+    # the sample geometry and batching both scorings share
+    common = dict(
         horizons_s=tuple(cfg.horizons_s),
         frame_rate_hz=rate,
         t_h=win.t_h,
         t_f=win.t_f,
         d_s=win.d_s,
-        length_to_m=to_m,
         velocity_frames=vf,
         batch_size=int(cfg.data.eval_batch_size),
     )
+    res = metrics.evaluate_split(model, ds, length_to_m=to_m, **common)
     u = cfg.unannounced
     res["unannounced_braking"] = metrics.unannounced_braking(
         model,
         ds,
-        horizons_s=tuple(cfg.horizons_s),
-        frame_rate_hz=rate,
-        t_h=win.t_h,
-        t_f=win.t_f,
-        d_s=win.d_s,
         quiet_accel=float(u.quiet_accel) / to_m,
         brake_accel=float(u.brake_accel) / to_m,
-        velocity_frames=vf,
-        batch_size=int(cfg.data.eval_batch_size),
+        **common,
     )
     res["checkpoint"] = str(cfg.checkpoint)
     root = cfg.data.root
