@@ -23,7 +23,7 @@ from cslstm import export as ex
 from cslstm.baselines import frozen_time
 from cslstm.export import CheckpointError
 from cslstm.metrics import horizon_steps
-from datagen.dataset import DatasetError, detect_format, load_split, split_path
+from datagen.dataset import DatasetError
 
 
 def calm(history: np.ndarray, frame_rate_hz: float, window_frames: int, accel_tol: float) -> np.ndarray:
@@ -50,19 +50,15 @@ def most_likely_errors(model, ds, ids: np.ndarray, step: int, batch_size: int) -
 
 
 def run(cfg: DictConfig) -> dict:
-    from cslstm.data import TrajectoryBatches, Windows, length_to_m  # imports lightning
+    from cslstm.data import data_roots, export_samples, length_to_m  # imports lightning
 
     model, side = ex.load(str(cfg.checkpoint))
-    root, units = str(cfg.data.root), str(cfg.data.units)
+    units = str(cfg.data.units)
     to_m = length_to_m(units)
     rate = float(cfg.data.frame_rate_hz)
     ex.check_against(side, cfg.checkpoint, grid=cfg.data.grid, frame_rate_hz=rate, units=units)
-    win = Windows(int(side["t_h"]), int(side["t_f"]), int(side["d_s"]))
-    fmt = cfg.data.get("format") or detect_format(root)
-    path = split_path(root, str(cfg.split), fmt)
-    ds = TrajectoryBatches(load_split(root, str(cfg.split), fmt), win, int(cfg.data.grid.cells), str(path))
-    if len(ds) == 0:
-        raise DatasetError(f"'{path}': no usable samples")
+    roots = data_roots(cfg.data)
+    ds, win = export_samples(cfg.data, side, str(cfg.split))  # the layout the sidecar names
     ids = np.arange(len(ds))
     hist, fut, mask = ds.full_rate(ids, win.t_h, win.t_f)
     ft = frozen_time(hist, win.t_f, int(cfg.frozen_time.velocity_frames))
@@ -84,7 +80,7 @@ def run(cfg: DictConfig) -> dict:
     cs_1s = most_likely_errors(model, ds, ids, step, int(cfg.data.eval_batch_size)) * to_m
     res = {
         "checkpoint": str(cfg.checkpoint),
-        "dataset": {"root": root, "split": str(cfg.split)},
+        "dataset": {"root": roots[0] if len(roots) == 1 else roots, "split": str(cfg.split)},
         "calm_definition": {
             "accel_below_mps2": float(cfg.calm_accel_mps2),
             "window_s": float(cfg.calm_window_s),
