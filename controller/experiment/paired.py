@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy import stats
@@ -203,15 +203,9 @@ def compare_runs(run_a: dict, run_b: dict, params: PairedParams, policies: list[
         for ea, eb in both
     ]
     pairs = tuple((f"{p}@A", f"{p}@B") for p in names)
-    section = paired_section(merged, [x for pair in pairs for x in pair], _with_pairs(params, pairs))
+    section = paired_section(merged, [x for pair in pairs for x in pair], replace(params, pairs=pairs))
     named = zip(names, pairs, strict=True)
     return {f"{p}: A-B": section[pair_name(a, b)] for p, (a, b) in named if pair_name(a, b) in section}
-
-
-def _with_pairs(params: PairedParams, pairs: tuple) -> PairedParams:
-    from dataclasses import replace
-
-    return replace(params, pairs=pairs)
 
 
 def main(argv: list[str] | None = None) -> None:
