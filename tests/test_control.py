@@ -191,3 +191,23 @@ def test_a_cold_start_with_the_leader_inside_the_desired_gap_is_solved_not_brake
     assert res.a == pytest.approx(cp.a_min, abs=1e-3) and res.a < -cp.fallback_brake
     capped = LaneChangeController(dataclasses.replace(cp, retry_max_iter=cp.max_iter), vp, ROAD)
     assert capped.solve(np.array([0.0, y, 0.0, v0, 0.0, 0.0]), y, 5.0 + gap + v_l * t, 5.0, np.zeros(2)).fallback
+
+
+def test_low_speed_lane_change_behind_a_slow_leader(vp):
+    """Behind a leader that braked to 7.5 m/s the ego changes lanes at its speed: every step solves (the
+    model's slip speed is floored where one 0.1 s RK4 step would diverge: controller/mpc/vehicle.py;
+    without it every solve from the lane change on failed) and the ego settles in the target lane,
+    overshooting by less than half a metre (the floored model's lateral response is slower than the car's),
+    keeping its gap."""
+    ctrl = LaneChangeController(_preset("time_gap"), vp, ROAD)
+    cp = ctrl.params
+    X0 = np.array([0.0, ROAD.lane_center(1), 0.0, 7.5, 0.0, 0.0])
+    y_ref = float(ROAD.lane_center(2))
+    t = np.arange(cp.T + 1) * cp.T_s
+    leader = lambda k: 5.0 + 20.0 + 7.5 * (k * cp.T_s + t)  # noqa: E731 - in the target lane, 20 m ahead
+    X, log = run(ctrl, vp, X0, y_ref, 80, leader)
+    assert ctrl.n_fallbacks == 0
+    ys = np.array([x[1] for x, _, _ in log])
+    assert abs(X[1] - y_ref) < 0.2 and ys.max() < y_ref + 0.5
+    assert max(abs(x[2]) for x, _, _ in log) < math.radians(15.0)
+    assert min(leader(k)[0] - 5.0 - x[0] for k, (x, _, _) in enumerate(log)) > 2 * vp.b

@@ -18,10 +18,19 @@ a positive steer ``delta`` gives a positive (leftward) front force, so ``delta >
 Two implementations of the same ``f``: :func:`casadi_dynamics` / :func:`casadi_rk4` (symbolic, for the
 NMPC) and :func:`rk4_step` (plain floats, for the closed-loop plant). Both guard the division by ``u``
 with ``max(u, u_eps)``.
+
+The lateral modes (v, omega) stiffen as the speed drops: the fastest decays at a rate of about
+450 / u per second with Table II's values (:func:`lateral_rate`), and classic RK4 is unstable once
+``h |lambda|`` passes 2.785 (0.1 s steps below about 10 m/s). So an RK4 step never takes more than
+``h |lambda| = rk4_max_h_lambda``: the plant adds sub-steps at low speed (:func:`rk4_substeps_at`), and
+the NMPC's one step per ``T_s``, which cannot, evaluates the tyre slip at no less than the speed where
+its step is still that stable (:func:`rk4_min_speed`, about 13.6 m/s for 0.1 s): below it the model's
+lateral response is the one at that speed, slower than the car's, instead of one that diverges.
 """
 
 from __future__ import annotations
 
+import cmath
 import math
 from dataclasses import astuple, dataclass
 from enum import IntEnum
@@ -50,6 +59,8 @@ class Input(IntEnum):
 
 N_STATE = len(State)
 N_INPUT = len(Input)
+RK4_STABILITY_LIMIT = 2.785
+"""|h lambda| at which classic RK4 stops being stable on the negative real axis."""
 
 
 @dataclass(frozen=True)
@@ -64,13 +75,17 @@ class VehicleParams:
     I_z: float  # kg m^2, Table II
     b: float  # m, ego body length (paper, Lane-change Decision, Constraints)
     u_eps: float  # m/s, project's choice: the tyre model divides by max(u, u_eps)
-    rk4_substeps: int  # project's choice: RK4 sub-steps per plant step in rk4_step
+    rk4_substeps: int  # project's choice: RK4 sub-steps per plant step in rk4_step (at least)
+    rk4_max_h_lambda: float = 2.0  # project's choice: largest h |lambda| of an RK4 step (stable to 2.785)
 
     def __post_init__(self) -> None:
         if self.m <= 0 or self.I_z <= 0 or self.l_f <= 0 or self.l_r <= 0 or self.b <= 0:
             raise ValueError(f"vehicle: m, I_z, l_f, l_r, b must be positive, got {self}")
-        if self.u_eps <= 0 or self.rk4_substeps < 1:
-            raise ValueError(f"vehicle: need u_eps > 0 and rk4_substeps >= 1, got {self}")
+        if self.u_eps <= 0 or self.rk4_substeps < 1 or not 0 < self.rk4_max_h_lambda < RK4_STABILITY_LIMIT:
+            raise ValueError(
+                f"vehicle: need u_eps > 0, rk4_substeps >= 1 and 0 < rk4_max_h_lambda < {RK4_STABILITY_LIMIT},"
+                f" got {self}"
+            )
 
     @property
     def wheelbase(self) -> float:
@@ -120,13 +135,14 @@ class VehicleState:
         return cls(*(float(v) for v in X))
 
 
-def casadi_dynamics(params: VehicleParams) -> ca.Function:
-    """``f(X, U) -> X'`` as a CasADi SX function (paper, eq. of the dynamic bicycle model)."""
+def casadi_dynamics(params: VehicleParams, u_slip_min: float = 0.0) -> ca.Function:
+    """``f(X, U) -> X'`` as a CasADi SX function (paper, eq. of the dynamic bicycle model); the tyre
+    slip angles divide by ``max(u, u_eps, u_slip_min)``."""
     X = ca.SX.sym("X", N_STATE)
     U = ca.SX.sym("U", N_INPUT)
     _, _, phi, u, v, omega = ca.vertsplit(X)
     a, delta = U[0], U[1]
-    us = ca.fmax(u, params.u_eps)
+    us = ca.fmax(u, max(params.u_eps, u_slip_min))
     f_y1 = params.k_f * ((v + params.l_f * omega) / us - delta)
     f_y2 = params.k_r * (v - params.l_r * omega) / us
     xdot = ca.vertcat(
@@ -140,12 +156,47 @@ def casadi_dynamics(params: VehicleParams) -> ca.Function:
     return ca.Function("bicycle_f", [X, U], [xdot], ["X", "U"], ["Xdot"])
 
 
+def lateral_rate(params: VehicleParams, u: float) -> float:
+    """|lambda| of the fastest lateral mode (1/s): the larger eigenvalue magnitude of the linearised
+    (v, omega) dynamics at longitudinal speed ``u`` (slip angles at ``max(u, u_eps)``)."""
+    p, us = params, max(u, params.u_eps)
+    a11 = (p.k_f + p.k_r) / (p.m * us)
+    a12 = (p.l_f * p.k_f - p.l_r * p.k_r) / (p.m * us) - u
+    a21 = (p.l_f * p.k_f - p.l_r * p.k_r) / (p.I_z * us)
+    a22 = (p.l_f**2 * p.k_f + p.l_r**2 * p.k_r) / (p.I_z * us)
+    half_trace, det = (a11 + a22) / 2, a11 * a22 - a12 * a21
+    root = cmath.sqrt(half_trace**2 - det)
+    return max(abs(half_trace + root), abs(half_trace - root))
+
+
+def rk4_substeps_at(params: VehicleParams, u: float, dt: float) -> int:
+    """RK4 sub-steps for a plant step of ``dt`` at speed ``u``: ``rk4_substeps``, more where the fastest
+    lateral mode needs them to keep ``h |lambda| <= rk4_max_h_lambda``."""
+    return max(params.rk4_substeps, math.ceil(dt * lateral_rate(params, u) / params.rk4_max_h_lambda))
+
+
+def rk4_min_speed(params: VehicleParams, h: float, u_max: float = 100.0, tol: float = 1e-3) -> float:
+    """The lowest speed (m/s) from which an RK4 step of ``h`` keeps ``h |lambda| <= rk4_max_h_lambda``
+    on the lateral modes (``u_eps`` where every speed does); found by bisection, ``tol`` m/s."""
+    ok = lambda u: h * lateral_rate(params, u) <= params.rk4_max_h_lambda  # noqa: E731
+    lo, hi = params.u_eps, u_max
+    if ok(lo):
+        return lo
+    if not ok(hi):
+        raise ValueError(f"vehicle: an RK4 step of {h} s is too long for the lateral modes at any speed")
+    while hi - lo > tol:
+        mid = (lo + hi) / 2
+        lo, hi = (lo, mid) if ok(mid) else (mid, hi)
+    return hi
+
+
 def casadi_rk4(params: VehicleParams, dt: float, n_sub: int = 1) -> ca.Function:
-    """One RK4 step of length ``dt`` (``n_sub`` sub-steps) as a CasADi SX function ``F(X, U) -> X+``."""
-    f = casadi_dynamics(params)
+    """One RK4 step of length ``dt`` (``n_sub`` sub-steps) as a CasADi SX function ``F(X, U) -> X+``;
+    the slip angles at no less than :func:`rk4_min_speed` of the sub-step, so the step stays stable."""
+    h = dt / n_sub
+    f = casadi_dynamics(params, rk4_min_speed(params, h))
     X = ca.SX.sym("X", N_STATE)
     U = ca.SX.sym("U", N_INPUT)
-    h = dt / n_sub
     Xk = X
     for _ in range(n_sub):
         k1 = f(Xk, U)
@@ -180,11 +231,12 @@ def dynamics(params: VehicleParams, X: np.ndarray, U: np.ndarray) -> np.ndarray:
 def rk4_step(
     params: VehicleParams, X: np.ndarray, U: np.ndarray, dt: float, n_sub: int | None = None
 ) -> np.ndarray:
-    """Advance the plant by ``dt`` with classic RK4 (``params.rk4_substeps`` sub-steps by default).
+    """Advance the plant by ``dt`` with classic RK4 (:func:`rk4_substeps_at` sub-steps by default:
+    ``rk4_substeps``, more at low speed).
 
     Plain-float arithmetic (no numpy per stage): about 10 us per step. Returns the new state array.
     """
-    n = params.rk4_substeps if n_sub is None else n_sub
+    n = rk4_substeps_at(params, float(X[State.u]), dt) if n_sub is None else n_sub
     h = dt / n
     a, delta = float(U[0]), float(U[1])
     x = tuple(float(v) for v in X)
