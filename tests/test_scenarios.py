@@ -23,6 +23,8 @@ from controller.experiment.config import (
     warmup_time,
 )
 from controller.loop.episode import EVENT_KEYS, EpisodeSpec, ReactionParams, reaction_time, run_episode
+from controller.loop.scenarios import Actor
+from controller.loop.sumo_env import SumoEpisode
 from datagen.perturbations import Perturbations
 from datagen.scenario import Flow
 
@@ -81,6 +83,34 @@ def _episode(cfg, scenario, policy, duration, slowdowns=None):
         reaction=instantiate(cfg.reaction),
     )
     return summary, trace, road
+
+
+def test_a_scripted_vehicle_faster_than_the_speed_limit_departs_and_keeps_its_speed():
+    """A leader inserted at the ego's speed above the road's limit (27 vs 25 m/s): SUMO refuses a departure
+    speed above limit x speed factor, so the scripted type's speed factor lets it drive at its own."""
+    cfg = compose_config("evaluate")
+    road = evaluation_road(cfg)
+    env = SumoEpisode(
+        road,
+        Flow.from_config("light", cfg.flow_defs.light),
+        1001,
+        instantiate(cfg.sumo, extra_args=()),
+        Perturbations.from_config(cfg.perturbations),
+        ego_params(cfg),
+        warmup_time=0.0,
+        end_time=30.0,
+        context_range=float(cfg.loop.context_range),
+        eager_insert=True,
+    )
+    speed = road.speed_limit + 2.0
+    try:
+        env.add_scripted([Actor("fast_leader", 300.0, 1, speed, 5.0)])
+        for _ in range(20):
+            env.step()
+        assert env.on_road("fast_leader")
+        assert env.vehicle_state("fast_leader")[2] == pytest.approx(speed, abs=0.05)
+    finally:
+        env.close()
 
 
 def _events(summary):

@@ -184,6 +184,9 @@ class SumoEpisode:
             api.vehicletype.setLength(vtype, v.length)
             api.vehicletype.setMaxSpeed(vtype, v.speed)
             api.vehicletype.setSpeedDeviation(vtype, 0.0)  # draws no speed factor from SUMO's generator
+            # its desired speed is its speed, above the limit too (SUMO refuses a departure speed above
+            # limit x speed factor, e.g. a leader inserted at the ego's 27 m/s on the 25 m/s road)
+            api.vehicletype.setSpeedFactor(vtype, max(1.0, v.speed / self.road.speed_limit))
             if getattr(v, "vclass", None):
                 api.vehicletype.setVehicleClass(vtype, v.vclass)
             if getattr(v, "decel", None):
