@@ -208,6 +208,23 @@ def compare_runs(run_a: dict, run_b: dict, params: PairedParams, policies: list[
     return {f"{p}: A-B": section[pair_name(a, b)] for p, (a, b) in named if pair_name(a, b) in section}
 
 
+def report_params(metrics: tuple | None = None) -> PairedParams:
+    """The statistics settings of conf/evaluate.yaml's ``report``, with no pairs and ``metrics``."""
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    conf = OmegaConf.load(Path(__file__).resolve().parents[2] / "conf" / "evaluate.yaml").report
+    return PairedParams(
+        pairs=(),
+        metrics=metrics,
+        confidence_level=float(conf.confidence_level),
+        n_resamples=int(conf.n_resamples),
+        random_state=int(conf.random_state),
+        method=str(conf.method),
+    )
+
+
 def main(argv: list[str] | None = None) -> None:
     """``python -m controller.experiment.paired RUN_A RUN_B``: paired differences A - B per policy between
     two evaluation runs (their out_dirs or results.json files) on the same flows and seeds, with the
@@ -216,8 +233,6 @@ def main(argv: list[str] | None = None) -> None:
     import json
     import sys
     from pathlib import Path
-
-    from omegaconf import OmegaConf
 
     ap = argparse.ArgumentParser(prog="python -m controller.experiment.paired", description=main.__doc__)
     ap.add_argument("run_a", help="out_dir (or results.json) of run A")
@@ -233,15 +248,7 @@ def main(argv: list[str] | None = None) -> None:
             runs.append(json.loads(p.read_text()))
         except (OSError, ValueError) as exc:
             sys.exit(f"error: cannot read results '{p}' ({exc}): give an evaluation's out_dir or results.json")
-    conf = OmegaConf.load(Path(__file__).resolve().parents[2] / "conf" / "evaluate.yaml").report
-    params = PairedParams(
-        pairs=(),
-        metrics=tuple(args.metrics) if args.metrics else None,
-        confidence_level=float(conf.confidence_level),
-        n_resamples=int(conf.n_resamples),
-        random_state=int(conf.random_state),
-        method=str(conf.method),
-    )
+    params = report_params(tuple(args.metrics) if args.metrics else None)
     out = compare_runs(runs[0], runs[1], params, args.policies)
     if not out:
         sys.exit("error: the two runs share no policy and episode: compare runs of the same flows and seeds")
