@@ -2,14 +2,16 @@
 # The prediction settings sweep that chose prediction=envelope's default (README, Predicted lanes): every
 # setting below is one `python controller/evaluate.py` run on the same episodes, on seeds apart from the
 # evaluation's (1001..) and the recording's (42..), so the default is not tuned on the episodes it is
-# reported on. Rule: the highest cslstm mean speed among the settings where neither MPC policy collides
-# and the cslstm's time below the hard gap 2b (gap_violation_s) and its hard brakes are no more than
-# under `reference`.
+# reported on; with `scenarios: true` each setting also runs `suite=scenarios` (the scripted events).
+# Rule: the highest cslstm mean speed in traffic among the settings where no MPC policy collides, in
+# traffic or in the scenarios, and the cslstm's time below the hard gap 2b (gap_violation_s) and its hard
+# brakes are, in each, no more than under `reference`.
 out_dir: results/sweep
 flows: [light, medium, dense, mixed]
 seeds: [2001, 2002]
 duration: 150.0
 policies: [frozen_time, cslstm]
+scenarios: true           # also run suite=scenarios per setting (conf/suite/scenarios.yaml)
 reference: paper          # the setting the others are compared with (paired, per policy)
 settings:                 # name: evaluate.py overrides
   paper: [prediction=paper]

@@ -57,6 +57,27 @@ def test_the_rule_picks_the_fastest_setting_that_is_no_less_safe():
     assert "| faster | frozen_time |" in text and "not_run" in text
 
 
+def test_the_rule_also_minds_the_scenarios():
+    traffic = {
+        "paper": _run([23.0, 24.0], [23.0, 24.0]),
+        "faster": _run([23.0, 24.0], [23.5, 24.5]),
+        "fastest": _run([23.0, 24.0], [24.0, 25.0]),
+        "no_scenario_run": _run([23.0, 24.0], [25.0, 26.0]),
+    }
+    events = {
+        "paper": _run([22.0, 22.0], [22.0, 22.0], gap_violation=1.0),
+        "faster": _run([22.0, 22.0], [22.0, 22.0], gap_violation=0.5),
+        "fastest": _run([22.0, 22.0], [22.0, 22.0], collisions=1),
+    }
+    for res in events.values():
+        res["scenarios"] = {"cut_in": {"summary": res["summary"]}}
+    assert choose(traffic, "paper", events) == "faster"
+    conf = OmegaConf.create({"reference": "paper", "settings": {k: [] for k in traffic}})
+    data, text = sweep_report(conf, traffic, [], events)
+    assert data["chosen"] == "faster" and "| faster | cut_in | cslstm |" in text
+    assert data["settings"]["fastest"]["scenarios"]["cut_in"]["summary"]["cslstm"]["collisions"] == 1
+
+
 def test_an_unknown_setting_is_a_one_line_error():
     r = subprocess.run(
         [sys.executable, "-m", "controller.experiment.sweep", "--only", "no_such_setting"],

@@ -2,11 +2,12 @@
 
 ``python -m controller.experiment.sweep [--only NAME ...] [OVERRIDE ...]`` runs ``controller/evaluate.py``
 once per setting of conf/sweep.yaml on the same flows, seeds and duration (``out_dir/<setting>``, resumed
-where a run stopped; OVERRIDEs go to every run, e.g. ``control.scheme=rti``), then writes
+where a run stopped; OVERRIDEs go to every run, e.g. ``control.scheme=rti``) and, with ``scenarios:
+true``, once with ``suite=scenarios`` (``out_dir/scenarios/<setting>``), then writes
 ``out_dir/sweep.json`` and ``out_dir/sweep.md``: per setting and policy the closed-loop summary, the
 paired ``cslstm - frozen_time`` mean speed, each policy paired against the same policy under the
-reference setting, and the setting the rule in conf/sweep.yaml picks. A setting whose run failed is
-reported as missing; the others are kept.
+reference setting, the scenarios' keys per scenario, and the setting the rule in conf/sweep.yaml picks.
+A setting whose run failed is reported as missing; the others are kept.
 """
 
 from __future__ import annotations
@@ -40,23 +41,36 @@ COLUMNS = (
 """The summary keys of the table: (key, header, format)."""
 
 
-def run_setting(conf, name: str, overrides: list[str], extra: list[str]) -> bool:
-    """One setting's evaluation run; True when it wrote its results."""
-    out = Path(conf.out_dir) / name
+def run_setting(conf, name: str, part: str, extra: list[str]) -> bool:
+    """One setting's evaluation run of ``part`` (``traffic``: the sweep's flows, seeds and duration, in
+    ``out_dir/<name>``; ``scenarios``: ``suite=scenarios``, in ``out_dir/scenarios/<name>``); True when it
+    wrote its results."""
+    out = run_dir(conf, name, part)
+    episodes = (
+        [
+            f"flows=[{','.join(conf.flows)}]",
+            f"seeds=[{','.join(str(s) for s in conf.seeds)}]",
+            f"duration={conf.duration}",
+        ]
+        if part == "traffic"
+        else ["suite=scenarios"]
+    )
     cmd = [
         sys.executable,
         str(ROOT / "controller" / "evaluate.py"),
-        f"flows=[{','.join(conf.flows)}]",
-        f"seeds=[{','.join(str(s) for s in conf.seeds)}]",
-        f"duration={conf.duration}",
+        *episodes,
         f"policies=[{','.join(conf.policies)}]",
         f"out_dir={out}",
         "resume=true",
-        *overrides,
+        *conf.settings[name],
         *extra,
     ]
-    print(f"== {name}: {' '.join(overrides)}", flush=True)
+    print(f"== {name} ({part}): {' '.join(conf.settings[name])}", flush=True)
     return subprocess.run(cmd, cwd=ROOT).returncode == 0 and (out / "results.json").is_file()
+
+
+def run_dir(conf, name: str, part: str) -> Path:
+    return Path(conf.out_dir) / name if part == "traffic" else Path(conf.out_dir) / "scenarios" / name
 
 
 def _fmt(v, spec: str) -> str:
@@ -70,27 +84,64 @@ def _ci(stat: dict | None, ci_key: str) -> str:
     return f"{stat['mean']:+.3f} [{lo:+.2f}, {hi:+.2f}] (p {stat['p_wilcoxon']:.2g}, n {stat['n']})"
 
 
-def choose(results: dict[str, dict], reference: str) -> str | None:
-    """The rule of conf/sweep.yaml: the best cslstm mean speed where no MPC policy collides and the
-    cslstm's gap_violation_s and hard_brakes are no more than under the reference setting."""
-    ref = results.get(reference, {}).get("summary", {}).get("cslstm")
+def choose(results: dict[str, dict], reference: str, events: dict[str, dict] | None = None) -> str | None:
+    """The rule of conf/sweep.yaml: the best cslstm mean speed in traffic where no MPC policy collides
+    and the cslstm's gap_violation_s and hard_brakes are no more than under the reference setting, in
+    traffic and (``events``: the settings' ``suite=scenarios`` results) in the scenarios too; a setting
+    without its scenario run is not chosen."""
+    parts = [results] if events is None else [results, events]
+    refs = [part.get(reference, {}).get("summary", {}).get("cslstm") for part in parts]
     best, best_speed = None, -math.inf
     for name, res in results.items():
-        s = res["summary"]
-        if any(s[p]["collisions"] > 0 for p in s) or "cslstm" not in s:
+        runs = [part.get(name) for part in parts]
+        if any(r is None or "cslstm" not in r["summary"] for r in runs):
             continue
-        c = s["cslstm"]
-        if ref is not None and (
-            c["gap_violation_s"] > ref["gap_violation_s"] + 1e-9 or c["hard_brakes"] > ref["hard_brakes"]
+        if any(s["collisions"] > 0 for r in runs for s in r["summary"].values()):
+            continue
+        if any(
+            ref is not None
+            and (
+                r["summary"]["cslstm"]["gap_violation_s"] > ref["gap_violation_s"] + 1e-9
+                or r["summary"]["cslstm"]["hard_brakes"] > ref["hard_brakes"]
+            )
+            for r, ref in zip(runs, refs, strict=True)
         ):
             continue
-        if c["mean_speed_mps"] > best_speed:
-            best, best_speed = name, c["mean_speed_mps"]
+        speed = res["summary"]["cslstm"]["mean_speed_mps"]
+        if speed > best_speed:
+            best, best_speed = name, speed
     return best
 
 
-def sweep_report(conf, results: dict[str, dict], missing: list[str]) -> tuple[dict, str]:
-    """``(sweep.json contents, sweep.md text)`` of the finished settings."""
+EVENT_COLUMNS = (
+    ("collisions", "coll", "{:.0f}"),
+    ("min_gap_m", "min gap m", "{:.1f}"),
+    ("min_ttc_s", "min TTC s", "{:.1f}"),
+    ("gap_violation_s", "gap<2b s", "{:.1f}"),
+    ("hard_brakes", "hard brakes", "{:.0f}"),
+    ("reaction_time_s", "reaction s", "{:+.1f}"),
+)
+"""The per-scenario keys of the scenario table."""
+
+
+def scenario_rows(events: dict[str, dict]) -> list[str]:
+    """The scenario table: per setting, scenario and policy (each run's ``results.json`` "scenarios")."""
+    rows = [
+        "| setting | scenario | policy | " + " | ".join(h for _, h, _ in EVENT_COLUMNS) + " |",
+        "|" + "---|" * (len(EVENT_COLUMNS) + 3),
+    ]
+    for name, res in events.items():
+        for scenario, sec in res.get("scenarios", {}).items():
+            for policy, s in sec["summary"].items():
+                cells = [_fmt(s.get(k), spec) for k, _, spec in EVENT_COLUMNS]
+                rows.append(f"| {name} | {scenario} | {policy} | " + " | ".join(cells) + " |")
+    return rows
+
+
+def sweep_report(
+    conf, results: dict[str, dict], missing: list[str], events: dict[str, dict] | None = None
+) -> tuple[dict, str]:
+    """``(sweep.json contents, sweep.md text)`` of the finished settings (``events``: their scenario runs)."""
     params = report_params(("mean_speed_mps",))
     own_pair = replace(params, pairs=(("cslstm", "frozen_time"),))
     ref = results.get(conf.reference)
@@ -125,11 +176,17 @@ def sweep_report(conf, results: dict[str, dict], missing: list[str]) -> tuple[di
             rows.append(
                 f"| {name if i == 0 else ''} | {policy} | " + " | ".join(cells) + f" | {own} | {against} |"
             )
-    chosen = choose(results, conf.reference)
+    if events is not None:
+        for name, res in events.items():
+            out["settings"].setdefault(name, {"overrides": list(conf.settings[name])})
+            out["settings"][name]["scenarios"] = res.get("scenarios", {})
+            out["settings"][name]["scenarios_summary"] = res["summary"]
+        rows += ["", "scenarios (suite=scenarios):", "", *scenario_rows(events)]
+    chosen = choose(results, conf.reference, events)
     out["chosen"] = chosen
     text = "\n".join(rows) + f"\n\nchosen by the rule (conf/sweep.yaml): {chosen}\n"
     if missing:
-        text += f"missing (their runs failed): {', '.join(missing)}\n"
+        text += f"missing (not run yet, or their runs failed): {', '.join(missing)}\n"
     return out, text
 
 
@@ -155,21 +212,26 @@ def main(argv: list[str] | None = None) -> None:
             f"error: unknown setting(s) {unknown or [conf.reference]}: "
             f"choose from {list(conf.settings)} (conf/sweep.yaml)"
         )
+    parts = ["traffic", "scenarios"] if conf.scenarios else ["traffic"]
     failed = []
     if not args.report_only:
         for name in args.only or list(conf.settings):
-            if not run_setting(conf, name, list(conf.settings[name]), args.overrides):
-                failed.append(name)
-    results, missing = {}, []
+            for part in parts:
+                if not run_setting(conf, name, part, args.overrides):
+                    failed.append(f"{name} ({part})")
+    found: dict[str, dict[str, dict]] = {part: {} for part in parts}
+    missing = []
     for name in conf.settings:
-        p = Path(conf.out_dir) / name / "results.json"
-        if p.is_file():
-            results[name] = json.loads(p.read_text())
-        else:
-            missing.append(name)
+        for part in parts:
+            p = run_dir(conf, name, part) / "results.json"
+            if p.is_file():
+                found[part][name] = json.loads(p.read_text())
+            else:
+                missing.append(f"{name} ({part})")
+    results = found["traffic"]
     if not results:
         sys.exit(f"error: no setting has finished under {conf.out_dir}: run the sweep first")
-    data, text = sweep_report(conf, results, missing)
+    data, text = sweep_report(conf, results, missing, found.get("scenarios"))
     atomic_write_text(Path(conf.out_dir) / "sweep.json", json.dumps(data, indent=2) + "\n")
     atomic_write_text(Path(conf.out_dir) / "sweep.md", text)
     print(text)
