@@ -1,4 +1,4 @@
-# python -m controller.experiment.sweep [--only NAME ...] [OVERRIDE ...]
+# python -m controller.experiment.sweep [--only NAME,...] [--report-only] [OVERRIDE ...]
 # The prediction settings sweep that chose prediction=envelope's default (README, Predicted lanes): every
 # setting below is one `python controller/evaluate.py` run on the same episodes, on seeds apart from the
 # evaluation's (1001..) and the recording's (42..), so the default is not tuned on the episodes it is

@@ -78,6 +78,18 @@ def test_the_rule_also_minds_the_scenarios():
     assert data["settings"]["fastest"]["scenarios"]["cut_in"]["summary"]["cslstm"]["collisions"] == 1
 
 
+def test_the_rule_excludes_a_frozen_time_collision_a_nan_and_needs_its_reference():
+    results = {
+        "paper": _run([23.0, 24.0], [23.0, 24.0]),
+        "ft_collides": _run([23.0, 24.0], [24.0, 25.0]),
+        "nan_gap_time": _run([23.0, 24.0], [24.5, 25.5], gap_violation=float("nan")),
+        "slower": _run([23.0, 24.0], [23.2, 24.2]),
+    }
+    results["ft_collides"]["summary"]["frozen_time"]["collisions"] = 1
+    assert choose(results, "paper") == "slower"
+    assert choose({k: v for k, v in results.items() if k != "paper"}, "paper") is None
+
+
 def test_an_unknown_setting_is_a_one_line_error():
     r = subprocess.run(
         [sys.executable, "-m", "controller.experiment.sweep", "--only", "no_such_setting"],

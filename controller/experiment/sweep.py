@@ -1,6 +1,6 @@
 """The prediction settings sweep (README, Predicted lanes; conf/sweep.yaml).
 
-``python -m controller.experiment.sweep [--only NAME ...] [OVERRIDE ...]`` runs ``controller/evaluate.py``
+``python -m controller.experiment.sweep [--only NAME,...] [OVERRIDE ...]`` runs ``controller/evaluate.py``
 once per setting of conf/sweep.yaml on the same flows, seeds and duration (``out_dir/<setting>``, resumed
 where a run stopped; OVERRIDEs go to every run, e.g. ``control.scheme=rti``) and, with ``scenarios:
 true``, once with ``suite=scenarios`` (``out_dir/scenarios/<setting>``), then writes
@@ -39,6 +39,8 @@ COLUMNS = (
     ("solver_fallbacks", "solver fb", "{:.0f}"),
 )
 """The summary keys of the table: (key, header, format)."""
+GAP_TIME_TOL_S = 1e-9
+"""s: gap times (gap_violation_s, sums of 0.1 s steps) that differ by rounding alone count as equal."""
 
 
 def run_setting(conf, name: str, part: str, extra: list[str]) -> bool:
@@ -69,8 +71,14 @@ def run_setting(conf, name: str, part: str, extra: list[str]) -> bool:
     return subprocess.run(cmd, cwd=ROOT).returncode == 0 and (out / "results.json").is_file()
 
 
+def sweep_dir(conf) -> Path:
+    """``out_dir``, a relative one under the repository (where the runs start)."""
+    base = Path(conf.out_dir)
+    return base if base.is_absolute() else ROOT / base
+
+
 def run_dir(conf, name: str, part: str) -> Path:
-    return Path(conf.out_dir) / name if part == "traffic" else Path(conf.out_dir) / "scenarios" / name
+    return sweep_dir(conf) / name if part == "traffic" else sweep_dir(conf) / "scenarios" / name
 
 
 def _fmt(v, spec: str) -> str:
@@ -88,9 +96,11 @@ def choose(results: dict[str, dict], reference: str, events: dict[str, dict] | N
     """The rule of conf/sweep.yaml: the best cslstm mean speed in traffic where no MPC policy collides
     and the cslstm's gap_violation_s and hard_brakes are no more than under the reference setting, in
     traffic and (``events``: the settings' ``suite=scenarios`` results) in the scenarios too; a setting
-    without its scenario run is not chosen."""
+    without its scenario run is not chosen, and nothing is without the reference's runs (None)."""
     parts = [results] if events is None else [results, events]
     refs = [part.get(reference, {}).get("summary", {}).get("cslstm") for part in parts]
+    if any(ref is None for ref in refs):
+        return None
     best, best_speed = None, -math.inf
     for name, res in results.items():
         runs = [part.get(name) for part in parts]
@@ -98,12 +108,9 @@ def choose(results: dict[str, dict], reference: str, events: dict[str, dict] | N
             continue
         if any(s["collisions"] > 0 for r in runs for s in r["summary"].values()):
             continue
-        if any(
-            ref is not None
-            and (
-                r["summary"]["cslstm"]["gap_violation_s"] > ref["gap_violation_s"] + 1e-9
-                or r["summary"]["cslstm"]["hard_brakes"] > ref["hard_brakes"]
-            )
+        if not all(
+            r["summary"]["cslstm"]["gap_violation_s"] <= ref["gap_violation_s"] + GAP_TIME_TOL_S
+            and r["summary"]["cslstm"]["hard_brakes"] <= ref["hard_brakes"]  # NaN: not chosen
             for r, ref in zip(runs, refs, strict=True)
         ):
             continue
@@ -196,9 +203,8 @@ def main(argv: list[str] | None = None) -> None:
     )
     ap.add_argument(
         "--only",
-        nargs="*",
         default=None,
-        help="run only these settings (the report covers every finished one)",
+        help="comma-separated settings to run, e.g. paper,modes_rmse_k1 (the report covers every finished one)",
     )
     ap.add_argument("--report-only", action="store_true", help="run nothing, report the finished settings")
     ap.add_argument(
@@ -206,16 +212,16 @@ def main(argv: list[str] | None = None) -> None:
     )
     args = ap.parse_args(argv)
     conf = OmegaConf.load(ROOT / "conf" / "sweep.yaml")
-    unknown = [n for n in args.only or [] if n not in conf.settings]
-    if unknown or conf.reference not in conf.settings:
-        sys.exit(
-            f"error: unknown setting(s) {unknown or [conf.reference]}: "
-            f"choose from {list(conf.settings)} (conf/sweep.yaml)"
-        )
+    only = [n for n in args.only.split(",") if n] if args.only else list(conf.settings)
+    unknown = [n for n in only if n not in conf.settings]
+    if unknown:
+        sys.exit(f"error: unknown setting(s) {unknown}: choose from {list(conf.settings)} (conf/sweep.yaml)")
+    if conf.reference not in conf.settings:
+        sys.exit(f"error: reference '{conf.reference}' is none of the settings in conf/sweep.yaml: name one")
     parts = ["traffic", "scenarios"] if conf.scenarios else ["traffic"]
     failed = []
     if not args.report_only:
-        for name in args.only or list(conf.settings):
+        for name in only:
             for part in parts:
                 if not run_setting(conf, name, part, args.overrides):
                     failed.append(f"{name} ({part})")
@@ -223,17 +229,18 @@ def main(argv: list[str] | None = None) -> None:
     missing = []
     for name in conf.settings:
         for part in parts:
-            p = run_dir(conf, name, part) / "results.json"
-            if p.is_file():
-                found[part][name] = json.loads(p.read_text())
-            else:
-                missing.append(f"{name} ({part})")
+            label, p = f"{name} ({part})", run_dir(conf, name, part) / "results.json"
+            res = json.loads(p.read_text()) if p.is_file() and label not in failed else None
+            if res is not None and all(s is not None for s in res["summary"].values()):
+                found[part][name] = res
+            else:  # not run, its run failed (an earlier run's results are not its), or a policy ran no episode
+                missing.append(label)
     results = found["traffic"]
     if not results:
         sys.exit(f"error: no setting has finished under {conf.out_dir}: run the sweep first")
     data, text = sweep_report(conf, results, missing, found.get("scenarios"))
-    atomic_write_text(Path(conf.out_dir) / "sweep.json", json.dumps(data, indent=2) + "\n")
-    atomic_write_text(Path(conf.out_dir) / "sweep.md", text)
+    atomic_write_text(sweep_dir(conf) / "sweep.json", json.dumps(data, indent=2) + "\n")
+    atomic_write_text(sweep_dir(conf) / "sweep.md", text)
     print(text)
     if failed:
         sys.exit(

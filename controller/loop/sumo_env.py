@@ -182,11 +182,12 @@ class SumoEpisode:
             vtype = f"scripted_{v.id}"
             api.vehicletype.copy("DEFAULT_VEHTYPE", vtype)
             api.vehicletype.setLength(vtype, v.length)
-            api.vehicletype.setMaxSpeed(vtype, v.speed)
+            speed = round(float(v.speed), 2)  # as departSpeed is written: the caps below are its own
+            api.vehicletype.setMaxSpeed(vtype, speed)
             api.vehicletype.setSpeedDeviation(vtype, 0.0)  # draws no speed factor from SUMO's generator
             # its desired speed is its speed, above the limit too (SUMO refuses a departure speed above
             # limit x speed factor, e.g. a leader inserted at the ego's 27 m/s on the 25 m/s road)
-            api.vehicletype.setSpeedFactor(vtype, max(1.0, v.speed / self.road.speed_limit))
+            api.vehicletype.setSpeedFactor(vtype, max(1.0, speed / self.road.speed_limit))
             if getattr(v, "vclass", None):
                 api.vehicletype.setVehicleClass(vtype, v.vclass)
             if getattr(v, "decel", None):
@@ -198,7 +199,7 @@ class SumoEpisode:
                 depart="now",
                 departPos=f"{v.depart_x:.2f}",
                 departLane=str(v.lane),
-                departSpeed=f"{v.speed:.2f}",
+                departSpeed=f"{speed:.2f}",
             )
             api.vehicle.setLaneChangeMode(v.id, 0)
             self.scripted.add(v.id)

@@ -17,15 +17,18 @@ a positive steer ``delta`` gives a positive (leftward) front force, so ``delta >
 
 Two implementations of the same ``f``: :func:`casadi_dynamics` / :func:`casadi_rk4` (symbolic, for the
 NMPC) and :func:`rk4_step` (plain floats, for the closed-loop plant). Both guard the division by ``u``
-with ``max(u, u_eps)``.
+with ``max(u, u_eps)``; the NMPC's also with the floor below.
 
 The lateral modes (v, omega) stiffen as the speed drops: the fastest decays at a rate of about
-450 / u per second with Table II's values (:func:`lateral_rate`), and classic RK4 is unstable once
-``h |lambda|`` passes 2.785 (0.1 s steps below about 10 m/s). So an RK4 step never takes more than
-``h |lambda| = rk4_max_h_lambda``: the plant adds sub-steps at low speed (:func:`rk4_substeps_at`), and
-the NMPC's one step per ``T_s``, which cannot, evaluates the tyre slip at no less than the speed where
-its step is still that stable (:func:`rk4_min_speed`, about 13.6 m/s for 0.1 s): below it the model's
-lateral response is the one at that speed, slower than the car's, instead of one that diverges.
+340 / u per second at low speed with Table II's values (:func:`lateral_rate`), and classic RK4 is
+unstable once ``h |lambda|`` passes 2.785 (0.1 s steps below about 11 m/s, 0.05 s below about 6 m/s).
+The plant adds sub-steps where the speed needs them, keeping ``h |lambda| <= rk4_max_h_lambda``
+(:func:`rk4_substeps_at`; two from 8 m/s up, as before). The NMPC's one step per ``T_s`` cannot, so its
+tyre slip angles divide by no less than the speed from which that step keeps the bound
+(:func:`rk4_min_speed`, 13.6 m/s for 0.1 s). Below that speed the NMPC's lateral model is not the car's
+(its modes slower, its steady yaw-rate gain larger: 3.3 against 1.9 1/s per rad at 7.5 m/s) but stable
+(``h |lambda|`` at most 2.5, the ``-u omega`` term keeping the true speed), and the feedback corrects the
+difference; unfloored it diverges.
 """
 
 from __future__ import annotations
