@@ -92,26 +92,25 @@ def _ci(stat: dict | None, ci_key: str) -> str:
     return f"{stat['mean']:+.3f} [{lo:+.2f}, {hi:+.2f}] (p {stat['p_wilcoxon']:.2g}, n {stat['n']})"
 
 
-def choose(results: dict[str, dict], reference: str, events: dict[str, dict] | None = None) -> str | None:
-    """The rule of conf/sweep.yaml: the best cslstm mean speed in traffic where no MPC policy collides
-    and the cslstm's gap_violation_s and hard_brakes are no more than under the reference setting, in
-    traffic and (``events``: the settings' ``suite=scenarios`` results) in the scenarios too; a setting
-    without its scenario run is not chosen, and nothing is without the reference's runs (None)."""
+def choose(results: dict[str, dict], events: dict[str, dict] | None = None, min_rear_gap: float = 0.0) -> str | None:
+    """The rule of conf/sweep.yaml: the best cslstm mean speed in traffic among the settings where, in
+    traffic and (``events``: the settings' ``suite=scenarios`` results) in the scenarios, no MPC policy
+    collides, the cslstm's time below the hard gap 2b (gap_violation_s) is no more than frozen time's
+    under the same setting and its smallest rear gap is at least ``min_rear_gap``; a setting without its
+    scenario run is not chosen (None where none qualifies)."""
     parts = [results] if events is None else [results, events]
-    refs = [part.get(reference, {}).get("summary", {}).get("cslstm") for part in parts]
-    if any(ref is None for ref in refs):
-        return None
     best, best_speed = None, -math.inf
     for name, res in results.items():
         runs = [part.get(name) for part in parts]
-        if any(r is None or "cslstm" not in r["summary"] for r in runs):
+        if any(r is None or not {"cslstm", "frozen_time"} <= set(r["summary"]) for r in runs):
             continue
         if any(s["collisions"] > 0 for r in runs for s in r["summary"].values()):
             continue
         if not all(
-            r["summary"]["cslstm"]["gap_violation_s"] <= ref["gap_violation_s"] + GAP_TIME_TOL_S
-            and r["summary"]["cslstm"]["hard_brakes"] <= ref["hard_brakes"]  # NaN: not chosen
-            for r, ref in zip(runs, refs, strict=True)
+            r["summary"]["cslstm"]["gap_violation_s"]
+            <= r["summary"]["frozen_time"]["gap_violation_s"] + GAP_TIME_TOL_S  # NaN: not chosen
+            and r["summary"]["cslstm"]["rear_min_gap_m"] >= min_rear_gap
+            for r in runs
         ):
             continue
         speed = res["summary"]["cslstm"]["mean_speed_mps"]
@@ -189,7 +188,8 @@ def sweep_report(
             out["settings"][name]["scenarios"] = res.get("scenarios", {})
             out["settings"][name]["scenarios_summary"] = res["summary"]
         rows += ["", "scenarios (suite=scenarios):", "", *scenario_rows(events)]
-    chosen = choose(results, conf.reference, events)
+    ds_min = float(OmegaConf.load(ROOT / "conf" / "controller" / "decision.yaml").ds_min)  # 2b
+    chosen = choose(results, events, ds_min)
     out["chosen"] = chosen
     text = "\n".join(rows) + f"\n\nchosen by the rule (conf/sweep.yaml): {chosen}\n"
     if missing:
