@@ -39,14 +39,16 @@ def _run(speeds_ft, speeds_cs, **cs_kw):
     return {"episodes": episodes, "summary": summary}
 
 
-def test_the_rule_picks_the_fastest_setting_that_is_no_less_safe():
+def test_the_rule_picks_the_fastest_setting_that_is_no_less_safe_than_frozen_time():
     results = {
         "paper": _run([23.0, 24.0, 25.0], [23.0, 24.0, 25.0], hard_brakes=2),
         "fast_but_collides": _run([23.0, 24.0, 25.0], [25.0, 26.0, 27.0], collisions=1),
-        "fast_more_hard_brakes": _run([23.0, 24.0, 25.0], [24.5, 25.5, 26.5], hard_brakes=3),
-        "faster": _run([23.0, 24.0, 25.0], [23.5, 24.4, 25.6], hard_brakes=2),
+        "fast_more_gap_time": _run([23.0, 24.0, 25.0], [24.5, 25.5, 26.5], gap_violation=0.5),
+        "fast_short_rear_gap": _run([23.0, 24.0, 25.0], [24.4, 25.4, 26.4]),
+        "faster": _run([23.0, 24.0, 25.0], [23.5, 24.4, 25.6], hard_brakes=9),  # hard brakes: reported only
     }
-    assert choose(results, "paper") == "faster"
+    results["fast_short_rear_gap"]["summary"]["cslstm"]["rear_min_gap_m"] = 8.0
+    assert choose(results, None, 10.0) == "faster"
     conf = OmegaConf.create({"reference": "paper", "settings": {k: [] for k in results}})
     data, text = sweep_report(conf, results, missing=["not_run"])
     assert data["chosen"] == "faster" and data["missing"] == ["not_run"]
@@ -62,32 +64,34 @@ def test_the_rule_also_minds_the_scenarios():
         "paper": _run([23.0, 24.0], [23.0, 24.0]),
         "faster": _run([23.0, 24.0], [23.5, 24.5]),
         "fastest": _run([23.0, 24.0], [24.0, 25.0]),
+        "more_gap_time_in_events": _run([23.0, 24.0], [24.2, 25.2]),
         "no_scenario_run": _run([23.0, 24.0], [25.0, 26.0]),
     }
     events = {
-        "paper": _run([22.0, 22.0], [22.0, 22.0], gap_violation=1.0),
-        "faster": _run([22.0, 22.0], [22.0, 22.0], gap_violation=0.5),
+        "paper": _run([22.0, 22.0], [22.0, 22.0], collisions=1),
+        "faster": _run([22.0, 22.0], [22.0, 22.0]),
         "fastest": _run([22.0, 22.0], [22.0, 22.0], collisions=1),
+        "more_gap_time_in_events": _run([22.0, 22.0], [22.0, 22.0], gap_violation=0.5),
     }
     for res in events.values():
         res["scenarios"] = {"cut_in": {"summary": res["summary"]}}
-    assert choose(traffic, "paper", events) == "faster"
+    assert choose(traffic, events, 10.0) == "faster"
     conf = OmegaConf.create({"reference": "paper", "settings": {k: [] for k in traffic}})
     data, text = sweep_report(conf, traffic, [], events)
     assert data["chosen"] == "faster" and "| faster | cut_in | cslstm |" in text
     assert data["settings"]["fastest"]["scenarios"]["cut_in"]["summary"]["cslstm"]["collisions"] == 1
 
 
-def test_the_rule_excludes_a_frozen_time_collision_a_nan_and_needs_its_reference():
+def test_the_rule_excludes_a_frozen_time_collision_and_a_nan_and_may_choose_none():
     results = {
-        "paper": _run([23.0, 24.0], [23.0, 24.0]),
         "ft_collides": _run([23.0, 24.0], [24.0, 25.0]),
         "nan_gap_time": _run([23.0, 24.0], [24.5, 25.5], gap_violation=float("nan")),
         "slower": _run([23.0, 24.0], [23.2, 24.2]),
     }
     results["ft_collides"]["summary"]["frozen_time"]["collisions"] = 1
-    assert choose(results, "paper") == "slower"
-    assert choose({k: v for k, v in results.items() if k != "paper"}, "paper") is None
+    assert choose(results, None, 10.0) == "slower"
+    del results["slower"]
+    assert choose(results, None, 10.0) is None
 
 
 def test_an_unknown_setting_is_a_one_line_error():

@@ -92,7 +92,9 @@ def _ci(stat: dict | None, ci_key: str) -> str:
     return f"{stat['mean']:+.3f} [{lo:+.2f}, {hi:+.2f}] (p {stat['p_wilcoxon']:.2g}, n {stat['n']})"
 
 
-def choose(results: dict[str, dict], events: dict[str, dict] | None = None, min_rear_gap: float = 0.0) -> str | None:
+def choose(
+    results: dict[str, dict], events: dict[str, dict] | None = None, min_rear_gap: float = 0.0
+) -> str | None:
     """The rule of conf/sweep.yaml: the best cslstm mean speed in traffic among the settings where, in
     traffic and (``events``: the settings' ``suite=scenarios`` results) in the scenarios, no MPC policy
     collides, the cslstm's time below the hard gap 2b (gap_violation_s) is no more than frozen time's
@@ -144,6 +146,36 @@ def scenario_rows(events: dict[str, dict]) -> list[str]:
     return rows
 
 
+def rule_rows(results: dict[str, dict], events: dict[str, dict] | None) -> list[str]:
+    """The rule's table: per setting the cslstm's speed and, in traffic and the scenarios, the keys the
+    rule reads (collisions, time below 2b, the cslstm's smallest rear gap) with the hard brakes, each as
+    cslstm / frozen_time."""
+
+    def pair(r: dict | None, key: str, spec: str) -> str:
+        if r is None:
+            return "-"
+        return f"{_fmt(r['summary']['cslstm'].get(key), spec)} / {_fmt(r['summary']['frozen_time'].get(key), spec)}"
+
+    rows = [
+        "| setting | cslstm speed m/s | frozen_time speed m/s | coll (traffic) | coll (scenarios) | gap<2b s "
+        "(traffic) | gap<2b s (scenarios) | cslstm rear gap m (traffic / scenarios) | hard brakes (traffic) "
+        "| hard brakes (scenarios) |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for name, res in results.items():
+        ev = (events or {}).get(name)
+        s = res["summary"]
+        rear = _fmt(s["cslstm"].get("rear_min_gap_m"), "{:.1f}")
+        rear += " / " + (_fmt(ev["summary"]["cslstm"].get("rear_min_gap_m"), "{:.1f}") if ev else "-")
+        rows.append(
+            f"| {name} | {s['cslstm']['mean_speed_mps']:.2f} | {s['frozen_time']['mean_speed_mps']:.2f} | "
+            f"{pair(res, 'collisions', '{:.0f}')} | {pair(ev, 'collisions', '{:.0f}')} | "
+            f"{pair(res, 'gap_violation_s', '{:.1f}')} | {pair(ev, 'gap_violation_s', '{:.1f}')} | {rear} | "
+            f"{pair(res, 'hard_brakes', '{:.0f}')} | {pair(ev, 'hard_brakes', '{:.0f}')} |"
+        )
+    return rows
+
+
 def sweep_report(
     conf, results: dict[str, dict], missing: list[str], events: dict[str, dict] | None = None
 ) -> tuple[dict, str]:
@@ -188,6 +220,7 @@ def sweep_report(
             out["settings"][name]["scenarios"] = res.get("scenarios", {})
             out["settings"][name]["scenarios_summary"] = res["summary"]
         rows += ["", "scenarios (suite=scenarios):", "", *scenario_rows(events)]
+    rows += ["", "what the rule reads (cslstm / frozen_time):", "", *rule_rows(results, events)]
     ds_min = float(OmegaConf.load(ROOT / "conf" / "controller" / "decision.yaml").ds_min)  # 2b
     chosen = choose(results, events, ds_min)
     out["chosen"] = chosen
