@@ -136,21 +136,26 @@ def load_best(module, trainer) -> dict:
     }
 
 
+def _sample_geometry(cfg: DictConfig, dm) -> dict:
+    """What both scorings of a split read of the data: frame rate, history and future lengths, the
+    model's step, the length unit and the batch size."""
+    d = cfg.data
+    return {
+        "frame_rate_hz": float(d.frame_rate_hz),
+        "t_h": int(d.t_h),
+        "t_f": int(d.t_f),
+        "d_s": int(d.d_s),
+        "length_to_m": dm.length_to_m,
+        "batch_size": int(d.eval_batch_size),
+    }
+
+
 def evaluate_on(cfg: DictConfig, dm, net, split: str) -> dict:
     """The table of ``net`` against frozen time on ``split`` (:func:`cslstm.metrics.evaluate_split`):
     the test split's for the sidecar, the validation split's for the export decision."""
     dm.prepare(split)
-    d = cfg.data
     return metrics.evaluate_split(
-        net,
-        dm.splits[split],
-        horizons_s=tuple(cfg.horizons_s),
-        frame_rate_hz=float(d.frame_rate_hz),
-        t_h=int(d.t_h),
-        t_f=int(d.t_f),
-        d_s=int(d.d_s),
-        length_to_m=dm.length_to_m,
-        batch_size=int(d.eval_batch_size),
+        net, dm.splits[split], horizons_s=tuple(cfg.horizons_s), **_sample_geometry(cfg, dm)
     )
 
 
@@ -158,17 +163,7 @@ def calibrate_on(cfg: DictConfig, dm, net, split: str) -> dict:
     """The per-step RMSE of ``net`` and of frozen time on ``split`` (:func:`cslstm.calibrate.calibration`),
     stored in the sidecar for the closed loop's margins (``prediction.margin=rmse``)."""
     dm.prepare(split)
-    d = cfg.data
-    cal = calibrate.calibration(
-        net,
-        dm.splits[split],
-        frame_rate_hz=float(d.frame_rate_hz),
-        t_h=int(d.t_h),
-        t_f=int(d.t_f),
-        d_s=int(d.d_s),
-        length_to_m=dm.length_to_m,
-        batch_size=int(d.eval_batch_size),
-    )
+    cal = calibrate.calibration(net, dm.splits[split], **_sample_geometry(cfg, dm))
     return {"split": split, "dataset_digest": (dm.meta or {}).get("digest"), **cal}
 
 
