@@ -209,20 +209,15 @@ def compare_runs(run_a: dict, run_b: dict, params: PairedParams, policies: list[
 
 
 def report_params(metrics: tuple | None = None) -> PairedParams:
-    """The statistics settings of conf/evaluate.yaml's ``report``, with no pairs and ``metrics``."""
+    """The statistics settings of conf/evaluate.yaml's ``report`` (instantiated as the evaluation does,
+    ``config.paired_params``), with no pairs and ``metrics``."""
     from pathlib import Path
 
+    from hydra.utils import instantiate
     from omegaconf import OmegaConf
 
     conf = OmegaConf.load(Path(__file__).resolve().parents[2] / "conf" / "evaluate.yaml").report
-    return PairedParams(
-        pairs=(),
-        metrics=metrics,
-        confidence_level=float(conf.confidence_level),
-        n_resamples=int(conf.n_resamples),
-        random_state=int(conf.random_state),
-        method=str(conf.method),
-    )
+    return replace(instantiate(conf, _convert_="all"), pairs=(), metrics=metrics)
 
 
 def main(argv: list[str] | None = None) -> None:
