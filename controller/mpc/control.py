@@ -146,7 +146,9 @@ class ControlParams:
     d_safe_rear: float = 0.0  # m, the rear hinge's desired gap at standstill
     t_h_rear: float = 0.0  # s, its time gap on the follower's speed: d_des,r = d_safe_rear + t_h_rear v_f
     rear_abort_gap: float | None = None  # m: a change whose predicted rear gap falls below this is given up
-    retry_max_iter: int = 300  # project's choice: the cold retry's iteration cap (a cold start needs ~100-250)
+    retry_max_iter: int = (
+        300  # project's choice: the cold retry's iteration cap (a cold start needs ~100-250)
+    )
 
     def __post_init__(self) -> None:
         if (
@@ -185,7 +187,7 @@ class ControlParams:
         return math.radians(self.delta_max_deg)
 
 
-@dataclass
+@dataclass(kw_only=True)
 class ControlResult:
     """One NMPC call. ``a``, ``delta`` are the input to apply now (within bounds, always finite).
 
@@ -209,7 +211,6 @@ class ControlResult:
     scheme: str = "converged"  # what produced the input: "rti" (one SQP step) or "converged" (the NLP solve)
     prepare_ms: float = 0.0  # RTI: the part of solve_ms spent preparing the next step (after the input)
     rear_gap: np.ndarray | None = None  # m, predicted d_r to the target lane's follower (inf: none)
-    rear_gap: np.ndarray | None = None
 
 
 def _build_nlp(vp: VehicleParams, p: ControlParams, y_min: float, y_max: float) -> tuple[dict, dict]:
@@ -549,7 +550,9 @@ class LaneChangeController:
             a = float(np.clip(inputs[0, Input.a], p.a_min, p.a_max))
             delta = float(np.clip(inputs[0, Input.delta], p.delta_min, p.delta_max))
             gap = np.where(active > 0, lead - traj[:, State.x], np.inf)
-            rear_gap = np.where(np.isfinite(rear_front), traj[:, State.x] - self.vehicle.b - rear_front, np.inf)
+            rear_gap = np.where(
+                np.isfinite(rear_front), traj[:, State.x] - self.vehicle.b - rear_front, np.inf
+            )
             self._w, self._lam_g = w, lam_g
             prepare_ms = 0.0
             if self.rti is not None:  # preparation of the next step, before its measurement arrives
@@ -559,19 +562,19 @@ class LaneChangeController:
                 self.rti.prepare(w_bar, par)
                 prepare_ms = (time.perf_counter() - t_prep) * 1e3
             return ControlResult(
-                a,
-                delta,
-                traj,
-                inputs,
-                gap,
-                status,
-                (time.perf_counter() - t0) * 1e3,
-                False,
-                iterations,
-                cost,
-                scheme,
-                prepare_ms,
-                rear_gap,
+                a=a,
+                delta=delta,
+                trajectory=traj,
+                inputs=inputs,
+                leader_gap=gap,
+                status=status,
+                solve_ms=(time.perf_counter() - t0) * 1e3,
+                fallback=False,
+                iterations=iterations,
+                cost=cost,
+                scheme=scheme,
+                prepare_ms=prepare_ms,
+                rear_gap=rear_gap,
             )
         except Exception as exc:  # noqa: BLE001 - faults must not reach the closed loop
             self.n_fallbacks += 1
@@ -580,14 +583,14 @@ class LaneChangeController:
             a, delta = self.safe_command(X0 if X0.size == N_STATE else np.full(N_STATE, np.nan))
             nan_traj = np.full((T + 1, N_STATE), np.nan)
             return ControlResult(
-                a,
-                delta,
-                nan_traj,
-                np.full((T, N_INPUT), np.nan),
-                np.full(T + 1, np.nan),
-                f"fallback: {exc}",
-                (time.perf_counter() - t0) * 1e3,
-                True,
+                a=a,
+                delta=delta,
+                trajectory=nan_traj,
+                inputs=np.full((T, N_INPUT), np.nan),
+                leader_gap=np.full(T + 1, np.nan),
+                status=f"fallback: {exc}",
+                solve_ms=(time.perf_counter() - t0) * 1e3,
+                fallback=True,
                 rear_gap=np.full(T + 1, np.nan),
             )
 
