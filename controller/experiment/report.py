@@ -21,7 +21,8 @@ from controller.experiment.animation import AnimationParams, animate_episode
 from controller.experiment.paired import PairedParams, paired_section, paired_table
 from controller.experiment.plots import paper_figures, representative_episode, top_down
 from controller.experiment.run import EPISODES_DIR, TRACES_DIR, RunIdentity, read_run
-from controller.loop.episode import score_samples_key, time_headway
+from controller.loop.scoring import score_samples_key
+from controller.loop.trace import time_headway
 from datagen.files import atomic_write, atomic_write_text
 from datagen.road import Road
 
@@ -368,6 +369,58 @@ def aggregate(
         )
 
 
+def _report_tables(results: dict, paired: PairedParams | None) -> list[str]:
+    """The report's tables: per policy, safety, prediction, per scenario and the paired differences."""
+    summary, sections = results["summary"], results.get("scenarios")
+    tables = [comparison_table(summary), safety_table(summary), prediction_table(summary)]
+    if sections:
+        tables.append("per scenario (README, Scenarios)\n\n" + scenario_table(sections))
+    if results.get("paired"):
+        tables.append(
+            f"paired differences per episode (same flow and seed): mean [{paired.ci_key} bootstrap] "
+            "(Wilcoxon signed-rank p, episodes)\n\n" + paired_table(results["paired"], paired.ci_key)
+        )
+    return tables
+
+
+def _write_report(out_dir: Path, results: dict, traces: pd.DataFrame) -> None:
+    """results.json and traces.csv (every episode's trace), each atomically; no traces.csv without traces."""
+    atomic_write_text(out_dir / "results.json", json.dumps(results, indent=2, default=str) + "\n")
+    if len(traces):
+        atomic_write(out_dir / "traces.csv", lambda tmp: traces.to_csv(tmp, index=False, float_format="%.6g"))
+    elif (out_dir / "traces.csv").exists():
+        (out_dir / "traces.csv").unlink()
+
+
+def _plot_report(
+    out_dir: Path,
+    traces: pd.DataFrame,
+    road: Road | None,
+    ego_size: tuple[float, float] | None,
+    animation: AnimationParams | None,
+    figures_dir: str | Path | None,
+    tables: list[str],
+) -> None:
+    """The paper's figures, the top-down view and the animation in ``out_dir``; with ``figures_dir`` the
+    README's copies and ``comparison.md`` (the tables) there."""
+    figs = paper_figures(traces, out_dir, road)
+    td = top_down(traces, out_dir, road, ego_size)
+    episode = representative_episode(traces)
+    if animation is not None:
+        animate_episode(out_dir, episode, road, ego_size, animation)
+    if not figures_dir:
+        return
+    fdir = Path(figures_dir)  # the README's copies (suite=full)
+    fdir.mkdir(parents=True, exist_ok=True)
+    for p in [*figs, td]:
+        if p is not None:
+            shutil.copyfile(p, fdir / p.name)
+    (fdir / "comparison.md").write_text("\n\n".join(tables) + "\n")
+    if animation is not None:
+        lc = animation.figures_lane_changes
+        animate_episode(out_dir, episode, road, ego_size, animation, fdir / "lane_changes.gif", lc)
+
+
 def _aggregate(
     out_dir: Path,
     policies: list[str],
@@ -405,35 +458,10 @@ def _aggregate(
     sections = scenario_sections(episodes, traces, policies, paired)
     if sections:
         results["scenarios"] = sections
-    tables = [comparison_table(summary), safety_table(summary), prediction_table(summary)]
-    if sections:
-        tables.append("per scenario (README, Scenarios)\n\n" + scenario_table(sections))
-    if results.get("paired"):
-        tables.append(
-            f"paired differences per episode (same flow and seed): mean [{paired.ci_key} bootstrap] "
-            "(Wilcoxon signed-rank p, episodes)\n\n" + paired_table(results["paired"], paired.ci_key)
-        )
-    atomic_write_text(out_dir / "results.json", json.dumps(results, indent=2, default=str) + "\n")
-    if len(traces):
-        atomic_write(out_dir / "traces.csv", lambda tmp: traces.to_csv(tmp, index=False, float_format="%.6g"))
-    elif (out_dir / "traces.csv").exists():
-        (out_dir / "traces.csv").unlink()
+    tables = _report_tables(results, paired)
+    _write_report(out_dir, results, traces)
     if plots and len(traces):
-        figs = paper_figures(traces, out_dir, road)
-        td = top_down(traces, out_dir, road, ego_size)
-        episode = representative_episode(traces)
-        if animation is not None:
-            animate_episode(out_dir, episode, road, ego_size, animation)
-        if figures_dir:  # the README's copies (suite=full)
-            fdir = Path(figures_dir)
-            fdir.mkdir(parents=True, exist_ok=True)
-            for p in [*figs, td]:
-                if p is not None:
-                    shutil.copyfile(p, fdir / p.name)
-            (fdir / "comparison.md").write_text("\n\n".join(tables) + "\n")
-            if animation is not None:
-                lc = animation.figures_lane_changes
-                animate_episode(out_dir, episode, road, ego_size, animation, fdir / "lane_changes.gif", lc)
+        _plot_report(out_dir, traces, road, ego_size, animation, figures_dir, tables)
     if not quiet:
         print(f"{len(episodes)} episode(s) in {out_dir}/results.json")
         print("\n\n".join(tables))

@@ -176,37 +176,7 @@ class _CutInScript(EventScript):
         if self.done or ego.t < s.start_s - 1e-9:
             return
         if self.vid is None:
-            if self.lane < 0:
-                lane = self._neighbour_lane(ego.lane, s.side)
-                if lane is None:
-                    self.note(ego.t, "skipped", reason="no neighbour lane")
-                    self.done = True
-                    return
-                self.lane = lane
-
-            other = self._neighbour_lane(ego.lane, "right" if self.lane > ego.lane else "left")
-            lanes = [self.lane] if other is None or other == self.lane else [self.lane, other]
-
-            def make(vid: str, attempt: int) -> Actor:
-                # where SUMO finds no room (a neighbour too close behind to brake for it), the other
-                # neighbour lane, then further ahead: the lane change waits for the gap anyway
-                lane = lanes[attempt % len(lanes)]
-                ahead = s.ahead_m + s.retry_step_m * min(attempt // len(lanes), s.retry_steps)
-                speed = max(ego.speed - s.slower_mps, 0.0)
-                return Actor(vid, ego.x + ahead, lane, speed, s.length)
-
-            self.vid = self.insertion.step(env, ego.t, make, s.retry_s)
-            if self.vid is not None:
-                self.lane = env.vehicle_lane(self.vid)
-                self.inserted_t = ego.t
-                x, _, speed = env.vehicle_state(self.vid)
-                self.onset_s = ego.t
-                self.note(
-                    ego.t, "inserted", vehicle=self.vid, lane=self.lane, ahead_m=x - ego.x, speed_mps=speed
-                )
-            elif self.insertion.given_up(ego.t, s.retry_s):
-                self.note(ego.t, "skipped", reason=f"no room in lane {self.lane} within {s.retry_s:g} s")
-                self.done = True
+            self._insert(env, ego)
             return
         if not env.on_road(self.vid):
             self.note(ego.t, "left the road", vehicle=self.vid)
@@ -214,19 +184,7 @@ class _CutInScript(EventScript):
             return
         x, y, speed = env.vehicle_state(self.vid)
         if math.isnan(self.change_t):
-            gap = x - s.length - ego.x
-            if gap > s.trigger_gap_m and ego.t - self.inserted_t < s.max_wait_s:
-                return
-            if abs(ego.lane - self.lane) != 1:
-                self.note(
-                    ego.t, "skipped", reason=f"the ego is in lane {ego.lane}, not beside lane {self.lane}"
-                )
-                self.done = True
-                return
-            self.target = ego.lane
-            env.change_lane(self.vid, self.target, HOLD_LANE_S)
-            self.change_t = ego.t
-            self.note(ego.t, "lane change", vehicle=self.vid, to_lane=self.target, gap_m=gap, speed_mps=speed)
+            self._change_lane_when_close(env, ego, x, speed)
             return
         if int(self.road.lane_of(y)) == self.target:  # its center is over the line
             self.reference_s = ego.t
@@ -234,6 +192,55 @@ class _CutInScript(EventScript):
                 ego.t, "crossed", vehicle=self.vid, gap_m=x - s.length - ego.x, after_s=ego.t - self.change_t
             )
             self.done = True
+
+    def _insert(self, env: SumoEpisode, ego: EgoPose) -> None:
+        """Insert the car ahead in the neighbour lane on ``side`` (retried while SUMO finds no room)."""
+        s = self.scenario
+        if self.lane < 0:
+            lane = self._neighbour_lane(ego.lane, s.side)
+            if lane is None:
+                self.note(ego.t, "skipped", reason="no neighbour lane")
+                self.done = True
+                return
+            self.lane = lane
+
+        other = self._neighbour_lane(ego.lane, "right" if self.lane > ego.lane else "left")
+        lanes = [self.lane] if other is None or other == self.lane else [self.lane, other]
+
+        def make(vid: str, attempt: int) -> Actor:
+            # where SUMO finds no room (a neighbour too close behind to brake for it), the other
+            # neighbour lane, then further ahead: the lane change waits for the gap anyway
+            lane = lanes[attempt % len(lanes)]
+            ahead = s.ahead_m + s.retry_step_m * min(attempt // len(lanes), s.retry_steps)
+            speed = max(ego.speed - s.slower_mps, 0.0)
+            return Actor(vid, ego.x + ahead, lane, speed, s.length)
+
+        self.vid = self.insertion.step(env, ego.t, make, s.retry_s)
+        if self.vid is not None:
+            self.lane = env.vehicle_lane(self.vid)
+            self.inserted_t = ego.t
+            x, _, speed = env.vehicle_state(self.vid)
+            self.onset_s = ego.t
+            self.note(ego.t, "inserted", vehicle=self.vid, lane=self.lane, ahead_m=x - ego.x, speed_mps=speed)
+        elif self.insertion.given_up(ego.t, s.retry_s):
+            self.note(ego.t, "skipped", reason=f"no room in lane {self.lane} within {s.retry_s:g} s")
+            self.done = True
+
+    def _change_lane_when_close(self, env: SumoEpisode, ego: EgoPose, x: float, speed: float) -> None:
+        """Start the car's change into the ego's lane once its gap to the ego is ``trigger_gap_m`` (or
+        ``max_wait_s`` has passed), if the ego is still beside its lane."""
+        s = self.scenario
+        gap = x - s.length - ego.x
+        if gap > s.trigger_gap_m and ego.t - self.inserted_t < s.max_wait_s:
+            return
+        if abs(ego.lane - self.lane) != 1:
+            self.note(ego.t, "skipped", reason=f"the ego is in lane {ego.lane}, not beside lane {self.lane}")
+            self.done = True
+            return
+        self.target = ego.lane
+        env.change_lane(self.vid, self.target, HOLD_LANE_S)
+        self.change_t = ego.t
+        self.note(ego.t, "lane change", vehicle=self.vid, to_lane=self.target, gap_m=gap, speed_mps=speed)
 
 
 @dataclass(frozen=True)
@@ -271,6 +278,18 @@ class _LeaderBrakeScript(EventScript):
         s = self.scenario
         if self.phase == "done" or ego.t < s.start_s - 1e-9:
             return
+        if self.phase in ("start", "insert"):
+            self._find_leader(env, ego)
+            return
+        if not env.on_road(self.vid):
+            self.note(ego.t, "left the road", vehicle=self.vid)
+            self.phase = "done"
+            return
+        self._advance(env, ego)
+
+    def _find_leader(self, env: SumoEpisode, ego: EgoPose) -> None:
+        """SUMO's leader of the ego within ``max_gap_m``, else one inserted ``insert_gap_m`` ahead."""
+        s = self.scenario
         if self.phase == "start":
             leader = env.ego_leader(s.max_gap_m)
             if leader is not None:
@@ -281,24 +300,22 @@ class _LeaderBrakeScript(EventScript):
                 return
             self.lane = ego.lane
             self.phase = "insert"
-        if self.phase == "insert":
 
-            def make(vid: str, attempt: int) -> Actor:
-                return Actor(vid, ego.x + s.insert_gap_m + s.length, self.lane, ego.speed, s.length)
+        def make(vid: str, attempt: int) -> Actor:
+            return Actor(vid, ego.x + s.insert_gap_m + s.length, self.lane, ego.speed, s.length)
 
-            self.vid = self.insertion.step(env, ego.t, make, s.retry_s)
-            if self.vid is not None:
-                x, _, _ = env.vehicle_state(self.vid)
-                self.note(ego.t, "leader", vehicle=self.vid, gap_m=x - s.length - ego.x, inserted=True)
-                self._enter("follow", ego.t)
-            elif self.insertion.given_up(ego.t, s.retry_s):
-                self.note(ego.t, "skipped", reason=f"no leader and no room within {s.retry_s:g} s")
-                self.phase = "done"
-            return
-        if not env.on_road(self.vid):
-            self.note(ego.t, "left the road", vehicle=self.vid)
+        self.vid = self.insertion.step(env, ego.t, make, s.retry_s)
+        if self.vid is not None:
+            x, _, _ = env.vehicle_state(self.vid)
+            self.note(ego.t, "leader", vehicle=self.vid, gap_m=x - s.length - ego.x, inserted=True)
+            self._enter("follow", ego.t)
+        elif self.insertion.given_up(ego.t, s.retry_s):
+            self.note(ego.t, "skipped", reason=f"no leader and no room within {s.retry_s:g} s")
             self.phase = "done"
-            return
+
+    def _advance(self, env: SumoEpisode, ego: EgoPose) -> None:
+        """The leader's phases: follow, ease off, brake, hold, released."""
+        s = self.scenario
         _, _, speed = env.vehicle_state(self.vid)
         if self.phase in ("brake", "hold"):
             self.decel_max = max(self.decel_max, -env.vehicle_accel(self.vid))
@@ -366,16 +383,7 @@ class _SlowTruckScript(EventScript):
         if self.phase == "done" or ego.t < s.start_s - 1e-9:
             return
         if self.phase == "start":
-            self.lane = ego.lane
-            for d in (-1, 1):  # the neighbour lanes' cars: one attempt each (a background car may be there)
-                if self.road.has_lane(ego.lane + d):
-                    for i, off in enumerate(s.neighbour_offsets_m):
-                        vid = f"busy_{ego.lane + d}_{i}"
-                        a = Actor(
-                            vid, ego.x + float(off), ego.lane + d, s.neighbour_speed_mps, s.neighbour_length
-                        )
-                        env.add_scripted([a])
-                        self.neighbours.append(vid)
+            self._add_neighbours(env, ego)
             self.phase = "insert"
         elif self.busy is None:  # a step after they were added: SUMO inserted them or found no room
             self.busy = [v for v in self.neighbours if env.on_road(v)]
@@ -383,37 +391,54 @@ class _SlowTruckScript(EventScript):
                 if v not in self.busy:
                     env.cancel(v)  # a background car is in its place: not inserted later elsewhere
         if self.phase == "insert":
-
-            def make(vid: str, attempt: int) -> Actor:
-                # at the ego's speed, then slowing to its own: inserted at its slow speed, the vehicles
-                # between the ego and it could not brake for it and SUMO would find no room
-                x = ego.x + s.ahead_m + s.retry_step_m * min(attempt, s.retry_steps) + s.length
-                speed = max(ego.speed, s.speed_mps)
-                return Actor(vid, x, self.lane, speed, s.length, vclass="truck", decel=s.decel_mps2)
-
-            vid = self.insertion.step(env, ego.t, make, s.retry_s)
-            if vid is not None:
-                x, _, speed = env.vehicle_state(vid)
-                self.onset_s = self.reference_s = ego.t
-                busy = self.busy or []
-                self.note(
-                    ego.t,
-                    "inserted",
-                    vehicle=vid,
-                    lane=self.lane,
-                    gap_m=x - s.length - ego.x,
-                    speed_mps=speed,
-                    neighbours=len(busy),
-                    neighbours_no_room=len(self.neighbours) - len(busy),
-                )
-                self.vid, self.slow_s = vid, max(speed - s.speed_mps, 0.0) / s.slow_decel_mps2
-                env.slow_down(vid, s.speed_mps, self.slow_s)
-                self.phase, self.phase_t = "slowing", ego.t
-            elif self.insertion.given_up(ego.t, s.retry_s):
-                self.note(ego.t, "skipped", reason=f"no room for the truck within {s.retry_s:g} s")
-                self.phase = "done"
+            self._insert_truck(env, ego)
         elif self.phase == "slowing" and ego.t - self.phase_t >= self.slow_s - 1e-9:
             if env.on_road(self.vid):
                 env.hold_speed(self.vid, s.speed_mps)
                 self.note(ego.t, "slow", vehicle=self.vid, speed_mps=env.vehicle_state(self.vid)[2])
+            self.phase = "done"
+
+    def _add_neighbours(self, env: SumoEpisode, ego: EgoPose) -> None:
+        """The neighbour lanes' cars: one attempt each (a background car may be there)."""
+        s = self.scenario
+        self.lane = ego.lane
+        for d in (-1, 1):
+            if self.road.has_lane(ego.lane + d):
+                for i, off in enumerate(s.neighbour_offsets_m):
+                    vid = f"busy_{ego.lane + d}_{i}"
+                    a = Actor(vid, ego.x + float(off), ego.lane + d, s.neighbour_speed_mps, s.neighbour_length)
+                    env.add_scripted([a])
+                    self.neighbours.append(vid)
+
+    def _insert_truck(self, env: SumoEpisode, ego: EgoPose) -> None:
+        """The truck ahead in the ego's lane (retried further ahead while SUMO finds no room), then slowing."""
+        s = self.scenario
+
+        def make(vid: str, attempt: int) -> Actor:
+            # at the ego's speed, then slowing to its own: inserted at its slow speed, the vehicles
+            # between the ego and it could not brake for it and SUMO would find no room
+            x = ego.x + s.ahead_m + s.retry_step_m * min(attempt, s.retry_steps) + s.length
+            speed = max(ego.speed, s.speed_mps)
+            return Actor(vid, x, self.lane, speed, s.length, vclass="truck", decel=s.decel_mps2)
+
+        vid = self.insertion.step(env, ego.t, make, s.retry_s)
+        if vid is not None:
+            x, _, speed = env.vehicle_state(vid)
+            self.onset_s = self.reference_s = ego.t
+            busy = self.busy or []
+            self.note(
+                ego.t,
+                "inserted",
+                vehicle=vid,
+                lane=self.lane,
+                gap_m=x - s.length - ego.x,
+                speed_mps=speed,
+                neighbours=len(busy),
+                neighbours_no_room=len(self.neighbours) - len(busy),
+            )
+            self.vid, self.slow_s = vid, max(speed - s.speed_mps, 0.0) / s.slow_decel_mps2
+            env.slow_down(vid, s.speed_mps, self.slow_s)
+            self.phase, self.phase_t = "slowing", ego.t
+        elif self.insertion.given_up(ego.t, s.retry_s):
+            self.note(ego.t, "skipped", reason=f"no room for the truck within {s.retry_s:g} s")
             self.phase = "done"
