@@ -50,13 +50,13 @@ episode:            # set per job by the sweeper below (one job = one scenario, 
 # conf/suite/scenarios.yaml), else the one `scenario=` chooses.
 
 reaction:           # when the ego starts reacting to a scenario's event (results: reaction_time_s; README, Scenarios)
-  _target_: controller.loop.episode.ReactionParams
+  _target_: controller.loop.params.ReactionParams
   brake_mps2: -1.0  # m/s^2: a commanded acceleration below this is a reaction (braking)
   before_s: 3.0     # s before the event's reference (the cut-in's line crossing, the brake onset) a reaction is looked for
   after_s: 6.0      # s after it
 
 ego:
-  _target_: controller.loop.sumo_env.EgoParams
+  _target_: controller.loop.ego.EgoParams
   length: ${decision.b}   # m, b (paper, Lane-change Decision, Constraints)
   width: 1.8         # m
   v_ref: ${decision.v_ref}
@@ -91,7 +91,7 @@ perception:
   include_ego: true         # the ego is in the predictors' scene (false: the ablation without it, README 3.)
 
 loop:
-  _target_: controller.loop.episode.LoopParams
+  _target_: controller.loop.params.LoopParams
   settle_tol_y: 0.2         # m, decisions are taken when driving straight in the target lane (paper)
   min_gap: ${decision.ds_min}   # m, 2b: gap violations are counted below the decision's hard gap bound
   cut_in_window_s: 1.0

@@ -11,6 +11,8 @@ from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
+from controller.loop.hooks import EpisodeHook
+
 ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf"
 
@@ -35,6 +37,23 @@ def evaluate_params(key: str, **kwargs):
     import controller.experiment.config  # noqa: F401 - registers the config's resolvers (not needed by every test)
 
     return instantiate(OmegaConf.select(_evaluate_config(), key, throw_on_missing=True), **kwargs)
+
+
+@functools.cache
+def paper_prediction():
+    """conf/prediction/paper.yaml as the evaluation composes it (``prediction=paper``)."""
+    return instantiate(compose_config("evaluate", ["prediction=paper"]).prediction)
+
+
+class KeepSlowdowns(EpisodeHook):
+    """An episode hook that appends the episode's random slow-downs (:class:`datagen.perturbations.SlowDowns`:
+    every vehicle's generator and its time on the road) to ``into``."""
+
+    def __init__(self, into: list) -> None:
+        self.into = into
+
+    def start(self, env, policy) -> None:
+        self.into.append(env.slowdowns)
 
 
 SHORT_RECORDING = [

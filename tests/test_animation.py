@@ -66,7 +66,22 @@ def synthetic_views(road, policy="cslstm"):
         decided = k % 10 == 5
         info = StepInfo(costs={-1: 0.5, 0: 0.4, 1: np.inf} if decided else StepInfo().costs, target_lane=lane)
         yield StepView(
-            k, t, policy, x, y, 0.0, 25.0, lane, obs, np.full(3, 1.8), perception, nbrs, info, driver
+            k=k,
+            t=t,
+            policy=policy,
+            x=x,
+            y=y,
+            yaw=0.0,
+            speed=25.0,
+            accel=0.0,
+            lane=lane,
+            obs=obs,
+            widths=np.full(3, 1.8),
+            perception=perception,
+            nbrs=nbrs,
+            info=info,
+            driver=driver,
+            step_ms=0.0,
         )
 
 

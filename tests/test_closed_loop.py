@@ -11,12 +11,12 @@ import numpy as np
 import pandas as pd
 import pytest
 from conftest import ROOT, compose_config
-from hydra.utils import instantiate
 
-from controller.experiment.config import ego_params, evaluation_road, make_driver_factory
+from controller.experiment.setup import episode_setup
 from controller.loop.clips import load_clips
-from controller.loop.episode import SAFETY_KEYS, EpisodeSpec, PredictionScore, run_episode, score_samples_key
-from datagen.perturbations import Perturbations
+from controller.loop.episode import run_episode
+from controller.loop.scoring import PredictionScore, score_samples_key
+from controller.loop.trace import SAFETY_KEYS
 from datagen.scenario import Flow, VehicleType
 
 CKPT = ROOT / "checkpoints" / "cslstm.pt"
@@ -35,26 +35,7 @@ class ScriptedVehicle:
 
 
 def _episode(cfg, policy, flow, duration, scripted=(), warmup=5.0):
-    road = evaluation_road(cfg)
-    ego = ego_params(cfg)
-    return run_episode(
-        EpisodeSpec(
-            flow=flow,
-            seed=7,
-            duration=duration,
-            policy=policy,
-            warmup_time=warmup,
-            traffic_tail_s=float(cfg.evaluation.traffic_tail_s),
-            scripted=scripted,
-        ),
-        road,
-        instantiate(cfg.sumo, extra_args=()),
-        Perturbations.from_config(cfg.perturbations),
-        ego,
-        instantiate(cfg.loop),
-        instantiate(cfg.perception),
-        make_driver=None if policy == "sumo" else make_driver_factory(cfg, policy, road),
-    )
+    return run_episode(episode_setup(cfg, policy, flow, 7, duration=duration, warmup=warmup, scripted=scripted))
 
 
 def test_ego_overtakes_a_slow_truck_on_the_free_left_lane():

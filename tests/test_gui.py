@@ -20,15 +20,15 @@ from conftest import ROOT, compose_config
 from hydra.utils import instantiate
 
 import controller.loop.gui as gui_module
-from controller.experiment.config import ego_params, evaluation_road, make_driver_factory, warmup_time
+from controller.experiment.config import ego_params, evaluation_road
+from controller.experiment.setup import episode_setup
 from controller.loop.driver import StepInfo
-from controller.loop.episode import EpisodeSpec, run_episode
+from controller.loop.episode import run_episode
 from controller.loop.gui import PREFIX, SumoGui
-from controller.loop.hooks import StepView
+from controller.loop.hooks import EpisodeHook, StepView
 from controller.loop.perception import LaneNeighbours, Neighbour, Observation, Perception
 from controller.mpc.vehicle import State
-from datagen.perturbations import Perturbations
-from datagen.scenario import Flow, SumoOptions, sumo_command
+from datagen.scenario import SumoOptions, sumo_command
 
 CKPT = ROOT / "checkpoints" / "cslstm.pt"
 OPTS = SumoOptions(step_length=0.1, lanechange_duration=3.0, extra_args=())
@@ -160,7 +160,22 @@ def _view(road, perception, predicted, modes, k=0, lane=1, decided=True):
     info = StepInfo(costs={-1: np.inf, 0: 0.32, 1: 0.07} if decided else StepInfo().costs, target_lane=2)
     y = float(road.lane_center(lane))
     return StepView(
-        k, k * 0.1, "cslstm", 700.0, y, 0.0, 25.0, lane, obs, np.full(2, 1.8), perception, nbrs, info, driver
+        k=k,
+        t=k * 0.1,
+        policy="cslstm",
+        x=700.0,
+        y=y,
+        yaw=0.0,
+        speed=25.0,
+        accel=0.0,
+        lane=lane,
+        obs=obs,
+        widths=np.full(2, 1.8),
+        perception=perception,
+        nbrs=nbrs,
+        info=info,
+        driver=driver,
+        step_ms=0.0,
     )
 
 
@@ -271,10 +286,7 @@ def test_real_gui_episodes_play_in_one_window_and_draw_the_forecasts(display, tm
     gui = SumoGui(params, road, ego)
     shot = tmp_path / "cslstm.png"
 
-    class Screenshot:
-        def start(self, env, policy):
-            pass
-
+    class Screenshot(EpisodeHook):
         def step(self, env, view):
             if view.policy == "cslstm" and view.k == 20:  # written at SUMO's next step
                 env.api.gui.screenshot("View #0", str(shot))
@@ -282,25 +294,8 @@ def test_real_gui_episodes_play_in_one_window_and_draw_the_forecasts(display, tm
     t0 = time.perf_counter()
     try:
         for policy in ("sumo", "cslstm"):
-            summary, trace = run_episode(
-                EpisodeSpec(
-                    flow=Flow.from_config("dense", cfg.flow_defs.dense),
-                    seed=1001,
-                    duration=4.0,
-                    policy=policy,
-                    warmup_time=warmup_time(cfg, road),
-                    traffic_tail_s=float(cfg.evaluation.traffic_tail_s),
-                ),
-                road,
-                instantiate(cfg.sumo, extra_args=()),
-                Perturbations.from_config(cfg.perturbations),
-                ego,
-                instantiate(cfg.loop),
-                instantiate(cfg.perception),
-                make_driver=None if policy == "sumo" else make_driver_factory(cfg, policy, road),
-                gui=gui,
-                hooks=(Screenshot(),),
-            )
+            setup = episode_setup(cfg, policy, "dense", 1001, duration=4.0)
+            summary, trace = run_episode(setup, (Screenshot(),), gui)
             assert len(trace) == 40 and summary["collisions"] == 0, policy
     finally:
         gui.close()

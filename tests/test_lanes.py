@@ -313,7 +313,7 @@ def _driver(control):
     "gap, speed, aborted", [(15.0, 35.0, True), (40.0, 25.0, False)], ids=["closing", "opening"]
 )
 def test_a_lane_change_is_given_up_when_the_target_lanes_follower_closes_the_gap(gap, speed, aborted):
-    from controller.loop.episode import lane_change_aborts
+    from controller.loop.trace import lane_change_aborts
 
     control = dataclasses.replace(evaluate_params("control"), codegen=False)  # control=time_gap
     driver = _driver(control)

@@ -1,11 +1,10 @@
 """Random slow-downs (datagen/perturbations.py): each vehicle's own generator, keyed by (seed, vehicle id),
 so a vehicle's schedule does not depend on the other vehicles, and identical traffic under every policy."""
 
-from conftest import compose_config
-from hydra.utils import instantiate
+from conftest import KeepSlowdowns, compose_config
 
-from controller.experiment.config import ego_params, evaluation_road, make_driver_factory
-from controller.loop.episode import EpisodeSpec, run_episode
+from controller.experiment.setup import episode_setup
+from controller.loop.episode import run_episode
 from controller.loop.sumo_env import SumoEpisode
 from datagen.perturbations import Perturbations, vehicle_key
 from datagen.scenario import Flow
@@ -80,8 +79,9 @@ def test_same_vehicle_same_slow_downs_under_two_policies(monkeypatch):
     slow-downs (start time, target speed, duration) over the time it is on the road in both. In the
     second run one vehicle also leaves the road early (as a vehicle the ego hurries along leaves
     sooner): with one generator shared by all vehicles, every other vehicle's later slow-downs would shift."""
-    cfg = compose_config("evaluate", ["duration=20", "perturbations.rate_per_hour=720"])
-    road = evaluation_road(cfg)
+    cfg = compose_config(
+        "evaluate", ["duration=20", "perturbations.rate_per_hour=720", "evaluation.traffic_tail_s=60"]
+    )
     flow = Flow.from_config("dense", cfg.flow_defs.dense)
     leaves_early = "dense_car_flow.10"
     step = SumoEpisode.step
@@ -96,19 +96,8 @@ def test_same_vehicle_same_slow_downs_under_two_policies(monkeypatch):
         if policy == "frozen_time":
             monkeypatch.setattr(SumoEpisode, "step", step_and_remove)
         got = []
-        _, traces[policy] = run_episode(
-            EpisodeSpec(
-                flow=flow, seed=7, duration=20.0, policy=policy, warmup_time=40.0, traffic_tail_s=60.0
-            ),
-            road,
-            instantiate(cfg.sumo, extra_args=()),
-            Perturbations.from_config(cfg.perturbations),
-            ego_params(cfg),
-            instantiate(cfg.loop),
-            instantiate(cfg.perception),
-            make_driver=None if policy == "sumo" else make_driver_factory(cfg, policy, road),
-            slowdowns=got,
-        )
+        setup = episode_setup(cfg, policy, flow, 7, duration=20.0, warmup=40.0)
+        _, traces[policy] = run_episode(setup, (KeepSlowdowns(got),))
         runs[policy] = got[0]
     a, b = runs["sumo"], runs["frozen_time"]
     assert (traces["sumo"]["x"].to_numpy() != traces["frozen_time"]["x"].to_numpy()).any()  # the egos differ

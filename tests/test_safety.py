@@ -1,4 +1,4 @@
-"""Two-sided safety of an episode (controller/loop/episode.py safety_summary) on hand-made traces."""
+"""Two-sided safety of an episode (controller/loop/trace.py safety_summary) on hand-made traces."""
 
 import math
 
@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 from conftest import evaluate_params
 
-from controller.loop.episode import SAFETY_KEYS, lane_change_aborts, safety_summary, spells, time_headway
+from controller.loop.trace import SAFETY_KEYS, lane_change_aborts, safety_summary, spells, time_headway
 
 LOOP = evaluate_params("loop")
 DT = 0.1

@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import ROOT, compose_config
+from conftest import ROOT, KeepSlowdowns, compose_config
 from hydra.utils import instantiate
 
 from controller.experiment.config import (
@@ -17,12 +17,13 @@ from controller.experiment.config import (
     check_group_overrides,
     ego_params,
     evaluation_road,
-    make_driver_factory,
     make_scenario,
     validate,
-    warmup_time,
 )
-from controller.loop.episode import EVENT_KEYS, EpisodeSpec, ReactionParams, reaction_time, run_episode
+from controller.experiment.setup import episode_setup
+from controller.loop.episode import run_episode
+from controller.loop.events import EVENT_KEYS, reaction_time
+from controller.loop.params import ReactionParams
 from controller.loop.scenarios import Actor
 from controller.loop.sumo_env import SumoEpisode
 from datagen.perturbations import Perturbations
@@ -61,28 +62,10 @@ def test_reaction_time_a_lane_change_away_counts_and_already_braking_is_excluded
 
 
 def _episode(cfg, scenario, policy, duration, slowdowns=None):
-    road = evaluation_road(cfg)
-    summary, trace = run_episode(
-        EpisodeSpec(
-            flow=Flow.from_config("medium", cfg.flow_defs.medium),
-            seed=1001,
-            duration=duration,
-            policy=policy,
-            warmup_time=warmup_time(cfg, road),
-            traffic_tail_s=float(cfg.evaluation.traffic_tail_s),
-            scenario=make_scenario(cfg, scenario),
-        ),
-        road,
-        instantiate(cfg.sumo, extra_args=()),
-        Perturbations.from_config(cfg.perturbations),
-        ego_params(cfg),
-        instantiate(cfg.loop),
-        instantiate(cfg.perception),
-        make_driver=None if policy == "sumo" else make_driver_factory(cfg, policy, road),
-        slowdowns=slowdowns,
-        reaction=instantiate(cfg.reaction),
-    )
-    return summary, trace, road
+    setup = episode_setup(cfg, policy, "medium", 1001, scenario, duration=duration)
+    hooks = (KeepSlowdowns(slowdowns),) if slowdowns is not None else ()
+    summary, trace = run_episode(setup, hooks)
+    return summary, trace, setup.road
 
 
 def test_a_scripted_vehicle_faster_than_the_speed_limit_departs_and_keeps_its_speed():

@@ -22,9 +22,10 @@ from omegaconf import DictConfig, OmegaConf
 from controller.experiment.paired import known_metrics
 from controller.experiment.report import SUMMARY_KEYS
 from controller.loop.driver import MPCDriver
-from controller.loop.episode import EVENT_KEYS, SUMO_POLICY
+from controller.loop.ego import EgoParams
+from controller.loop.episode import SUMO_POLICY
+from controller.loop.events import EVENT_KEYS
 from controller.loop.scenarios import NO_SCENARIO, Scenario
-from controller.loop.sumo_env import EgoParams
 from controller.mpc.control import LaneChangeController
 from controller.mpc.decision import LaneChangeDecision
 from datagen.files import output_dir_problem

@@ -20,6 +20,7 @@ import logging
 import math
 import os
 import socket
+from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
@@ -31,23 +32,20 @@ from controller.experiment.config import (
     ego_params,
     episode_name,
     evaluation_road,
-    make_driver_factory,
-    make_scenario,
     paired_params,
     parallel_jobs,
-    warmup_time,
 )
 from controller.experiment.dataset import perceived_path
 from controller.experiment.report import aggregate
 from controller.experiment.run import episode_files, finished, job_run, read_episode, still_current
+from controller.experiment.setup import episode_setup
 from controller.loop.clips import ClipRecorder, clips_npz, clips_path
-from controller.loop.episode import SUMO_POLICY, EpisodeSpec, LoopParams, failed_episode, run_episode
+from controller.loop.episode import failed_episode, run_episode
 from controller.loop.gui import SumoGui
+from controller.loop.hooks import EpisodeHook
 from controller.loop.recording import PerceivedTracks
 from controller.loop.scenarios import NO_SCENARIO
 from datagen.files import atomic_write_bytes, atomic_write_text
-from datagen.perturbations import Perturbations
-from datagen.scenario import Flow
 from datagen.workers import watch_parent
 
 log = logging.getLogger(__name__)
@@ -57,16 +55,16 @@ def run_job(cfg: DictConfig) -> dict | None:
     """One (flow, seed): every policy on identical traffic. Failures are recorded, never raised.
     Returns the episode record (None: the folder belongs to another launch, nothing was written)."""
     out_dir = Path(cfg.out_dir)
-    flow_name, seed = str(cfg.episode.flow), int(cfg.episode.seed)
-    scenario_name = str(cfg.episode.get("scenario", NO_SCENARIO))
-    name = episode_name(flow_name, seed, scenario_name)
+    flow, seed = str(cfg.episode.flow), int(cfg.episode.seed)
+    scenario = str(cfg.episode.get("scenario", NO_SCENARIO))
+    name = episode_name(flow, seed, scenario)
     run = job_run(out_dir)
     if run is None:
         log.error("%s: %s belongs to another run now; this job writes nothing", name, out_dir)
         return None
     if run.pid != os.getpid() and run.host == socket.gethostname() and os.getppid() == run.pid:
         watch_parent(run.pid)  # a local worker (joblib, submitit_local) ends with the leader
-    record_path, trace_path = episode_files(out_dir, name)
+    record_path, _ = episode_files(out_dir, name)
     if bool(cfg.get("resume", False)):
         done = read_episode(record_path)
         if done is not None and run.owns(done) and finished(done):
@@ -74,77 +72,81 @@ def run_job(cfg: DictConfig) -> dict | None:
             if cfg.progress:
                 print(f"{name}: finished earlier in this run, skipped", flush=True)
             return done
-    road = evaluation_road(cfg)
-    flow = Flow.from_config(flow_name, cfg.flow_defs[flow_name])
-    opts = instantiate(cfg.sumo, extra_args=tuple(cfg.sumo.extra_args))
-    perturb = Perturbations.from_config(cfg.perturbations)
-    ego = ego_params(cfg)
-    loop: LoopParams = instantiate(cfg.loop)
-    scenario = make_scenario(cfg, scenario_name)  # None: no scripted event
-    reaction = instantiate(cfg.reaction) if scenario is not None else None
-    spec_kw = dict(
-        scenario=scenario,
-        flow=flow,
-        seed=seed,
-        duration=float(cfg.duration),
-        warmup_time=warmup_time(cfg, road),
-        traffic_tail_s=float(cfg.evaluation.traffic_tail_s),
-    )
     record = {
-        "flow": flow_name,
+        "flow": flow,
         "seed": seed,
         "duration_s": float(cfg.duration),
-        **({"scenario": scenario_name} if scenario is not None else {}),
+        **({"scenario": scenario} if scenario != NO_SCENARIO else {}),
         "run_id": run.run_id,
         "config_digest": run.config_digest,
         "attempt": run.attempt,
         "policies": {},
     }
-    traces = []
-    clips = {}  # policy -> the scenes around its lane changes (the animation's)
-    clip_params = instantiate(cfg.clips)
-    gui = SumoGui(instantiate(cfg.gui_view), road, ego) if cfg.gui else None
+    results = run_policies(cfg, name, flow, seed, scenario)
+    record["policies"] = {policy: r.summary for policy, r in results.items()}
+    if not still_current(out_dir, run):
+        log.error("%s: %s belongs to another run now; this job writes nothing", name, out_dir)
+        return None
+    if not write_episode(out_dir, name, record, results):
+        return None
+    if cfg.progress:
+        report_progress(out_dir, run, name, record)
+    try:
+        aggregate(out_dir, list(cfg.policies), plots=False, quiet=True, run=run, paired=paired_params(cfg))
+    except Exception as exc:  # noqa: BLE001 - the final callback aggregates again
+        log.warning("interim aggregation failed: %s", exc)
+    return record
+
+
+@dataclass
+class PolicyResult:
+    """One policy's episode: its summary (or the failure's record) and, when it ran to the end, its
+    trace and lane-change clips."""
+
+    summary: dict
+    trace: pd.DataFrame | None = None
+    clips: dict | None = None
+
+
+class ProgressBar(EpisodeHook):
+    """A per-step progress bar in seconds of ego driving (off when episodes run in parallel)."""
+
+    def __init__(self, bar: tqdm, steps_per_unit: int) -> None:
+        self.bar, self.steps_per_unit, self.steps = bar, steps_per_unit, 0
+
+    def stepped(self, env, view) -> None:
+        self.steps += 1
+        if self.steps % self.steps_per_unit == 0:
+            self.bar.update(1)
+
+
+def run_policies(cfg: DictConfig, name: str, flow: str, seed: int, scenario: str) -> dict[str, PolicyResult]:
+    """Every policy of ``cfg.policies`` on the episode's identical traffic, one after the other (in one
+    sumo-gui window with ``gui=true``); a policy that fails is recorded with its reason, the others go on."""
+    out_dir = Path(cfg.out_dir)
+    gui = SumoGui(instantiate(cfg.gui_view), evaluation_road(cfg), ego_params(cfg)) if cfg.gui else None
     # Per-step bars only when episodes run one at a time; in parallel each finished episode prints a line.
     bars = bool(cfg.progress) and parallel_jobs() == 1
+    results = {}
     for policy in cfg.policies:
+        setup = episode_setup(cfg, policy, flow, seed, scenario)
+        steps_per_s = int(round(1.0 / setup.sumo.step_length))
         bar = tqdm(
-            total=int(round(float(cfg.duration))),
+            total=int(round(setup.spec.duration)),
             desc=f"{name} {policy:>11}",
             unit="s",
             disable=not bars,
             leave=False,
         )
-        steps = [0]
-
-        def tick(bar=bar, steps=steps):
-            steps[0] += 1
-            if steps[0] % 10 == 0:
-                bar.update(1)
-
-        recorder = ClipRecorder(clip_params, opts.step_length, int(cfg.decision.T))
+        clips = ClipRecorder(instantiate(cfg.clips), setup.sumo.step_length, int(cfg.decision.T))
         tracks = PerceivedTracks() if cfg.dataset_out else None  # dataset_out: what perception saw
+        hooks = (clips, ProgressBar(bar, steps_per_s), *([tracks] if tracks is not None else []))
         try:
-            summary, trace = run_episode(
-                EpisodeSpec(policy=policy, **spec_kw),
-                road,
-                opts,
-                perturb,
-                ego,
-                loop,
-                instantiate(cfg.perception),
-                make_driver=None if policy == SUMO_POLICY else make_driver_factory(cfg, policy, road),
-                gui=gui,
-                progress=tick,
-                hooks=(recorder,),
-                tracks=tracks,
-                reaction=reaction,
-            )
-            clips[policy] = recorder.arrays()
+            summary, trace = run_episode(setup, hooks, gui)
             if tracks is not None:  # the dataset is written at the end of the run
-                tracks.save(perceived_path(out_dir, flow_name, seed, policy))
+                tracks.save(perceived_path(out_dir, flow, seed, policy))
             trace.insert(0, "policy", policy)
-            traces.append(trace)
-            record["policies"][policy] = summary
+            results[policy] = PolicyResult(summary, trace, clips.arrays())
             log.info(
                 "%s %s: %.2f m/s, %d lane changes, %d collisions",
                 name,
@@ -154,15 +156,21 @@ def run_job(cfg: DictConfig) -> dict | None:
                 summary["collisions"],
             )
         except Exception as exc:  # an episode that fails is recorded with its reason; the others go on
-            record["policies"][policy] = failed_episode(exc)
+            results[policy] = PolicyResult(failed_episode(exc))
             log.error("%s %s failed: %s", name, policy, exc)
         finally:
             bar.close()
     if gui is not None:
         gui.close()
-    if not still_current(out_dir, run):
-        log.error("%s: %s belongs to another run now; this job writes nothing", name, out_dir)
-        return None
+    return results
+
+
+def write_episode(out_dir: Path, name: str, record: dict, results: dict[str, PolicyResult]) -> bool:
+    """The episode's trace (every policy's rows), clips and record, each written atomically; False
+    (logged) when the disk refused, the files there staying whole."""
+    record_path, trace_path = episode_files(out_dir, name)
+    traces = [r.trace for r in results.values() if r.trace is not None]
+    clips = {policy: r.clips for policy, r in results.items() if r.clips is not None}
     try:
         if traces:
             data = pd.concat(traces, ignore_index=True).to_csv(index=False, float_format="%.6g").encode()
@@ -180,22 +188,18 @@ def run_job(cfg: DictConfig) -> dict | None:
         log.error(
             "%s: writing into %s failed (%s): the episode is not recorded", name, out_dir, exc.strerror or exc
         )
-        return None
-    if cfg.progress:
-        done = sum(
-            1 for n in run.episodes if (r := read_episode(episode_files(out_dir, n)[0])) and run.owns(r)
-        )
-        total = len(run.episodes)
-        speeds = ", ".join(
-            f"{p} {r['mean_speed_mps']:.2f} m/s" if not r.get("failed") else f"{p} FAILED"
-            for p, r in record["policies"].items()
-        )
-        print(f"[{done}/{total} episodes] {name}: {speeds}", flush=True)
-    try:
-        aggregate(out_dir, list(cfg.policies), plots=False, quiet=True, run=run, paired=paired_params(cfg))
-    except Exception as exc:  # noqa: BLE001 - the final callback aggregates again
-        log.warning("interim aggregation failed: %s", exc)
-    return record
+        return False
+    return True
+
+
+def report_progress(out_dir: Path, run, name: str, record: dict) -> None:
+    """One line per finished episode: how many of the run's are done, and each policy's mean speed."""
+    done = sum(1 for n in run.episodes if (r := read_episode(episode_files(out_dir, n)[0])) and run.owns(r))
+    speeds = ", ".join(
+        f"{p} {r['mean_speed_mps']:.2f} m/s" if not r.get("failed") else f"{p} FAILED"
+        for p, r in record["policies"].items()
+    )
+    print(f"[{done}/{len(run.episodes)} episodes] {name}: {speeds}", flush=True)
 
 
 def _json(o):

@@ -23,7 +23,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy import stats
 
-from controller.loop.episode import SAFETY_KEYS
+from controller.loop.trace import SAFETY_KEYS
 
 PAIRED_SKIP = ("travel_s", "duration_s")
 """Per-episode bookkeeping that is no metric (the same for every policy by construction)."""

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.loop.hooks import StepView
+from controller.loop.hooks import EpisodeHook, StepView
 from controller.mpc.vehicle import State
 from datagen.road import LEFT
 
@@ -76,7 +76,7 @@ class _Clip:
     changes: list[tuple[float, int, int]] = field(default_factory=list)  # (t, from lane, to lane)
 
 
-class ClipRecorder:
+class ClipRecorder(EpisodeHook):
     """Keeps the frames within ``before_s`` / ``after_s`` of each ego lane change (an episode hook)."""
 
     def __init__(self, params: ClipParams, dt: float, horizon: int) -> None:
@@ -91,9 +91,6 @@ class ClipRecorder:
         self.clips: list[_Clip] = []
         self._until = -1  # the last step of the open clip
         self._prev_lane: int | None = None
-
-    def start(self, env, policy: str) -> None:
-        pass
 
     def step(self, env, view: StepView) -> None:
         frame = self._frame(view)

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from controller.loop.ego import EgoParams
 from controller.loop.lanes import (
     Forecast,
     LaneEnvelope,
@@ -31,7 +32,6 @@ from controller.loop.lanes import (
     mode_paths,
 )
 from controller.loop.perception import LaneNeighbours, Perception
-from controller.loop.sumo_env import EgoParams
 from controller.mpc.control import ControlResult, LaneChangeController
 from controller.mpc.decision import EgoLongState, LaneChangeDecision, LaneScene
 from controller.mpc.vehicle import N_INPUT, BicyclePlant, Input, State, VehicleParams

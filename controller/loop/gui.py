@@ -26,8 +26,9 @@ from pathlib import Path
 import numpy as np
 
 from controller.loop.clips import cost_text
-from controller.loop.hooks import StepView
-from controller.loop.sumo_env import EGO_ID, EgoParams, SumoEpisode
+from controller.loop.ego import EgoParams
+from controller.loop.hooks import EpisodeHook, StepView
+from controller.loop.sumo_env import EGO_ID, SumoEpisode, SumoLauncher
 from controller.mpc.vehicle import State
 from datagen.road import LEFT, Road
 from datagen.scenario import start_sumo
@@ -92,7 +93,7 @@ def _settings_xml(p: GuiParams) -> str:
     )
 
 
-class SumoGui:
+class SumoGui(EpisodeHook):
     """sumo-gui for one evaluation job: the window (kept across policies) and the drawing (a hook)."""
 
     def __init__(self, params: GuiParams, road: Road, ego: EgoParams) -> None:
@@ -115,6 +116,10 @@ class SumoGui:
         self._deadline: float | None = None
 
     # ------------------------------------------------------------------------------------ the window
+    def launcher(self) -> SumoLauncher:
+        """How an episode starts its simulation in this window (:class:`SumoEpisode` ``launcher``)."""
+        return SumoLauncher(start=self.open, gui=True, keep_open=self.params.keep_open)
+
     def open(self, cmd: list[str]):
         """Start sumo-gui with ``cmd`` or, while it is open, load ``cmd``'s simulation into it; returns the
         TraCI module. sumo-gui's ``load`` reads the network again from the path it first loaded it from

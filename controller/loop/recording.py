@@ -15,6 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
+from controller.loop.hooks import EpisodeHook
+from controller.loop.perception import Perception
+from controller.loop.sumo_env import EGO_ID, SumoEpisode
 from datagen.files import atomic_write
 from datagen.simulate import FlowRecording
 
@@ -23,8 +26,10 @@ PERCEIVED_DIR = "perceived"
 
 
 @dataclass
-class PerceivedTracks:
-    """Positions ``[lateral, longitudinal]`` per (frame, perception id); ``ego_vid`` is the ego's id."""
+class PerceivedTracks(EpisodeHook):
+    """Positions ``[lateral, longitudinal]`` per (frame, perception id); ``ego_vid`` is the ego's id. As an
+    episode hook it keeps every frame the perception observes, the warm-up's included, numbered by
+    SUMO's step."""
 
     ego_vid: int = 0
     frame: list[int] = field(default_factory=list)
@@ -40,6 +45,9 @@ class PerceivedTracks:
             self.vid.append(int(v))
             self.lat.append(float(p[0]))
             self.lon.append(float(p[1]))
+
+    def perceived(self, env: SumoEpisode, perception: Perception) -> None:
+        self.add(env.step_index, perception.vid(EGO_ID), perception.current_positions())
 
     def __len__(self) -> int:
         return len(self.frame)

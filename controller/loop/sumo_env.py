@@ -12,14 +12,15 @@ from __future__ import annotations
 
 import math
 import tempfile
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from libsumo import constants as tc
 
+from controller.loop.ego import EgoParams
 from controller.loop.perception import Observation
 from datagen.perturbations import Perturbations
 from datagen.road import Road
@@ -34,23 +35,22 @@ from datagen.scenario import (
     sumo_command,
 )
 
-if TYPE_CHECKING:
-    from controller.loop.gui import SumoGui
-
 EGO_ID = "ego"
 
 
 @dataclass(frozen=True)
-class EgoParams:
-    """The ego vehicle (conf/evaluate.yaml ``ego``)."""
+class SumoLauncher:
+    """How an episode starts its simulation: ``start(cmd)`` returns the API module (libsumo, or TraCI
+    for sumo-gui, whose context subscriptions carry no variable parameters); ``keep_open``: sumo-gui
+    stays open after the simulation's end."""
 
-    length: float  # m, b (paper, Table II set-up)
-    width: float  # m
-    v_ref: float  # m/s, desired speed (paper, Table I v_ref)
-    depart_x: float  # m, where the ego enters (after the road's warm-up section)
-    depart_lane: int  # lane index (0 = rightmost)
-    depart_speed: float  # m/s
-    sumo_attributes: tuple  # vType attributes of the ego under the ``sumo`` policy (IDM, LC2013, ...)
+    start: Callable[[list[str]], Any]
+    gui: bool = False
+    keep_open: bool = False
+
+
+LIBSUMO = SumoLauncher(start=start_sumo)
+"""SUMO in-process (libsumo), no window."""
 
 
 class InsertedVehicle(Protocol):
@@ -90,16 +90,17 @@ class SumoEpisode:
         warmup_time: float,
         end_time: float,
         context_range: float,
-        gui: SumoGui | None = None,
+        launcher: SumoLauncher = LIBSUMO,
         eager_insert: bool = False,
     ) -> None:
-        """``gui``: run in sumo-gui, which :meth:`SumoGui.open` starts (or reloads in the window it has
-        open) and which stays open for the next episode when this one closes. ``eager_insert``: SUMO
+        """``launcher``: how SUMO is started (:data:`LIBSUMO`; sumo-gui's is
+        :meth:`controller.loop.gui.SumoGui.launcher`, which keeps its window for the next episode when
+        this one closes). ``eager_insert``: SUMO
         tries every pending vehicle each step (``--eager-insert``), so that a scripted vehicle waiting for
         room never delays the flow's own insertions (by default a vehicle that finds no room holds back
         every later one on its edge, the flow's too); set for scenarios (controller/loop/scenarios.py)."""
         self.road, self.ego, self.opts = road, ego, opts
-        self.gui = gui
+        self.launcher = launcher
         self.slowdowns = perturbations.process(seed, road.speed_limit)  # per-vehicle generators
         self.warmup_time = warmup_time
         self.context_range = context_range
@@ -110,8 +111,7 @@ class SumoEpisode:
         ego_vtype = f'  <vType id="ego" length="{ego.length}" width="{ego.width}" {attrs}/>'
         routes = tmp / "flows.rou.xml"
         routes.write_text(routes_xml([flow], begin=0.0, end=end_time, extra_vtypes=ego_vtype))
-        keep_open = gui is not None and gui.params.keep_open
-        cmd = sumo_command(net, routes, seed, end_time + 10.0, opts, gui is not None, keep_open) + [
+        cmd = sumo_command(net, routes, seed, end_time + 10.0, opts, launcher.gui, launcher.keep_open) + [
             "--collision.action",
             "warn",
             "--collision.mingap-factor",
@@ -121,7 +121,7 @@ class SumoEpisode:
         ]
         if eager_insert:
             cmd += ["--eager-insert", "true"]
-        self.api = gui.open(cmd) if gui is not None else start_sumo(cmd)
+        self.api = launcher.start(cmd)
         self.step_index = 0
         self.scripted: set[str] = set()  # vehicles a scenario drives: no random slow-downs
         self.steps_per_second = int(round(1.0 / opts.step_length))
@@ -161,7 +161,7 @@ class SumoEpisode:
         # Each neighbour's acceleration and SUMO leader (looking as far ahead as the context reaches):
         # the decelerations the ego imposes on the vehicles that follow it (imposed_decelerations).
         variables = [tc.VAR_POSITION, tc.VAR_SPEED, tc.VAR_LENGTH, tc.VAR_WIDTH, tc.VAR_ACCELERATION]
-        if self.gui is None:
+        if not self.launcher.gui:
             api.vehicle.subscribeContext(
                 EGO_ID,
                 tc.CMD_GET_VEHICLE_VARIABLE,
@@ -322,7 +322,7 @@ class SumoEpisode:
 
     def close(self) -> None:
         try:
-            if self.gui is None:
+            if not self.launcher.gui:
                 self.api.close()
         finally:
             self._tmp.cleanup()
