@@ -8,9 +8,9 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from conftest import evaluate_params
+from conftest import evaluate_params, paper_prediction
 
-from controller.loop.driver import PAPER_PREDICTION, MPCDriver, StepInfo
+from controller.loop.driver import MPCDriver, StepInfo
 from controller.loop.lanes import Forecast, candidates, lane_envelopes, mode_paths
 from controller.loop.perception import lane_neighbours
 from controller.loop.scene import PerceivedScene
@@ -144,9 +144,9 @@ def test_candidates_and_bad_settings():
     assert candidates(0, lanes, 1).tolist() == [0, 1, 3]
     assert candidates(0, lanes, 2).tolist() == [0, 1, 2, 3, 4]
     with pytest.raises(ValueError, match="prediction.use 'best' unknown"):
-        dataclasses.replace(PAPER_PREDICTION, use="best")
+        dataclasses.replace(paper_prediction(), use="best")
     with pytest.raises(ValueError, match="prediction.margin"):
-        dataclasses.replace(PAPER_PREDICTION, margin="3sigma")
+        dataclasses.replace(paper_prediction(), margin="3sigma")
 
 
 def test_the_decision_treats_steps_without_a_vehicle_as_free():
@@ -236,7 +236,7 @@ def test_the_paper_preset_reproduces_the_current_lane_decisions_on_a_recorded_sc
         road=ROAD,
         ego=SimpleNamespace(length=5.0),
         settle_tol_y=0.2,
-        prediction=PAPER_PREDICTION,
+        prediction=paper_prediction(),
     )
     rng = np.random.default_rng(0)
     compared = considered = 0
@@ -305,7 +305,7 @@ def _driver(control):
         road=ROAD,
         ego=SimpleNamespace(length=5.0),
         settle_tol_y=0.2,
-        prediction=dataclasses.replace(PAPER_PREDICTION, occupancy="predicted"),
+        prediction=dataclasses.replace(paper_prediction(), occupancy="predicted"),
     )
 
 

@@ -37,18 +37,6 @@ from controller.mpc.decision import EgoLongState, LaneChangeDecision, LaneScene
 from controller.mpc.vehicle import N_INPUT, BicyclePlant, Input, State, VehicleParams
 from datagen.road import Road
 
-PAPER_PREDICTION = PredictionParams(
-    use="most_likely",
-    p_min=0.0,
-    margin="none",
-    kappa=0.0,
-    occupancy="current",
-    lane_reach=2,
-    default_width=1.8,
-)
-"""conf/prediction/paper.yaml: the paper's most likely maneuver, no margin, each vehicle in its current
-lane (the driver's default where none is given)."""
-
 
 @dataclass
 class StepInfo:
@@ -78,8 +66,8 @@ class MPCDriver:
         road: Road,
         ego: EgoParams,
         settle_tol_y: float,
+        prediction: PredictionParams,
         baseline=None,
-        prediction: PredictionParams = PAPER_PREDICTION,
     ) -> None:
         """``baseline``: a second predictor run on the same targets for the record only (the loop scores
         it beside ``predictor``: frozen time on the very same scenes); it does not drive. Passing the
