@@ -1,5 +1,5 @@
 # python datagen/convert.py source=ngsim|highd raw_dir=DIR [key=value ...]: raw NGSIM or highD files to the
-# dataset layout of the recorder (TrainSet/ValSet/TestSet + meta.json; README, "Real driving data").
+# dataset layout of the recorder (TrainSet/ValSet/TestSet + meta.json; docs/data.md, Converting real data).
 defaults:
   - source: ngsim
   - _self_

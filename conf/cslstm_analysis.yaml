@@ -1,5 +1,5 @@
 # python cslstm/analysis.py [checkpoint=...] [data.root=...] [split=test]
-# Where the test split's prediction error comes from (README, 2.): the calm samples' share of the samples
+# Where the test split's prediction error comes from (docs/training.md, Test split): the calm samples' share of the samples
 # and of frozen time's squared error at the horizon, and the median short-horizon errors. The checkpoint,
 # data and frozen time are cslstm/evaluate.py's (conf/cslstm_evaluate.yaml).
 defaults:

@@ -1,7 +1,7 @@
 # python cslstm/calibrate.py [checkpoint=checkpoints/cslstm.pt] [data.root=data/sumo] [split=val]
 # The validation RMSE per horizon step (lon, lat) of the CS-LSTM and of frozen time on the same samples,
 # stored in the checkpoint's sidecar (`calibration`, the weights unchanged): the closed loop's
-# prediction.margin=rmse (README, Closed loop).
+# prediction.margin=rmse (docs/prediction.md).
 defaults:
   - data: sumo
   - predictor@frozen_time: frozen_time   # the closed loop's frozen-time predictor, same function and velocity

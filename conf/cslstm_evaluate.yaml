@@ -1,5 +1,5 @@
 # python cslstm/evaluate.py [checkpoint=checkpoints/cslstm.pt] [data=ngsim data.root=DIR] [split=test]
-# Test-set RMSE at 1..5 s and NLL of an exported CS-LSTM against frozen time (README, 2.); writes
+# Test-set RMSE at 1..5 s and NLL of an exported CS-LSTM against frozen time (docs/training.md); writes
 # out_dir/metrics.json and the paper's Fig. 3 style plot. The checkpoint's sidecar defines t_h, t_f, d_s;
 # the dataset's grid, units and frame rate must match it.
 defaults:

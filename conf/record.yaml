@@ -1,4 +1,4 @@
-# python datagen/record.py [key=value ...]: record SUMO highway traffic as NGSIM-style tensors (README, 1.).
+# python datagen/record.py [key=value ...]: record SUMO highway traffic as NGSIM-style tensors (docs/data.md).
 defaults:
   - road: highway
   - grid: sumo

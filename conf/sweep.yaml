@@ -1,13 +1,12 @@
 # python -m controller.experiment.sweep [--only NAME,...] [--report-only] [OVERRIDE ...]
-# The prediction settings sweep that chose prediction=envelope's default (README, Predicted lanes): every
+# The prediction settings sweep that chose prediction=envelope's default (docs/prediction.md): every
 # setting below is one `python controller/evaluate.py` run on the same episodes, on seeds apart from the
 # evaluation's (1001..) and the recording's (42..), so the default is not tuned on the episodes it is
 # reported on; with `scenarios: true` each setting also runs `suite=scenarios` (the scripted events).
 # Rule: the highest cslstm mean speed in traffic among the settings where, in traffic and in the
 # scenarios, no MPC policy collides, the cslstm's time below the hard gap 2b (gap_violation_s) is no more
 # than frozen time's under the same setting (the same plumbing, its own prediction) and its smallest rear
-# gap is at least 2b (ds_min, conf/controller/decision.yaml). (A first rule, measured against the paper's setting and its hard brakes as well,
-# chose none: README, Predicted lanes.)
+# gap is at least 2b (ds_min, conf/controller/decision.yaml).
 out_dir: results/sweep
 flows: [light, medium, dense, mixed]
 seeds: [2001, 2002]

@@ -1,5 +1,5 @@
 # python cslstm/train.py [key=value ...]: train CS-LSTM (Deo & Trivedi 2018) on an NGSIM-style dataset
-# (README, 2.), then export the best model as TorchScript (export_path) with its JSON sidecar.
+# (docs/training.md), then export the best model as TorchScript (export_path) with its JSON sidecar.
 #   data=ngsim data.root=DIR      the reference NGSIM preprocessing's TrainSet/ValSet/TestSet.mat (feet)
 #   ckpt_path=last                resume a killed run from checkpoints/last.ckpt
 #   trainer.accelerator=cpu trainer.devices=2 trainer.strategy=ddp    (Lightning's own; gpu: trainer=gpu)

@@ -1,6 +1,6 @@
 """python cslstm/analysis.py [checkpoint=checkpoints/cslstm.pt] [data.root=data/sumo] [out_dir=results/cslstm]
 
-Where the prediction error on the test split comes from (README, 2.): the share of the samples that are
+Where the prediction error on the test split comes from (docs/training.md): the share of the samples that are
 calm (their longitudinal acceleration, from second differences of the 10 Hz positions, stays below
 ``calm_accel_mps2`` throughout their last ``calm_window_s``), the share of frozen
 time's squared error at the horizon those samples carry (and the RMSE it amounts to), and the median

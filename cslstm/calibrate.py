@@ -1,6 +1,6 @@
 """python cslstm/calibrate.py [checkpoint=checkpoints/cslstm.pt] [data.root=data/sumo]
 
-The closed loop's margins (README, Closed loop: ``prediction.margin=rmse``): the validation RMSE per
+The closed loop's margins (``prediction.margin=rmse``, docs/prediction.md): the validation RMSE per
 horizon step, longitudinal and lateral, of the CS-LSTM's most likely maneuver *and* of frozen time
 (:func:`cslstm.baselines.frozen_time`, the closed loop's constant-velocity predictor) on the very same
 samples of the validation split, stored in the checkpoint's sidecar as ``calibration`` (re-embedded into

@@ -13,12 +13,10 @@ last point 0.1 s before ``t`` and every ``d_s`` before that), future = frames ``
 ``d_s`` (cut at the track's end; a mask marks the valid points), both relative to the target's position
 at ``t``. Rows whose target lacks ``t_h`` frames of history or ``d_s`` frames of future are skipped.
 
-Partial histories (project's choice; the reference drops a neighbour without full history): a neighbour
-is used when its track covers ``t - min_history .. t`` (``min_history = t_h``: the reference), and its
-points before its first frame are NaN, which the model pads (:meth:`cslstm.model.CSLSTM.fill_history`),
-as the closed loop's predictor passes a vehicle that appeared less than ``t_h`` frames ago. In the
-training split a seeded share ``partial_share`` of the samples also has its target's history cut to
-``U{min_history .. t_h - 1}`` frames, so that the model learns from the short histories it meets there.
+Partial histories (project's choice, docs/training.md): a neighbour is used when its track covers
+``t - min_history .. t`` (``min_history = t_h``: the reference), its points before its first frame NaN
+(the model pads them); in the training split a seeded share ``partial_share`` of the samples also has its
+target's history cut to ``U{min_history .. t_h - 1}`` frames.
 """
 
 from __future__ import annotations
@@ -438,7 +436,7 @@ def windows_from_cfg(cfg) -> Windows:
 
 def data_roots(cfg) -> list[str]:
     """``data.root``: one dataset folder, or a list of them whose splits are used together (e.g. the
-    recording and a closed-loop export, README, Training data from the closed loop)."""
+    recording and a closed-loop export, docs/training.md, Training data from the closed loop)."""
     root = cfg.root
     roots = [str(root)] if isinstance(root, str | Path) else [str(r) for r in root]
     if not roots:

@@ -1,10 +1,9 @@
 """The deployable model: a TorchScript file (``checkpoints/cslstm.pt``) that carries the JSON sidecar
-saying how to feed it (embedded as ``cslstm.json``, :data:`EMBEDDED_SIDECAR`), with a readable copy of
-the sidecar beside it (``checkpoints/cslstm.json``). Model and sidecar are one file, so they cannot drift
-apart; :func:`load` refuses a readable copy that disagrees with the embedded sidecar, and a sidecar whose
-grid, frames or sizes are not the ones the model itself records (its attributes ``cells``, ``lanes``,
-``hist_len``, ``fut_len``, ``d_s``, ...). ``python -m cslstm.export CHECKPOINT`` embeds the readable copy
-into a TorchScript file that has none (the weights unchanged) and rewrites the copy from the embedded one.
+saying how to feed it (embedded as ``cslstm.json``, :data:`EMBEDDED_SIDECAR`), with a readable copy
+beside it (``checkpoints/cslstm.json``); :func:`load` checks the two against each other and against the
+model's own attributes (``cells``, ``lanes``, ``hist_len``, ``fut_len``, ``d_s``, ...). What the sidecar
+records and what is refused: docs/training.md, The export. ``python -m cslstm.export CHECKPOINT`` embeds
+the readable copy into a TorchScript file that has none.
 
 The TorchScript module is :class:`cslstm.model.CSLSTM` scripted:
 
@@ -20,8 +19,6 @@ absent: ``t_h``, full histories only);
 ``nbr_batch (N,)`` int64 target of each neighbour, ``nbr_cell (N,)`` int64 its flat grid cell
 (``datagen.grid.social_grid`` layout). Output future points are frames ``t + d_s .. t + t_f``.
 
-The sidecar records grid, t_h, t_f, d_s, frame rate, units, the lateral axis' direction, the
-normalisation, the model sizes, the dataset's meta.json digest and the test metrics.
 torch 2.13 marks ``torch.jit`` deprecated; it works, and the warning is kept out of users' faces here.
 """
 

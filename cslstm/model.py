@@ -30,33 +30,14 @@ says which target each neighbour belongs to and ``nbr_cell (N,)`` its flat grid 
 (``input_scale``, ``output_scale``) is applied inside, so inputs and outputs are in dataset units.
 Mode ``m`` of the 6 maneuver modes is ``lon * 3 + lat`` (lat: keep, left, right; lon: normal, braking).
 
-``residual_cv`` (project's choice, default on): the decoder's means are offsets from the
-constant-velocity extrapolation of the target's own history (its last two history points), i.e. the
-network predicts the deviation from frozen time instead of the whole displacement. On smooth simulated
-traffic frozen time is already within about a metre at 5 s, and learning a 0.1 m-scale residual is far
-easier than a 125 m-scale displacement to 0.3 % precision. ``residual_cv=false`` is the reference output.
-
-``last_step`` (project's choice: 1 in conf/data/sumo.yaml; the reference's layout is ``last_step = d_s``):
-the frames between the last two history points. The history is frames ``t - last_step - k d_s``
-(k = 0 .. T_h' - 2, oldest first) and ``t``, so with ``last_step = 1`` the constant-velocity base is the
-velocity over the last 0.1 s, the same as frozen time's, instead of the mean over the last ``d_s``
-frames (which lags a braking vehicle's speed by ``d_s / 2`` frames). :func:`history_offsets` is the
-layout, used by the data module and the closed loop's predictor alike.
-
-Partial histories: a history point that was not observed is NaN (a vehicle that appeared less than
-``t_h`` frames ago; observed points are contiguous up to now, and the last two are always observed).
-The model pads it with the earliest observed position (so the padding adds no motion) and, with
-``history_mask`` (project's choice, on in conf/model/cslstm.yaml), gives the encoder a 0/1 observed flag
-per point beside the positions. The padding lives here only, so training batches and the closed loop's
-inputs (both NaN where unobserved) are padded the same way.
-
-``velocity_input`` (project's choice, on in conf/model/cslstm.yaml; off here and in the reference): the
-encoder's input embedding also sees each history step's displacement (the first step repeats the
-second's), scaled by ``velocity_scale``. Positions relative to now span ~70 m while a braking vehicle's
-speed changes by a few per cent per step; the network gets that signal directly instead of having to
-difference positions itself (tests/bench and the README's table show what it buys). The TorchScript
-interface does not change: the model differences its own inputs (the last displacement, ``last_step``
-frames long, is scaled to ``d_s`` frames like the others).
+Project choices, each a switch back to the reference (why: docs/training.md, Choices beyond the
+reference): ``residual_cv`` (the decoder's means are offsets from the constant-velocity extrapolation of
+the target's last two history points); ``last_step`` (the frames between the last two history points;
+:func:`history_offsets` is the layout, used by the data module and the closed loop's predictor alike);
+partial histories (an unobserved history point is NaN; the model pads it with the earliest observed
+position, :meth:`CSLSTM.fill_history`, and with ``history_mask`` flags it to the encoder); and
+``velocity_input`` (the input embedding also sees each history step's displacement, scaled by
+``velocity_scale``; the TorchScript interface is unchanged, the model differences its own inputs).
 """
 
 from __future__ import annotations

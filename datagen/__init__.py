@@ -1,4 +1,4 @@
-"""SUMO highway traffic recorded as NGSIM-style tensors: the pipeline's first stage (README, 1.).
+"""SUMO highway traffic recorded as NGSIM-style tensors: the pipeline's first stage (docs/data.md).
 
 ``record.py`` is the Hydra entry; :mod:`datagen.job` checks the config and runs the flows in parallel;
 :mod:`datagen.scenario` builds what SUMO runs (network, routes, command line, start) and

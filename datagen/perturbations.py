@@ -11,7 +11,7 @@ Each vehicle draws from its own generator, seeded by ``(seed, crc32 of its SUMO 
 ``SeedSequence``; Python's ``hash`` of a string is salted per process), three numbers for every second
 it is on the road whether it slows down or not. A vehicle's slow-downs therefore depend only on the seed,
 its id and its time on the road, never on which other vehicles exist: the same vehicle gets the same
-schedule under every closed-loop policy as long as it lives (README, Closed loop), and runs are
+schedule under every closed-loop policy as long as it lives (docs/evaluation.md), and runs are
 reproducible.
 """
 

@@ -1,7 +1,7 @@
 """python datagen/record.py [duration=1000] [flows=[light,dense]] [seed=42] [out_dir=data/sumo]
                          [format=npz|mat] [workers=2] [gui=true]
 
-Simulate the highway flows in SUMO and record them as NGSIM-style tensors (README, 1.; the job is
+Simulate the highway flows in SUMO and record them as NGSIM-style tensors (docs/data.md; the job is
 :func:`datagen.job.record`, its config ``conf/record.yaml``). Bad input: one line on stderr, exit 1.
 """
 

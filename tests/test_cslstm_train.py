@@ -342,7 +342,7 @@ def test_train_exports_a_sidecar_with_test_metrics(tmp_path, synth):
             and max(m["base_rate"]) == m["majority_accuracy"]
         )
     assert len(res["nll"]["cslstm_most_likely"]) == 5
-    from cslstm.analysis import run as analyse  # the README's error analysis on the same export and split
+    from cslstm.analysis import run as analyse  # docs/training.md error analysis, same export and split
 
     a = analyse(
         compose_config(

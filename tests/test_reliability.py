@@ -1,4 +1,4 @@
-"""Output folders that can be trusted after kills, reruns and concurrent runs (README, Output folders):
+"""Output folders that can be trusted after kills, reruns and concurrent runs (docs/reliability.md, Output folders):
 workers end with their leader, one run per evaluation folder, resume, run identity in every episode file,
 the recorder's folder handling and staging, and bad values refused in one line."""
 

@@ -1,4 +1,4 @@
-# What sumo-gui shows with gui=true (controller/loop/gui.py; README, Closed loop): its playback, the view
+# What sumo-gui shows with gui=true (controller/loop/gui.py; docs/evaluation.md, Watching an episode): its playback, the view
 # that follows the ego, and the colours of what the controller predicted and planned. Display settings,
 # not the paper's.
 _target_: controller.loop.gui.GuiParams

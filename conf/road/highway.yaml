@@ -1,4 +1,4 @@
-# Straight 3-lane highway (paper, Simulation; the coordinates: README and datagen/road.py).
+# Straight 3-lane highway (paper, Simulation; the coordinates: docs/data.md and datagen/road.py).
 # Lane 0 is the rightmost; centers at y = -8.0, -4.8, -1.6 m; road edges y_min = -9.6, y_max = 0 (paper, Constraints).
 _target_: datagen.road.Road
 n_lanes: 3

@@ -1,5 +1,5 @@
 # A car just ahead in a neighbour lane, slower than the ego, changes into the ego's lane with a short gap,
-# with SUMO's normal lateral motion (sumo.lanechange_duration); README, Scenarios.
+# with SUMO's normal lateral motion (sumo.lanechange_duration); docs/scenarios.md.
 _target_: controller.loop.scenarios.CutIn
 name: cut_in
 start_s: 8.0         # s after the policy takes over: the car is inserted

@@ -1,4 +1,4 @@
-# The ego's leader eases off for a second, then brakes hard to a much lower speed; README, Scenarios.
+# The ego's leader eases off for a second, then brakes hard to a much lower speed; docs/scenarios.md.
 _target_: controller.loop.scenarios.LeaderBrake
 name: leader_brake
 start_s: 8.0            # s after the policy takes over: the leader is chosen (SUMO's) or inserted

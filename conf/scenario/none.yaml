@@ -1,2 +1,2 @@
-# No scripted event: the evaluation's traffic as it is (the default; README, Scenarios).
+# No scripted event: the evaluation's traffic as it is (the default; docs/scenarios.md).
 name: none

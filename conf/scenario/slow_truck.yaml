@@ -1,5 +1,5 @@
 # A slow heavy vehicle ahead in the ego's lane, the neighbour lanes busy with cars around the ego, so the
-# gap the ego changes into matters; README, Scenarios. Event time: the truck's insertion, inside the
+# gap the ego changes into matters; docs/scenarios.md. Event time: the truck's insertion, inside the
 # perception range (it is perceived from that step on); it is inserted at the ego's speed and slows down.
 _target_: controller.loop.scenarios.SlowTruck
 name: slow_truck

@@ -6,4 +6,4 @@ seeds: [1001]          # evaluation seeds, separate from the recording seeds (42
 scenarios: null       # the one scenario= chooses (conf/suite/scenarios.yaml: every one)
 duration: 120.0        # s of ego driving per episode
 out_dir: results/default
-figures_dir: null      # suite=full copies the README's table and plots to controller/figures
+figures_dir: null      # suite=full copies its tables and plots to controller/figures

@@ -1,5 +1,5 @@
 # @package _global_
-# Scenarios where prediction matters (README, Scenarios): each scripted event over five seeds of the
+# Scenarios where prediction matters (docs/scenarios.md): each scripted event over five seeds of the
 # medium flow, 45 s of ego driving per episode (the event starts 8 s after the take-over), every policy
 # on identical traffic; 15 episodes, a few minutes per policy on two cores.
 defaults:
