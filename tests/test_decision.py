@@ -198,3 +198,85 @@ def test_highs_prints_nothing():
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert res.returncode == 0, res.stderr[-2000:]
     assert res.stdout == "" and "HiGHS" not in res.stderr, (res.stdout, res.stderr)
+
+
+def delayed(params, lane, gap, v, arrive_k, vid=7, length=5.0):
+    """A leader whose rear bumper is ``gap`` ahead of the ego's (going on at V0) from step ``arrive_k`` on,
+    absent before (a predicted cut-in: its footprint reaches the lane at that step)."""
+    scene = leader(params, lane, gap, v, length)
+    scene.leader_pos[:arrive_k] = np.nan
+    scene.leader_id = np.where(np.arange(params.T + 1) < arrive_k, -1, vid)
+    return scene
+
+
+def step0_considered(params):
+    """The gate on the leader's gap now only (``leader_pos[0]``), as a reading that ignores the horizon."""
+
+    def considered(ego_state, scene):
+        if scene.leader_pos is None or not np.isfinite(scene.leader_pos[0]):
+            return False
+        return bool(scene.leader_pos[0] - scene.leader_length - ego_state.s < params.ds_ref)
+
+    return considered
+
+
+def test_a_leader_predicted_to_cut_in_2_s_ahead_makes_the_ego_consider_a_change_now(params):
+    decider = LaneChangeDecision(params, ROAD)
+    # absent at k < 20 (2 s), then 15 m ahead at the ego's speed: the ego's lane is blocked from 2 s on
+    scenes = {1: delayed(params, 1, 15.0, V0, arrive_k=20)}
+    d = decider.decide(ego(), 1, scenes)
+    assert d.considered and d.costs[0] > params.J_th
+    assert {-1, 1} <= set(d.plans) and d.l_sw != 0 and not d.fallback
+    check_plans(d, scenes, params)
+    # the same scene under the step-0 gate: never considered, the ego trails the cut-in
+    old = LaneChangeDecision(params, ROAD)
+    old.considered = step0_considered(params)
+    assert not old.decide(ego(), 1, scenes).considered
+
+
+def test_the_gate_now_is_the_papers_and_a_closing_leader_counts_within_the_horizon(decider, params):
+    near = decider.decide(ego(), 1, {1: leader(params, 1, 30.0, V0)})  # within ds_ref now: considered
+    assert near.considered
+    far = decider.decide(ego(), 1, {1: leader(params, 1, 80.0, V0)})  # beyond ds_ref all along: not
+    assert not far.considered and set(far.plans) == {0}
+    # 80 m ahead but 10 m/s slower: 30 m ahead of the ego going on at V0 after 5 s
+    assert decider.decide(ego(), 1, {1: leader(params, 1, 80.0, V0 - 10.0)}).considered
+
+
+def test_a_vehicle_predicted_to_enter_the_target_lane_beside_the_ego_makes_it_inadmissible(decider, params):
+    # 5 m beside the ego's free motion from k = 20 on (below d_safe), absent before: the step-0 check
+    # saw an empty lane; the check where it enters does not
+    scene = delayed(params, 2, 5.0, V0, arrive_k=20)
+    assert not np.isfinite(scene.leader_pos[0]) and not decider.admissible(ego(), scene)
+    scene.leader_pos[:20] = S0 + 60.0 + 5.0 + V0 * t_axis(params)[:20]  # another car, far ahead, before it
+    scene.leader_id = np.where(np.arange(params.T + 1) < 20, 3, 7)
+    assert not decider.admissible(ego(), scene)
+    assert decider.admissible(ego(), delayed(params, 2, 20.0, V0, arrive_k=20))  # 20 m > d_safe
+    follower = with_follower(params, LaneScene(2), 20.0, V0)  # 20 m behind now: the paper's check passes
+    assert decider.admissible(ego(), follower)
+    follower.follower_pos[:10] = np.nan  # the same follower entering at k = 10: still 20 m behind
+    assert decider.admissible(ego(), follower)
+    assert not decider.admissible(ego(), with_follower(params, LaneScene(2), 10.0, V0))
+
+
+def test_the_fallback_says_why(params):
+    decider = LaneChangeDecision(params, ROAD)
+    # a car cutting in 5 m ahead at 1 s: braking cannot open 2b by then; the neighbours are free
+    scenes = {1: delayed(params, 1, 5.0, V0, arrive_k=10)}
+    assert not decider.lp.solve(ego(), scenes[1], current=True).feasible
+    d = decider.decide(ego(), 1, scenes)
+    assert d.considered and not d.fallback and d.fallback_reason == "" and d.l_sw != 0
+    old = LaneChangeDecision(params, ROAD)
+    old.considered = step0_considered(params)  # the step-0 gate never looks at the neighbours
+    d = old.decide(ego(), 1, scenes)
+    assert d.fallback and d.fallback_reason == "not_considered" and set(d.plans) == {0}
+    # near leaders everywhere: no neighbour meets d_safe
+    near = {ln: with_follower(params, leader(params, ln, 6.0, 15.0), 6.0, 25.0) for ln in range(3)}
+    d = decider.decide(ego(), 1, near)
+    assert d.fallback and d.fallback_reason == "no_admissible_lane"
+    # neighbours admissible now (16 m > d_safe) but 20 m/s slower: no braking keeps 2b
+    fast = EgoLongState(S0, 30.0)
+    blocked = {1: leader(params, 1, 10.5, 15.0), 0: leader(params, 0, 16.0, 10.0), 2: leader(params, 2, 16.0, 10.0)}
+    d = decider.decide(fast, 1, blocked)
+    assert d.fallback and d.fallback_reason == "lp_infeasible" and {-1, 1} <= set(d.plans)
+    assert not any(plan.feasible for plan in d.plans.values())

@@ -45,6 +45,7 @@ class StepInfo:
     target_lane: int = -1
     control_fallback: bool = False
     decision_fallback: bool = False
+    decision_fallback_reason: str = ""  # why the decision fell back (decision.FALLBACK_REASONS), "" if not
     prediction_fallbacks: int = 0
     delta: float = math.nan
     aborted: bool = False  # a lane change given up this step (the target lane's follower closing in)
@@ -209,6 +210,8 @@ class MPCDriver:
                 leader_length=0.0,  # the envelope holds rear bumpers
                 follower_pos=follower,
                 follower_speed=e.follower_speed if follower is not None else None,
+                leader_id=e.leader_id,
+                follower_id=e.follower_id if follower is not None else None,
             )
         return scenes
 
@@ -228,6 +231,7 @@ class MPCDriver:
             )
             d = self.decision.decide(ego_long, lane, scenes)
             info.l_sw, info.costs, info.decision_fallback = d.l_sw, d.costs, d.fallback
+            info.decision_fallback_reason = d.fallback_reason
             if d.l_sw != 0:
                 self.lane_change_from = lane
                 self.target_lane = lane + d.l_sw

@@ -34,9 +34,13 @@ The follower in the current lane is ignored entirely (cost and constraint: paper
 stays in its current lane, the following vehicle should be ignored").
 
 Lane selection (paper, Optimal Lane Selection, Algorithm 1): a change is *considered* only when the
-current leader's gap is below ``ds_ref``; then, if ``J_c > J_th``, the neighbour lanes that exist on the
-road and whose leader and follower are both farther than ``d_safe = 3b`` now are evaluated and
-compared with the factor ``(1 + k_p)``.
+current lane's leader constrains the ego within the horizon (:meth:`LaneChangeDecision.considered`: its
+predicted gap to the ego going on at its current speed falls below ``ds_ref`` at some step); then, if
+``J_c > J_th``, the neighbour lanes that exist on the road and whose leader and follower are both
+farther than ``d_safe = 3b`` when they become the lane's leader or follower in the prediction
+(:meth:`LaneChangeDecision.admissible`; now, for a vehicle there now) are evaluated and compared with
+the factor ``(1 + k_p)``. When the chosen lane has no finite plan the decision falls back (keep the
+lane, brake) and says why (:data:`FALLBACK_REASONS`).
 """
 
 from __future__ import annotations
@@ -56,6 +60,18 @@ log = logging.getLogger(__name__)
 
 RIGHT = -LEFT
 KEEP = 0
+
+NOT_CONSIDERED = "not_considered"
+"""Fallback reason: the kept lane has no finite plan and a change was not considered (its leader does not
+constrain the ego within ``ds_ref`` over the horizon), so no neighbour lane was evaluated."""
+NO_ADMISSIBLE_LANE = "no_admissible_lane"
+"""Fallback reason: a change was considered but no neighbour lane exists on the road or meets the
+``d_safe`` condition, so no lane was left to evaluate."""
+LP_INFEASIBLE = "lp_infeasible"
+"""Fallback reason: a change was considered and the admissible neighbour lanes were evaluated, but none
+of their LPs (nor the kept lane's) has a finite plan (infeasible hard constraints, or a solver error)."""
+FALLBACK_REASONS = (NOT_CONSIDERED, NO_ADMISSIBLE_LANE, LP_INFEASIBLE)
+"""Why :meth:`LaneChangeDecision.decide` fell back (:attr:`Decision.fallback_reason`)."""
 
 
 @dataclass(frozen=True)
@@ -117,7 +133,10 @@ class LaneScene:
     a step = no such vehicle at that step (a predicted lane envelope: a vehicle that arrives in or leaves
     the lane during the horizon), its gap term and gap bound are then idle there.
     ``follower_speed`` (``(T + 1,)``) feeds ``ds_d,f = d0 + t_h v_f``; when missing it is taken from the
-    finite differences of ``follower_pos``.
+    finite differences of ``follower_pos``. ``leader_id`` / ``follower_id`` (optional) say which vehicle
+    the envelope is at each step, so that the admissibility check sees a nearer vehicle that replaces
+    another one mid-horizon; without them a vehicle is taken to enter where the envelope starts after
+    NaN steps.
     """
 
     lane: int
@@ -126,6 +145,8 @@ class LaneScene:
     follower_pos: np.ndarray | None = None
     follower_speed: np.ndarray | None = None
     follower_length: float = 5.0
+    leader_id: np.ndarray | None = None  # (T + 1,) which vehicle is the leader at each step (-1: none)
+    follower_id: np.ndarray | None = None  # (T + 1,) likewise for the follower
 
 
 @dataclass
@@ -164,8 +185,10 @@ class Decision:
     lane's plan, reported but not applied: the closed loop's inputs are the NMPC's
     (:mod:`controller.mpc.control`), which the decision only hands its target lane;
     ``costs``: J per l_sw in {-1, 0, +1}, inf where infeasible / absent / not evaluated;
-    ``considered``: the current leader is within ds_ref; ``fallback``: no finite plan for the kept lane
-    (or a solver error), ``u_d`` is then the safe ``a_min`` brake.
+    ``considered``: the current leader constrains the ego within the horizon
+    (:meth:`LaneChangeDecision.considered`); ``fallback``: no finite plan for the kept lane (or a solver
+    error), ``u_d`` is then the safe ``a_min`` brake, and ``fallback_reason`` says why (one of
+    :data:`FALLBACK_REASONS`; ``""`` without a fallback).
     """
 
     l_sw: int
@@ -175,6 +198,7 @@ class Decision:
     fallback: bool
     solve_ms: float
     plans: dict[int, LanePlan] = field(default_factory=dict)
+    fallback_reason: str = ""
 
 
 # ----------------------------------------------------------------------------- pure maths
@@ -525,6 +549,19 @@ def _void(bound: np.ndarray, free: float) -> np.ndarray:
     return np.where(np.isnan(bound), free, bound)
 
 
+def entry_steps(pos: np.ndarray | None, ids: np.ndarray | None, T: int) -> np.ndarray:
+    """Boolean ``(T + 1,)``: the steps at which a vehicle becomes the envelope's (the first step of each
+    run of steps with a vehicle and, with ``ids``, each step where another vehicle takes over)."""
+    if pos is None:
+        return np.zeros(T + 1, dtype=bool)
+    here = np.isfinite(_horizon(pos, T))
+    new = here & ~np.r_[False, here[:-1]]
+    if ids is not None:
+        vid = np.asarray(ids).reshape(-1)[: T + 1]
+        new |= here & np.r_[False, vid[1:] != vid[:-1]]
+    return new
+
+
 def _horizon(a: np.ndarray, T: int) -> np.ndarray:
     a = np.asarray(a, dtype=float).reshape(-1)
     if a.size < T + 1:
@@ -544,24 +581,51 @@ class LaneChangeDecision:
         self.lp = LaneLP(params)
         self.n_fallbacks = 0
 
+    def free_gaps(self, ego: EgoLongState, scene: LaneScene) -> tuple[np.ndarray, np.ndarray]:
+        """The predicted gaps ``ds(l)`` to the leader and ``ds_f(l)`` to the follower envelope over
+        ``l = 0..T`` with the ego going on at its current speed, ``s(l) = s + v l T_s`` (the paper's model,
+        eq. s(k+1), with a = 0: the ego's free motion, before any decision); NaN where no vehicle is."""
+        n = self.params.T + 1
+        s = ego.s + ego.v * self.params.T_s * np.arange(n)
+        lead = np.full(n, np.nan) if scene.leader_pos is None else _horizon(scene.leader_pos, self.params.T)
+        foll = np.full(n, np.nan) if scene.follower_pos is None else _horizon(scene.follower_pos, self.params.T)
+        return leader_gap(s, lead, scene.leader_length), follower_gap(s, foll, self.params.b)
+
     def admissible(self, ego: EgoLongState, scene: LaneScene | None) -> bool:
-        """Target-lane safety condition: its leader and follower both farther than d_safe now."""
+        """Target-lane safety condition (paper, Optimal Lane Selection): its leader and follower both
+        farther than ``d_safe = 3b``.
+
+        The paper checks the gaps once, now, "considering that the surrounding vehicles maintain a stable
+        speed". With predicted envelopes the same check is made for every vehicle at the step it becomes
+        the lane's leader or follower in the prediction (:func:`entry_steps`): now for a vehicle that is
+        there now (the paper's check exactly), later for one predicted to change into the lane, each
+        against the ego going on at its current speed (:meth:`free_gaps`), as the paper's constant-speed
+        premise has it. How a gap evolves after that step is the lane LP's business: its hard constraints
+        ``ds > 2b``, ``ds_f > 2b`` (paper, Constraints) over the whole horizon give ``J = +inf`` to a lane
+        whose gaps the ego cannot keep."""
         if scene is None:
             return True
-        if scene.leader_pos is not None:
-            if leader_gap(ego.s, np.asarray(scene.leader_pos)[0], scene.leader_length) <= self.params.d_safe:
-                return False
-        if scene.follower_pos is not None:
-            if follower_gap(ego.s, np.asarray(scene.follower_pos)[0], self.params.b) <= self.params.d_safe:
-                return False
-        return True
+        ds, ds_f = self.free_gaps(ego, scene)
+        lead_in = entry_steps(scene.leader_pos, scene.leader_id, self.params.T)
+        foll_in = entry_steps(scene.follower_pos, scene.follower_id, self.params.T)
+        return not (np.any(ds[lead_in] <= self.params.d_safe) or np.any(ds_f[foll_in] <= self.params.d_safe))
 
     def considered(self, ego: EgoLongState, scene: LaneScene) -> bool:
-        """A change is considered only when the current leader is closer than ds_ref."""
+        """Whether the current lane's leader constrains the ego, so that a change is considered (paper,
+        Lane-change Decision: "the distance to the lead vehicle in the current lane is less than
+        reference following distance ds_ref").
+
+        The leader enters the lane cost through ``m1(l) = max(0, (ds_d(l) - ds(l)) / ds_ref)`` at every
+        step ``l`` of the horizon (paper, eq. "cost function in MLACC"), and ``ds_ref`` is the distance
+        below which the paper takes it to constrain the ego. Over the horizon: the leader constrains the
+        ego when its predicted gap ``ds(l)`` to the ego going on at its current speed (:meth:`free_gaps`)
+        falls below ``ds_ref`` at some step ``l = 0..T``. At ``l = 0`` this is the paper's condition; a
+        leader predicted to arrive later (a vehicle cutting in, a slower leader the ego closes in on)
+        makes the ego consider a change now instead of trailing it until it is near."""
         if scene.leader_pos is None:
             return False
-        gap = leader_gap(ego.s, np.asarray(scene.leader_pos)[0], scene.leader_length)
-        return bool(gap < self.params.ds_ref)
+        ds, _ = self.free_gaps(ego, scene)
+        return bool(np.any(ds < self.params.ds_ref))
 
     def _plan(self, ego: EgoLongState, scene: LaneScene, current: bool) -> LanePlan:
         try:
@@ -593,11 +657,19 @@ class LaneChangeDecision:
         l_sw = select_lane(costs[KEEP], costs[RIGHT], costs[LEFT], p) if need_neighbours else KEEP
         chosen = plans.get(l_sw)
         fallback = chosen is None or not chosen.feasible or not math.isfinite(chosen.u_d)
+        reason = ""
         if fallback:
             self.n_fallbacks += 1
             l_sw, u_d = KEEP, p.a_min
+            if not considered:
+                reason = NOT_CONSIDERED
+            elif not any(k in plans for k in (RIGHT, LEFT)):
+                reason = NO_ADMISSIBLE_LANE
+            else:
+                reason = LP_INFEASIBLE
             log.info(
-                "decision fallback: no finite plan (statuses %s); keep lane, brake",
+                "decision fallback (%s): no finite plan (statuses %s); keep lane, brake",
+                reason,
                 {k: v.status for k, v in plans.items()},
             )
         else:
@@ -610,4 +682,5 @@ class LaneChangeDecision:
             fallback=fallback,
             solve_ms=(time.perf_counter() - t0) * 1e3,
             plans=plans,
+            fallback_reason=reason,
         )
