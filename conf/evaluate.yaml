@@ -52,7 +52,7 @@ episode:            # set per job by the sweeper below (one job = one scenario, 
 reaction:           # when the ego starts reacting to a scenario's event (results: reaction_time_s; README, Scenarios)
   _target_: controller.loop.params.ReactionParams
   brake_mps2: -1.0  # m/s^2: a commanded acceleration below this is a reaction (braking)
-  before_s: 3.0     # s before the event's reference (the cut-in's line crossing, the brake onset) a reaction is looked for
+  before_s: 3.0     # s before the event's onset (the cut-in's first lateral motion, the brake onset) a reaction is looked for
   after_s: 6.0      # s after it
 
 ego:
@@ -99,6 +99,8 @@ loop:
   score_horizons_frames: [10, 20, 30, 40, 50]   # the predictor's error inside the loop, 1..5 s ahead (results: prediction_rmse_{,lon_,lat_}*)
   hard_brake_mps2: 3.0              # m/s^2: decelerations beyond this count as hard brakes (hard_brakes, imposed_hard_brakes)
   lane_change_rear_window_s: 3.0    # s: the new follower after each ego lane change (rear_min_*_after_lc_*)
+  phantom_brake_mps2: 2.0           # m/s^2: the ego commanding at least this deceleration ... (phantom_brakes)
+  phantom_horizon_s: 3.0            # s: ... while no real vehicle in its lane or target lane comes within 2b this far ahead
 
 report:             # paired statistics of the policies on identical traffic (results.json "paired", README 3.)
   _target_: controller.experiment.paired.PairedParams

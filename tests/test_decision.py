@@ -276,7 +276,11 @@ def test_the_fallback_says_why(params):
     assert d.fallback and d.fallback_reason == "no_admissible_lane"
     # neighbours admissible now (16 m > d_safe) but 20 m/s slower: no braking keeps 2b
     fast = EgoLongState(S0, 30.0)
-    blocked = {1: leader(params, 1, 10.5, 15.0), 0: leader(params, 0, 16.0, 10.0), 2: leader(params, 2, 16.0, 10.0)}
+    blocked = {
+        1: leader(params, 1, 10.5, 15.0),
+        0: leader(params, 0, 16.0, 10.0),
+        2: leader(params, 2, 16.0, 10.0),
+    }
     d = decider.decide(fast, 1, blocked)
     assert d.fallback and d.fallback_reason == "lp_infeasible" and {-1, 1} <= set(d.plans)
     assert not any(plan.feasible for plan in d.plans.values())

@@ -104,8 +104,10 @@ def test_cut_in_vehicle_crosses_into_the_egos_lane_with_sumos_lateral_motion():
     cfg = compose_config("evaluate", ["scenario=cut_in", "duration=20"])
     summary, trace, road = _episode(cfg, "cut_in", "sumo", 20.0)
     ev = _events(summary)
-    assert {"inserted", "lane change", "crossed"} <= set(ev), summary["events"]
+    assert {"inserted", "lane change", "drift", "crossed"} <= set(ev), summary["events"]
     t_change, t_cross = ev["lane change"]["t_s"], ev["crossed"]["t_s"]
+    # the reaction's onset: its first lateral motion, after the request and before the crossing
+    assert t_change < ev["drift"]["t_s"] < t_cross and summary["event_onset_s"] == ev["drift"]["t_s"]
     ego_lane = int(trace.loc[np.isclose(trace["t"], t_change), "lane"].iloc[0])
     assert ev["lane change"]["to_lane"] == ego_lane and abs(ev["inserted"]["lane"] - ego_lane) == 1
     # SUMO moves it over lanechange.duration (3 s): its center reaches the line about half-way, not at once
@@ -213,12 +215,12 @@ def test_the_mpc_with_lateral_prediction_brakes_before_the_cut_in_crosses_the_li
     assert cfg.prediction.occupancy == "predicted"
     summary, trace, _ = _episode(cfg, "cut_in", "frozen_time", 20.0)
     t_cross = _events(summary)["crossed"]["t_s"]
-    assert summary["reaction_counted"] == 1 and summary["reaction_time_s"] < 0, summary["events"]
+    assert summary["reaction_counted"] == 1 and summary["reaction_to_crossing_s"] < 0, summary["events"]
     braking = trace.loc[trace["accel"] < cfg.reaction.brake_mps2, "t"]
     assert len(braking) and braking.iloc[0] < t_cross
     assert summary["collisions"] == 0
     # the paper's occupancy (each vehicle a point in its current lane): no reaction before the crossing
     paper = compose_config("evaluate", ["scenario=cut_in", "duration=20", "control.scheme=rti", "prediction=paper"])
     late, _, _ = _episode(paper, "cut_in", "frozen_time", 20.0)
-    assert late["reaction_time_s"] >= 0 > summary["reaction_time_s"]
+    assert late["reaction_to_crossing_s"] >= 0 > summary["reaction_to_crossing_s"]
     assert late["min_gap_m"] < summary["min_gap_m"]

@@ -42,11 +42,30 @@ SUMMARY_KEYS = (
     "gap_violation_s",
     "cut_in_gap_violation_s",
     "solver_fallbacks",
+    "decision_fallbacks",
+    "decision_fallbacks_not_considered",
+    "decision_fallbacks_no_admissible_lane",
+    "decision_fallbacks_lp_infeasible",
+    "phantom_brakes",
+    "envelope_exceedance_1s",
+    "envelope_exceedance_2s",
+    "envelope_exceedance_3s",
+    "envelope_exceedance_4s",
+    "envelope_exceedance_5s",
     "prediction_fallbacks",
     "step_ms_median",
     "step_ms_p99",
     "realtime_factor",
 )
+
+COUNT_KEYS = (
+    "decision_fallbacks",
+    "decision_fallbacks_not_considered",
+    "decision_fallbacks_no_admissible_lane",
+    "decision_fallbacks_lp_infeasible",
+    "phantom_brakes",
+)
+"""Per-episode counts a policy's summary totals over its episodes (README, Closed loop)."""
 
 SAFETY_POOLING = {
     "rear_min_gap_m": min,
@@ -67,8 +86,8 @@ EVENT_POOLING = {
     "reaction_none": sum,
     "event_missed": sum,
 }
-"""How a policy's summary pools a scenario's event keys (README, Scenarios); ``reaction_time_s`` is the
-median over the episodes' counted events."""
+"""How a policy's summary pools a scenario's event keys (README, Scenarios); ``reaction_time_s`` and
+``reaction_to_crossing_s`` are the medians over the episodes' counted events."""
 
 
 def _load_episodes(out_dir: Path, run: RunIdentity | None) -> tuple[dict[str, dict], list[str]]:
@@ -139,6 +158,16 @@ def summarize_policy(episodes: list[dict], traces: pd.DataFrame, policy: str) ->
     rmse_keys = {
         k for d in done for k in d if k.startswith(("prediction_rmse_", "baseline_prediction_rmse_"))
     }
+    for key in COUNT_KEYS:
+        vals = [int(d[key]) for d in done if key in d]
+        out[key] = int(sum(vals)) if vals else math.nan
+    for key in sorted({k for d in done for k in d if k.startswith("envelope_exceedance_")}):
+        n_key = key.replace("envelope_exceedance_", "envelope_samples_")
+        n = np.array([d.get(n_key, 0) for d in done], dtype=float)
+        r = np.array([_float(d.get(key, "nan")) for d in done])
+        ok = n > 0  # pooled over the episodes' samples
+        out[key] = float(np.sum(r[ok] * n[ok]) / np.sum(n[ok])) if ok.any() else math.nan
+        out[n_key] = int(n.sum())
     for key in sorted(rmse_keys):  # pooled over episodes
         n_key = score_samples_key(key)
         n = np.array([d.get(n_key, 0) for d in done], dtype=float)
@@ -190,9 +219,10 @@ def _pool_events(done: list[dict]) -> dict:
     for key, pool in EVENT_POOLING.items():
         vals = [_float(d[key]) for d in done if key in d and not math.isnan(_float(d[key]))]
         out[key] = (int(pool(vals)) if pool is sum else float(pool(vals))) if vals else math.nan
-    times = [_float(d["reaction_time_s"]) for d in done if "reaction_time_s" in d]
-    times = [t for t in times if math.isfinite(t)]
-    out["reaction_time_s"] = float(np.median(times)) if times else math.nan
+    for key in ("reaction_time_s", "reaction_to_crossing_s"):
+        times = [_float(d[key]) for d in done if key in d]
+        times = [t for t in times if math.isfinite(t)]
+        out[key] = float(np.median(times)) if times else math.nan
     return out
 
 
@@ -233,6 +263,7 @@ def scenario_table(sections: dict) -> str:
         ("hard_brake_max_mps2", "hardest brake m/s2", "{:.2f}"),
         ("lane_change_aborts", "LC aborts", "{}"),
         ("reaction_time_s", "reaction s", "{:+.1f}"),
+        ("reaction_to_crossing_s", "to crossing s", "{:+.1f}"),
         ("reaction_counted", "counted", "{}"),
         ("reaction_excluded", "excluded", "{}"),
         ("reaction_none", "no reaction", "{}"),
@@ -260,6 +291,7 @@ def safety_table(summary: dict) -> str:
         ("imposed_decel_max_mps2", "imposed decel m/s2", "{:.2f}"),
         ("imposed_hard_brakes", "imposed hard", "{}"),
         ("hard_brakes", "hard brakes", "{}"),
+        ("phantom_brakes", "phantom brakes", "{}"),
         ("time_headway_s_median", "headway s", "{:.2f}"),
         ("time_headway_s_p5", "headway p5 s", "{:.2f}"),
         ("lane_change_aborts", "LC aborts", "{}"),
@@ -291,6 +323,8 @@ def comparison_table(summary: dict) -> str:
         ("gap_violation_s", "gap<2b s", "{:.1f}"),
         ("cut_in_gap_violation_s", "cut-in s", "{:.1f}"),
         ("solver_fallbacks", "solver fb", "{}"),
+        ("decision_fallbacks", "decision fb", "{}"),
+        ("decision_fallbacks_not_considered", "fb not considered", "{}"),
         ("prediction_fallbacks", "pred fb", "{}"),
         ("prediction_rmse_1s_m", "pred 1 s m", "{:.2f}"),
         ("baseline_prediction_rmse_1s_m", "FT 1 s m", "{:.2f}"),

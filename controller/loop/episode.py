@@ -25,6 +25,7 @@ from controller.loop.gui import SumoGui
 from controller.loop.hooks import EpisodeHook, StepView
 from controller.loop.params import LoopParams, ReactionParams
 from controller.loop.perception import Perception, PerceptionParams
+from controller.loop.risk import EnvelopeExceedance, PhantomBrakes
 from controller.loop.scenarios import EgoPose, EventScript, Scenario
 from controller.loop.scoring import PredictionScoring
 from controller.loop.sumo_env import EGO_ID, LIBSUMO, SumoEpisode
@@ -204,17 +205,22 @@ def run_episode(
     setup: EpisodeSetup, hooks: Sequence[EpisodeHook] = (), gui: SumoGui | None = None
 ) -> tuple[dict, pd.DataFrame]:
     """Run one policy's episode to its end; returns (summary, per-step trace). The summary is the
-    trace's figures, the in-loop prediction score and, with a scenario, its event figures
+    trace's figures, the in-loop prediction score, the phantom brakes and the envelopes' exceedance
+    (:mod:`controller.loop.risk`) and, with a scenario, its event figures
     (:func:`controller.loop.events.event_summary`)."""
-    dt = setup.sumo.step_length
-    trace = TraceRecorder(setup.loop, dt, setup.road, setup.ego.length, setup.ego.width)
-    scoring = PredictionScoring(setup.loop.score_horizons_frames, dt)
-    with Episode(setup, (trace, scoring, *hooks), gui) as episode:
+    dt, loop = setup.sumo.step_length, setup.loop
+    trace = TraceRecorder(loop, dt, setup.road, setup.ego.length, setup.ego.width)
+    scoring = PredictionScoring(loop.score_horizons_frames, dt)
+    phantoms = PhantomBrakes(
+        setup.road, dt, setup.ego.length, loop.min_gap, loop.phantom_brake_mps2, loop.phantom_horizon_s
+    )
+    exceedance = EnvelopeExceedance(setup.road, loop.score_horizons_frames, dt)
+    with Episode(setup, (trace, scoring, phantoms, exceedance, *hooks), gui) as episode:
         episode.reset()
         while not episode.done:
             episode.step()
     frame = trace.frame()
-    out = trace.summary() | scoring.summary()
+    out = trace.summary() | scoring.summary() | phantoms.summary() | exceedance.summary()
     if episode.script is not None:
         out |= event_summary(frame, episode.script, setup.reaction)
     return out, frame

@@ -14,6 +14,7 @@ from controller.loop.scenarios import EventScript
 EVENT_KEYS = (
     "hard_brake_max_mps2",
     "reaction_time_s",
+    "reaction_to_crossing_s",
     "reaction_counted",
     "reaction_excluded",
     "reaction_none",
@@ -24,15 +25,25 @@ EVENT_KEYS = (
 
 def event_summary(trace: pd.DataFrame, script: EventScript, params: ReactionParams) -> dict:
     """The scenario's figures of one episode: the hardest ego braking, and when the ego started reacting
-    to the event (:func:`reaction_time`); ``events`` is the script's log, ``event_reference_s`` the
-    event's reference time (s since the take-over; NaN: the event did not happen, ``event_missed``)."""
+    to the event (:func:`reaction_time`): ``reaction_time_s`` from the event's onset
+    (:attr:`EventScript.reaction_onset_s`: the cut-in car's first lateral motion, the leader's brake
+    onset, the truck's insertion; ``event_onset_s``), with its status (``reaction_counted``,
+    ``_excluded``, ``_none``), and ``reaction_to_crossing_s`` from a cut-in car's line crossing (NaN
+    without a crossing, or where that reaction is not counted); ``events`` is the script's log,
+    ``event_reference_s`` the event's reference time (s since the take-over; NaN: the event did not
+    happen, ``event_missed``)."""
     accel = trace["accel"].to_numpy(float) if len(trace) else np.zeros(0)
     out = {"hard_brake_max_mps2": float(max(0.0, -np.min(accel))) if len(accel) else math.nan}
-    ref = script.reference_s
+    ref, onset, crossing = script.reference_s, script.reaction_onset_s, script.crossing_s
     out["event_reference_s"] = ref
+    out["event_onset_s"] = onset
     out["event_missed"] = int(math.isnan(ref))
-    status, rt = ("missed", math.nan) if math.isnan(ref) else reaction_time(trace, ref, params)
+    missed = math.isnan(ref) or math.isnan(onset)
+    status, rt = ("missed", math.nan) if missed else reaction_time(trace, onset, params)
     out["reaction_time_s"] = rt
+    out["reaction_to_crossing_s"] = (
+        math.nan if math.isnan(crossing) else reaction_time(trace, crossing, params)[1]
+    )
     out["reaction_counted"] = int(status == "counted")
     out["reaction_excluded"] = int(status == "excluded")
     out["reaction_none"] = int(status == "none")

@@ -16,6 +16,8 @@ class LoopParams:
     score_horizons_frames: tuple  # frames ahead at which the predictor's in-loop error is scored
     hard_brake_mps2: float  # m/s^2: a deceleration beyond this is a hard brake (ego's and imposed)
     lane_change_rear_window_s: float  # s after each ego lane change in which the new follower is watched
+    phantom_brake_mps2: float  # m/s^2 (> 0): a commanded deceleration of at least this is judged (phantom_brakes)
+    phantom_horizon_s: float  # s: a braking is a phantom when no real vehicle comes within 2b this far ahead
 
 
 @dataclass(frozen=True)
@@ -23,7 +25,7 @@ class ReactionParams:
     """conf/evaluate.yaml ``reaction``: when the ego starts reacting to a scripted event (README, Scenarios)."""
 
     brake_mps2: float  # m/s^2 (< 0): a commanded acceleration below this is a reaction (braking)
-    before_s: float  # s before the event's reference from which a reaction is looked for
+    before_s: float  # s before the event's onset (or a cut-in's crossing) from which a reaction is looked for
     after_s: float  # s after it until which a reaction is looked for
 
     def __post_init__(self) -> None:

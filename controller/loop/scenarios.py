@@ -7,12 +7,14 @@ the ego's pose. Every event is placed relative to the ego at a fixed time after 
 (``start_s``), so the same event meets every policy although the ego is elsewhere under each; the
 background traffic is the flow's and the seed's under every policy, and the scripted vehicles draw no
 random slow-downs. Each script keeps a log of what it did (:attr:`EventScript.log`) and the event's
-reference time (:attr:`EventScript.reference_s`), against which the ego's reaction is measured
-(:func:`controller.loop.episode.reaction_time`):
+reference time (:attr:`EventScript.reference_s`) and the onset of the motion the ego has to react to
+(:attr:`EventScript.reaction_onset_s`; the reference unless said otherwise), against which the ego's
+reaction is measured (:func:`controller.loop.events.reaction_time`):
 
 - :class:`CutIn`: a car inserted just ahead in a neighbour lane, somewhat slower than the ego, changes
   into the ego's lane once its rear is ``trigger_gap_m`` ahead of the ego's front bumper, with SUMO's
   normal lateral motion (``sumo.lanechange_duration``); reference: the step its center crosses the lane line;
+  reaction onset: its first lateral motion towards the ego's lane;
 - :class:`LeaderBrake`: the ego's leader (SUMO's, or one inserted where there is none) eases off for
   ``ease_s``, then brakes at ``brake_decel_mps2`` to ``brake_to_mps``; reference: the brake onset;
 - :class:`SlowTruck`: a slow truck inserted ahead in the ego's lane, inside the perception range, with
@@ -37,6 +39,9 @@ NO_SCENARIO = "none"
 """The scenario name of today's evaluation: no scripted event (``conf/scenario/none.yaml``)."""
 HOLD_LANE_S = 1.0e4
 """s: a TraCI lane-change request holds the vehicle in the target lane for the rest of the episode."""
+LATERAL_ONSET_M = 0.05
+"""m: a cut-in car whose center has moved this far towards the ego's lane since its lane change was
+requested has started its lateral motion (the cut-in's onset, :attr:`EventScript.reaction_onset_s`)."""
 
 
 @dataclass(frozen=True)
@@ -71,6 +76,18 @@ class EventScript:
         self.log: list[dict] = []
         self.reference_s = math.nan  # s since the take-over: the event's reference (README, Scenarios)
         self.onset_s = math.nan  # s: the first step at which anything of the event happens
+
+    @property
+    def reaction_onset_s(self) -> float:
+        """s since the take-over: the onset of the motion the ego has to react to, against which its
+        reaction time is measured (README, Scenarios): the event's reference unless a script says
+        otherwise (the cut-in car's first lateral motion)."""
+        return self.reference_s
+
+    @property
+    def crossing_s(self) -> float:
+        """s: the step a cut-in car's center crosses into the ego's lane (NaN: no such event)."""
+        return math.nan
 
     def step(self, env: SumoEpisode, ego: EgoPose) -> None:
         raise NotImplementedError
@@ -169,7 +186,18 @@ class _CutInScript(EventScript):
         self.vid: str | None = None
         self.lane = self.target = -1
         self.inserted_t = self.change_t = math.nan
+        self.change_y = math.nan  # m: its lateral position when its lane change was requested
+        self.drift_s = math.nan  # s: the first step it has moved towards the ego's lane
         self.done = False
+
+    @property
+    def reaction_onset_s(self) -> float:
+        """The car's first lateral motion towards the ego's lane (:data:`LATERAL_ONSET_M`)."""
+        return self.drift_s
+
+    @property
+    def crossing_s(self) -> float:
+        return self.reference_s
 
     def step(self, env: SumoEpisode, ego: EgoPose) -> None:
         s = self.scenario
@@ -185,8 +213,14 @@ class _CutInScript(EventScript):
         x, y, speed = env.vehicle_state(self.vid)
         if math.isnan(self.change_t):
             self._change_lane_when_close(env, ego, x, speed)
+            self.change_y = y
             return
-        if int(self.road.lane_of(y)) == self.target:  # its center is over the line
+        towards = math.copysign(1.0, self.target - self.lane)  # lane centers grow with the lane index
+        crossed = int(self.road.lane_of(y)) == self.target  # its center is over the line
+        if math.isnan(self.drift_s) and ((y - self.change_y) * towards > LATERAL_ONSET_M or crossed):
+            self.drift_s = ego.t
+            self.note(ego.t, "drift", vehicle=self.vid, after_s=ego.t - self.change_t)
+        if crossed:
             self.reference_s = ego.t
             self.note(
                 ego.t, "crossed", vehicle=self.vid, gap_m=x - s.length - ego.x, after_s=ego.t - self.change_t

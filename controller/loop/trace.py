@@ -18,6 +18,7 @@ from controller.loop.hooks import EpisodeHook, StepView
 from controller.loop.params import LoopParams
 from controller.loop.perception import Neighbour
 from controller.loop.sumo_env import SumoEpisode, rectangles_overlap
+from controller.mpc.decision import FALLBACK_REASONS
 from datagen.road import Road
 
 
@@ -93,6 +94,7 @@ class TraceRecorder(EpisodeHook):
                 "J_left": info.costs.get(1, math.nan),
                 "control_fallback": info.control_fallback,
                 "decision_fallback": info.decision_fallback,
+                "decision_fallback_reason": info.decision_fallback_reason,
                 "prediction_fallbacks": info.prediction_fallbacks,
                 "step_ms": view.step_ms,
             }
@@ -140,12 +142,27 @@ def summarize(trace: pd.DataFrame, dt: float, loop: LoopParams, wall_s: float) -
         "gap_violation_s": float(np.count_nonzero(viol & ~cut) * dt),
         "cut_in_gap_violation_s": float(np.count_nonzero(viol & cut) * dt),
         "solver_fallbacks": int(trace["control_fallback"].sum() + trace["decision_fallback"].sum()),
+        **decision_fallbacks(trace),
         "prediction_fallbacks": int(trace["prediction_fallbacks"].sum()),
         "step_ms_median": float(trace["step_ms"].median()) if n else math.nan,
         "step_ms_p99": float(trace["step_ms"].quantile(0.99)) if n else math.nan,
         "realtime_factor": duration / wall_s if wall_s > 0 else math.nan,
         "duration_s": duration,
     }
+
+
+def decision_fallbacks(trace: pd.DataFrame) -> dict:
+    """``decision_fallbacks`` (steps at which the decision fell back: keep the lane, brake) and
+    ``decision_fallbacks_<reason>`` per reason of :data:`controller.mpc.decision.FALLBACK_REASONS`
+    (the trace's ``decision_fallback_reason``)."""
+    if not len(trace):
+        return {"decision_fallbacks": 0} | {f"decision_fallbacks_{r}": 0 for r in FALLBACK_REASONS}
+    fell = trace["decision_fallback"].to_numpy(bool)
+    reason = trace["decision_fallback_reason"].fillna("").astype(str).to_numpy()
+    out = {"decision_fallbacks": int(np.count_nonzero(fell))}
+    for r in FALLBACK_REASONS:
+        out[f"decision_fallbacks_{r}"] = int(np.count_nonzero(fell & (reason == r)))
+    return out
 
 
 def spells(flags: np.ndarray) -> int:
