@@ -107,7 +107,7 @@ def test_cut_in_vehicle_crosses_into_the_egos_lane_with_sumos_lateral_motion():
     assert {"inserted", "lane change", "drift", "crossed"} <= set(ev), summary["events"]
     t_change, t_cross = ev["lane change"]["t_s"], ev["crossed"]["t_s"]
     # the reaction's onset: its first lateral motion, after the request and before the crossing
-    assert t_change < ev["drift"]["t_s"] < t_cross and summary["event_onset_s"] == ev["drift"]["t_s"]
+    assert t_change < ev["drift"]["t_s"] < t_cross and summary["event_onset_s"] == pytest.approx(ev["drift"]["t_s"])
     ego_lane = int(trace.loc[np.isclose(trace["t"], t_change), "lane"].iloc[0])
     assert ev["lane change"]["to_lane"] == ego_lane and abs(ev["inserted"]["lane"] - ego_lane) == 1
     # SUMO moves it over lanechange.duration (3 s): its center reaches the line about half-way, not at once
