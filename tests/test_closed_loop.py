@@ -96,6 +96,11 @@ def test_evaluate_cli_writes_results_traces_and_plots(tmp_path):
             "rms_jerk_mps3",
             "gap_violation_s",
             "solver_fallbacks",
+            "decision_fallbacks",
+            "decision_fallbacks_not_considered",
+            "decision_fallbacks_no_admissible_lane",
+            "decision_fallbacks_lp_infeasible",
+            "phantom_brakes",
             "prediction_fallbacks",
             "step_ms_median",
             "step_ms_p99",
@@ -107,6 +112,7 @@ def test_evaluate_cli_writes_results_traces_and_plots(tmp_path):
         if pol != "sumo":  # the predictor scored in the loop, and frozen time on the same targets
             for h in ("1s", "2s", "3s", "4s", "5s"):
                 assert s[f"prediction_samples_{h}"] > 0 and s[f"baseline_prediction_samples_{h}"] > 0
+                assert s[f"envelope_samples_{h}"] > 0 and 0 <= s[f"envelope_exceedance_{h}"] <= 1
                 for who in ("", "baseline_"):
                     total, lon, lat = (s[f"{who}prediction_rmse_{a}{h}_m"] for a in ("", "lon_", "lat_"))
                     assert np.isfinite([total, lon, lat]).all()
