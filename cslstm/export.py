@@ -21,7 +21,11 @@ absent: ``t_h``, full histories only);
 (``datagen.grid.social_grid`` layout). Output future points are frames ``t + d_s .. t + t_f``.
 
 The sidecar records grid, t_h, t_f, d_s, frame rate, units, the lateral axis' direction, the
-normalisation, the model sizes, the dataset's meta.json digest and the test metrics.
+normalisation, the model sizes, the dataset's meta.json digest and the test metrics. :func:`load` refuses
+(one line) a sidecar any of whose numbers the closed loop uses is not finite or out of its range
+(:func:`value_problem`: the grid, the history layout, the normalisation, the calibration that sets the
+lane envelopes' margins), and, given the SHA-256 a run recorded, a file whose bytes are no longer those;
+:func:`check_against` compares a sidecar with what its reader feeds it (one check for every reader).
 torch 2.13 marks ``torch.jit`` deprecated; it works, and the warning is kept out of users' faces here.
 """
 
@@ -29,7 +33,11 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import copy
+import hashlib
+import io
 import json
+import math
 import os
 import sys
 import warnings
@@ -38,6 +46,7 @@ from pathlib import Path
 import torch
 from omegaconf import OmegaConf
 
+from datagen.dataset import UNIT_TO_M
 from datagen.files import atomic_write, atomic_write_text
 
 SIDECAR_FORMAT = "cslstm-torchscript/1"
@@ -49,6 +58,11 @@ REQUIRED_KEYS = ("grid", "t_h", "t_f", "d_s", "frame_rate_hz", "units", "model")
 
 class CheckpointError(ValueError):
     """A missing, corrupt or mismatching exported checkpoint (one line, names the file)."""
+
+
+MAX_RMSE_M = 100.0
+"""m: the largest validation RMSE per step a calibration may store (beyond it a prediction says nothing:
+it is about the perception range of 110 m, paper, Future State Prediction)."""
 
 
 @contextlib.contextmanager
@@ -215,12 +229,14 @@ def read_sidecar(path: str | os.PathLike) -> dict:
     return _check_sidecar(meta, f"sidecar '{side}'")
 
 
-def _jit_load(path: Path) -> tuple[torch.jit.ScriptModule, str]:
-    """The TorchScript module and its embedded sidecar's text ('' when it has none)."""
+def _jit_load(path: Path, data: bytes | None = None) -> tuple[torch.jit.ScriptModule, str]:
+    """The TorchScript module and its embedded sidecar's text ('' when it has none), from ``data`` (the
+    file's bytes, read once) or the file."""
     extra = {EMBEDDED_SIDECAR: ""}
     try:
         with quiet_jit():
-            model = torch.jit.load(str(path), map_location="cpu", _extra_files=extra)
+            source = io.BytesIO(data) if data is not None else str(path)
+            model = torch.jit.load(source, map_location="cpu", _extra_files=extra)
     except Exception as exc:  # zip / pickle / TorchScript errors
         raise CheckpointError(
             f"corrupt checkpoint '{path}': {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
@@ -229,10 +245,11 @@ def _jit_load(path: Path) -> tuple[torch.jit.ScriptModule, str]:
     return model, text.decode() if isinstance(text, bytes) else str(text)
 
 
-def read_embedded(path: str | os.PathLike) -> dict:
-    """The sidecar embedded in the TorchScript file ``path`` (checked as :func:`load` checks it, without
-    running the model): for readers of its metadata alone, e.g. frozen time's calibration."""
-    return load(path)[1]
+def read_embedded(path: str | os.PathLike, sha256: str | None = None) -> dict:
+    """The sidecar embedded in the TorchScript file ``path``, checked as :func:`load` checks it (with
+    ``sha256``: the bytes a run recorded): for readers of its metadata alone, e.g. frozen time's
+    calibration."""
+    return load(path, sha256)[1]
 
 
 def record_problem(meta: dict, model) -> str | None:
@@ -258,17 +275,119 @@ def record_problem(meta: dict, model) -> str | None:
     return None
 
 
-def load(path: str | os.PathLike) -> tuple[torch.jit.ScriptModule, dict]:
+def _whole(v, lo: int, hi: float = math.inf) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and lo <= v <= hi
+
+
+def _positive(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and v > 0
+
+
+def value_problem(meta: dict) -> str | None:
+    """The first number of the sidecar ``meta`` that the closed loop uses and that is not finite or out
+    of its range, in one phrase (None: all are fine): the grid (cells, lanes >= 1, cell length > 0, the
+    lateral direction +-1), the frame rate, the history layout (``1 <= d_s <= t_h, t_f``;
+    ``1 <= last_step <= d_s``; ``0 <= min_history <= t_h``), the normalisation's scales (> 0) and the
+    calibration (frames increasing from 1, every RMSE finite, from 0 to :data:`MAX_RMSE_M`, one per frame)."""
+    g = meta.get("grid")
+    if not isinstance(g, dict):
+        return f"grid is {g!r}, not a table"
+    for key in ("cells", "lanes"):
+        if key in g and not _whole(g[key], 1):
+            return f"grid.{key} is {g[key]!r}, not a whole number >= 1"
+    if not _positive(g.get("cell_length")):
+        return f"grid.cell_length is {g.get('cell_length')!r}, not a positive length"
+    if g.get("left_step", 1) not in (1, -1):
+        return f"grid.left_step is {g.get('left_step')!r}, not +1 or -1"
+    if not _positive(meta.get("frame_rate_hz")):
+        return f"frame_rate_hz is {meta.get('frame_rate_hz')!r}, not a positive rate"
+    length = (meta.get("units") or {}).get("length") if isinstance(meta.get("units"), dict) else None
+    if length not in UNIT_TO_M:
+        return f"units.length is {length!r}, not one of {sorted(UNIT_TO_M)}"
+    d_s = meta.get("d_s")
+    if not _whole(d_s, 1):
+        return f"d_s is {d_s!r}, not a whole number of frames >= 1"
+    for key in ("t_h", "t_f"):
+        if not _whole(meta.get(key), d_s):
+            return f"{key} is {meta.get(key)!r}, not a whole number of frames >= d_s={d_s}"
+    if "last_step" in meta and not _whole(meta["last_step"], 1, d_s):
+        return f"last_step is {meta['last_step']!r}, not a whole number of frames from 1 to d_s={d_s}"
+    if "min_history" in meta and not _whole(meta["min_history"], 0, meta["t_h"]):
+        return f"min_history is {meta['min_history']!r}, not a whole number of frames from 0 to t_h={meta['t_h']}"
+    for key, v in (meta.get("normalisation") or {}).items():
+        if key in SCALES and not all(_positive(x) for x in (v if isinstance(v, list) else [v])):
+            return f"normalisation.{key} is {v!r}, not positive finite scales"
+    return calibration_problem(meta.get("calibration"))
+
+
+def calibration_problem(cal) -> str | None:
+    """Where a sidecar's ``calibration`` (validation RMSE per step per predictor, :mod:`cslstm.calibrate`)
+    is not usable as the lane envelopes' margins, in one phrase; None: nowhere (or no calibration)."""
+    if not cal:
+        return None
+    frames = cal.get("frames") if isinstance(cal, dict) else None
+    if not isinstance(frames, list) or not frames or not all(_whole(f, 1) for f in frames):
+        return f"calibration.frames is {frames!r}, not a list of whole frames >= 1"
+    if any(b <= a for a, b in zip(frames, frames[1:], strict=False)):
+        return f"calibration.frames {frames} do not increase"
+    for name, entry in cal.items():
+        if not isinstance(entry, dict):
+            continue
+        for axis in ("lat", "lon"):
+            v = entry.get(axis)
+            if not isinstance(v, list) or len(v) != len(frames):
+                return f"calibration.{name}.{axis} is not a list of {len(frames)} RMSE, one per frame"
+            bad = next(
+                (x for x in v if not isinstance(x, int | float) or not 0 <= x <= MAX_RMSE_M or isinstance(x, bool)),
+                None,
+            )
+            if bad is not None or not all(math.isfinite(x) for x in v):
+                return f"calibration.{name}.{axis} holds {bad!r}, not an RMSE from 0 to {MAX_RMSE_M:g} m"
+    return None
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+_LOADED: dict[tuple[str, str], tuple[torch.jit.ScriptModule, dict]] = {}
+"""The checkpoints this process loaded, by (path, SHA-256 of the bytes): read and checked once."""
+
+
+def load(path: str | os.PathLike, sha256: str | None = None) -> tuple[torch.jit.ScriptModule, dict]:
     """The TorchScript model and its embedded sidecar, checked against each other and against the
-    readable copy beside it (when there is one), then by one small forward pass.
+    readable copy beside it (when there is one), its numbers (:func:`value_problem`), then by one small
+    forward pass. The file is read once; with ``sha256`` (what a run recorded when it started) bytes
+    with another digest are refused. A process loads each (path, bytes) once and reuses it.
     Raises :class:`CheckpointError` (one line naming the file) on anything wrong."""
     path = Path(path)
     if not path.exists():
         raise CheckpointError(
             f"missing checkpoint '{path}' (train one with cslstm/train.py, or use the bundled checkpoints/cslstm.pt)"
         )
-    copy = read_sidecar(path) if sidecar_path(path).exists() else None
-    model, text = _jit_load(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise CheckpointError(f"cannot read checkpoint '{path}': {exc.strerror or exc}") from None
+    digest = hashlib.sha256(data).hexdigest()
+    if sha256 is not None and digest != sha256:
+        raise CheckpointError(
+            f"checkpoint '{path}' changed since the run started (SHA-256 {digest[:12]}, the run's "
+            f"{sha256[:12]}): restore it, or start a new run (without resume=true)"
+        )
+    cached = _LOADED.get((str(path), digest))
+    if cached is None or (sidecar_path(path).exists() and read_sidecar(path) != cached[1]):
+        cached = _LOADED[(str(path), digest)] = _load_bytes(path, data)
+    return cached[0], copy.deepcopy(cached[1])  # a caller's changes stay its own
+
+
+def _load_bytes(path: Path, data: bytes) -> tuple[torch.jit.ScriptModule, dict]:
+    readable = read_sidecar(path) if sidecar_path(path).exists() else None
+    model, text = _jit_load(path, data)
     if not text:
         raise CheckpointError(
             f"checkpoint '{path}' carries no embedded sidecar: embed the one beside it with "
@@ -278,12 +397,15 @@ def load(path: str | os.PathLike) -> tuple[torch.jit.ScriptModule, dict]:
         meta = _check_sidecar(json.loads(text), f"the sidecar embedded in '{path}'")
     except json.JSONDecodeError as exc:
         raise CheckpointError(f"corrupt sidecar embedded in '{path}': {exc}") from None
-    if copy is not None and copy != meta:
-        differ = sorted(k for k in set(copy) | set(meta) if copy.get(k) != meta.get(k))
+    if readable is not None and readable != meta:
+        differ = sorted(k for k in set(readable) | set(meta) if readable.get(k) != meta.get(k))
         raise CheckpointError(
             f"sidecar '{sidecar_path(path)}' disagrees with the one embedded in '{path}' "
             f"({', '.join(differ[:4])}): rewrite it from the model with python -m cslstm.export {path}"
         )
+    problem = value_problem(meta)
+    if problem is not None:
+        raise CheckpointError(f"checkpoint '{path}': its sidecar's {problem}: re-export or recalibrate it")
     problem = record_problem(meta, model)
     if problem is not None:
         raise CheckpointError(f"checkpoint '{path}' contradicts its sidecar: {problem}")
@@ -336,30 +458,52 @@ def check_against(
     path: str | os.PathLike,
     *,
     grid: dict | None = None,
+    grid_units: str | None = None,
     t_h: int | None = None,
     t_f: int | None = None,
+    t_f_at_least: int | None = None,
     d_s: int | None = None,
     frame_rate_hz: float | None = None,
     units: str | None = None,
 ) -> None:
-    """Raise :class:`CheckpointError` naming ``path`` if the sidecar differs from the given expectations."""
+    """Raise :class:`CheckpointError` naming ``path`` where the sidecar differs from what its reader feeds
+    it: the grid (``cells``, ``lanes``, ``cell_length``, and ``left_step`` unless ``grid_units`` is given;
+    with ``grid_units`` the cell length is compared in metres and the lateral direction is the reader's to
+    convert), the frames (``t_f_at_least``: the model predicts at least this far), the frame rate, the
+    length units."""
     where = f"checkpoint '{path}'"
+    model_units = meta["units"].get("length")
+    if units is not None and units not in UNIT_TO_M:
+        raise CheckpointError(f"the reader's units '{units}' are unknown (known: {sorted(UNIT_TO_M)})")
     if grid is not None:
-        got = {k: meta["grid"].get(k) for k in ("cells", "cell_length", "lanes", "left_step")}
-        want = {k: grid[k] for k in got}
-        if any(got[k] is None or abs(float(got[k]) - float(want[k])) > 1e-9 for k in got):
-            raise CheckpointError(f"{where} was trained on grid {got}, the data config's grid is {want}")
+        keys = ("cells", "cell_length", "lanes") + (() if grid_units else ("left_step",))
+        got = {k: meta["grid"].get(k) for k in keys}
+        want = {k: grid[k] for k in keys}
+        if grid_units is not None:  # the cell length in metres
+            got_m = float(got["cell_length"]) * UNIT_TO_M[model_units]
+            want_m = float(want["cell_length"]) * UNIT_TO_M[grid_units]
+            same = abs(got_m - want_m) <= 1e-6 * max(1.0, want_m) and all(
+                got[k] is not None and int(got[k]) == int(want[k]) for k in ("cells", "lanes")
+            )
+        else:
+            same = all(got[k] is not None and abs(float(got[k]) - float(want[k])) <= 1e-9 for k in keys)
+        if not same:
+            raise CheckpointError(
+                f"{where} was trained on a {got['lanes']} x {got['cells']} grid of {got['cell_length']} "
+                f"{model_units}, the reader's grid is {want['lanes']} x {want['cells']} of {want['cell_length']} "
+                f"{grid_units or model_units}"
+            )
     for name, want in (("t_h", t_h), ("t_f", t_f), ("d_s", d_s)):
         if want is not None and int(meta[name]) != int(want):
-            raise CheckpointError(
-                f"{where} has {name}={meta[name]} frames, the data config has {name}={want}"
-            )
+            raise CheckpointError(f"{where} has {name}={meta[name]} frames, the reader has {name}={want}")
+    if t_f_at_least is not None and int(meta["t_f"]) < int(t_f_at_least):
+        raise CheckpointError(f"{where} predicts t_f={meta['t_f']} frames, the reader needs {t_f_at_least}")
     if frame_rate_hz is not None and abs(float(meta["frame_rate_hz"]) - float(frame_rate_hz)) > 1e-6:
         raise CheckpointError(
-            f"{where} was trained at {meta['frame_rate_hz']} Hz, the data is {frame_rate_hz} Hz"
+            f"{where} was trained at {meta['frame_rate_hz']} Hz, the reader runs at {frame_rate_hz} Hz"
         )
-    if units is not None and meta["units"].get("length") != units:
-        raise CheckpointError(f"{where} works in '{meta['units'].get('length')}', the data is in '{units}'")
+    if units is not None and grid_units is None and model_units != units:
+        raise CheckpointError(f"{where} works in '{model_units}', the data is in '{units}'")
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -58,6 +58,7 @@ class StepInfo:
     control_fallback: bool = False
     decision_fallback: bool = False
     prediction_fallbacks: int = 0
+    predictions: int = 0  # targets predicted this step (of which prediction_fallbacks got frozen time)
     delta: float = math.nan
     aborted: bool = False  # a lane change given up this step (the target lane's follower closing in)
 
@@ -185,6 +186,7 @@ class MPCDriver:
             scene = perception.scene()
             result = self.predictor.predict(scene, np.array(ids))
             info.prediction_fallbacks = int(result.fallbacks)
+            info.predictions = len(ids)
             predictions = {v: result.positions[i] for i, v in enumerate(ids)}
             self.last_predictions = predictions
             if result.modes is not None:

@@ -104,13 +104,16 @@ class FrozenTimePredictor(Predictor):
         velocity_frames: int,
         frame_rate_hz: float,
         calibration: str | os.PathLike | None = None,
+        sha256: str | None = None,
     ) -> None:
         """``calibration``: a CS-LSTM export whose sidecar holds frozen time's validation RMSE per step
-        (:mod:`cslstm.calibrate`: measured on the same validation split as the CS-LSTM's), or None."""
+        (:mod:`cslstm.calibrate`: measured on the same validation split as the CS-LSTM's), or None;
+        ``sha256``: its bytes a run recorded (others are refused), or None."""
         self.horizon = int(horizon)
         self.velocity_frames = int(velocity_frames)
         self.dt = 1.0 / float(frame_rate_hz)
         self.calibration = calibration
+        self.sha256 = sha256
 
     def calibrated(self) -> tuple[np.ndarray, np.ndarray]:
         """Frozen time's own validation RMSE, read from ``calibration`` on first use (so that a run
@@ -119,7 +122,9 @@ class FrozenTimePredictor(Predictor):
             from cslstm.calibrate import stored_rmse
             from cslstm.export import read_embedded
 
-            self.rmse = self.fallback_rmse = stored_rmse(read_embedded(self.calibration), self.name, self.horizon)
+            self.rmse = self.fallback_rmse = stored_rmse(
+                read_embedded(self.calibration, self.sha256), self.name, self.horizon
+            )
         return super().calibrated()
 
     def predict(self, scene: PerceivedScene, targets) -> PredictionResult:
@@ -136,7 +141,8 @@ class CSLSTMPredictor(Predictor):
     ``grid``: the perception's social grid in the scene's units and lane-id convention
     (conf/grid/sumo.yaml); ``history``/``horizon``: frames of input (+ now) / output; ``units``: the
     scene's length unit; ``velocity_frames``: of the frozen-time fallback; ``num_threads``: torch's
-    intra-op threads for the call (null: leave torch's setting alone)."""
+    intra-op threads for the call (null: leave torch's setting alone); ``sha256``: the checkpoint's bytes
+    a run recorded (others are refused), or None."""
 
     name = "cslstm"
 
@@ -150,10 +156,11 @@ class CSLSTMPredictor(Predictor):
         units: str,
         velocity_frames: int,
         num_threads: int | None,
+        sha256: str | None = None,
     ) -> None:
         import torch
 
-        from cslstm.export import CheckpointError, load
+        from cslstm.export import CheckpointError, check_against, load
         from cslstm.model import history_offsets
 
         self.grid = grid
@@ -162,42 +169,22 @@ class CSLSTMPredictor(Predictor):
         self.dt = 1.0 / float(frame_rate_hz)
         self.velocity_frames = int(velocity_frames)
         self.path = Path(checkpoint)
-        self.model, self.meta = load(self.path)
-        m = self.meta
-        where = f"checkpoint '{self.path}'"
-        model_units = m["units"].get("length")
         if units not in UNIT_TO_M:
             raise CheckpointError(f"predictor units '{units}' unknown (known: {sorted(UNIT_TO_M)})")
-        if model_units not in UNIT_TO_M:
-            raise CheckpointError(
-                f"{where} works in unknown length units '{model_units}' (known: {sorted(UNIT_TO_M)})"
-            )
-        self.scale = UNIT_TO_M[units] / UNIT_TO_M[model_units]  # scene units -> model units
+        self.model, self.meta = load(self.path, sha256)  # its numbers checked (cslstm.export.value_problem)
+        m = self.meta
         g = m["grid"]
-        cell_m = float(g["cell_length"]) * UNIT_TO_M[model_units]
-        want_m = float(self.grid.cell_length) * UNIT_TO_M[units]
-        if (
-            int(g["cells"]) != self.grid.cells
-            or int(g["lanes"]) != self.grid.lanes
-            or abs(cell_m - want_m) > 1e-6 * max(1.0, want_m)
-        ):
-            raise CheckpointError(
-                f"{where} was trained on a {g['lanes']} x {g['cells']} grid of {g['cell_length']} "
-                f"{model_units}, the predictor's grid is {self.grid.lanes} x {self.grid.cells} of "
-                f"{self.grid.cell_length} {units}"
-            )
-        if int(m["t_h"]) != self.history:
-            raise CheckpointError(
-                f"{where} takes t_h={m['t_h']} history frames, the predictor gives {self.history}"
-            )
-        if int(m["t_f"]) < self.horizon:
-            raise CheckpointError(
-                f"{where} predicts t_f={m['t_f']} frames, the predictor needs {self.horizon}"
-            )
-        if abs(float(m["frame_rate_hz"]) - float(frame_rate_hz)) > 1e-6:
-            raise CheckpointError(
-                f"{where} was trained at {m['frame_rate_hz']} Hz, the predictor runs at {frame_rate_hz} Hz"
-            )
+        check_against(
+            m,
+            self.path,
+            grid={"cells": self.grid.cells, "lanes": self.grid.lanes, "cell_length": self.grid.cell_length},
+            grid_units=units,
+            t_h=self.history,
+            t_f_at_least=self.horizon,
+            frame_rate_hz=float(frame_rate_hz),
+            units=units,
+        )
+        self.scale = UNIT_TO_M[units] / UNIT_TO_M[m["units"]["length"]]  # scene units -> model units
         self.d_s = int(m["d_s"])
         # Sidecars without these keys predate them: the reference's layout and full histories only.
         self.last_step = int(m.get("last_step", self.d_s))
