@@ -3,10 +3,11 @@
 - :func:`atomic_write`: write to a temporary name beside the target, then rename, so a reader never sees
   a half-written file and a failed write leaves the older file in place. The one implementation the
   exporters, the evaluation's episode files and its reports use.
-- :func:`replace_dir`: the same for a whole folder (a dataset): staged beside it and swapped in. The stage
-  is named after the process that fills it (``.<name>.partial-<pid>@<host>-<random>``), so that a later
-  run removes the stages of dead processes (:func:`clean_stale_stages`) and puts back a folder that a kill
-  left moved aside.
+- :func:`replace_dir`: the same for a whole folder (a dataset): staged beside it and swapped in (a
+  symbolic link to a folder is written through: its target is replaced, beside the target, and the link
+  stays). The stage is named after the process that fills it (``.<name>.partial-<pid>@<host>-<random>``),
+  so that a later run removes the stages of dead processes (:func:`clean_stale_stages`) and puts back a
+  folder that a kill left moved aside.
 - :func:`output_dir_problem`, :func:`output_file_problem`: why an output path cannot be written, checked
   before any work starts (a one-line reason, or None).
 """
@@ -90,8 +91,11 @@ def _pid_alive(pid: int) -> bool:
 def clean_stale_stages(path: str | os.PathLike) -> list[str]:
     """Remove the staged folders of ``path`` that processes of this host left when they died, and put
     back a folder that such a process had moved aside to swap its stage in (a kill between the two
-    renames). Stages of live processes, and of other hosts, are left alone. Returns one line per action."""
+    renames). Stages of live processes, and of other hosts, are left alone; a link is followed, as
+    :func:`replace_dir` follows it. Returns one line per action."""
     path = Path(path)
+    if path.is_symlink():
+        path = path.resolve()
     if not path.parent.is_dir():
         return []
     host = socket.gethostname()
@@ -119,8 +123,14 @@ def replace_dir(path: str | os.PathLike, fill: Callable[[Path], T]) -> T:
     """``fill(stage)`` writes a folder staged beside ``path``, which then replaces ``path`` whole: a reader
     never sees a half-written folder, and a failed or interrupted ``fill`` leaves the older one (or none)
     in place, removing the stage and any parent folder it had to create. Stale stages of dead processes
-    are removed first (:func:`clean_stale_stages`). Returns what ``fill`` returns."""
+    are removed first (:func:`clean_stale_stages`). A symbolic link (to a folder, or dangling) is followed:
+    the folder it names is replaced, staged beside that folder, and the link is left as it is.
+    Returns what ``fill`` returns."""
     path = Path(path)
+    if path.is_symlink():
+        path = path.resolve()  # write through: the target is the folder to replace, atomically there
+        if path.exists() and not path.is_dir():
+            raise OutputError(f"'{path}' (where the link points) is not a folder: choose another out_dir=")
     clean_stale_stages(path)
     created = [p for p in (path.parent, *path.parent.parents) if not p.exists()]
     path.parent.mkdir(parents=True, exist_ok=True)
