@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from types import SimpleNamespace
@@ -186,15 +187,21 @@ def test_bad_animation_clip_and_gui_values_are_refused_before_sumo_starts(tmp_pa
 
 def test_a_new_run_removes_the_earlier_runs_clips_and_animation(tmp_path):
     import controller.experiment.config  # noqa: F401 - registers the resolvers the config uses
-    from controller.experiment.run import config_digest, remove_outputs
+    from controller.experiment.run import RUN_FILE, config_digest, read_run, remove_outputs
 
+    (tmp_path / RUN_FILE).write_text(
+        json.dumps(
+            dict(run_id="r", config_digest="d", attempt=1, pid=1, host="h", started="", episodes=["a", "b"])
+            | {"policies": ["sumo"]}
+        )
+    )
     for name in ("a", "b"):
         p = clips_path(tmp_path, name)
         p.parent.mkdir(exist_ok=True)
         p.write_bytes(b"npz")
     (tmp_path / "lane_changes.gif").write_bytes(b"gif")
     (tmp_path / "notes.txt").write_text("not the run's")
-    assert remove_outputs(tmp_path, keep=None) == 3
+    assert remove_outputs(tmp_path, keep=None, previous=read_run(tmp_path)) == 3
     assert not list((tmp_path / "clips").iterdir()) and not (tmp_path / "lane_changes.gif").exists()
     assert (tmp_path / "notes.txt").exists()
     # What is drawn and how sumo-gui plays changes no result: a resume may change it.

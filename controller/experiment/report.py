@@ -20,13 +20,11 @@ import pandas as pd
 from controller.experiment.animation import AnimationParams, animate_episode
 from controller.experiment.paired import PairedParams, paired_section, paired_table
 from controller.experiment.plots import paper_figures, representative_episode, top_down
-from controller.experiment.run import EPISODES_DIR, TRACES_DIR, RunIdentity, read_run
+from controller.experiment.run import AGGREGATE_LOCK, EPISODES_DIR, TRACES_DIR, RunIdentity, read_run
 from controller.loop.episode import score_samples_key, time_headway
 from datagen.files import atomic_write, atomic_write_text
 from datagen.road import Road
 
-AGGREGATE_LOCK = ".aggregate.lock"
-"""Taken around reading the episodes and writing the report, so parallel jobs' reports never regress."""
 AGGREGATE_WAIT_S = 120.0
 """s a job waits for another one's aggregation before it gives up on its own (the leader's follows)."""
 

@@ -10,6 +10,13 @@ and removes the earlier run's files, :data:`RUN_OUTPUTS`). Every episode file ca
 ``config_digest``; :func:`owns` is what :func:`controller.experiment.report.aggregate` keeps. A job
 writes only while its launch still owns the folder (:func:`still_current`), so a job that outlived its
 leader never writes into the next run.
+
+Only what a run of the project wrote is ever removed (:func:`foreign_entries`): a folder without a
+``run.json``, or with anything beside the names a run writes (its report, and the records, traces, clips
+and perceived tracks of the episodes its ``run.json`` lists), is refused in one line and left as it is;
+a report file whose bytes differ from the digest the run recorded when it ended (``outputs``) counts as
+someone else's. A live run is known by more than its lock file: the leader's pid, host and process start
+time in ``run.json`` (:func:`live_leader`), so deleting ``.lock`` does not let a second run in.
 """
 
 from __future__ import annotations
@@ -19,9 +26,10 @@ import datetime
 import hashlib
 import json
 import os
+import re
 import socket
 import uuid
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 import filelock
@@ -31,10 +39,19 @@ from controller.loop.clips import CLIPS_DIR
 from controller.loop.recording import PERCEIVED_DIR
 from datagen.files import atomic_write_text
 
+SWEEP_DIR = ".jobs"
+"""Hydra's sweep folder under ``out_dir`` (``hydra.sweep.dir``)."""
+CHECKPOINT_KEYS = ("checkpoint", "calibration")
+"""The keys of a predictor's config that name an exported checkpoint it reads."""
+_ATOMIC_TMP = re.compile(r"^\.(?P<name>.+)\.[a-z0-9_]{8}$")
+"""A temporary file :func:`datagen.files.atomic_write` left beside ``name`` (mkstemp's 8 characters)."""
+
 RUN_FILE = "run.json"
 """The run's identity in ``out_dir``."""
 LOCK_FILE = ".lock"
 """Held by the run's leader for the run's life."""
+AGGREGATE_LOCK = ".aggregate.lock"
+"""Taken around reading the episodes and writing the report, so parallel jobs' reports never regress."""
 RUN_ENV = "LANECHANGE_MPC_RUN"
 """Environment variable the leader sets to its launch (``run_id/attempt``), inherited by local workers."""
 EPISODES_DIR = "episodes"
@@ -87,6 +104,14 @@ class RunIdentity:
     episodes: tuple[str, ...]
     """The run's episode names (``<flow>_s<seed>``)."""
     policies: tuple[str, ...]
+    pid_start: int | None = None
+    """The leader's start time (clock ticks since boot, ``/proc/<pid>/stat``): tells it from a later
+    process that got the same pid."""
+    checkpoints: dict = field(default_factory=dict)
+    """``{path: SHA-256}`` of every exported checkpoint the run's predictors read (None: missing); each
+    job loads exactly these bytes (:func:`controller.experiment.config.make_driver_factory`)."""
+    outputs: dict = field(default_factory=dict)
+    """``{report file: SHA-256}`` of the report files in ``out_dir`` when the launch ended."""
 
     @property
     def launch(self) -> str:
@@ -103,14 +128,25 @@ def config_digest(cfg: DictConfig) -> str:
     plain = OmegaConf.to_container(
         OmegaConf.masked_copy(cfg, [k for k in cfg if k not in RUNTIME_KEYS]), resolve=True
     )
-    files = {}
-    for policy in cfg.policies:
-        node = cfg.predictors.get(policy)
-        if node is not None and "checkpoint" in node:
-            path = Path(str(node.checkpoint))
-            files[str(path)] = _file_sha256(path) if path.is_file() else None
-    text = json.dumps({"config": plain, "checkpoints": files}, sort_keys=True, default=str)
+    text = json.dumps({"config": plain, "checkpoints": checkpoint_digests(cfg)}, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()
+
+
+def checkpoint_digests(cfg: DictConfig) -> dict[str, str | None]:
+    """``{path: SHA-256}`` (None: no such file) of every checkpoint a predictor of the run reads: each
+    policy's, and frozen time's (the baseline every MPC policy is scored against, and whose margins
+    come from the export, ``calibration``)."""
+    names = [str(p) for p in cfg.policies if p in cfg.predictors]
+    if names and "frozen_time" in cfg.predictors and "frozen_time" not in names:
+        names.append("frozen_time")
+    files = {}
+    for name in names:
+        node = cfg.predictors[name]
+        for key in CHECKPOINT_KEYS:
+            if node.get(key) is not None:
+                path = Path(str(node[key]))
+                files[str(path)] = _file_sha256(path) if path.is_file() else None
+    return files
 
 
 def _file_sha256(path: Path) -> str:
@@ -125,8 +161,10 @@ def read_run(out_dir: Path) -> RunIdentity | None:
     """The run that owns ``out_dir`` (None: none, or an unreadable ``run.json``)."""
     try:
         d = json.loads((Path(out_dir) / RUN_FILE).read_text())
+        known = {f.name for f in fields(RunIdentity)}
+        d = {k: v for k, v in d.items() if k in known}
         return RunIdentity(**{**d, "episodes": tuple(d["episodes"]), "policies": tuple(d["policies"])})
-    except (OSError, ValueError, TypeError, KeyError):
+    except (OSError, ValueError, TypeError, KeyError, AttributeError):
         return None
 
 
@@ -165,20 +203,41 @@ class RunLock:
         try:
             self._lock.acquire()
         except filelock.Timeout:
-            holder = read_run(self.out_dir)
-            who = (
-                f" (run {holder.run_id[:8]}, pid {holder.pid} on {holder.host}, since {holder.started})"
-                if holder
-                else ""
-            )
-            raise RunError(
-                f"out_dir '{self.out_dir}' is in use by another run{who}: wait for it to end, "
-                "or choose another out_dir="
-            ) from None
+            raise RunError(_in_use(self.out_dir, read_run(self.out_dir))) from None
+        holder = read_run(self.out_dir)
+        if holder is not None and live_leader(holder):  # its lock file was deleted under it
+            self.release()
+            raise RunError(_in_use(self.out_dir, holder))
 
     def release(self) -> None:
         with contextlib.suppress(OSError):
             self._lock.release()
+
+
+def _in_use(out_dir: Path, holder: RunIdentity | None) -> str:
+    who = (
+        f" (run {holder.run_id[:8]}, pid {holder.pid} on {holder.host}, since {holder.started})" if holder else ""
+    )
+    return f"out_dir '{out_dir}' is in use by another run{who}: wait for it to end, or choose another out_dir="
+
+
+def process_start(pid: int) -> int | None:
+    """Process ``pid``'s start time in clock ticks since boot (``/proc/<pid>/stat`` field 22), None where
+    there is no such process (or no /proc)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    return int(stat[stat.rindex(")") + 2 :].split()[19])
+
+
+def live_leader(run: RunIdentity) -> bool:
+    """Whether ``run``'s leader is still running: a process of this host with its pid and start time
+    (another process's, not this one; a run of another host counts as ended, its lock is what guards it)."""
+    if run.host != socket.gethostname() or run.pid == os.getpid():
+        return False
+    started = process_start(run.pid)
+    return started is not None and (run.pid_start is None or started == run.pid_start)
 
 
 def _now() -> str:
@@ -192,10 +251,22 @@ def start_run(cfg: DictConfig, episodes: list[str]) -> tuple[RunIdentity, RunLoc
     lock (release it at the end) and one line per note for the user."""
     out_dir = Path(str(cfg.out_dir))
     lock = RunLock(out_dir)
+    had_lock = (out_dir / LOCK_FILE).exists()
     lock.acquire()
     try:
+        checkpoints = checkpoint_digests(cfg)
         digest = config_digest(cfg)
         previous = read_run(out_dir)
+        foreign = foreign_entries(out_dir, previous)
+        if foreign:
+            shown = ", ".join(foreign[:3]) + (f" and {len(foreign) - 3} more" if len(foreign) > 3 else "")
+            if not had_lock:  # the folder is left exactly as it was
+                lock.release()
+                (out_dir / LOCK_FILE).unlink(missing_ok=True)
+            raise RunError(
+                f"out_dir '{out_dir}' holds files no evaluation run wrote ({shown}): refusing to remove "
+                "or overwrite them; move them, or choose another out_dir="
+            )
         notes = []
         if bool(cfg.get("resume", False)) and previous is not None:
             if previous.config_digest != digest:
@@ -211,7 +282,7 @@ def start_run(cfg: DictConfig, episodes: list[str]) -> tuple[RunIdentity, RunLoc
             if bool(cfg.get("resume", False)):
                 notes.append(f"resume=true: no earlier run in {out_dir}, starting a new one")
             run_id, attempt = uuid.uuid4().hex, 1
-            removed = remove_outputs(out_dir, keep=None)
+            removed = remove_outputs(out_dir, keep=None, previous=previous)
         if removed:
             notes.append(f"removed {removed} file(s) of earlier runs from {out_dir}")
         run = RunIdentity(
@@ -223,6 +294,8 @@ def start_run(cfg: DictConfig, episodes: list[str]) -> tuple[RunIdentity, RunLoc
             started=_now(),
             episodes=tuple(episodes),
             policies=tuple(str(p) for p in cfg.policies),
+            pid_start=process_start(os.getpid()),
+            checkpoints=checkpoints,
         )
         atomic_write_text(out_dir / RUN_FILE, json.dumps(asdict(run), indent=2) + "\n")
         os.environ[RUN_ENV] = run.launch
@@ -232,30 +305,82 @@ def start_run(cfg: DictConfig, episodes: list[str]) -> tuple[RunIdentity, RunLoc
     return run, lock, notes
 
 
-def remove_outputs(out_dir: Path, keep: RunIdentity | None) -> int:
-    """Remove what earlier runs wrote into ``out_dir``: the report and plots (:data:`REPORT_FILES`) and
-    every episode record, trace, clips and perceived-tracks file, except, with ``keep``, the episodes that run finished.
-    Only these names are touched. Returns how many files went."""
-    removed = 0
-    for name in REPORT_FILES:
+def own_entries(out_dir: Path, run: RunIdentity) -> dict[str, Path]:
+    """The files in ``out_dir`` that ``run`` (or an earlier launch of the project's runs with its
+    ``run.json``) wrote, by path relative to ``out_dir``: its report (:data:`REPORT_FILES`), and the
+    record, trace, clips and perceived tracks of each episode it lists, and temporary files an atomic
+    write of one of them left when killed."""
+    names = {f"{EPISODES_DIR}/{e}.json" for e in run.episodes}
+    names |= {f"{TRACES_DIR}/{e}.csv" for e in run.episodes}
+    names |= {f"{CLIPS_DIR}/{e}.npz" for e in run.episodes}
+    names |= {f"{PERCEIVED_DIR}/{e}_{p}.npz" for e in run.episodes for p in run.policies}
+    names |= set(REPORT_FILES)
+    own = {}
+    for folder in (out_dir, *(out_dir / d for d in (EPISODES_DIR, TRACES_DIR, CLIPS_DIR, PERCEIVED_DIR))):
+        if not folder.is_dir():
+            continue
+        for p in folder.iterdir():
+            rel = p.relative_to(out_dir).as_posix()
+            m = _ATOMIC_TMP.match(p.name)
+            tmp_of = (p.parent / m["name"]).relative_to(out_dir).as_posix() if m else None
+            if p.is_file() and not p.is_symlink() and (rel in names or tmp_of in names):
+                own[rel] = p
+    return own
+
+
+def foreign_entries(out_dir: Path, run: RunIdentity | None) -> list[str]:
+    """What in ``out_dir`` no run of the project wrote (sorted, relative paths; empty: the folder may be
+    taken): everything but the lock, where there is no ``run.json``; else everything beside
+    :func:`own_entries` of that run, its ``run.json``, lock and Hydra's sweep folder, and every report file
+    whose bytes are not the ones the run recorded when it ended."""
+    if not out_dir.is_dir():
+        return []
+    top = {RUN_FILE, LOCK_FILE, AGGREGATE_LOCK, SWEEP_DIR, EPISODES_DIR, TRACES_DIR, CLIPS_DIR, PERCEIVED_DIR}
+    if run is None:
+        return sorted(p.name for p in out_dir.iterdir() if p.name not in (LOCK_FILE, AGGREGATE_LOCK))
+    own = own_entries(out_dir, run)
+    foreign = [
+        rel
+        for folder in (out_dir, *(out_dir / d for d in (EPISODES_DIR, TRACES_DIR, CLIPS_DIR, PERCEIVED_DIR)))
+        if folder.is_dir() and not folder.is_symlink()
+        for p in folder.iterdir()
+        if (rel := p.relative_to(out_dir).as_posix()) not in own and not (folder == out_dir and p.name in top)
+    ]
+    foreign += [
+        f"{d} (a link)" for d in (EPISODES_DIR, TRACES_DIR, CLIPS_DIR, PERCEIVED_DIR) if (out_dir / d).is_symlink()
+    ]
+    for name, digest in run.outputs.items():
         p = out_dir / name
-        if p.is_file() and (keep is None or p.suffix in ANIMATION_SUFFIXES or p.suffix == PLOT_SUFFIX):
-            p.unlink()
-            removed += 1
-    records = sorted((out_dir / EPISODES_DIR).glob("*.json")) if (out_dir / EPISODES_DIR).is_dir() else []
-    traces = sorted((out_dir / TRACES_DIR).glob("*.csv")) if (out_dir / TRACES_DIR).is_dir() else []
-    clips = sorted((out_dir / CLIPS_DIR).glob("*.npz")) if (out_dir / CLIPS_DIR).is_dir() else []
-    tracks = sorted((out_dir / PERCEIVED_DIR).glob("*.npz")) if (out_dir / PERCEIVED_DIR).is_dir() else []
+        if name in own and digest is not None and _file_sha256(p) != digest:
+            foreign.append(f"{name} (changed since the run wrote it)")
+    return sorted(foreign)
+
+
+def remove_outputs(out_dir: Path, keep: RunIdentity | None, previous: RunIdentity | None = None) -> int:
+    """Remove what the earlier run ``previous`` (default: ``keep``) wrote into ``out_dir``
+    (:func:`own_entries`): its report and plots and every episode file, except, with ``keep``, the files
+    of the episodes that run finished (and its report, which is aggregated anew). Nothing else is
+    touched. Returns how many files went."""
+    previous = previous if previous is not None else keep
+    if previous is None:
+        return 0
+    own = own_entries(out_dir, previous)
     kept = set()
     if keep is not None:
-        kept = {p.stem for p in records if (r := read_episode(p)) is not None and keep.owns(r)}
-    for p in [*records, *traces, *clips]:
-        if p.stem not in kept:
-            p.unlink()
-            removed += 1
-    for p in tracks:  # <episode>_<policy>.npz: kept with its episode
-        if not any(p.stem.startswith(f"{name}_") for name in kept):
-            p.unlink()
+        kept = {
+            e
+            for e in keep.episodes
+            if (r := read_episode(episode_files(out_dir, e)[0])) is not None and keep.owns(r)
+        }
+    keep_names = {f"{EPISODES_DIR}/{e}.json" for e in kept} | {f"{TRACES_DIR}/{e}.csv" for e in kept}
+    keep_names |= {f"{CLIPS_DIR}/{e}.npz" for e in kept}
+    keep_names |= {f"{PERCEIVED_DIR}/{e}_{p}.npz" for e in kept for p in keep.policies} if keep else set()
+    if keep is not None:  # the report is aggregated anew; its plots are redrawn
+        keep_names |= {n for n in REPORT_FILES if Path(n).suffix not in (PLOT_SUFFIX, *ANIMATION_SUFFIXES)}
+    removed = 0
+    for rel, p in own.items():
+        if rel not in keep_names:
+            p.unlink(missing_ok=True)
             removed += 1
     return removed
 
@@ -277,7 +402,27 @@ def still_current(out_dir: Path, run: RunIdentity) -> bool:
 
 
 def finish_run(out_dir: Path, run: RunIdentity, lock: RunLock) -> None:
-    """The end of the leader's launch: release the lock (the folder is free for the next run)."""
-    lock.release()
-    if os.environ.get(RUN_ENV) == run.launch:
-        del os.environ[RUN_ENV]
+    """The end of the leader's launch: record the report files' digests in ``run.json`` (``outputs``:
+    what a later run may remove), then release the lock (the folder is free for the next run)."""
+    try:
+        if still_current(out_dir, run):
+            outputs = {n: _file_sha256(out_dir / n) for n in REPORT_FILES if (out_dir / n).is_file()}
+            ended = replace(read_run(out_dir) or run, outputs=outputs)
+            atomic_write_text(out_dir / RUN_FILE, json.dumps(asdict(ended), indent=2) + "\n")
+    except OSError:  # a full disk: the report files stay the run's by name
+        pass
+    finally:
+        lock.release()
+        if os.environ.get(RUN_ENV) == run.launch:
+            del os.environ[RUN_ENV]
+
+
+def kept_note(out_dir: Path, run: RunIdentity) -> str:
+    """What a launch of ``run`` left in ``out_dir``, in one phrase (for the line of an interrupted run)."""
+    done = sum(
+        1 for e in run.episodes if (r := read_episode(episode_files(out_dir, e)[0])) and run.owns(r) and finished(r)
+    )
+    return (
+        f"{done} of {len(run.episodes)} episode(s) finished and kept in {out_dir} "
+        "(run again with resume=true to finish the others)"
+    )
