@@ -82,6 +82,7 @@ evaluation:
   traffic_ahead_m: 300.0  # traffic runs (depart_x + (v_max - speed_limit) * duration + this) / speed_limit
   warmup_margin_s: 30.0   #   + this before the ego enters, so there is traffic ahead of it all episode
   traffic_tail_s: 120.0   # s of traffic demand after the episode's end
+  max_duration_s: 3600.0  # s: the longest episode accepted (its road is v_max * duration long, its warm-up grows with it)
 
 perception:
   _target_: controller.loop.perception.PerceptionParams
@@ -99,6 +100,11 @@ loop:
   score_horizons_frames: [10, 20, 30, 40, 50]   # the predictor's error inside the loop, 1..5 s ahead (results: prediction_rmse_{,lon_,lat_}*)
   hard_brake_mps2: 3.0              # m/s^2: decelerations beyond this count as hard brakes (hard_brakes, imposed_hard_brakes)
   lane_change_rear_window_s: 3.0    # s: the new follower after each ego lane change (rear_min_*_after_lc_*)
+
+prediction_fallbacks:   # an episode fails when more of its predictions than this fell back to frozen time (controller/loop/fallbacks.py)
+  _target_: controller.loop.fallbacks.FallbackLimit
+  max_share: 0.2          # of the targets predicted over the episode (the bundled checkpoint: none in dense traffic)
+  min_predictions: 200    # predictions before the share is judged
 
 report:             # paired statistics of the policies on identical traffic (results.json "paired", README 3.)
   _target_: controller.experiment.paired.PairedParams

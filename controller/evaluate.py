@@ -11,6 +11,7 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
+from controller.experiment.callback import interrupted
 from controller.experiment.config import EvaluationError, check_group_overrides
 from controller.experiment.job import run_job
 
@@ -27,4 +28,7 @@ if __name__ == "__main__":
         check_group_overrides(sys.argv[1:], CONF)
     except EvaluationError as exc:
         sys.exit(f"error: {exc}")
-    main()
+    try:
+        main()
+    except KeyboardInterrupt:  # Ctrl-C: one line saying what the run kept
+        sys.exit(interrupted())

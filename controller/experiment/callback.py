@@ -19,20 +19,34 @@ from pathlib import Path
 
 from hydra.experimental.callback import Callback
 from hydra.utils import instantiate
-from omegaconf import DictConfig
+from omegaconf import DictConfig, open_dict, read_write
 
 from controller.experiment.config import (
     EvaluationError,
     episode_name,
     evaluation_road,
+    launcher_jobs,
     paired_params,
     scenario_names,
     validate,
 )
 from controller.experiment.dataset import write_loop_dataset
 from controller.experiment.report import aggregate
-from controller.experiment.run import RunError, finish_run, start_run
-from controller.experiment.workers import bind_local_workers
+from controller.experiment.run import RunError, finish_run, kept_note, start_run
+from controller.experiment.workers import bind_local_workers, stop_local_workers
+
+_ACTIVE: list[ReportCallback] = []
+"""The callback of the run this process leads (for :func:`interrupted`)."""
+
+
+def interrupted() -> str:
+    """The one line for a Ctrl-C of the leader: ``interrupted; <what was kept>``. Frees the run's folder."""
+    if not _ACTIVE or _ACTIVE[-1].run is None:
+        return "interrupted; nothing was started, nothing written"
+    stop_local_workers()
+    cb = _ACTIVE.pop()
+    finish_run(cb.out_dir, cb.run, cb.lock)
+    return f"interrupted; {kept_note(cb.out_dir, cb.run)}"
 
 
 class ReportCallback(Callback):
@@ -41,6 +55,7 @@ class ReportCallback(Callback):
     def __init__(self) -> None:
         self.run = None
         self.lock = None
+        self.out_dir = None
 
     def __getstate__(self) -> dict:  # Hydra sends its callbacks to the workers: the lock stays here
         return {}
@@ -57,9 +72,16 @@ class ReportCallback(Callback):
                 for f in config.flows
                 for s in config.seeds
             ]
+            n_jobs, capped = launcher_jobs(config, len(episodes))
             self.run, self.lock, notes = start_run(config, episodes)
         except (EvaluationError, RunError) as exc:
             sys.exit(f"error: {exc}")
+        self.out_dir = Path(str(config.out_dir))
+        _ACTIVE.append(self)
+        if capped is not None:  # the launcher is built from this config after this callback
+            with read_write(config), open_dict(config):
+                config.hydra.launcher.n_jobs = n_jobs
+            notes.append(capped)
         for line in notes:
             print(line, flush=True)
         bind_local_workers()
@@ -73,6 +95,8 @@ class ReportCallback(Callback):
         finally:
             if self.run is not None:
                 finish_run(out_dir, self.run, self.lock)
+            if self in _ACTIVE:
+                _ACTIVE.remove(self)
         none = [p for p, s in results["summary"].items() if s is None]
         if none:
             what = (

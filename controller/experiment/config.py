@@ -10,6 +10,7 @@ event from it. Importing this module registers the resolvers the config uses (``
 
 from __future__ import annotations
 
+import json
 import math
 import os
 from dataclasses import replace
@@ -31,8 +32,15 @@ from datagen.files import output_dir_problem
 from datagen.road import Road
 from datagen.scenario import MAX_SEED
 
+
+def _csv(xs) -> str:
+    """A list as Hydra's sweep syntax ``a,b,c``; a single value (``seeds=1001``) as itself, so that Hydra
+    composes and :func:`validate` refuses it in one line."""
+    return ",".join(str(x) for x in xs) if OmegaConf.is_list(xs) or isinstance(xs, list | tuple) else str(xs)
+
+
 if not OmegaConf.has_resolver("csv"):
-    OmegaConf.register_new_resolver("csv", lambda xs: ",".join(str(x) for x in xs))
+    OmegaConf.register_new_resolver("csv", _csv)
 if not OmegaConf.has_resolver("neg"):
     OmegaConf.register_new_resolver("neg", lambda x: -float(x))
 if not OmegaConf.has_resolver("ratio"):
@@ -75,9 +83,69 @@ def mpc_policies(cfg: DictConfig) -> list[str]:
     return [p for p in cfg.policies if p != SUMO_POLICY]
 
 
+BOOLEAN_KEYS = ("resume", "progress", "gui", "gui_keep_open")
+"""Switches that take ``true`` or ``false`` only (a string such as ``no`` would read as true)."""
+LIST_KEYS = {"flows": "flows=[dense]", "policies": "policies=[sumo,frozen_time]", "seeds": "seeds=[1001]"}
+"""The lists a run sweeps, with an example of each."""
+
+
+def check_kinds(cfg: DictConfig) -> None:
+    """The switches are booleans and the swept keys lists (one line each, with the form to use)."""
+    for key in BOOLEAN_KEYS:
+        v = cfg.get(key)
+        if not isinstance(v, bool):
+            raise EvaluationError(f"{key} must be true or false, got '{v}': e.g. {key}=true")
+    for key, example in LIST_KEYS.items():
+        v = cfg.get(key)
+        if not OmegaConf.is_list(v):
+            raise EvaluationError(f"{key} must be a list, got {key}={v}: write {key}=[{v}] (e.g. {example})")
+
+
+def check_duration(cfg: DictConfig) -> None:
+    """``duration``: a positive number of seconds, at most ``evaluation.max_duration_s``."""
+    try:
+        duration = float(cfg.duration)
+    except (TypeError, ValueError):
+        raise EvaluationError(f"duration must be a number of seconds, got '{cfg.duration}'") from None
+    if not duration > 0 or not math.isfinite(duration):
+        raise EvaluationError(
+            f"duration must be a positive number of seconds, got {cfg.duration}: e.g. duration=120"
+        )
+    longest = float(cfg.evaluation.max_duration_s)
+    if duration > longest:
+        raise EvaluationError(
+            f"duration={cfg.duration} s is longer than evaluation.max_duration_s={longest:g} s: "
+            f"choose a shorter duration, e.g. duration=120, or raise evaluation.max_duration_s"
+        )
+
+
+def launcher_jobs(cfg: DictConfig, episodes: int) -> tuple[int, str | None]:
+    """The joblib launcher's ``n_jobs`` checked (a whole number >= 1, one-line :class:`EvaluationError`)
+    and capped at the number of episodes (more workers than episodes would only start idle processes):
+    ``(n_jobs to use, a note for the user or None)``. ``(0, None)`` for a launcher without ``n_jobs``."""
+    launcher = OmegaConf.select(cfg, "hydra.launcher")
+    if launcher is None:
+        try:
+            launcher = HydraConfig.get().launcher
+        except Exception:  # noqa: BLE001 - not under Hydra
+            return 0, None
+    if "n_jobs" not in launcher:
+        return 0, None
+    n = launcher.n_jobs
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise EvaluationError(
+            f"hydra.launcher.n_jobs must be a whole number of parallel episodes >= 1, got {n}: "
+            "e.g. hydra.launcher.n_jobs=2"
+        )
+    if n > episodes:
+        return episodes, f"hydra.launcher.n_jobs={n}: {episodes} episode(s), so {episodes} worker(s)"
+    return n, None
+
+
 def validate(cfg: DictConfig) -> None:
     """Every check that can fail before SUMO starts: flows, policies, seeds (each listed once), numbers,
     the output folders, the checkpoint."""
+    check_kinds(cfg)
     known_flows = sorted(cfg.flow_defs)
     if not cfg.flows:
         raise EvaluationError(f"flows is empty: choose from {known_flows}")
@@ -103,21 +171,15 @@ def validate(cfg: DictConfig) -> None:
             raise EvaluationError(
                 f"seeds must be whole numbers from 0 to {MAX_SEED}, got {seed}: e.g. seeds=[1001]"
             )
-    try:
-        duration = float(cfg.duration)
-    except (TypeError, ValueError):
-        raise EvaluationError(f"duration must be a number of seconds, got '{cfg.duration}'") from None
-    if not duration > 0 or not math.isfinite(duration):
-        raise EvaluationError(
-            f"duration must be a positive number of seconds, got {cfg.duration}: e.g. duration=120"
-        )
+    check_duration(cfg)
+    launcher_jobs(cfg, 1)
     for key in ("out_dir", "figures_dir"):
         if cfg.get(key) is not None:
             problem = output_dir_problem(str(cfg[key]), key)
             if problem is not None:
                 raise EvaluationError(problem)
     check_consistency(cfg)
-    for key in ("clips", "animation", "gui_view", "prediction"):  # checked on construction (one line)
+    for key in ("clips", "animation", "gui_view", "prediction", "prediction_fallbacks"):  # checked on construction
         build_checked(cfg[key])
     check_report(cfg, known_policies)
     check_dataset_out(cfg)
@@ -215,22 +277,50 @@ def paired_params(cfg: DictConfig):
 
 
 def check_dataset_out(cfg: DictConfig) -> None:
-    """``dataset_out`` (when set) is a folder the recorder's writer may replace, in a known format."""
+    """``dataset_out`` (when set) is a folder the recorder's writer may replace, in a known format, apart
+    from ``out_dir`` (neither inside the other), and holds no dataset but one this ``out_dir``'s runs
+    wrote (a second run into the same ``dataset_out`` would replace the first's episodes)."""
     if not cfg.get("dataset_out"):
         return
-    from datagen.dataset import FORMATS
+    from datagen.dataset import FORMATS, META_FILE
     from datagen.job import ConfigError, check_out_dir
 
     if cfg.dataset.format not in FORMATS:
         raise EvaluationError(f"unknown dataset.format '{cfg.dataset.format}': use one of {list(FORMATS)}")
+    data, out = Path(str(cfg.dataset_out)).resolve(), Path(str(cfg.out_dir)).resolve()
+    if data == out or out in data.parents or data in out.parents:
+        raise EvaluationError(
+            f"dataset_out '{cfg.dataset_out}' and out_dir '{cfg.out_dir}' overlap (the same folder, or one "
+            "inside the other): choose a dataset_out= outside out_dir"
+        )
     try:
         check_out_dir(Path(str(cfg.dataset_out)))
     except ConfigError as exc:
         raise EvaluationError(str(exc).replace("out_dir", "dataset_out")) from None
+    meta_path = data / META_FILE
+    if meta_path.is_file():
+        try:
+            source = json.loads(meta_path.read_text()).get("out_dir")
+        except (OSError, ValueError, AttributeError):
+            source = None
+        if source != str(out):
+            raise EvaluationError(
+                f"dataset_out '{cfg.dataset_out}' holds a dataset that "
+                + (f"the evaluation into '{source}' wrote" if source else "no run of this out_dir wrote")
+                + ": replacing it would lose its episodes; choose another dataset_out=, or remove it first"
+            )
 
 
-def make_predictor(cfg: DictConfig, policy: str):
-    return build_checked(cfg.predictors[policy])
+def make_predictor(cfg: DictConfig, policy: str, pins: dict | None = None):
+    """The predictor of ``policy`` (``predictors.<policy>``); with ``pins`` (``{path: SHA-256}``, the
+    checkpoints a run recorded at its start, :attr:`controller.experiment.run.RunIdentity.checkpoints`),
+    it reads exactly those bytes (another file there is refused in one line)."""
+    node = cfg.predictors[policy]
+    extra = {}
+    for key in ("checkpoint", "calibration"):
+        if pins and node.get(key) is not None and pins.get(str(node[key])) is not None:
+            extra["sha256"] = pins[str(node[key])]
+    return build_checked(node, **extra)
 
 
 def build_checked(node: DictConfig, **kwargs):
@@ -262,14 +352,15 @@ def warmup_time(cfg: DictConfig, road: Road) -> float:
     return ahead / road.speed_limit + cfg.evaluation.warmup_margin_s
 
 
-def make_driver_factory(cfg: DictConfig, policy: str, road: Road):
-    """A function that builds a fresh :class:`MPCDriver` of ``policy`` (one per episode)."""
+def make_driver_factory(cfg: DictConfig, policy: str, road: Road, pins: dict | None = None):
+    """A function that builds a fresh :class:`MPCDriver` of ``policy`` (one per episode); ``pins``: the
+    checkpoints' digests the run recorded (:func:`make_predictor`)."""
 
     def make():
         vehicle = instantiate(cfg.vehicle)
-        predictor = make_predictor(cfg, policy)
+        predictor = make_predictor(cfg, policy, pins)
         predictor.keep_modes = bool(cfg.gui) and bool(cfg.gui_view.draw_modes)  # sumo-gui draws them
-        baseline = predictor if policy == "frozen_time" else instantiate(cfg.predictors.frozen_time)
+        baseline = predictor if policy == "frozen_time" else make_predictor(cfg, "frozen_time", pins)
         return MPCDriver(
             predictor=predictor,
             decision=LaneChangeDecision(instantiate(cfg.decision), road),

@@ -2,7 +2,8 @@
 (README, Training data from the closed loop).
 
 Each episode's job saves its :class:`controller.loop.recording.PerceivedTracks` under
-``out_dir/perceived/<flow>_s<seed>_<policy>.npz`` (:func:`perceived_path`); at the end of the run
+``out_dir/perceived/<episode>_<policy>.npz`` (:func:`perceived_path`; the episode's name, with its
+scenario); at the end of the run
 :func:`write_loop_dataset` turns every saved episode into one dataset (dsId = the episode's place in name
 order) through datagen's own table builder (:func:`datagen.tables.flow_tables`), time split
 (:func:`datagen.tables.split_tables`), description (:func:`datagen.job.describe_dataset`) and writer
@@ -22,6 +23,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from controller.experiment.config import episode_name, evaluation_road
 from controller.loop.recording import PERCEIVED_DIR, PerceivedTracks, within_range
+from controller.loop.scenarios import NO_SCENARIO
 from datagen.job import describe_dataset
 from datagen.scenario import sumo_version
 from datagen.tables import FlowTables, flow_tables, split_tables
@@ -29,8 +31,10 @@ from datagen.writer import write_dataset
 
 log = logging.getLogger(__name__)
 
-def perceived_path(out_dir: str | Path, flow: str, seed: int, policy: str) -> Path:
-    return Path(out_dir) / PERCEIVED_DIR / f"{episode_name(flow, seed)}_{policy}.npz"
+def perceived_path(out_dir: str | Path, flow: str, seed: int, policy: str, scenario: str = NO_SCENARIO) -> Path:
+    """``out_dir/perceived/<episode>_<policy>.npz``: the episode named as its record
+    (:func:`controller.experiment.config.episode_name`, with its scenario)."""
+    return Path(out_dir) / PERCEIVED_DIR / f"{episode_name(flow, seed, scenario)}_{policy}.npz"
 
 
 def episode_tables(
@@ -72,6 +76,7 @@ def write_loop_dataset(cfg: DictConfig) -> dict | None:
         "perturbations": OmegaConf.to_container(cfg.perturbations, resolve=True),
         "perception": OmegaConf.to_container(cfg.perception, resolve=True),
         "checkpoint": str(cfg.checkpoint),
+        "out_dir": str(Path(str(cfg.out_dir)).resolve()),  # the run it comes from (check_dataset_out)
         "datasets": datasets,
         "episodes": {"flows": list(cfg.flows), "seeds": list(cfg.seeds), "policies": list(cfg.policies)},
     }

@@ -42,6 +42,7 @@ from controller.experiment.report import aggregate
 from controller.experiment.run import episode_files, finished, job_run, read_episode, still_current
 from controller.loop.clips import ClipRecorder, clips_npz, clips_path
 from controller.loop.episode import SUMO_POLICY, EpisodeSpec, LoopParams, failed_episode, run_episode
+from controller.loop.fallbacks import FallbackWatch
 from controller.loop.gui import SumoGui
 from controller.loop.recording import PerceivedTracks
 from controller.loop.scenarios import NO_SCENARIO
@@ -122,6 +123,7 @@ def run_job(cfg: DictConfig) -> dict | None:
                 bar.update(1)
 
         recorder = ClipRecorder(clip_params, opts.step_length, int(cfg.decision.T))
+        fallbacks = FallbackWatch(instantiate(cfg.prediction_fallbacks))
         tracks = PerceivedTracks() if cfg.dataset_out else None  # dataset_out: what perception saw
         try:
             summary, trace = run_episode(
@@ -132,16 +134,19 @@ def run_job(cfg: DictConfig) -> dict | None:
                 ego,
                 loop,
                 instantiate(cfg.perception),
-                make_driver=None if policy == SUMO_POLICY else make_driver_factory(cfg, policy, road),
+                make_driver=(
+                    None if policy == SUMO_POLICY else make_driver_factory(cfg, policy, road, run.checkpoints)
+                ),
                 gui=gui,
                 progress=tick,
-                hooks=(recorder,),
+                hooks=(recorder, fallbacks),
                 tracks=tracks,
                 reaction=reaction,
             )
+            fallbacks.check()  # too many predictions fell back: the episode fails with the reason
             clips[policy] = recorder.arrays()
             if tracks is not None:  # the dataset is written at the end of the run
-                tracks.save(perceived_path(out_dir, flow_name, seed, policy))
+                tracks.save(perceived_path(out_dir, flow_name, seed, policy, scenario_name))
             trace.insert(0, "policy", policy)
             traces.append(trace)
             record["policies"][policy] = summary
