@@ -330,3 +330,62 @@ def test_ctrl_c_is_one_line_saying_what_was_kept(tmp_path):
     assert leader.returncode != 0 and len(lines) == 1, stderr[-3000:]
     assert lines[0].startswith("interrupted; ") and f"of 3 episode(s) finished and kept in {out}" in lines[0]
     assert 1 <= int(lines[0].split()[1]) <= 2 and read_run(out).attempt == 1
+
+
+# -------------------------------------------------------------------------- the NMPC's compile cache
+def _double(cache: Path):
+    import casadi as ca
+
+    from controller.mpc.codegen import compiled_functions
+
+    x = ca.SX.sym("x")
+    so = compiled_functions("t_double", [ca.Function("twice", [x], [2 * x])], "gcc", ["-O0"], str(cache))
+    assert so is not None
+    return Path(so), float(ca.external("twice", so)(3.0))
+
+
+def test_a_bad_cache_entry_is_compiled_anew_and_stale_temporaries_go(tmp_path):
+    from controller.mpc.codegen import record_path
+
+    cache = tmp_path / "cache"
+    so, value = _double(cache)
+    assert value == 6.0 and json.loads(record_path(so).read_text())["size"] == so.stat().st_size
+    whole = so.read_bytes()
+    so.write_bytes(whole[: len(whole) // 3])  # truncated: loading it would crash the worker (SIGBUS)
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    pid = int(dead.stdout)
+    (cache / f".gen-{pid}-abcd").mkdir()
+    (cache / f".gen-{pid}-abcd" / "t_double.c").write_text("left by a killed compile")
+    (cache / f"{so.name}.{pid}.tmp").write_bytes(b"half")
+    (cache / f"{so.name}.{os.getpid()}.tmp.keep").write_bytes(b"not a temporary of ours")
+    again, value = _double(cache)
+    assert again == so and value == 6.0 and so.read_bytes() == whole
+    assert sorted(p.name for p in cache.iterdir()) == sorted(
+        [so.name, record_path(so).name, f"{so.name}.{os.getpid()}.tmp.keep"]
+    )
+
+
+def test_the_compiler_dies_with_the_process_that_started_it(tmp_path):
+    starter = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import subprocess, sys\n"
+            "from controller.mpc.codegen import _die_with_parent\n"
+            "p = subprocess.Popen(['sleep', '60'], preexec_fn=_die_with_parent)\n"
+            "print(p.pid, flush=True)\n"
+            "sys.stdin.read()\n",
+        ],
+        cwd=ROOT,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    compiler = int(starter.stdout.readline())
+    starter.kill()  # SIGKILL: no cleanup of its own runs
+    starter.wait()
+    deadline = time.monotonic() + 5
+    while process_start(compiler) is not None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    state = Path(f"/proc/{compiler}/stat").read_text().split()[2] if Path(f"/proc/{compiler}").exists() else "gone"
+    assert state in ("gone", "Z"), state
