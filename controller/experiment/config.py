@@ -85,8 +85,8 @@ def mpc_policies(cfg: DictConfig) -> list[str]:
 
 BOOLEAN_KEYS = ("resume", "progress", "gui", "gui_keep_open")
 """Switches that take ``true`` or ``false`` only (a string such as ``no`` would read as true)."""
-LIST_KEYS = {"flows": "flows=[dense]", "policies": "policies=[sumo,frozen_time]", "seeds": "seeds=[1001]"}
-"""The lists a run sweeps, with an example of each."""
+LIST_KEYS = ("flows", "policies", "seeds")
+"""The lists a run sweeps."""
 
 
 def check_kinds(cfg: DictConfig) -> None:
@@ -95,10 +95,10 @@ def check_kinds(cfg: DictConfig) -> None:
         v = cfg.get(key)
         if not isinstance(v, bool):
             raise EvaluationError(f"{key} must be true or false, got '{v}': e.g. {key}=true")
-    for key, example in LIST_KEYS.items():
+    for key in LIST_KEYS:
         v = cfg.get(key)
         if not OmegaConf.is_list(v):
-            raise EvaluationError(f"{key} must be a list, got {key}={v}: write {key}=[{v}] (e.g. {example})")
+            raise EvaluationError(f"{key} must be a list, got {key}={v}: write {key}=[{v}]")
 
 
 def check_duration(cfg: DictConfig) -> None:
