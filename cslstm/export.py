@@ -292,9 +292,9 @@ def value_problem(meta: dict) -> str | None:
     g = meta.get("grid")
     if not isinstance(g, dict):
         return f"grid is {g!r}, not a table"
-    for key in ("cells", "lanes"):
-        if key in g and not _whole(g[key], 1):
-            return f"grid.{key} is {g[key]!r}, not a whole number >= 1"
+    for key in ("cells", "lanes"):  # lanes: absent in the reference's sidecars
+        if (key == "cells" or key in g) and not _whole(g.get(key), 1):
+            return f"grid.{key} is {g.get(key)!r}, not a whole number >= 1"
     if not _positive(g.get("cell_length")):
         return f"grid.cell_length is {g.get('cell_length')!r}, not a positive length"
     if g.get("left_step", 1) not in (1, -1):

@@ -375,7 +375,7 @@ def test_train_exports_a_sidecar_with_test_metrics(tmp_path, synth):
     ):
         assert e**2 == pytest.approx(r**2 * f, rel=1e-9)
     # a checkpoint of another shape: the NGSIM grid's data config
-    with pytest.raises(CheckpointError, match="cslstm.pt' was trained on grid"):
+    with pytest.raises(CheckpointError, match="cslstm.pt' was trained on a 3 x 49 grid"):
         evaluate(compose_config("cslstm_evaluate", [f"checkpoint={pt}", "data=ngsim", f"data.root={synth}"]))
     # resuming with a model of another size
     with pytest.raises(CheckpointError, match="last.ckpt' is of another shape"):
