@@ -491,7 +491,7 @@ def check_against(
             raise CheckpointError(
                 f"{where} was trained on a {got['lanes']} x {got['cells']} grid of {got['cell_length']} "
                 f"{model_units}, the reader's grid is {want['lanes']} x {want['cells']} of {want['cell_length']} "
-                f"{grid_units or model_units}"
+                f"{grid_units or units or model_units}"
             )
     for name, want in (("t_h", t_h), ("t_f", t_f), ("d_s", d_s)):
         if want is not None and int(meta[name]) != int(want):
