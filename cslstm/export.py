@@ -289,7 +289,10 @@ def value_problem(meta: dict) -> str | None:
     lateral direction +-1), the frame rate, the history layout (``1 <= d_s <= t_h, t_f``;
     ``1 <= last_step <= d_s``; ``0 <= min_history <= t_h``), the normalisation's scales (> 0) and the
     calibration (frames increasing from 1, every RMSE finite, from 0 to :data:`MAX_RMSE_M`, one per frame)."""
-    g = meta.get("grid")
+    return _grid_problem(meta.get("grid")) or _layout_problem(meta) or calibration_problem(meta.get("calibration"))
+
+
+def _grid_problem(g) -> str | None:
     if not isinstance(g, dict):
         return f"grid is {g!r}, not a table"
     for key in ("cells", "lanes"):  # lanes: absent in the reference's sidecars
@@ -299,6 +302,11 @@ def value_problem(meta: dict) -> str | None:
         return f"grid.cell_length is {g.get('cell_length')!r}, not a positive length"
     if g.get("left_step", 1) not in (1, -1):
         return f"grid.left_step is {g.get('left_step')!r}, not +1 or -1"
+    return None
+
+
+def _layout_problem(meta: dict) -> str | None:
+    """The frame rate, units, history layout and normalisation of :func:`value_problem`."""
     if not _positive(meta.get("frame_rate_hz")):
         return f"frame_rate_hz is {meta.get('frame_rate_hz')!r}, not a positive rate"
     length = (meta.get("units") or {}).get("length") if isinstance(meta.get("units"), dict) else None
@@ -317,7 +325,7 @@ def value_problem(meta: dict) -> str | None:
     for key, v in (meta.get("normalisation") or {}).items():
         if key in SCALES and not all(_positive(x) for x in (v if isinstance(v, list) else [v])):
             return f"normalisation.{key} is {v!r}, not positive finite scales"
-    return calibration_problem(meta.get("calibration"))
+    return None
 
 
 def calibration_problem(cal) -> str | None:
