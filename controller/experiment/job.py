@@ -41,6 +41,7 @@ from controller.experiment.run import episode_files, finished, job_run, read_epi
 from controller.experiment.setup import episode_setup
 from controller.loop.clips import ClipRecorder, clips_npz, clips_path
 from controller.loop.episode import failed_episode, run_episode
+from controller.loop.fallbacks import FallbackWatch
 from controller.loop.gui import SumoGui
 from controller.loop.hooks import EpisodeHook
 from controller.loop.recording import PerceivedTracks
@@ -82,7 +83,7 @@ def run_job(cfg: DictConfig) -> dict | None:
         "attempt": run.attempt,
         "policies": {},
     }
-    results = run_policies(cfg, name, flow, seed, scenario)
+    results = run_policies(cfg, name, flow, seed, scenario, run.checkpoints)
     record["policies"] = {policy: r.summary for policy, r in results.items()}
     if not still_current(out_dir, run):
         log.error("%s: %s belongs to another run now; this job writes nothing", name, out_dir)
@@ -120,16 +121,19 @@ class ProgressBar(EpisodeHook):
             self.bar.update(1)
 
 
-def run_policies(cfg: DictConfig, name: str, flow: str, seed: int, scenario: str) -> dict[str, PolicyResult]:
+def run_policies(
+    cfg: DictConfig, name: str, flow: str, seed: int, scenario: str, pins: dict | None = None
+) -> dict[str, PolicyResult]:
     """Every policy of ``cfg.policies`` on the episode's identical traffic, one after the other (in one
-    sumo-gui window with ``gui=true``); a policy that fails is recorded with its reason, the others go on."""
+    sumo-gui window with ``gui=true``); a policy that fails is recorded with its reason, the others go on.
+    ``pins``: the checkpoints' digests the run recorded (each job loads those bytes or fails)."""
     out_dir = Path(cfg.out_dir)
     gui = SumoGui(instantiate(cfg.gui_view), evaluation_road(cfg), ego_params(cfg)) if cfg.gui else None
     # Per-step bars only when episodes run one at a time; in parallel each finished episode prints a line.
     bars = bool(cfg.progress) and parallel_jobs() == 1
     results = {}
     for policy in cfg.policies:
-        setup = episode_setup(cfg, policy, flow, seed, scenario)
+        setup = episode_setup(cfg, policy, flow, seed, scenario, pins=pins)
         steps_per_s = int(round(1.0 / setup.sumo.step_length))
         bar = tqdm(
             total=int(round(setup.spec.duration)),
@@ -139,12 +143,14 @@ def run_policies(cfg: DictConfig, name: str, flow: str, seed: int, scenario: str
             leave=False,
         )
         clips = ClipRecorder(instantiate(cfg.clips), setup.sumo.step_length, int(cfg.decision.T))
+        fallbacks = FallbackWatch(instantiate(cfg.prediction_fallbacks))
         tracks = PerceivedTracks() if cfg.dataset_out else None  # dataset_out: what perception saw
-        hooks = (clips, ProgressBar(bar, steps_per_s), *([tracks] if tracks is not None else []))
+        hooks = (clips, fallbacks, ProgressBar(bar, steps_per_s), *([tracks] if tracks is not None else []))
         try:
             summary, trace = run_episode(setup, hooks, gui)
+            fallbacks.check()  # too many predictions fell back: the episode fails with the reason
             if tracks is not None:  # the dataset is written at the end of the run
-                tracks.save(perceived_path(out_dir, flow, seed, policy))
+                tracks.save(perceived_path(out_dir, flow, seed, policy, scenario))
             trace.insert(0, "policy", policy)
             results[policy] = PolicyResult(summary, trace, clips.arrays())
             log.info(

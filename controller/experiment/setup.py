@@ -30,11 +30,13 @@ def episode_setup(
     duration: float | None = None,
     warmup: float | None = None,
     scripted: tuple = (),
+    pins: dict | None = None,
 ) -> EpisodeSetup:
     """``policy`` on ``flow`` (a name of ``cfg.flow_defs``, or a :class:`Flow`) and ``seed``, with
     ``scenario``'s scripted event. ``duration`` (s, default ``cfg.duration``) and ``warmup`` (s of
     traffic before the ego enters; default :func:`warmup_time`) and ``scripted`` vehicles inserted with
-    the ego are for the tests' short episodes."""
+    the ego are for the tests' short episodes; ``pins``: the checkpoints' digests a run recorded
+    (:func:`controller.experiment.config.make_predictor`)."""
     road = evaluation_road(cfg)
     if isinstance(flow, str):
         flow = Flow.from_config(flow, cfg.flow_defs[flow])
@@ -56,6 +58,6 @@ def episode_setup(
         ego=ego_params(cfg),
         loop=instantiate(cfg.loop),
         perception=instantiate(cfg.perception),
-        make_driver=None if policy == SUMO_POLICY else make_driver_factory(cfg, policy, road),
+        make_driver=None if policy == SUMO_POLICY else make_driver_factory(cfg, policy, road, pins),
         reaction=instantiate(cfg.reaction) if spec.scenario is not None else None,
     )
