@@ -4,6 +4,7 @@ staged folder that replaces ``out_dir`` whole (:func:`datagen.writer.write_datas
 
 from __future__ import annotations
 
+import tempfile
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -12,9 +13,10 @@ import numpy as np
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from datagen import highd, ngsim, writer
-from datagen.dataset import FORMATS, TRAJ_COLUMNS, SplitData
+from datagen import highd, ngsim, ngsim_portal, writer
+from datagen.dataset import FORMATS, N_TRAJ_META, SPLITS, TRAJ_COLUMNS, SplitData
 from datagen.job import ConfigError, check_out_dir, class_counts
+from datagen.spool import TrajSpool
 from datagen.tables import SampleSpec
 
 SOURCES = ("ngsim", "highd")
@@ -146,21 +148,44 @@ def parse_job(cfg: DictConfig) -> ConvertJob:
 
 
 # ------------------------------------------------------------------------------------- the sources
-def convert_ngsim(job: ConvertJob) -> tuple[dict[str, SplitData], dict]:
+def convert_ngsim(job: ConvertJob, spool_dir: Path) -> tuple[dict[str, SplitData], dict]:
+    """The periods one at a time (text files, or the data portal's CSVs read once each): each period's
+    rows go to its splits' :class:`datagen.spool.TrajSpool` in ``spool_dir`` before the next is built,
+    so memory holds one period's tables, never the whole dataset."""
     rules: ngsim.ReferenceRules = job.rules
-    files = ngsim.find_files(job.raw_dir, None if job.selection is None else list(job.selection))
-    parts, datasets = [], []
-    for period, path in files:
-        f = ngsim.read_file(period, path)
+    texts, csvs = ngsim.find_files(job.raw_dir, None if job.selection is None else list(job.selection))
+    portals = [ngsim_portal.read_portal(path) for path in csvs]
+    inputs: dict[int, tuple[ngsim.Period, Path, object]] = {}
+    for period, path in texts:
+        inputs[period.ds_id] = (period, path, None)
+    for portal in portals:
+        for period in portal.periods:
+            if period.ds_id in inputs:
+                raise ConvertError(
+                    f"'{portal.path}' and '{inputs[period.ds_id][1]}' both hold period {period.key}: keep one "
+                    "(or pick files with source.files=[...])"
+                )
+            inputs[period.ds_id] = (period, portal.path, portal)
+    width = N_TRAJ_META + rules.grid.size
+    spools = {name: TrajSpool(spool_dir / f"{name}.traj", width) for name in SPLITS}
+    tracks: dict[str, list] = {name: [] for name in SPLITS}
+    datasets = []
+    for ds_id in sorted(inputs):
+        period, path, portal = inputs[ds_id]
+        f = ngsim.read_file(period, path) if portal is None else portal.period_file(period)
         t = ngsim.period_tables(f, rules, progress=job.progress)
-        parts.append(ngsim.split_period(t, rules))
+        sha256 = f.sha256
+        del f
+        for name, (rows, part) in ngsim.split_period(t, rules).items():
+            spools[name].append(t.traj, rows)
+            tracks[name].append(part)
         datasets.append(
             {
                 "dsId": period.ds_id,
                 "period": period.key,
                 "road": period.road,
                 "file": path.name,
-                "sha256": f.sha256,
+                "sha256": sha256,
                 "rows": t.n_rows,
                 "vehicles": int(len(t.track_veh)),
                 "kept_rows": int(len(t.traj)),
@@ -168,7 +193,8 @@ def convert_ngsim(job: ConvertJob) -> tuple[dict[str, SplitData], dict]:
                 "split_ids": list(ngsim.split_ids(t.max_id, rules)),
             }
         )
-    splits = ngsim.concat_splits(parts)
+        del t
+    splits = {name: SplitData(spools[name], ngsim.concat_tracks(tracks[name])) for name in SPLITS}
     source = {
         "name": "ngsim",
         "reference": "preprocess_data.m of Deo & Trivedi's conv-social-pooling (2018); the rules: "
@@ -186,6 +212,8 @@ def convert_ngsim(job: ConvertJob) -> tuple[dict[str, SplitData], dict]:
             "grid_collisions": "the later file row wins a shared cell",
         },
     }
+    if portals:
+        source["portal_files"] = [p.describe() for p in portals]
     coordinates = {
         "localX": "Local_X: lateral position of the front centre (ft) from the section's left edge, growing "
         "to the right",
@@ -258,6 +286,16 @@ def convert_highd(job: ConvertJob) -> tuple[dict[str, SplitData], dict]:
 
 
 # ---------------------------------------------------------------------------------------- writing
+def split_counts(d: SplitData) -> dict:
+    """Rows, vehicles, tracks and maneuver classes of one split (its traj in memory or spooled)."""
+    if isinstance(d.traj, TrajSpool):
+        vehicles, maneuvers = d.traj.vehicles, d.traj.counts()
+    else:
+        vehicles = int(len(np.unique(d.traj[:, :2], axis=0))) if len(d.traj) else 0
+        maneuvers = class_counts(d.traj)
+    return {"rows": int(len(d.traj)), "vehicles": vehicles, "tracks": len(d.tracks), "maneuvers": maneuvers}
+
+
 def write_dataset(job: ConvertJob, cfg: DictConfig, splits: dict[str, SplitData], part: dict) -> dict:
     """Write the splits and meta.json into a staged folder that then replaces ``out_dir`` whole (the
     recorder's writer, :func:`datagen.writer.write_dataset`, which adds the file entries)."""
@@ -274,15 +312,7 @@ def write_dataset(job: ConvertJob, cfg: DictConfig, splits: dict[str, SplitData]
         "labels": asdict(job.rules.labels),
         "source": part["source"],
         "datasets": part["datasets"],
-        "counts": {
-            s: {
-                "rows": int(len(d.traj)),
-                "vehicles": int(len(np.unique(d.traj[:, :2], axis=0))) if len(d.traj) else 0,
-                "tracks": len(d.tracks),
-                "maneuvers": class_counts(d.traj),
-            }
-            for s, d in splits.items()
-        },
+        "counts": {s: split_counts(d) for s, d in splits.items()},
         "config": config,
     }
     try:
@@ -303,6 +333,12 @@ def summary(meta: dict, out_dir: Path, wall_s: float) -> str:
             f"  {s:>6} {c['rows']:>9} {c['vehicles']:>9} {m['lat']['keep']:>8} {m['lat']['left']:>7} "
             f"{m['lat']['right']:>7} {m['lon']['normal']:>8} {m['lon']['braking']:>7}"
         )
+    for p in meta["source"].get("portal_files", []):
+        skipped = ", ".join(f"{k} {v}" for k, v in p["skipped_locations"].items()) or "none"
+        lines.append(
+            f"  {p['file']}: {p['rows']} rows; skipped (rows): {skipped}; {p['duplicates_dropped']} duplicate "
+            f"rows dropped; {p['outside_periods']} rows outside the six periods"
+        )
     lines.append(f"  digest {meta['digest'][:16]}")
     return "\n".join(lines)
 
@@ -311,17 +347,22 @@ def convert(cfg: DictConfig) -> dict:
     """The whole job; returns meta.json's content."""
     job = parse_job(cfg)
     t0 = time.perf_counter()
-    splits, part = convert_ngsim(job) if job.source == "ngsim" else convert_highd(job)
+    with tempfile.TemporaryDirectory(prefix="convert-spool-") as spool_dir:
+        splits, part = convert_ngsim(job, Path(spool_dir)) if job.source == "ngsim" else convert_highd(job)
+        meta = _check_and_write(job, cfg, splits, part)
+    print(summary(meta, job.out_dir, time.perf_counter() - t0))
+    return meta
+
+
+def _check_and_write(job: ConvertJob, cfg: DictConfig, splits: dict[str, SplitData], part: dict) -> dict:
     for name, data in splits.items():
         if len(data.traj) == 0:
             if job.source == "ngsim":
-                inputs = "files " + ", ".join(d["file"] for d in part["datasets"])
+                inputs = "files " + ", ".join(dict.fromkeys(d["file"] for d in part["datasets"]))
             else:
                 inputs = "recordings " + ", ".join(f"{r['id']:02d}" for r in part["source"]["recordings"])
             raise ConvertError(
                 f"the {name} split has no samples ({inputs}): convert more data, or change the split "
                 f"(source.{'split_ids' if job.source == 'ngsim' else 'split'})"
             )
-    meta = write_dataset(job, cfg, splits, part)
-    print(summary(meta, job.out_dir, time.perf_counter() - t0))
-    return meta
+    return write_dataset(job, cfg, splits, part)

@@ -119,20 +119,77 @@ def split_path(root: str | os.PathLike, split: str, fmt: str) -> Path:
 
 
 # ---------------------------------------------------------------------------------------- writing
-def _write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    """An uncompressed .npz (``np.load`` reads it) with fixed timestamps, so it is byte-deterministic."""
+_MI_INT8, _MI_INT32, _MI_UINT32, _MI_DOUBLE, _MI_MATRIX = 1, 5, 6, 9, 14
+"""MAT-file v5 data types (the MAT-File Format reference, table 1-1)."""
+_MX_DOUBLE_CLASS = 6
+"""MAT-file v5 array class of a double matrix."""
+_MAT_HEADER_BYTES = 128
+"""The MAT-file v5 header: 116 bytes of text, 8 of subsystem offset, the version and the endian mark."""
+
+
+def _npz_member(zf: zipfile.ZipFile, name: str, arr) -> None:
+    """One ``.npy`` member written piece by piece (an ndarray or a :class:`datagen.spool.TrajSpool`),
+    byte for byte what ``np.save`` writes into ``zf.writestr``."""
+    from datagen.spool import TrajSpool
+
+    head = io.BytesIO()
+    if isinstance(arr, TrajSpool):
+        header = {"descr": np.dtype(np.float64).str, "fortran_order": False, "shape": arr.shape}
+        pieces = arr.row_major()
+    else:
+        arr = np.ascontiguousarray(arr)
+        header = np.lib.format.header_data_from_array_1_0(arr)
+        flat = arr.reshape(-1)
+        step = max(1, (64 << 20) // max(arr.itemsize, 1))
+        pieces = (flat[i : i + step] for i in range(0, len(flat), step))
+    np.lib.format.write_array_header_1_0(head, header)
+    info = zipfile.ZipInfo(f"{name}.npy", date_time=_ZIP_EPOCH)
+    info.external_attr = 0o644 << 16
+    info.file_size = len(head.getvalue()) + int(np.prod(header["shape"])) * np.dtype(header["descr"]).itemsize
+    with zf.open(info, "w") as dest:
+        dest.write(head.getvalue())
+        for piece in pieces:
+            dest.write(memoryview(np.ascontiguousarray(piece)).cast("B"))
+
+
+def _write_npz(path: Path, arrays: dict) -> None:
+    """An uncompressed .npz (``np.load`` reads it) with fixed timestamps, so it is byte-deterministic;
+    written piece by piece, so a table on disk (:class:`datagen.spool.TrajSpool`) is never whole in memory."""
     with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
         for name, arr in arrays.items():
-            info = zipfile.ZipInfo(f"{name}.npy", date_time=_ZIP_EPOCH)
-            info.external_attr = 0o644 << 16
-            buf = io.BytesIO()
-            np.lib.format.write_array(buf, np.ascontiguousarray(arr), allow_pickle=False)
-            zf.writestr(info, buf.getvalue())
+            _npz_member(zf, name, arr)
+
+
+def _mat_double_matrix(f, name: str, shape: tuple[int, int], pieces) -> None:
+    """A MAT-file v5 double matrix element (``scipy.io.savemat``'s bytes) from its column-major data
+    ``pieces``; the name at most 4 characters (written in the tag, as scipy does)."""
+    data_bytes = shape[0] * shape[1] * 8
+    if len(name) > 4 or data_bytes >= 1 << 32:
+        raise DatasetError(f"cannot write '{name}' of shape {shape} as a MAT-file v5 matrix (at most 4 GB)")
+    body = np.array([_MI_UINT32, 8, _MX_DOUBLE_CLASS, 0, _MI_INT32, 8], dtype="<u4").tobytes()
+    body += np.array(shape, dtype="<i4").tobytes()
+    body += np.array([(len(name) << 16) | _MI_INT8], dtype="<u4").tobytes() + name.encode().ljust(4, b"\0")
+    body += np.array([_MI_DOUBLE, data_bytes], dtype="<u4").tobytes()
+    f.write(np.array([_MI_MATRIX, len(body) + data_bytes], dtype="<u4").tobytes() + body)
+    for piece in pieces:
+        f.write(piece)
 
 
 def _write_mat(path: Path, split: SplitData) -> None:
     from scipy.io import savemat
 
+    from datagen.spool import TrajSpool
+
+    if isinstance(split.traj, TrajSpool):
+        # scipy writes the tracks; the traj matrix, streamed from disk, goes before them as savemat puts it
+        buf = io.BytesIO()
+        savemat(buf, {"tracks": split.tracks.to_cell()}, do_compression=False)
+        tracks = buf.getbuffer()
+        with open(path, "wb") as f:
+            f.write(_MAT_HEADER.ljust(116, b" ") + tracks[116:_MAT_HEADER_BYTES])
+            _mat_double_matrix(f, "traj", split.traj.shape, split.traj.column_major())
+            f.write(tracks[_MAT_HEADER_BYTES:])
+        return
     savemat(path, {"traj": split.traj, "tracks": split.tracks.to_cell()}, do_compression=False)
     # scipy stamps the creation time into the 116-byte header text; fix it for determinism.
     with open(path, "r+b") as f:

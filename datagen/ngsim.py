@@ -2,7 +2,8 @@
 ``preprocess_data.m`` of their conv-social-pooling code), vectorised.
 
 Input: the trajectory text files as distributed (18 whitespace-separated columns, feet, 10 Hz), one
-dataset (``dsId``) per period in the reference's order (:data:`PERIODS`). The reference's rules:
+dataset (``dsId``) per period in the reference's order (:data:`PERIODS`), or the same rows in the U.S. DOT
+data portal's CSV (:mod:`datagen.ngsim_portal`, every period in one file). The reference's rules:
 
 - rows: every row of a file is a sample candidate ``[dsId, Vehicle_ID, Frame_ID, Local_X, Local_Y,
   Lane_ID]``; a vehicle's track is its rows in file order.
@@ -38,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from datagen.dataset import N_TRAJ_META, SplitData, Tracks
+from datagen.dataset import N_TRAJ_META, Tracks
 from datagen.grid import GridSpec, social_grid
 from datagen.labels import LabelSpec, lateral_labels, longitudinal_labels
 
@@ -52,6 +53,10 @@ MIN_FT_VEHICLE_LENGTH = 8.0
 """ft: a file whose median ``v_Length`` is below this is in metres (a car is ~15 ft = ~4.5 m long)."""
 FRAME_RATE_HZ = 10.0
 """NGSIM's frame rate (Hz)."""
+SITE_TIME_ZONE = "America/Los_Angeles"
+"""The time zone of both sites' clock times (the periods' windows)."""
+PERIOD_MINUTES = 15
+"""min: the length of each period's window."""
 
 
 class NgsimError(ValueError):
@@ -67,6 +72,10 @@ class Period:
     road: str
     distributed: str
     """The file's name as distributed; the reference renames it ``<key>.txt``."""
+    location: str
+    """The site's name in the data portal's ``location`` column."""
+    start: str
+    """The window's start, local time of the site (:data:`SITE_TIME_ZONE`); it lasts :data:`PERIOD_MINUTES`."""
 
     @property
     def names(self) -> tuple[str, str]:
@@ -74,12 +83,12 @@ class Period:
 
 
 PERIODS = (
-    Period(1, "us101-0750-0805", "us101", "trajectories-0750am-0805am.txt"),
-    Period(2, "us101-0805-0820", "us101", "trajectories-0805am-0820am.txt"),
-    Period(3, "us101-0820-0835", "us101", "trajectories-0820am-0835am.txt"),
-    Period(4, "i80-1600-1615", "i80", "trajectories-0400-0415.txt"),
-    Period(5, "i80-1700-1715", "i80", "trajectories-0500-0515.txt"),
-    Period(6, "i80-1715-1730", "i80", "trajectories-0515-0530.txt"),
+    Period(1, "us101-0750-0805", "us101", "trajectories-0750am-0805am.txt", "us-101", "2005-06-15T07:50"),
+    Period(2, "us101-0805-0820", "us101", "trajectories-0805am-0820am.txt", "us-101", "2005-06-15T08:05"),
+    Period(3, "us101-0820-0835", "us101", "trajectories-0820am-0835am.txt", "us-101", "2005-06-15T08:20"),
+    Period(4, "i80-1600-1615", "i80", "trajectories-0400-0415.txt", "i-80", "2005-04-13T16:00"),
+    Period(5, "i80-1700-1715", "i80", "trajectories-0500-0515.txt", "i-80", "2005-04-13T17:00"),
+    Period(6, "i80-1715-1730", "i80", "trajectories-0515-0530.txt", "i-80", "2005-04-13T17:15"),
 )
 
 
@@ -94,13 +103,19 @@ def period_of(name: str) -> Period | None:
     return None
 
 
-def find_files(raw_dir: Path, names: list[str] | None = None) -> list[tuple[Period, Path]]:
-    """The periods in ``raw_dir`` (every ``*.txt`` there, or the files ``names``), in dsId order."""
+def find_files(raw_dir: Path, names: list[str] | None = None) -> tuple[list[tuple[Period, Path]], list[Path]]:
+    """The text files of periods in ``raw_dir`` (in dsId order) and its data portal CSVs
+    (:data:`datagen.ngsim_portal.SUFFIXES`): every such file there, or the files ``names``."""
+    from datagen.ngsim_portal import SUFFIXES, is_portal_file
+
     if names is None:
-        paths = sorted(p for p in raw_dir.iterdir() if p.suffix.lower() == ".txt" and p.is_file())
+        paths = sorted(
+            p for p in raw_dir.iterdir() if p.is_file() and (p.suffix.lower() == ".txt" or is_portal_file(p))
+        )
         if not paths:
             raise NgsimError(
-                f"raw_dir '{raw_dir}' holds no NGSIM trajectory file (*.txt): expected {expected_names()}"
+                f"raw_dir '{raw_dir}' holds no NGSIM trajectory file: expected the data portal's CSV "
+                f"({', '.join('*' + s for s in SUFFIXES)}) or the text files {expected_names()}"
             )
     else:
         paths = [raw_dir / n for n in names]
@@ -108,18 +123,23 @@ def find_files(raw_dir: Path, names: list[str] | None = None) -> list[tuple[Peri
             if not p.is_file():
                 raise NgsimError(f"'{p}' does not exist (source.files names files in raw_dir)")
     found: dict[int, tuple[Period, Path]] = {}
+    portal = []
     for path in paths:
+        if is_portal_file(path):
+            portal.append(path)
+            continue
         period = period_of(path.name)
         if period is None:
             raise NgsimError(
-                f"'{path}': not an NGSIM US-101 / I-80 trajectory file name; expected {expected_names()}"
+                f"'{path}': not an NGSIM US-101 / I-80 trajectory file name; expected the data portal's CSV "
+                f"(*.csv, *.csv.gz, *.zip) or {expected_names()}"
             )
         if period.ds_id in found:
             raise NgsimError(
                 f"'{path}' and '{found[period.ds_id][1]}' are both period {period.key}: keep one"
             )
         found[period.ds_id] = (period, path)
-    return [found[k] for k in sorted(found)]
+    return [found[k] for k in sorted(found)], portal
 
 
 # ---------------------------------------------------------------------------------------- reading
@@ -336,9 +356,9 @@ def split_ids(max_id: int, rules: ReferenceRules) -> tuple[int, int]:
     return int(a), int(b)
 
 
-def split_period(p: PeriodTables, rules: ReferenceRules) -> dict[str, SplitData]:
-    """Train / val / test of one period by the reference's vehicle-id thresholds; each split holds its own
-    vehicles' tracks only."""
+def split_period(p: PeriodTables, rules: ReferenceRules) -> dict[str, tuple[np.ndarray, Tracks]]:
+    """Train / val / test of one period by the reference's vehicle-id thresholds: each split's rows of
+    ``p.traj`` (a mask) and its tracks, those of its own vehicles only."""
     ul1, ul2 = split_ids(p.max_id, rules)
     row_veh = p.traj[:, 1]
     col_track = np.repeat(np.arange(len(p.track_veh)), p.track_length)
@@ -354,23 +374,17 @@ def split_period(p: PeriodTables, rules: ReferenceRules) -> dict[str, SplitData]
             length=length,
             data=p.track_data[:, sel[col_track]],
         )
-        out[name] = SplitData(p.traj[(row_veh > lo) & (row_veh <= hi)], tracks)
+        out[name] = ((row_veh > lo) & (row_veh <= hi), tracks)
     return out
 
 
-def concat_splits(parts: list[dict[str, SplitData]]) -> dict[str, SplitData]:
-    """The periods' splits one after the other (in dsId order, as the reference concatenates them)."""
-    out = {}
-    for name in ("train", "val", "test"):
-        items = [p[name] for p in parts]
-        length = np.concatenate([it.tracks.length for it in items]).astype(np.int64)
-        out[name] = SplitData(
-            np.vstack([it.traj for it in items]),
-            Tracks(
-                keys=np.vstack([it.tracks.keys for it in items]).astype(np.int64).reshape(-1, 2),
-                start=np.concatenate([[0], np.cumsum(length)[:-1]]).astype(np.int64),
-                length=length,
-                data=np.concatenate([it.tracks.data for it in items], axis=1),
-            ),
-        )
-    return out
+def concat_tracks(parts: list[Tracks]) -> Tracks:
+    """The periods' tracks of one split one after the other (in dsId order, as the reference concatenates
+    them)."""
+    length = np.concatenate([t.length for t in parts]).astype(np.int64)
+    return Tracks(
+        keys=np.vstack([t.keys for t in parts]).astype(np.int64).reshape(-1, 2),
+        start=np.concatenate([[0], np.cumsum(length)[:-1]]).astype(np.int64),
+        length=length,
+        data=np.concatenate([t.data for t in parts], axis=1),
+    )
