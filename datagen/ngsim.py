@@ -176,9 +176,10 @@ def read_file(period: Period, path: Path) -> NgsimFile:
         )
     header = not all(_NUMBER.match(t) for t in first)
     if header and [t.decode(errors="replace").lower() for t in first] != [c.lower() for c in COLUMNS]:
+        hint = "; it looks like the data portal's CSV: give it a .csv name" if b"," in data[:4096] else ""
         raise NgsimError(
             f"'{path}': line 1 is neither NGSIM trajectory data nor its header: expected 18 "
-            f"whitespace-separated numbers ({' '.join(COLUMNS)})"
+            f"whitespace-separated numbers ({' '.join(COLUMNS)}){hint}"
         )
     if not header and len(first) != len(COLUMNS):
         raise NgsimError(

@@ -162,7 +162,7 @@ def read_portal(path: Path) -> PortalFile:
     import pandas as pd
 
     names = _header(path)
-    kept_locations = {p.location: i for i, p in enumerate(dict.fromkeys(p.location for p in PERIODS))}
+    kept_locations = {loc: i for i, loc in enumerate(dict.fromkeys(p.location for p in PERIODS))}
     dtype = {names[c]: (str if c == "location" else np.float64) for c in COLUMNS}
     parts: dict[str, list[np.ndarray]] = {k: [] for k in ("loc", *REQUIRED, "hash")}
     skipped: dict[str, int] = {}

@@ -1,12 +1,16 @@
 """Writers of raw NGSIM and highD files in their published formats, for the converter's tests and benchmark.
 
-NGSIM: the trajectory text files as distributed (18 whitespace-separated columns, no header, feet, 10 Hz).
+NGSIM: the trajectory text files as distributed (18 whitespace-separated columns, no header, feet, 10 Hz),
+and the U.S. DOT data portal's CSV (25 columns, a header, ``NA`` in the arterial-only fields, a
+``location`` column; plain, ``.csv.gz`` or ``.zip``).
 highD: ``XX_tracks.csv``, ``XX_tracksMeta.csv``, ``XX_recordingMeta.csv`` with the LevelX column names
 (metres, 25 Hz, image coordinates: x to the right, y downwards, (x, y) the bounding box's top-left corner).
 """
 
 from __future__ import annotations
 
+import gzip
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -14,6 +18,8 @@ import numpy as np
 import pandas as pd
 
 from datagen import highd
+from datagen.ngsim import Period
+from datagen.ngsim_portal import window_ms
 
 NGSIM_FMT = "%d %d %d %d %.3f %.3f %.3f %.3f %.1f %.1f %d %.2f %.2f %d %d %d %.2f %.2f"
 
@@ -71,6 +77,128 @@ def write_ngsim(path: Path, rows: np.ndarray) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     np.savetxt(path, rows, fmt=NGSIM_FMT)
     return path
+
+
+PORTAL_HEADER = (
+    "Vehicle_ID", "Frame_ID", "Total_Frames", "Global_Time", "Local_X", "Local_Y", "Global_X", "Global_Y",
+    "v_length", "v_Width", "v_Class", "v_Vel", "v_Acc", "Lane_ID", "O_Zone", "D_Zone", "Int_ID",
+    "Section_ID", "Direction", "Movement", "Preceding", "Following", "Space_Headway", "Time_Headway",
+    "Location",
+)  # fmt: skip
+"""The portal's 25 column names, here in mixed case (its exports write them lower or mixed case)."""
+ARTERIAL_FIELDS = 6
+"""The fields between ``lane_id`` and ``preceding`` (o_zone .. movement): ``NA`` on the freeways."""
+FRAME_MS = 100
+"""ms between two frames (10 Hz)."""
+
+
+def portal_fields(rows: np.ndarray, period: Period, location: str | None = None, start_s: float = 1.0):
+    """The 18-column text rows as the portal's 25 fields (strings), the numbers written exactly as
+    :func:`write_ngsim` writes them; ``global_time`` from ``start_s`` into the period's window, one frame
+    every 100 ms from the rows' first frame; ``location`` the period's unless given."""
+    fmts = NGSIM_FMT.split()
+    t0 = window_ms(period)[0] + int(start_s * 1000)
+    f0 = rows[:, 1].min()
+    out = []
+    for r in rows:
+        tok = [f % v for f, v in zip(fmts, r, strict=True)]
+        tok[3] = str(int(t0 + (r[1] - f0) * FRAME_MS))
+        out.append([*tok[:14], *["NA"] * ARTERIAL_FIELDS, *tok[14:], location or period.location])
+    return out
+
+
+def write_portal(path: Path, fields: list[list[str]], header: tuple[str, ...] = PORTAL_HEADER) -> Path:
+    """A portal CSV of ``fields`` (rows of 25 strings); gzip or zip by the name's suffix."""
+    text = ",".join(header) + "\n" + "".join(",".join(f) + "\n" for f in fields)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.name.endswith(".gz"):
+        with gzip.open(path, "wt") as f:
+            f.write(text)
+    elif path.suffix == ".zip":
+        with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as z:
+            z.writestr(path.stem + ".csv", text)
+    else:
+        path.write_text(text)
+    return path
+
+
+# Full-size files at the speed of numpy: every number a zero-padded fixed-point field (NGSIM's readers
+# parse "0012.345" as 12.345), a row of such fields one line of a uint8 matrix.
+@dataclass(frozen=True)
+class Field:
+    decimals: int
+    width: int
+    """characters, the sign's place and the point included."""
+    signed: bool = False
+
+
+TEXT_FIELDS = (
+    Field(0, 5), Field(0, 6), Field(0, 5), Field(0, 13), Field(3, 9, True), Field(3, 9), Field(3, 11),
+    Field(3, 11), Field(1, 5), Field(1, 5), Field(0, 1), Field(2, 7, True), Field(2, 7, True), Field(0, 1),
+    Field(0, 5), Field(0, 5), Field(2, 8), Field(2, 7),
+)  # fmt: skip
+"""The 18 text columns' fields (:data:`datagen.ngsim.COLUMNS`)."""
+
+
+def _fixed(v: np.ndarray, f: Field) -> np.ndarray:
+    """(n, f.width) uint8: ``v`` as zero-padded fixed-point text."""
+    k = np.rint(np.abs(v) * 10**f.decimals).astype(np.int64)
+    out = np.empty((len(v), f.width), dtype=np.uint8)
+    pos = f.width - 1
+    for _ in range(f.decimals):
+        out[:, pos] = 48 + k % 10
+        k //= 10
+        pos -= 1
+    if f.decimals:
+        out[:, pos] = ord(".")
+        pos -= 1
+    stop = 0
+    if f.signed:
+        out[:, 0] = np.where(v < 0, ord("-"), ord("0"))
+        stop = 1
+    while pos >= stop:
+        out[:, pos] = 48 + k % 10
+        k //= 10
+        pos -= 1
+    if np.any(k):
+        raise ValueError(f"a value does not fit a field of {f.width} characters")
+    return out
+
+
+def _const(s: str, n: int) -> np.ndarray:
+    return np.broadcast_to(np.frombuffer(s.encode(), dtype=np.uint8), (n, len(s)))
+
+
+def fast_lines(rows: np.ndarray, sep: str, extra: list[tuple[int, str]] = ()) -> bytes:
+    """The 18-column rows as lines of fixed-point fields separated by ``sep``; ``extra`` inserts constant
+    fields (position among the output fields, text)."""
+    n = len(rows)
+    parts = [_fixed(rows[:, i], f) for i, f in enumerate(TEXT_FIELDS)]
+    for pos, text in sorted(extra):
+        parts.insert(pos, _const(text, n))
+    out = []
+    for i, p in enumerate(parts):
+        out += [p, _const(sep if i < len(parts) - 1 else "\n", n)]
+    return np.ascontiguousarray(np.concatenate(out, axis=1)).tobytes()
+
+
+def write_ngsim_fast(path: Path, rows: np.ndarray, chunk: int = 250_000) -> Path:
+    """:func:`write_ngsim` at full size: the same columns, fixed-point fields."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "wb") as f:
+        for i in range(0, len(rows), chunk):
+            f.write(fast_lines(rows[i : i + chunk], " "))
+    return path
+
+
+def portal_lines(rows: np.ndarray, period: Period, location: str, arterial: bool, start_s: float = 1.0):
+    """Portal CSV lines (no header) of 18-column rows placed in ``period``'s window (as
+    :func:`portal_fields`); arterial rows get numbers in o_zone .. movement, the freeways ``NA``."""
+    rows = rows.copy()
+    rows[:, 3] = window_ms(period)[0] + int(start_s * 1000) + (rows[:, 1] - rows[:, 1].min()) * FRAME_MS
+    zones = ["101", "201", "3", "4", "1", "2"] if arterial else ["NA"] * ARTERIAL_FIELDS
+    extra = [(14 + i, z) for i, z in enumerate(zones)] + [(18 + ARTERIAL_FIELDS, location)]
+    return fast_lines(rows, ",", extra)
 
 
 @dataclass

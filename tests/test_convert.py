@@ -14,13 +14,16 @@ import numpy as np
 import pytest
 from conftest import ROOT, compose_config
 from raw_formats import (
+    PORTAL_HEADER,
     HighdRecording,
     HighdVehicle,
     NgsimVehicle,
     ngsim_rows,
+    portal_fields,
     synthetic_highd_recording,
     write_highd,
     write_ngsim,
+    write_portal,
 )
 from scipy.io import loadmat
 
@@ -30,7 +33,7 @@ from datagen.dataset import N_TRAJ_META, load_meta, load_split
 from datagen.grid import GridSpec, social_grid
 from datagen.highd import HighdError
 from datagen.labels import BRAKING, KEEP, LEFT_CHANGE, NORMAL, RIGHT_CHANGE, LabelSpec, longitudinal_labels
-from datagen.ngsim import NgsimError
+from datagen.ngsim import PERIODS, NgsimError
 
 NGSIM_GRID = 13
 
@@ -287,6 +290,135 @@ def test_ngsim_bad_inputs_are_one_line_errors_and_write_nothing(tmp_path):
     assert p.stderr.strip().splitlines() == [
         f"error: '{c / 'i80-1700-1715.txt'}': line 3 has fewer than the 18 columns of NGSIM (1 such lines)"
     ]
+
+
+# ---------------------------------------------------------------- NGSIM as the data portal's CSV
+def portal_vehicles(n: int = 10, f0: int = 100, frames: int = 60) -> list[NgsimVehicle]:
+    k = np.arange(frames)
+    return [vehicle(v, 1 + v % 5, 20.0 * v + 3.0 * k, f0=f0) for v in range(1, n + 1)]
+
+
+def arterial_fields(location: str, n: int) -> list[list[str]]:
+    """Rows of an arterial: the zones, intersection, section, direction and movement filled in."""
+    base = ngsim_rows([vehicle(1, 2, 10.0 + np.arange(n), f0=5)])
+    fields = portal_fields(base, PERIODS[0], location=location)
+    for f in fields:
+        f[14:20] = ["101", "201", "3", "4", "1", "2"]
+    return fields
+
+
+def test_ngsim_portal_csv_locations_duplicates_and_periods(tmp_path, capsys):
+    # US-101 07:50 and 08:05 and I-80 16:00 in one file, vehicle ids restarting in each period; vehicle 11
+    # of 07:50 is first seen 1 s before 08:05 and drives on for 6 s past it (it stays in 07:50), vehicle 12
+    # 60 s before 07:50 (inside the margin: 07:50); arterial rows, 4 duplicated rows, NA, mixed case.
+    p1, p2, p4 = PERIODS[0], PERIODS[1], PERIODS[3]
+    k = np.arange(70)
+    boundary = vehicle(11, 2, 500.0 + 3.0 * k, f0=100)
+    fields = portal_fields(ngsim_rows(portal_vehicles()), p1)
+    fields += portal_fields(ngsim_rows([boundary]), p1, start_s=15 * 60 - 1.0)
+    fields += portal_fields(ngsim_rows([vehicle(12, 3, 40.0 + 3.0 * k)]), p1, start_s=-60.0)
+    fields += portal_fields(ngsim_rows(portal_vehicles(8)), p2)
+    fields += portal_fields(ngsim_rows(portal_vehicles(9)), p4)
+    fields += arterial_fields("lankershim", 7) + arterial_fields("peachtree", 5)
+    fields += [fields[3], fields[40], fields[700], fields[3]]
+    order = np.random.default_rng(0).permutation(len(fields))
+    raw = tmp_path / "raw"
+    write_portal(raw / "Next_Generation_Simulation__NGSIM__Vehicle_Trajectories_and_Supporting_Data.csv",
+                 [fields[i] for i in order])  # fmt: skip
+    assert "NA,NA,NA,NA,NA,NA" in (raw / next(iter(p.name for p in raw.iterdir()))).read_text()
+    capsys.readouterr()
+    meta = run_convert("ngsim", raw, tmp_path / "out", "format=npz")
+    printed = capsys.readouterr().out
+    assert [d["dsId"] for d in meta["datasets"]] == [1, 2, 4]
+    assert [d["vehicles"] for d in meta["datasets"]] == [12, 8, 9]
+    assert [d["rows"] for d in meta["datasets"]] == [10 * 60 + 2 * 70, 8 * 60, 9 * 60]
+    (portal,) = meta["source"]["portal_files"]
+    assert portal["rows"] == len(fields)
+    assert portal["duplicates_dropped"] == 4 and portal["outside_periods"] == 0
+    assert portal["skipped_locations"] == {"lankershim": 7, "peachtree": 5}
+    assert portal["periods"] == [p1.key, p2.key, p4.key]
+    lines = [ln for ln in printed.splitlines() if "skipped" in ln]
+    assert (
+        len(lines) == 1 and "lankershim 7, peachtree 5" in lines[0] and "4 duplicate rows dropped" in lines[0]
+    )
+    splits = [load_split(tmp_path / "out", s) for s in ("train", "val", "test")]
+    traj = np.vstack([d.traj for d in splits])
+    # vehicle 11 (across 08:05) and 12 (before 07:50) are whole in dsId 1, their tracks too
+    for v, n in ((11, 70), (12, 70)):
+        rows = traj[traj[:, 1] == v]
+        assert set(rows[:, 0]) == {1} and len(rows) == n - 30 - 2
+        assert sum(d.tracks.get(1, v) is not None for d in splits) == 1
+        assert all(d.tracks.get(2, v) is None for d in splits)
+    # the rows of each period are in the text files' order (by vehicle, then frame) although shuffled
+    for ds in (1, 2, 4):
+        assert np.any(traj[:, 0] == ds)
+        for d in splits:
+            sel = d.traj[d.traj[:, 0] == ds]
+            assert np.all(np.diff(sel[:, 1] * 1e6 + sel[:, 2]) > 0)
+
+
+def test_ngsim_text_files_and_their_portal_csv_convert_to_identical_sets(tmp_path):
+    # the same rows as two text files and as one portal CSV (shuffled, with duplicates and arterial rows),
+    # plain, gzip and zip: the split files are byte-identical
+    k = np.arange(200)
+    us = [vehicle(1, np.where(k < 100, 2, 1), 100 + 3.0 * k), vehicle(2, 7, 300 + 4.0 * k)]
+    us += [vehicle(v, 1 + v % 6, 50.0 * v + 2.5 * k) for v in range(3, 13)]
+    i80 = [
+        vehicle(v, 1 + v % 7, 30.0 * v + 2.0 * k[:150] * (1 + 0.5 * (k[:150] > 70)), f0=40)
+        for v in range(1, 15)
+    ]
+    text = tmp_path / "text"
+    write_ngsim(text / PERIODS[0].distributed, ngsim_rows(us))
+    write_ngsim(text / PERIODS[4].distributed, ngsim_rows(i80))
+    ref = run_convert("ngsim", text, tmp_path / "out_text")
+    fields = portal_fields(ngsim_rows(us), PERIODS[0]) + portal_fields(ngsim_rows(i80), PERIODS[4])
+    fields += arterial_fields("peachtree", 9) + fields[10:30]
+    shuffled = [fields[i] for i in np.random.default_rng(1).permutation(len(fields))]
+    for name in ("all.csv", "all.csv.gz", "all.zip"):
+        raw = tmp_path / name.replace(".", "_")
+        write_portal(raw / name, shuffled, header=tuple(h.lower() for h in PORTAL_HEADER))
+        out = tmp_path / f"out_{raw.name}"
+        meta = run_convert("ngsim", raw, out)
+        assert meta["digest"] == ref["digest"]
+        assert meta["counts"] == ref["counts"]
+        for f in ("TrainSet.mat", "ValSet.mat", "TestSet.mat"):
+            assert (out / f).read_bytes() == (tmp_path / "out_text" / f).read_bytes()
+        assert meta["source"]["portal_files"][0]["duplicates_dropped"] == 20
+    assert [d["dsId"] for d in ref["datasets"]] == [1, 5]
+
+
+def test_ngsim_portal_bad_inputs_are_one_line_errors_and_write_nothing(tmp_path):
+    good = portal_fields(ngsim_rows(portal_vehicles()), PERIODS[0])
+    out = tmp_path / "out"
+
+    def fails(raw: Path, match: str, exc=NgsimError, *extra):
+        with pytest.raises(exc, match=match) as e:
+            run_convert("ngsim", raw, out, *extra)
+        assert "\n" not in str(e.value)
+        assert not out.exists()
+
+    no_lane = tuple(h for h in PORTAL_HEADER if h != "Lane_ID")
+    write_portal(tmp_path / "a" / "us101.csv", [f[:13] + f[14:] for f in good], header=no_lane)
+    fails(tmp_path / "a", r"us101.csv': not the NGSIM data portal's CSV: no column lane_id")
+    write_portal(tmp_path / "b" / "lankershim.csv", arterial_fields("lankershim", 40))
+    fails(tmp_path / "b", r"lankershim.csv': no rows of us-101 or i-80 \(rows by location: lankershim 40\)")
+    holes = [list(f) for f in good]
+    holes[7][5] = "NA"
+    write_portal(tmp_path / "c" / "x.csv.gz", holes)
+    fails(tmp_path / "c", r"x.csv.gz': line 9 \(us-101\) has no local_y")
+    late = portal_fields(ngsim_rows(portal_vehicles()), PERIODS[0], start_s=-3600.0)
+    write_portal(tmp_path / "d" / "x.csv", late)
+    fails(tmp_path / "d", r"x.csv': none of its 600 US-101 / I-80 rows lies in the six periods' windows")
+    e = tmp_path / "e"
+    write_portal(e / "x.csv", good)
+    write_ngsim(e / PERIODS[0].distributed, ngsim_rows(portal_vehicles()))
+    fails(e, r"x.csv' and .*trajectories-0750am-0805am.txt' both hold period us101-0750-0805", ConvertError)
+    (tmp_path / "f").mkdir()
+    (tmp_path / "f" / PERIODS[0].distributed).write_text((e / "x.csv").read_text())
+    fails(tmp_path / "f", r"line 1 is neither NGSIM trajectory data nor its header.*a \.csv name")
+    # the file picked by source.files converts; the text file beside it is left out
+    meta = run_convert("ngsim", e, out, "source.files=[x.csv]")
+    assert [d["file"] for d in meta["datasets"]] == ["x.csv"]
 
 
 # ---------------------------------------------------------------------------------------------- highD

@@ -5,7 +5,7 @@ defaults:
   - /grid@grid: ngsim       # 3 lanes x 13 cells of 15 ft (+-90 ft), lane ids growing to the right
 name: ngsim
 format: mat                 # the reference's layout, which conf/data/ngsim.yaml reads
-files: null                 # null: every *.txt in raw_dir (each must be one of the six periods) | [name, ...]
+files: null                 # null: every *.txt (each one of the six periods) and data portal CSV (*.csv, *.csv.gz, *.zip) in raw_dir | [name, ...]
 merged_lanes:               # per road, every lane id from this one on becomes it
   us101: 6                  # US-101: auxiliary lane 6, on-ramp 7, off-ramp 8 -> 6 (I-80 keeps its ids)
 labels:
