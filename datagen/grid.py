@@ -98,3 +98,77 @@ def social_grid(
         order = np.argsort(np.asarray(priority)[cols], kind="stable")
     grid[rows[order], flat[order]] = veh_id[cols[order]]
     return grid
+
+
+TARGETS_PER_PASS = 1 << 16
+"""Targets whose candidate neighbours :func:`frame_grids` builds at once (bounds its memory: ~40 candidates
+of a few int64 each per target)."""
+
+
+def frame_grids(
+    frame: np.ndarray,
+    lane: np.ndarray,
+    pos: np.ndarray,
+    veh_id: np.ndarray,
+    spec: GridSpec,
+    targets: np.ndarray,
+    progress: bool = False,
+    desc: str = "",
+) -> np.ndarray:
+    """:func:`social_grid` of every row ``targets`` among the rows of its own ``frame``, all frames at
+    once, with the row order as ``priority`` (the later row wins a shared cell, as the reference NGSIM
+    preprocessing writes the cells): the same grids as calling it frame by frame, without a loop over
+    frames. The rows are sorted by (frame, lane, position); each target's neighbours in a lane are the
+    rows of that (frame, lane) within reach, found by binary search; the grid's own tests (lane step,
+    ``|dy| < half_range``, another vehicle) then run on exactly the offsets :func:`social_grid` computes."""
+    from tqdm import tqdm
+
+    frame = np.asarray(frame, dtype=np.int64)
+    lane = np.asarray(lane, dtype=np.int64)
+    pos = np.asarray(pos, dtype=np.float64)
+    veh_id = np.asarray(veh_id, dtype=np.int64)
+    targets = np.asarray(targets, dtype=np.int64)
+    grid = np.zeros((len(targets), spec.size), dtype=np.int64)
+    if len(targets) == 0 or len(frame) < 2:
+        return grid
+    code = lane - lane.min() + 1  # >= 1, so that code - 1 and code + 1 stay inside one frame's span
+    span = int(code.max()) + 2
+    group = (frame - frame.min()) * span + code
+    p0 = float(pos.min())
+    reach = spec.half_range + 1.0  # a superset of the strict test below, whatever the rounding of key
+    width = float(pos.max()) - p0 + 2 * reach + 1.0
+    order = np.lexsort((pos, group))
+    key = group[order] * width + (pos[order] - p0)
+    steps = ((0, spec.left_step), (1, 0), (2, -spec.left_step))  # (slot, lane offset): left, own, right
+    chunks = range(0, len(targets), TARGETS_PER_PASS)
+    for c0 in tqdm(chunks, desc=desc, unit="pass", disable=not progress, leave=True, mininterval=0.5):
+        t = targets[c0 : c0 + TARGETS_PER_PASS]
+        local, flat, src = [], [], []
+        for slot, step in steps:
+            kq = (group[t] + step) * width + (pos[t] - p0)
+            lo = np.searchsorted(key, kq - reach, side="left")
+            count = np.searchsorted(key, kq + reach, side="right") - lo
+            ti = np.repeat(np.arange(len(t)), count)
+            first = np.repeat(np.cumsum(count) - count, count)
+            j = order[np.repeat(lo, count) + np.arange(len(ti)) - first]
+            i = t[ti]
+            dy = pos[j] - pos[i]
+            ok = (
+                (frame[j] == frame[i])
+                & (lane[j] - lane[i] == step)
+                & (np.abs(dy) < spec.half_range)
+                & (veh_id[j] != veh_id[i])
+            )
+            ti, j, dy = ti[ok], j[ok], dy[ok]
+            cell = np.floor(dy / spec.cell_length + 0.5).astype(np.int64) + spec.cells // 2
+            local.append(ti)
+            flat.append(slot * spec.cells + cell)
+            src.append(j)
+        ti, fl, j = np.concatenate(local), np.concatenate(flat), np.concatenate(src)
+        # the later row (the larger index) wins a cell shared by several neighbours
+        cellkey = ti * spec.size + fl
+        by = np.lexsort((j, cellkey))
+        last = np.r_[cellkey[by][1:] != cellkey[by][:-1], True]
+        win = by[last]
+        grid[c0 + ti[win], fl[win]] = veh_id[j[win]]
+    return grid

@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from datagen.dataset import N_TRAJ_META, Tracks
-from datagen.grid import GridSpec, social_grid
+from datagen.grid import GridSpec, frame_grids
 from datagen.labels import LabelSpec, lateral_labels, longitudinal_labels
 
 COLUMNS = (
@@ -276,8 +276,6 @@ def merged_lanes(f: NgsimFile, rules: ReferenceRules) -> np.ndarray:
 
 def period_tables(f: NgsimFile, rules: ReferenceRules, progress: bool = False) -> PeriodTables:
     """Labels, edge filter and social grids of one period, by the reference's rules (module docstring)."""
-    from tqdm import tqdm
-
     veh, frame, x, y = f.veh, f.frame, f.local_x, f.local_y
     lane = merged_lanes(f, rules)
     n = len(veh)
@@ -319,27 +317,10 @@ def period_tables(f: NgsimFile, rules: ReferenceRules, progress: bool = False) -
             lon[rows],
         ]
     )
-    out_row = np.full(n, -1, dtype=np.int64)
-    out_row[rows] = np.arange(len(rows))
-    # Social grids frame by frame, among every row of the frame; the later file row wins a shared cell.
-    by_frame = np.argsort(frame, kind="stable")
-    fcut = np.flatnonzero(np.diff(frame[by_frame])) + 1
-    bounds = zip(np.r_[0, fcut], np.r_[fcut, n], strict=True)
-    for s, e in tqdm(
-        bounds,
-        total=len(fcut) + 1,
-        desc=f"{f.period.key:>15}",
-        unit="frame",
-        disable=not progress,
-        leave=True,
-        mininterval=0.5,
-    ):
-        members = by_frame[s:e]
-        targets = np.flatnonzero(keep[members])
-        if len(targets) == 0:
-            continue
-        g = social_grid(lane[members], y[members], veh[members], rules.grid, targets, priority=members)
-        traj[out_row[members[targets]], N_TRAJ_META:] = g
+    # Social grids among every row of the row's frame; the later file row wins a shared cell.
+    traj[:, N_TRAJ_META:] = frame_grids(
+        frame, lane, y, veh, rules.grid, rows, progress=progress, desc=f"{f.period.key:>15}"
+    )
     return PeriodTables(
         ds_id=f.period.ds_id,
         traj=traj,

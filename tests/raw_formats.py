@@ -191,11 +191,14 @@ def write_ngsim_fast(path: Path, rows: np.ndarray, chunk: int = 250_000) -> Path
     return path
 
 
-def portal_lines(rows: np.ndarray, period: Period, location: str, arterial: bool, start_s: float = 1.0):
+def portal_lines(
+    rows: np.ndarray, period: Period, location: str, arterial: bool, first_frame: int, start_s: float = 1.0
+) -> bytes:
     """Portal CSV lines (no header) of 18-column rows placed in ``period``'s window (as
-    :func:`portal_fields`); arterial rows get numbers in o_zone .. movement, the freeways ``NA``."""
+    :func:`portal_fields`, ``first_frame`` at ``start_s``); arterial rows get numbers in o_zone ..
+    movement, the freeways ``NA``."""
     rows = rows.copy()
-    rows[:, 3] = window_ms(period)[0] + int(start_s * 1000) + (rows[:, 1] - rows[:, 1].min()) * FRAME_MS
+    rows[:, 3] = window_ms(period)[0] + int(start_s * 1000) + (rows[:, 1] - first_frame) * FRAME_MS
     zones = ["101", "201", "3", "4", "1", "2"] if arterial else ["NA"] * ARTERIAL_FIELDS
     extra = [(14 + i, z) for i, z in enumerate(zones)] + [(18 + ARTERIAL_FIELDS, location)]
     return fast_lines(rows, ",", extra)

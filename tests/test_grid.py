@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from datagen.grid import GridSpec, social_grid
+from datagen.grid import GridSpec, frame_grids, social_grid
 
 SUMO = GridSpec(cells=49, cell_length=4.5, left_step=1)
 NGSIM = GridSpec(cells=13, cell_length=15.0, left_step=-1)
@@ -56,3 +56,36 @@ def test_nearest_to_cell_center_wins_regardless_of_order():
 def test_bad_spec_is_refused():
     with pytest.raises(ValueError):
         GridSpec(cells=48)
+
+
+@pytest.mark.parametrize("left_step", [-1, 1])
+def test_frame_grids_equal_social_grid_frame_by_frame_with_the_later_row_winning(left_step, monkeypatch):
+    # Many frames and lanes, offsets on the cells' edges and exactly at +-half_range, a vehicle with two
+    # rows in one frame, shared cells; several passes of targets.
+    import datagen.grid as grid
+
+    monkeypatch.setattr(grid, "TARGETS_PER_PASS", 997)
+    spec = GridSpec(13, 15.0, 3, left_step)
+    rng = np.random.default_rng(3)
+    n = 6000
+    frame = rng.integers(0, 60, n)
+    lane = rng.integers(1, 9, n)
+    on_edge = rng.random(n) < 0.4
+    pos = np.where(on_edge, 7.5 * rng.integers(0, 60, n), np.round(rng.uniform(0, 450, n), 1))
+    pos[:6] = [100.0, 190.0, 10.0, 100.0, 189.9, 100.0]  # +90 (out), -90 (out), 89.9 (in), repeats
+    frame[:6], lane[:6] = 5, [2, 2, 2, 3, 2, 2]
+    veh = rng.integers(1, 400, n)
+    veh[5] = veh[0]  # vehicle of row 0 again in its frame: never its own neighbour
+    targets = np.flatnonzero(rng.random(n) < 0.6)
+    got = frame_grids(frame, lane, pos, veh, spec, targets)
+    expected = np.zeros_like(got)
+    at = np.full(n, -1)
+    at[targets] = np.arange(len(targets))
+    for f in np.unique(frame):
+        members = np.flatnonzero(frame == f)
+        t = np.flatnonzero(at[members] >= 0)
+        expected[at[members[t]]] = social_grid(
+            lane[members], pos[members], veh[members], spec, t, priority=members
+        )
+    np.testing.assert_array_equal(got, expected)
+    assert (got > 0).sum() > 10 * len(targets)

@@ -13,7 +13,8 @@ The six periods (``--vehicles`` each) are written as the six text files and as t
 comma-separated, its 25 columns, ``NA`` in the arterial fields, rows shuffled within each period, 1 % of the
 freeway rows repeated, and the arterials (lankershim, peachtree) filling the file to ``--portal-rows`` rows
 (11.8 M: the portal's full file). Each is converted by ``python datagen/convert.py`` in a child process,
-whose wall time and peak RSS (``os.wait4``) are reported; the two outputs' digests must be equal.
+whose wall time, CPU time (user + system: the wall time on a quiet machine, the converter being one process)
+and peak RSS (``os.wait4``) are reported; the two outputs' digests must be equal.
 
 Prints one JSON object as its last line. Targets: a full raw NGSIM period well under a minute on 2 cores;
 the six text periods at once <= 2 GB peak RSS; the full portal file <= 3 min and <= 2 GB peak RSS.
@@ -68,6 +69,7 @@ def run_converter(raw: Path, out: Path) -> dict:
     meta = json.loads((out / "meta.json").read_text())
     return {
         "convert_s": round(wall, 1),
+        "cpu_s": round(usage.ru_utime + usage.ru_stime, 1),
         "peak_rss_mb": round(usage.ru_maxrss / 1024, 1),
         "input_mb": round(sum(p.stat().st_size for p in raw.iterdir()) / 1e6, 1),
         "output_mb": round(sum(p.stat().st_size for p in out.iterdir()) / 1e6, 1),
@@ -98,7 +100,7 @@ def write_six_periods(tmp: Path, vehicles: int, portal_rows: int) -> tuple[Path,
             dup = rows[rng.random(len(rows)) < DUPLICATE_FRACTION]
             both = np.vstack([rows, dup])[rng.permutation(len(rows) + len(dup))]
             for i in range(0, len(both), 250_000):
-                f.write(rf.portal_lines(both[i : i + 250_000], p, p.location, arterial=False))
+                f.write(rf.portal_lines(both[i : i + 250_000], p, p.location, False, int(rows[:, 1].min())))
             counts["freeway_rows"] += len(rows)
             counts["duplicates"] += len(dup)
         left = portal_rows - counts["freeway_rows"] - counts["duplicates"]
@@ -107,7 +109,9 @@ def write_six_periods(tmp: Path, vehicles: int, portal_rows: int) -> tuple[Path,
             rows = rf.synthetic_ngsim_period(vehicles, seed=seed, road="i80")[:left]
             location = ("lankershim", "peachtree")[seed % 2]
             for i in range(0, len(rows), 250_000):
-                f.write(rf.portal_lines(rows[i : i + 250_000], PERIODS[0], location, arterial=True))
+                f.write(
+                    rf.portal_lines(rows[i : i + 250_000], PERIODS[0], location, True, int(rows[:, 1].min()))
+                )
             counts["arterial_rows"] += len(rows)
             left -= len(rows)
             seed += 1
