@@ -165,6 +165,8 @@ def frame_grids(
             flat.append(slot * spec.cells + cell)
             src.append(j)
         ti, fl, j = np.concatenate(local), np.concatenate(flat), np.concatenate(src)
+        if len(ti) == 0:
+            continue
         # the later row (the larger index) wins a cell shared by several neighbours
         cellkey = ti * spec.size + fl
         by = np.lexsort((j, cellkey))

@@ -5,6 +5,7 @@ published formats, checked against the reference preprocessing's rules (NGSIM) a
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -691,3 +692,32 @@ def test_highd_from_the_command_line(tmp_path, highd_raw):
     assert meta["units"]["length"] == "m" and meta["frame_rate_hz"] == 10.0 and meta["format"] == "npz"
     assert [r["id"] for r in meta["source"]["recordings"]] == [1]
     assert len(meta["source"]["recordings"][0]["files"]["tracks"]["sha256"]) == 64
+
+
+def test_bench_convert_runs_at_a_tiny_size():
+    # tests/bench/bench_convert.py end to end on tiny inputs: its last line is the JSON of every part,
+    # the portal CSV and the six text periods converting to the same digest
+    p = subprocess.run(
+        [
+            sys.executable,
+            "tests/bench/bench_convert.py",
+            "--vehicles=12",
+            "--no-highd",
+            "--portal-rows=60000",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    assert set(out) >= {"ngsim", "ngsim_six_periods", "ngsim_portal"}
+    portal = out["ngsim_portal"]
+    assert portal["rows"] == 60000 and portal["digest_equals_text"]
+    assert portal["duplicates_dropped"] == portal["duplicates"] > 0 and portal["outside_periods"] == 0
+    assert set(portal["skipped_locations"]) == {"lankershim", "peachtree"}
+    assert sum(portal["skipped_locations"].values()) == portal["arterial_rows"]
+    for part in ("ngsim_six_periods", "ngsim_portal"):
+        assert out[part]["peak_rss_mb"] > 0 and out[part]["cpu_s"] > 0

@@ -89,3 +89,17 @@ def test_frame_grids_equal_social_grid_frame_by_frame_with_the_later_row_winning
         )
     np.testing.assert_array_equal(got, expected)
     assert (got > 0).sum() > 10 * len(targets)
+
+
+def test_frame_grids_of_vehicles_without_neighbours_are_empty():
+    spec = GridSpec(13, 15.0, 3, -1)
+    # alone in their frames, or 200 ft apart, or 3 lanes away
+    g = frame_grids(
+        [1, 2, 3, 3, 4, 4],
+        [2, 2, 2, 2, 1, 4],
+        [0.0, 5.0, 0.0, 200.0, 10.0, 10.0],
+        [1, 2, 3, 4, 5, 6],
+        spec,
+        range(6),
+    )
+    assert g.shape == (6, 39) and not g.any()

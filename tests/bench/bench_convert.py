@@ -10,7 +10,8 @@ US-101 and I-80 periods), and a highD recording of ``--highd-seconds`` with 2 x 
 in this process by ``datagen.conversion.convert``, exactly as ``python datagen/convert.py`` does.
 
 The six periods (``--vehicles`` each) are written as the six text files and as the portal's CSV:
-comma-separated, its 25 columns, ``NA`` in the arterial fields, rows shuffled within each period, 1 % of the
+comma-separated, its 25 columns, ``NA`` in the arterial fields, ``global_time`` from each period's window
+start (every vehicle enters inside its window), rows shuffled within each period, 1 % of the
 freeway rows repeated, and the arterials (lankershim, peachtree) filling the file to ``--portal-rows`` rows
 (11.8 M: the portal's full file). Each is converted by ``python datagen/convert.py`` in a child process,
 whose wall time, CPU time (user + system: the wall time on a quiet machine, the converter being one process)
@@ -100,7 +101,9 @@ def write_six_periods(tmp: Path, vehicles: int, portal_rows: int) -> tuple[Path,
             dup = rows[rng.random(len(rows)) < DUPLICATE_FRACTION]
             both = np.vstack([rows, dup])[rng.permutation(len(rows) + len(dup))]
             for i in range(0, len(both), 250_000):
-                f.write(rf.portal_lines(both[i : i + 250_000], p, p.location, False, int(rows[:, 1].min())))
+                f.write(
+                    rf.portal_lines(both[i : i + 250_000], p, p.location, False, int(rows[:, 1].min()), 0.0)
+                )
             counts["freeway_rows"] += len(rows)
             counts["duplicates"] += len(dup)
         left = portal_rows - counts["freeway_rows"] - counts["duplicates"]
@@ -210,6 +213,7 @@ def main() -> None:
                 csv.update(counts)
                 csv["duplicates_dropped"] = report["duplicates_dropped"]
                 csv["skipped_locations"] = report["skipped_locations"]
+                csv["outside_periods"] = report["outside_periods"]
                 csv["targets"] = {"convert_s": PORTAL_WALL_TARGET_S, "peak_rss_mb": PEAK_RSS_TARGET_MB}
                 csv["targets_ok"] = (
                     csv["convert_s"] <= PORTAL_WALL_TARGET_S and csv["peak_rss_mb"] <= PEAK_RSS_TARGET_MB
