@@ -190,9 +190,7 @@ def test_a_cold_start_with_the_leader_inside_the_desired_gap_is_solved_not_brake
     assert not res.fallback and ctrl.n_retries == 1
     assert res.a == pytest.approx(cp.a_min, abs=1e-3) and res.a < -cp.fallback_brake
     capped = LaneChangeController(dataclasses.replace(cp, retry_max_iter=cp.max_iter), vp, ROAD)
-    assert capped.solve(
-        np.array([0.0, y, 0.0, v0, 0.0, 0.0]), y, 5.0 + gap + v_l * t, 5.0, np.zeros(2)
-    ).fallback
+    assert capped.solve(np.array([0.0, y, 0.0, v0, 0.0, 0.0]), y, 5.0 + gap + v_l * t, 5.0, np.zeros(2)).fallback
 
 
 def test_low_speed_lane_change_behind_a_slow_leader(vp):

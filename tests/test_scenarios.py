@@ -235,9 +235,7 @@ def test_the_mpc_with_lateral_prediction_brakes_before_the_cut_in_crosses_the_li
     assert len(braking) and braking.iloc[0] < t_cross
     assert summary["collisions"] == 0
     # the paper's occupancy (each vehicle a point in its current lane): no reaction before the crossing
-    paper = compose_config(
-        "evaluate", ["scenario=cut_in", "duration=20", "control.scheme=rti", "prediction=paper"]
-    )
+    paper = compose_config("evaluate", ["scenario=cut_in", "duration=20", "control.scheme=rti", "prediction=paper"])
     late, _, _ = _episode(paper, "cut_in", "frozen_time", 20.0)
     assert late["reaction_time_s"] >= 0 > summary["reaction_time_s"]
     assert late["min_gap_m"] < summary["min_gap_m"]

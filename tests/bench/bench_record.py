@@ -116,16 +116,12 @@ def compare_routes(job, repeats: int) -> dict:
     for route in ROUTES:
         entry = {
             "s": round(statistics.median(times[route]), 3),
-            "ratio": round(
-                statistics.median(t / p for t, p in zip(times[route], times["plain"], strict=True)), 3
-            ),
+            "ratio": round(statistics.median(t / p for t, p in zip(times[route], times["plain"], strict=True)), 3),
         }
         got = samples[route]
         if got is not None:
             same_keys = got.keys() == ref.keys()
-            diff = max(
-                (abs(a - b) for k in ref if k in got for a, b in zip(got[k], ref[k], strict=True)), default=0
-            )
+            diff = max((abs(a - b) for k in ref if k in got for a, b in zip(got[k], ref[k], strict=True)), default=0)
             entry.update(samples=len(got), same_samples=same_keys, max_abs_diff_m=float(diff))
         out[route] = entry
     return out

@@ -87,9 +87,7 @@ def bench_record(densities: list[int], duration: float, repeats: int) -> list[di
         )
     job = parse_job(cfg)
     warm = dict(road=job.road, seed=job.seed, duration=job.duration, warmup_time=job.warmup_time, min_lon=0.0)
-    record_flow(
-        job.flows[0], **warm, opts=job.sumo, perturbations=job.perturbations
-    )  # untimed: loads libsumo
+    record_flow(job.flows[0], **warm, opts=job.sumo, perturbations=job.perturbations)  # untimed: loads libsumo
     out = []
     for vph in densities:
         flow = dataclasses.replace(job.flows[0], vehs_per_hour=float(vph))
@@ -151,10 +149,7 @@ class SyntheticTraffic:
         self.ego_track.append((float(ego_X[1]), float(ego_X[0])))
         back = np.arange(-self.history, 1) * self.dt
         others = np.stack(
-            [
-                np.broadcast_to(self.y[:, None], (len(self.x), len(back))),
-                self.x[:, None] + self.speed[:, None] * back,
-            ],
+            [np.broadcast_to(self.y[:, None], (len(self.x), len(back))), self.x[:, None] + self.speed[:, None] * back],
             axis=-1,
         )
         ego = np.full((1, self.history + 1, 2), np.nan)
@@ -223,19 +218,8 @@ def bench_control(targets: list[int], steps: int, seed: int) -> dict:
             X0 = np.zeros(6)
             X0[State.x], X0[State.y], X0[State.u] = EGO_X0_M, float(road.lane_center(1)), EGO_SPEED_MPS
             driver.reset(X0)
-            runs.append(
-                dict(
-                    n=n_targets,
-                    driver=driver,
-                    base=driver.predictor,
-                    traffic=traffic,
-                    step=[],
-                    predict=[],
-                    control=[],
-                    fallbacks=0,
-                    lane_changes=0,
-                )
-            )
+            runs.append(dict(n=n_targets, driver=driver, base=driver.predictor, traffic=traffic, step=[],
+                             predict=[], control=[], fallbacks=0, lane_changes=0))
         for _ in range(steps):
             for r in runs:
                 driver, traffic = r["driver"], r["traffic"]
@@ -322,33 +306,22 @@ def plot(result: dict, path: Path) -> None:
         if part == "record":
             rows = result["record"]
             x = [r["vehs_per_hour"] for r in rows]
-            for key, label in (
-                ("plain_sumo_s", "plain SUMO"),
-                ("record_sim_s", "recording (simulation)"),
-                ("record_total_s", "recording + tables + write"),
-            ):
+            for key, label in (("plain_sumo_s", "plain SUMO"), ("record_sim_s", "recording (simulation)"),
+                               ("record_total_s", "recording + tables + write")):
                 ax.plot(x, [r[key] for r in rows], "o-", label=label)
-            ax.set(
-                xlabel="traffic flow (veh/h)",
-                ylabel="wall time (s)",
-                title=f"recording {result['config']['record_duration_s']:.0f} s",
-            )
+            ax.set(xlabel="traffic flow (veh/h)", ylabel="wall time (s)",
+                   title=f"recording {result['config']['record_duration_s']:.0f} s")
         elif part == "control":
             for (policy, rows), color in zip(result["control"].items(), ("tab:blue", "tab:red"), strict=True):
                 x = [r["targets"] for r in rows]
                 ax.plot(x, [r["step_ms_median"] for r in rows], "o-", color=color, label=f"{policy}: step")
-                ax.plot(
-                    x, [r["predict_ms_median"] for r in rows], "x--", color=color, label=f"{policy}: predict"
-                )
+                ax.plot(x, [r["predict_ms_median"] for r in rows], "x--", color=color, label=f"{policy}: predict")
             ax.set(xlabel="predicted targets per step", ylabel="median (ms)", title="controller step")
         else:
             rows = result["evaluation"]
             ax.bar([str(r["n_jobs"]) for r in rows], [r["episodes_per_min"] for r in rows])
-            ax.set(
-                xlabel="hydra.launcher.n_jobs",
-                ylabel="episodes per minute",
-                title=f"evaluation ({result['config']['eval_duration_s']:.0f} s episodes)",
-            )
+            ax.set(xlabel="hydra.launcher.n_jobs", ylabel="episodes per minute",
+                   title=f"evaluation ({result['config']['eval_duration_s']:.0f} s episodes)")
         if part != "evaluation":
             ax.legend(fontsize=7)
         ax.grid(alpha=0.3)
