@@ -163,7 +163,7 @@ def read_portal(path: Path) -> PortalFile:
 
     names = _header(path)
     kept_locations = {loc: i for i, loc in enumerate(dict.fromkeys(p.location for p in PERIODS))}
-    dtype = {names[c]: (str if c == "location" else np.float64) for c in COLUMNS}
+    dtype = {names[c]: ("category" if c == "location" else np.float64) for c in COLUMNS}
     parts: dict[str, list[np.ndarray]] = {k: [] for k in ("loc", *REQUIRED, "hash")}
     skipped: dict[str, int] = {}
     n_rows = 0
@@ -173,10 +173,16 @@ def read_portal(path: Path) -> PortalFile:
         )
         for chunk in reader:
             n_rows += len(chunk)
-            loc = chunk[names["location"]].astype(str).str.strip().str.lower()
-            keep = loc.isin(kept_locations).to_numpy()
-            for name, count in loc[~keep].value_counts().items():
-                skipped[name] = skipped.get(name, 0) + int(count)
+            # the location's few distinct names, normalised once per chunk; -1: not kept
+            raw = chunk[names["location"]].cat
+            labels = [str(c).strip().lower() for c in raw.categories] + ["(none)"]
+            code_of = np.array([kept_locations.get(lb, -1) for lb in labels], dtype=np.int8)
+            cats = raw.codes.to_numpy().astype(np.int64) % len(labels)  # NA (-1) -> "(none)"
+            loc = code_of[cats]
+            keep = loc >= 0
+            for i, count in enumerate(np.bincount(cats[~keep], minlength=len(labels))):
+                if count:
+                    skipped[labels[i]] = skipped.get(labels[i], 0) + int(count)
             kept = chunk[keep]
             if not len(kept):
                 continue
@@ -185,7 +191,7 @@ def read_portal(path: Path) -> PortalFile:
                 bad = np.flatnonzero(np.isnan(v))
                 if len(bad):
                     raise NgsimError(
-                        f"'{path}': line {int(kept.index[bad[0]]) + 2} ({loc[keep].iloc[bad[0]]}) has no "
+                        f"'{path}': line {int(kept.index[bad[0]]) + 2} ({labels[cats[keep][bad[0]]]}) has no "
                         f"{c}: every US-101 / I-80 row needs {', '.join(REQUIRED)}"
                     )
                 if c in ("vehicle_id", "frame_id", "lane_id") and (np.any(v != np.round(v)) or v.min() < 0):
@@ -193,7 +199,7 @@ def read_portal(path: Path) -> PortalFile:
                         f"'{path}': {c} holds values that are not whole non-negative numbers: not NGSIM data"
                     )
                 parts[c].append(v)
-            parts["loc"].append(loc[keep].map(kept_locations).to_numpy(np.int8))
+            parts["loc"].append(loc[keep])
             parts["hash"].append(pd.util.hash_pandas_object(kept, index=False).to_numpy())
     except (ValueError, pd.errors.ParserError, UnicodeDecodeError) as exc:
         if isinstance(exc, NgsimError):
