@@ -102,3 +102,32 @@ def test_split_keeps_cross_split_neighbours_and_records_its_rule():
     meta = split_meta([ft], SampleSpec())
     assert meta["rule"].startswith("by time") and meta["fractions"] == [0.7, 0.1, 0.2]
     assert meta["entry_frames"]["1"] == {"train": [10, 700], "val": [710, 800], "test": [810, 1000]}
+
+
+@pytest.mark.parametrize("fmt", ["npz", "mat"])
+def test_a_spooled_traj_writes_the_bytes_of_the_table_in_memory(tmp_path, fmt, monkeypatch):
+    # blocks appended with row selections (one empty), read back in pieces smaller than a column: the
+    # split file is byte for byte the in-memory table's (scipy's savemat for .mat), the counts the same
+    import datagen.spool as spool
+    from datagen.job import class_counts
+
+    monkeypatch.setattr(spool, "CHUNK_BYTES", 200)
+    rng = np.random.default_rng(0)
+    blocks = []
+    for ds, n in ((1, 57), (2, 0), (3, 41)):
+        b = rng.normal(size=(n, 8 + 3 * 5))
+        b[:, 0], b[:, 1] = ds, rng.integers(1, 9, n)
+        b[:, 6], b[:, 7] = rng.integers(1, 4, n), rng.integers(1, 3, n)
+        blocks.append((b, rng.random(n) < 0.7))
+    s = spool.TrajSpool(tmp_path / "traj.spool", 8 + 3 * 5)
+    for b, rows in blocks:
+        s.append(b, rows)
+    traj = np.vstack([b[rows] for b, rows in blocks])
+    tracks = _tiny_split().tracks
+    write_split(tmp_path / f"memory.{fmt}", SplitData(traj, tracks), fmt)
+    write_split(tmp_path / f"spooled.{fmt}", SplitData(s, tracks), fmt)
+    assert (tmp_path / f"memory.{fmt}").read_bytes() == (tmp_path / f"spooled.{fmt}").read_bytes()
+    assert s.shape == traj.shape and s.counts() == class_counts(traj)
+    assert s.vehicles == len(np.unique(traj[:, :2], axis=0))
+    if fmt == "mat":
+        np.testing.assert_array_equal(loadmat(tmp_path / "spooled.mat")["traj"], traj)
