@@ -25,9 +25,13 @@ defaults:
   - scenario: none              # conf/scenario: none (no scripted event), cut_in, leader_brake, slow_truck; README, Scenarios
   - suite: default               # conf/suite: default, full, scenarios (every scenario, `scenarios` below), large, loop_data
   - _self_
+  - predictor: null             # predictor=constant_acceleration: one more policy from a file outside the package (docs: Your own predictor)
+  - planner: null               # planner=idm: one more policy driven by your own planner (planners.<name>; docs: Your own planner)
   - hydra: default
   - override hydra/launcher: local   # conf/hydra/launcher/local.yaml: joblib, 2 workers
 
+planners: {}         # policies driven by a controller.loop.planner.Planner instead of the MPC (conf/planner/*.yaml)
+plugins: {}          # {module: file}: Python files outside the package that a _target_ names, imported as `module` in every process (controller/loop/plugins.py)
 checkpoint: checkpoints/cslstm.pt   # TorchScript export of cslstm/train.py (+ its .json sidecar)
 policies: [sumo, frozen_time, cslstm]
 gui: false            # true: watch it in sumo-gui (needs a display; conf/gui_view/default.yaml: what is drawn)

@@ -25,6 +25,8 @@ from controller.loop.driver import MPCDriver
 from controller.loop.ego import EgoParams
 from controller.loop.episode import SUMO_POLICY
 from controller.loop.events import EVENT_KEYS
+from controller.loop.planner import Planner, PlannerDriver
+from controller.loop.plugins import load_plugins
 from controller.loop.scenarios import NO_SCENARIO, Scenario
 from controller.mpc.control import LaneChangeController
 from controller.mpc.decision import LaneChangeDecision
@@ -73,7 +75,13 @@ def check_group_overrides(overrides: list[str], config_dir: Path) -> None:
 
 
 def mpc_policies(cfg: DictConfig) -> list[str]:
-    return [p for p in cfg.policies if p != SUMO_POLICY]
+    """The policies the MPC drives, each with its predictor (``predictors.<policy>``)."""
+    return [p for p in cfg.policies if p != SUMO_POLICY and p not in planner_policies(cfg)]
+
+
+def planner_policies(cfg: DictConfig) -> list[str]:
+    """The policies a :class:`controller.loop.planner.Planner` drives (``planners.<policy>``)."""
+    return sorted(cfg.get("planners") or {})
 
 
 def validate(cfg: DictConfig) -> None:
@@ -85,7 +93,7 @@ def validate(cfg: DictConfig) -> None:
     for f in cfg.flows:
         if f not in cfg.flow_defs:
             raise EvaluationError(f"unknown flow '{f}': choose from {known_flows} (conf/flow/*.yaml)")
-    known_policies = [SUMO_POLICY, *sorted(cfg.predictors)]
+    known_policies = [SUMO_POLICY, *sorted(cfg.predictors), *planner_policies(cfg)]
     if not cfg.policies:
         raise EvaluationError(f"policies is empty: choose from {known_policies}")
     for p in cfg.policies:
@@ -125,6 +133,7 @@ def validate(cfg: DictConfig) -> None:
     if cfg.gui and not os.environ.get("DISPLAY"):
         raise EvaluationError("gui=true needs a display (DISPLAY is not set): run without gui=true")
     check_scenarios(cfg)
+    check_planners(cfg)
     for p in mpc_policies(cfg):
         predictor = make_predictor(cfg, p)  # loads and checks the checkpoint for cslstm
         if cfg.prediction.margin != "none":  # the margins' validation RMSE must be stored
@@ -231,7 +240,30 @@ def check_dataset_out(cfg: DictConfig) -> None:
 
 
 def make_predictor(cfg: DictConfig, policy: str):
+    """The predictor of ``policy`` (``predictors.<policy>``), the ``plugins`` imported first."""
+    checked_plugins(cfg)
     return build_checked(cfg.predictors[policy])
+
+
+def make_planner(cfg: DictConfig, policy: str):
+    """The planner of ``policy`` (``planners.<policy>``), the ``plugins`` imported first."""
+    checked_plugins(cfg)
+    return build_checked(cfg.planners[policy])
+
+
+def checked_plugins(cfg: DictConfig) -> None:
+    """:func:`controller.loop.plugins.load_plugins` of ``plugins``; its one-line error an EvaluationError."""
+    try:
+        load_plugins(cfg.get("plugins"))
+    except ValueError as exc:
+        raise EvaluationError(str(exc)) from None
+
+
+def check_planners(cfg: DictConfig) -> None:
+    """Every planner policy of the run builds, and is a :class:`controller.loop.planner.Planner` (one line)."""
+    for p in cfg.policies:
+        if p in planner_policies(cfg) and not isinstance(make_planner(cfg, p), Planner):
+            raise EvaluationError(f"planners.{p}: {cfg.planners[p]._target_} is not a controller.loop.planner.Planner")
 
 
 def build_checked(node: DictConfig, **kwargs):
@@ -263,15 +295,27 @@ def warmup_time(cfg: DictConfig, road: Road) -> float:
     return ahead / road.speed_limit + cfg.evaluation.warmup_margin_s
 
 
-def make_driver_factory(cfg: DictConfig, policy: str, road: Road):
-    """A function that builds a fresh :class:`MPCDriver` of ``policy`` (one per episode)."""
+def make_driver_factory(cfg: DictConfig, policy: str, road: Road, driver_class: type[MPCDriver] = MPCDriver):
+    """A function that builds a fresh driver of ``policy`` (one per episode): a ``driver_class``
+    (:class:`MPCDriver`, or a subclass of it) with the policy's predictor, or a :class:`PlannerDriver` with
+    its planner (``planners.<policy>``)."""
+    if policy in planner_policies(cfg):
+        return lambda: PlannerDriver(
+            make_planner(cfg, policy),
+            instantiate(cfg.vehicle),
+            road,
+            float(cfg.sumo.step_length),
+            a_min=float(cfg.control.a_min),
+            a_max=float(cfg.control.a_max),
+            delta_max=math.radians(float(cfg.control.delta_max_deg)),
+        )
 
     def make():
         vehicle = instantiate(cfg.vehicle)
         predictor = make_predictor(cfg, policy)
         predictor.keep_modes = bool(cfg.gui) and bool(cfg.gui_view.draw_modes)  # sumo-gui draws them
         baseline = predictor if policy == "frozen_time" else instantiate(cfg.predictors.frozen_time)
-        return MPCDriver(
+        return driver_class(
             predictor=predictor,
             decision=LaneChangeDecision(instantiate(cfg.decision), road),
             controller=LaneChangeController(instantiate(cfg.control), vehicle, road),
