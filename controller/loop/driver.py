@@ -221,16 +221,10 @@ class MPCDriver:
         settled = abs(self.X[State.y] - float(self.road.lane_center(self.target_lane))) < self.settle_tol_y
         if settled:
             self.lane_change_from = None
-            scenes = self.lane_scenes(env, lane)
-            a_now = self.u_prev[Input.a]
-            ego_long = EgoLongState(
-                s=self.X[State.x], v=self.X[State.u], a=a_now, j=(a_now - self.a_prev2) / self.dt
-            )
-            d = self.decision.decide(ego_long, lane, scenes)
-            info.l_sw, info.costs, info.decision_fallback = d.l_sw, d.costs, d.fallback
-            if d.l_sw != 0:
+            l_sw = self.choose_lane(env, lane, info)
+            if l_sw != 0:
                 self.lane_change_from = lane
-                self.target_lane = lane + d.l_sw
+                self.target_lane = lane + l_sw
         # 4. Control towards the target lane's center, minding at each step the nearer of the current and
         #    target lanes' leaders and, during a change, the target lane's follower behind the rear gap.
         res = self._control(env, lane)
@@ -255,6 +249,17 @@ class MPCDriver:
         self.a_prev2 = self.u_prev[Input.a]
         self.u_prev = U
         return info
+
+    def choose_lane(self, env: dict[int, LaneEnvelope], lane: int, info: StepInfo) -> int:
+        """Step 3: ``l_sw`` (-1 right, 0 keep, +1 left) of the decision (Algorithm 1) on the lanes'
+        envelopes; ``info`` gets its choice, costs and fallback. The seam where another chooser (the Gym
+        environment's actions, :mod:`controller.gym_env`) takes the decision's place."""
+        scenes = self.lane_scenes(env, lane)
+        a_now = self.u_prev[Input.a]
+        ego_long = EgoLongState(s=self.X[State.x], v=self.X[State.u], a=a_now, j=(a_now - self.a_prev2) / self.dt)
+        d = self.decision.decide(ego_long, lane, scenes)
+        info.l_sw, info.costs, info.decision_fallback = d.l_sw, d.costs, d.fallback
+        return d.l_sw
 
     def _control(self, env: dict[int, LaneEnvelope], lane: int) -> ControlResult:
         """One NMPC solve towards the target lane with the envelopes' leader and (during a change) follower."""

@@ -1,0 +1,61 @@
+"""The closed loop as a Gymnasium environment: Gymnasium's own checks, the actions executed by the NMPC,
+and the paper's MPC through it as a baseline."""
+
+import numpy as np
+import pytest
+from conftest import ROOT
+
+gym = pytest.importorskip("gymnasium")
+from gymnasium.utils.env_checker import check_env  # noqa: E402
+
+from controller.gym_env import ENV_ID, LaneChangeEnv, MetaAction  # noqa: E402
+
+CKPT = ROOT / "checkpoints" / "cslstm.pt"
+SHORT = ["gym.duration_s=3", "control.codegen=false", f"checkpoint={CKPT}"]
+"""3 s Gymnasium episodes; the NMPC per target speed uncompiled (each speed is its own NLP)."""
+
+
+def test_check_env_passes():
+    env = gym.make(ENV_ID, overrides=[*SHORT, "gym.flow=light", "gym.warmup_s=5"]).unwrapped
+    try:
+        check_env(env, skip_render_check=True)
+    finally:
+        env.close()
+
+
+def test_actions_change_lane_and_reference_speed_through_the_nmpc():
+    env = LaneChangeEnv(overrides=[*SHORT, "gym.flow=light", "gym.warmup_s=5", "gym.duration_s=6"])
+    try:
+        obs, _ = env.reset(seed=3)
+        assert env.observation_space.contains(obs) and obs[0, 0] == 1.0  # the ego's row
+        lane0 = env.episode.driver.target_lane
+        _, _, _, _, info = env.step(MetaAction.LANE_LEFT)
+        assert info["l_sw"] == 1 and info["target_lane"] == lane0 + 1  # the decision's place taken
+        _, _, _, _, info = env.step(MetaAction.FASTER)
+        assert info["v_ref"] == 30.0 and info["l_sw"] == 0
+        lanes, truncated = [], False
+        while not truncated:
+            _, reward, terminated, truncated, info = env.step(MetaAction.IDLE)
+            assert not terminated and 0.0 <= reward <= 1.0
+            lanes.append(info["lane"])
+        assert lanes[-1] == lane0 + 1 and info["speed"] > 27.0  # the NMPC drove the change, towards 30 m/s
+    finally:
+        env.close()
+
+
+def test_mpc_baseline_runs_through_the_env_and_sees_traffic():
+    env = LaneChangeEnv(overrides=[*SHORT, "gym.flow=dense", "gym.warmup_s=40", "gym.baseline=true"])
+    try:
+        obs, _ = env.reset(seed=1)
+        steps, rewards, truncated, seen = 0, [], False, []
+        while not truncated:
+            obs, reward, terminated, truncated, info = env.step(MetaAction.SLOWER)  # ignored: the MPC decides
+            assert not terminated and info["v_ref"] == 27.0
+            rewards.append(reward)
+            seen.append(obs[1:, 0].sum())
+            steps += 1
+        assert steps == 30 and all(0.0 <= r <= 1.0 for r in rewards)
+        assert max(seen) >= 1  # perceived vehicles in the observation
+        assert np.all(np.abs(obs) <= 1.0)
+    finally:
+        env.close()
