@@ -172,6 +172,8 @@ class LaneChangeEnv(gym.Env):
             make = make_driver_factory(self.cfg, p.policy, setup.road, driver_class=CommandedDriver)
             self._driver = make()
             self._controllers[self._driver.controller.params.v_ref] = self._driver.controller
+            for v in () if p.baseline else p.target_speeds_mps:
+                self._controller(float(v))
         self.road = setup.road
         self.trace = TraceRecorder(setup.loop, setup.sumo.step_length, setup.road, setup.ego.length, setup.ego.width)
         self.episode = Episode(replace(setup, make_driver=lambda: self._driver), (self.trace,))
@@ -214,14 +216,17 @@ class LaneChangeEnv(gym.Env):
 
     # ------------------------------------------------------------------ parts
     def _set_speed(self, driver: CommandedDriver) -> None:
-        """The NMPC at the current target speed (built once per speed; ``baseline``: the config's ``v_ref``)."""
-        if self.params.baseline:
-            return
-        v = float(self.params.target_speeds_mps[self.speed_index])
-        if v not in self._controllers:
-            base = driver.controller
-            self._controllers[v] = LaneChangeController(replace(base.params, v_ref=v), driver.vehicle, driver.road)
-        driver.set_speed(self._controllers[v])
+        """The NMPC at the current target speed (``baseline``: the config's ``v_ref``, unchanged)."""
+        if not self.params.baseline:
+            driver.set_speed(self._controller(float(self.params.target_speeds_mps[self.speed_index])))
+
+    def _controller(self, v_ref: float) -> LaneChangeController:
+        """The NMPC at reference speed ``v_ref`` (m/s), built once (its NLP, compiled with ``control.codegen``)."""
+        if v_ref not in self._controllers:
+            d = self._driver
+            params = replace(d.controller.params, v_ref=v_ref)
+            self._controllers[v_ref] = LaneChangeController(params, d.vehicle, d.road)
+        return self._controllers[v_ref]
 
     def _reward(self, speed: float, lane: int, collision: bool) -> float:
         r, n = self.reward_params, self.road.n_lanes

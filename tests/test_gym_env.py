@@ -1,6 +1,8 @@
 """The closed loop as a Gymnasium environment: Gymnasium's own checks, the actions executed by the NMPC,
 and the paper's MPC through it as a baseline."""
 
+import json
+
 import numpy as np
 import pytest
 from conftest import ROOT
@@ -59,3 +61,17 @@ def test_mpc_baseline_runs_through_the_env_and_sees_traffic():
         assert np.all(np.abs(obs) <= 1.0)
     finally:
         env.close()
+
+
+def test_benchmark_smoke_prints_one_json_object(capsys):
+    import sys
+
+    sys.path.insert(0, str(ROOT / "tests" / "bench"))
+    import bench_gym
+
+    out = bench_gym.main(["--smoke"])
+    last = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert last["gym_steps"] == 12 and last["gym_steps_per_s"] > 0 and last["smoke"] is True
+    assert last["gym_controller_ms_median"] > 0 and last["gym_rest_ms_median"] >= 0
+    if out["highway_env_steps_per_s"] is not None:  # highway-env installed: measured beside it
+        assert last["ratio"] == pytest.approx(out["gym_steps_per_s"] / out["highway_env_steps_per_s"], rel=1e-3)
