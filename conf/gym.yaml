@@ -5,12 +5,13 @@ defaults:
   - evaluate
   - _self_
 
+duration: 40.0            # s of ego driving per Gymnasium episode (then truncated), highway-v0's; the road and warm-up follow it
 gym:
   _target_: controller.gym_env.GymParams
   policy: frozen_time     # whose predictor feeds the NMPC's lane envelopes (a key of predictors: frozen_time, cslstm, ...)
   flow: medium            # a key of flow_defs
-  duration_s: 40.0        # s of ego driving per Gymnasium episode (then truncated), highway-v0's duration
-  warmup_s: null          # s of traffic before the ego enters (null: the evaluation's, long enough for traffic ahead all episode)
+  duration_s: ${duration}
+  warmup_s: null          # s of traffic before the ego enters (null: the evaluation's, traffic ahead of the ego all episode)
   baseline: false         # true: the paper's MPC decides (Algorithm 1 at v_ref), the action is ignored
   target_speeds_mps: [21.0, 24.0, "${decision.v_ref}", 30.0]   # m/s, the NMPC's v_ref that FASTER / SLOWER step through; it starts at v_ref
   reward:                 # highway-env's highway-v0 reward, its default weights

@@ -19,7 +19,7 @@ NMPC and the bicycle plant of the evaluation, built by :func:`controller.experim
 - Reward (highway-env's): ``collision_reward * collision + high_speed_reward * clip((u - v_lo) /
   (v_hi - v_lo), 0, 1) + right_lane_reward * (n_lanes - 1 - lane) / (n_lanes - 1)``, mapped to [0, 1]
   with ``normalize_reward`` (conf/gym.yaml ``gym.reward``).
-- Termination: a collision (the trace's footprint overlap or SUMO's); truncation: ``duration_s`` driven.
+- Termination: a collision (the trace's footprint overlap or SUMO's); truncation: ``duration`` driven.
 
 ``gymnasium.make("lanechange-mpc/Highway-v0", overrides=[...])`` composes conf/gym.yaml (the evaluation's
 config plus ``gym``) with Hydra overrides; ``LaneChangeEnv(cfg)`` takes a composed config.
@@ -146,6 +146,11 @@ class LaneChangeEnv(gym.Env):
                 cfg = compose(config_name="gym", overrides=list(overrides))
         self.cfg = cfg
         self.params: GymParams = instantiate(cfg.gym, _convert_="all")
+        if self.params.policy not in cfg.predictors or self.params.flow not in cfg.flow_defs:
+            raise ValueError(
+                f"gym: policy '{self.params.policy}' / flow '{self.params.flow}' unknown: choose a policy from "
+                f"{sorted(cfg.predictors)} (the NMPC executes the actions) and a flow from {sorted(cfg.flow_defs)}"
+            )
         self.reward_params, self.obs_params = self.params.reward, self.params.observation
         self.action_space = gym.spaces.Discrete(len(MetaAction))
         shape = (self.obs_params.vehicles_count, len(FEATURES))

@@ -13,40 +13,41 @@ from gymnasium.utils.env_checker import check_env  # noqa: E402
 from controller.gym_env import ENV_ID, LaneChangeEnv, MetaAction  # noqa: E402
 
 CKPT = ROOT / "checkpoints" / "cslstm.pt"
-SHORT = ["gym.duration_s=3", "control.codegen=false", f"checkpoint={CKPT}"]
-"""3 s Gymnasium episodes; the NMPC per target speed uncompiled (each speed is its own NLP)."""
+SHORT = ["control.codegen=false", f"checkpoint={CKPT}"]
+"""The NMPC per target speed uncompiled (each speed is its own NLP)."""
 
 
-def test_check_env_passes():
-    env = gym.make(ENV_ID, overrides=[*SHORT, "gym.flow=light", "gym.warmup_s=5"]).unwrapped
-    try:
-        check_env(env, skip_render_check=True)
-    finally:
-        env.close()
+@pytest.fixture(scope="module")
+def light_env():
+    """6 s Gymnasium episodes in light traffic (one env: its NMPCs built once for the tests here)."""
+    env = gym.make(ENV_ID, overrides=[*SHORT, "duration=6", "gym.flow=light", "gym.warmup_s=5"]).unwrapped
+    yield env
+    env.close()
 
 
-def test_actions_change_lane_and_reference_speed_through_the_nmpc():
-    env = LaneChangeEnv(overrides=[*SHORT, "gym.flow=light", "gym.warmup_s=5", "gym.duration_s=6"])
-    try:
-        obs, _ = env.reset(seed=3)
-        assert env.observation_space.contains(obs) and obs[0, 0] == 1.0  # the ego's row
-        lane0 = env.episode.driver.target_lane
-        _, _, _, _, info = env.step(MetaAction.LANE_LEFT)
-        assert info["l_sw"] == 1 and info["target_lane"] == lane0 + 1  # the decision's place taken
-        _, _, _, _, info = env.step(MetaAction.FASTER)
-        assert info["v_ref"] == 30.0 and info["l_sw"] == 0
-        lanes, truncated = [], False
-        while not truncated:
-            _, reward, terminated, truncated, info = env.step(MetaAction.IDLE)
-            assert not terminated and 0.0 <= reward <= 1.0
-            lanes.append(info["lane"])
-        assert lanes[-1] == lane0 + 1 and info["speed"] > 27.0  # the NMPC drove the change, towards 30 m/s
-    finally:
-        env.close()
+def test_check_env_passes(light_env):
+    check_env(light_env, skip_render_check=True)
+
+
+def test_actions_change_lane_and_reference_speed_through_the_nmpc(light_env):
+    env = light_env
+    obs, _ = env.reset(seed=3)
+    assert env.observation_space.contains(obs) and obs[0, 0] == 1.0  # the ego's row
+    lane0 = env.episode.driver.target_lane
+    _, _, _, _, info = env.step(MetaAction.LANE_LEFT)
+    assert info["l_sw"] == 1 and info["target_lane"] == lane0 + 1  # the decision's place taken
+    _, _, _, _, info = env.step(MetaAction.FASTER)
+    assert info["v_ref"] == 30.0 and info["l_sw"] == 0
+    lanes, truncated = [], False
+    while not truncated:
+        _, reward, terminated, truncated, info = env.step(MetaAction.IDLE)
+        assert not terminated and 0.0 <= reward <= 1.0
+        lanes.append(info["lane"])
+    assert lanes[-1] == lane0 + 1 and info["speed"] > 27.0  # the NMPC drove the change, towards 30 m/s
 
 
 def test_mpc_baseline_runs_through_the_env_and_sees_traffic():
-    env = LaneChangeEnv(overrides=[*SHORT, "gym.flow=dense", "gym.warmup_s=40", "gym.baseline=true"])
+    env = LaneChangeEnv(overrides=[*SHORT, "duration=3", "gym.flow=dense", "gym.warmup_s=40", "gym.baseline=true"])
     try:
         obs, _ = env.reset(seed=1)
         steps, rewards, truncated, seen = 0, [], False, []
