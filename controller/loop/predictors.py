@@ -19,7 +19,9 @@ recorder's coordinates), the positions of the ``targets`` over the next ``horizo
   target, gets frozen time instead, as does a target whose prediction is not finite; both are counted in
   ``fallbacks``.
 
-Config: ``conf/predictor/{frozen_time,cslstm}.yaml`` (``_target_``: ``hydra.utils.instantiate``).
+Config: ``conf/predictor/{frozen_time,cslstm}.yaml`` (``_target_``: ``hydra.utils.instantiate``). Your own:
+a subclass of :class:`Predictor`, also from a file outside the package (``plugins``; the worked example
+``examples/constant_acceleration.py``, ``python controller/evaluate.py predictor=constant_acceleration``).
 """
 
 from __future__ import annotations
