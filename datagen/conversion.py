@@ -71,6 +71,20 @@ def parse_job(cfg: DictConfig) -> ConvertJob:
     name = str(src.get("name", ""))
     if name not in SOURCES:
         raise ConvertError(f"unknown source '{name}': use source=ngsim or source=highd (conf/source/*.yaml)")
+    raw_dir, out_dir = _folders(cfg, name)
+    if cfg.format not in FORMATS:
+        raise ConvertError(f"unknown format '{cfg.format}': use one of {list(FORMATS)}")
+    try:
+        grid = instantiate(src.grid)
+        labels = instantiate(src.labels)
+    except ValueError as exc:
+        raise ConvertError(str(exc)) from None
+    rules, selection = (_ngsim_rules if name == "ngsim" else _highd_rules)(src, grid, labels)
+    return ConvertJob(name, raw_dir, out_dir, str(cfg.format), bool(cfg.progress), rules, selection)
+
+
+def _folders(cfg: DictConfig, name: str) -> tuple[Path, Path]:
+    """``raw_dir`` (a folder) and ``out_dir`` (writable, not holding ``raw_dir``)."""
     if cfg.raw_dir in (None, "", "???"):
         raise ConvertError(
             f"raw_dir is not set: python datagen/convert.py source={name} raw_dir=DIR (the raw files' folder)"
@@ -80,8 +94,6 @@ def parse_job(cfg: DictConfig) -> ConvertJob:
         raise ConvertError(
             f"raw_dir '{raw_dir}' is not a folder: point raw_dir= at the folder of the raw {name} files"
         )
-    if cfg.format not in FORMATS:
-        raise ConvertError(f"unknown format '{cfg.format}': use one of {list(FORMATS)}")
     out_dir = Path(str(cfg.out_dir))
     try:
         check_out_dir(out_dir)
@@ -91,60 +103,50 @@ def parse_job(cfg: DictConfig) -> ConvertJob:
         raise ConvertError(
             f"out_dir '{out_dir}' holds raw_dir '{raw_dir}': replacing it would delete the raw files"
         )
+    return raw_dir, out_dir
+
+
+def _ngsim_rules(src: DictConfig, grid, labels) -> tuple[ngsim.ReferenceRules, tuple | None]:
+    """conf/source/ngsim.yaml: the reference's rules and the files chosen (None: every file)."""
+    ids = _fractions(src.split_ids, "source.split_ids", 2)
+    if not 0 < ids[0] <= ids[1] <= 1:
+        raise ConvertError(f"source.split_ids must be 0 < train <= val <= 1, got {list(ids)}")
+    rules = ngsim.ReferenceRules(
+        grid=grid,
+        labels=labels,
+        merged_lanes={str(k): int(v) for k, v in src.merged_lanes.items()},
+        history_frames=_int(src.edge.history_frames, "source.edge.history_frames", 0),
+        future_frames=_int(src.edge.future_frames, "source.edge.future_frames", 0),
+        split_ids=ids,
+    )
+    files = src.files
+    return rules, None if files is None else tuple(str(f) for f in ([files] if isinstance(files, str) else files))
+
+
+def _highd_rules(src: DictConfig, grid, labels) -> tuple[highd.HighdRules, tuple | None]:
+    """conf/source/highd.yaml: the sampling and split rules and the recordings chosen (None: all)."""
+    split = _fractions(src.split.fractions, "source.split.fractions", 3)
+    if abs(sum(split) - 1.0) > 1e-9:
+        raise ConvertError(f"source.split.fractions must sum to 1, got {list(split)}")
+    if src.split.by not in ("time", "recording"):
+        raise ConvertError(f"source.split.by must be time or recording, got '{src.split.by}'")
+    s = src.samples
+    samples = SampleSpec(
+        _int(s.history_frames, "source.samples.history_frames", 0),
+        _int(s.min_future_frames, "source.samples.min_future_frames", 0),
+        _int(s.anchor_stride, "source.samples.anchor_stride", 1),
+        split,
+    )
+    rate = _int(src.frame_rate_hz, "source.frame_rate_hz", 1)
+    rules = highd.HighdRules(
+        grid=grid, labels=labels, samples=samples, frame_rate_hz=rate, split_by=str(src.split.by), split=split
+    )
+    recs = src.recordings
     try:
-        grid = instantiate(src.grid)
-        labels = instantiate(src.labels)
-    except ValueError as exc:
-        raise ConvertError(str(exc)) from None
-    if name == "ngsim":
-        ids = _fractions(src.split_ids, "source.split_ids", 2)
-        if not 0 < ids[0] <= ids[1] <= 1:
-            raise ConvertError(f"source.split_ids must be 0 < train <= val <= 1, got {list(ids)}")
-        rules = ngsim.ReferenceRules(
-            grid=grid,
-            labels=labels,
-            merged_lanes={str(k): int(v) for k, v in src.merged_lanes.items()},
-            history_frames=_int(src.edge.history_frames, "source.edge.history_frames", 0),
-            future_frames=_int(src.edge.future_frames, "source.edge.future_frames", 0),
-            split_ids=ids,
-        )
-        selection = (
-            None
-            if src.files is None
-            else tuple(str(f) for f in ([src.files] if isinstance(src.files, str) else src.files))
-        )
-    else:
-        split = _fractions(src.split.fractions, "source.split.fractions", 3)
-        if abs(sum(split) - 1.0) > 1e-9:
-            raise ConvertError(f"source.split.fractions must sum to 1, got {list(split)}")
-        if src.split.by not in ("time", "recording"):
-            raise ConvertError(f"source.split.by must be time or recording, got '{src.split.by}'")
-        s = src.samples
-        samples = SampleSpec(
-            _int(s.history_frames, "source.samples.history_frames", 0),
-            _int(s.min_future_frames, "source.samples.min_future_frames", 0),
-            _int(s.anchor_stride, "source.samples.anchor_stride", 1),
-            split,
-        )
-        rate = _int(src.frame_rate_hz, "source.frame_rate_hz", 1)
-        rules = highd.HighdRules(
-            grid=grid,
-            labels=labels,
-            samples=samples,
-            frame_rate_hz=rate,
-            split_by=str(src.split.by),
-            split=split,
-        )
-        recs = src.recordings
-        try:
-            selection = (
-                None
-                if recs is None
-                else tuple(int(r) for r in ([recs] if isinstance(recs, int | str) else recs))
-            )
-        except ValueError:
-            raise ConvertError(f"source.recordings must be recording ids, e.g. [1,2,3], got {recs}") from None
-    return ConvertJob(name, raw_dir, out_dir, str(cfg.format), bool(cfg.progress), rules, selection)
+        selection = None if recs is None else tuple(int(r) for r in ([recs] if isinstance(recs, int | str) else recs))
+    except ValueError:
+        raise ConvertError(f"source.recordings must be recording ids, e.g. [1,2,3], got {recs}") from None
+    return rules, selection
 
 
 # ------------------------------------------------------------------------------------- the sources

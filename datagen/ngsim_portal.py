@@ -186,18 +186,7 @@ def read_portal(path: Path) -> PortalFile:
             kept = chunk[keep]
             if not len(kept):
                 continue
-            for c in REQUIRED:
-                v = kept[names[c]].to_numpy()
-                bad = np.flatnonzero(np.isnan(v))
-                if len(bad):
-                    raise NgsimError(
-                        f"'{path}': line {int(kept.index[bad[0]]) + 2} ({labels[cats[keep][bad[0]]]}) has no "
-                        f"{c}: every US-101 / I-80 row needs {', '.join(REQUIRED)}"
-                    )
-                if c in ("vehicle_id", "frame_id", "lane_id") and (np.any(v != np.round(v)) or v.min() < 0):
-                    raise NgsimError(
-                        f"'{path}': {c} holds values that are not whole non-negative numbers: not NGSIM data"
-                    )
+            for c, v in _required_values(path, kept, names, labels, cats[keep]).items():
                 parts[c].append(v)
             parts["loc"].append(loc[keep])
             parts["hash"].append(pd.util.hash_pandas_object(kept, index=False).to_numpy())
@@ -246,6 +235,27 @@ def read_portal(path: Path) -> PortalFile:
         length=cols["v_length"].astype(np.float32),
         periods=periods,
     )
+
+
+def _required_values(
+    path: Path, kept, names: dict[str, str], labels: list[str], codes: np.ndarray
+) -> dict[str, np.ndarray]:
+    """The :data:`REQUIRED` columns of a chunk's kept rows; ``NgsimError`` (one line, with the line number
+    and the row's location, ``labels[codes[row]]``) for a missing value or an id that is not a whole
+    non-negative number."""
+    out = {}
+    for c in REQUIRED:
+        v = kept[names[c]].to_numpy()
+        bad = np.flatnonzero(np.isnan(v))
+        if len(bad):
+            raise NgsimError(
+                f"'{path}': line {int(kept.index[bad[0]]) + 2} ({labels[codes[bad[0]]]}) has no "
+                f"{c}: every US-101 / I-80 row needs {', '.join(REQUIRED)}"
+            )
+        if c in ("vehicle_id", "frame_id", "lane_id") and (np.any(v != np.round(v)) or v.min() < 0):
+            raise NgsimError(f"'{path}': {c} holds values that are not whole non-negative numbers: not NGSIM data")
+        out[c] = v
+    return out
 
 
 def _periods(loc: np.ndarray, veh: np.ndarray, t_ms: np.ndarray, codes: dict[str, int]) -> np.ndarray:

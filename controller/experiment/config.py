@@ -155,6 +155,29 @@ def validate(cfg: DictConfig) -> None:
     """Every check that can fail before SUMO starts: flows, policies, seeds (each listed once), numbers,
     the output folders, the checkpoint."""
     check_kinds(cfg)
+    known_policies = check_sweep(cfg)
+    check_duration(cfg)
+    launcher_jobs(cfg, 1)
+    for key in ("out_dir", "figures_dir"):
+        if cfg.get(key) is not None:
+            problem = output_dir_problem(str(cfg[key]), key)
+            if problem is not None:
+                raise EvaluationError(problem)
+    check_consistency(cfg)
+    for key in ("clips", "animation", "gui_view", "prediction", "prediction_fallbacks"):  # checked on construction
+        build_checked(cfg[key])
+    check_report(cfg, known_policies)
+    check_dataset_out(cfg)
+    if cfg.gui and not os.environ.get("DISPLAY"):
+        raise EvaluationError("gui=true needs a display (DISPLAY is not set): run without gui=true")
+    check_scenarios(cfg)
+    check_planners(cfg)
+    check_predictors(cfg)
+
+
+def check_sweep(cfg: DictConfig) -> list[str]:
+    """The swept lists: flows and policies known, seeds in range, each listed once and none empty (one
+    line each); returns the known policies."""
     known_flows = sorted(cfg.flow_defs)
     if not cfg.flows:
         raise EvaluationError(f"flows is empty: choose from {known_flows}")
@@ -180,25 +203,15 @@ def validate(cfg: DictConfig) -> None:
             raise EvaluationError(
                 f"seeds must be whole numbers from 0 to {MAX_SEED}, got {seed}: e.g. seeds=[1001]"
             )
-    check_duration(cfg)
-    launcher_jobs(cfg, 1)
-    for key in ("out_dir", "figures_dir"):
-        if cfg.get(key) is not None:
-            problem = output_dir_problem(str(cfg[key]), key)
-            if problem is not None:
-                raise EvaluationError(problem)
-    check_consistency(cfg)
-    for key in ("clips", "animation", "gui_view", "prediction", "prediction_fallbacks"):  # checked on construction
-        build_checked(cfg[key])
-    check_report(cfg, known_policies)
-    check_dataset_out(cfg)
-    if cfg.gui and not os.environ.get("DISPLAY"):
-        raise EvaluationError("gui=true needs a display (DISPLAY is not set): run without gui=true")
-    check_scenarios(cfg)
-    check_planners(cfg)
+    return known_policies
+
+
+def check_predictors(cfg: DictConfig) -> None:
+    """Every MPC policy's predictor builds (the CS-LSTM's checkpoint loaded and checked) and, with a
+    margin, has its validation RMSE stored."""
     for p in mpc_policies(cfg):
-        predictor = make_predictor(cfg, p)  # loads and checks the checkpoint for cslstm
-        if cfg.prediction.margin != "none":  # the margins' validation RMSE must be stored
+        predictor = make_predictor(cfg, p)
+        if cfg.prediction.margin != "none":
             try:
                 predictor.calibrated()
             except ValueError as exc:
