@@ -10,3 +10,4 @@ frame_rate_hz: ${ratio:1,${sumo.step_length}}   # 1 / T_s: one frame per SUMO st
 units: m               # the scene's length unit
 velocity_frames: ${predictors.frozen_time.velocity_frames}   # of the frozen-time fallback
 num_threads: 1         # torch intra-op threads during the call: 1, as the evaluation runs 2 episodes in parallel on 2 cores (null: leave torch's setting)
+backend: torchscript   # what runs the model: torchscript (the exported module) | onnxruntime (built from it at the first call; pip install -e .[onnx]); tests/bench/bench_predict.py times both

@@ -128,6 +128,11 @@ class FrozenTimePredictor(Predictor):
         return PredictionResult(pos, 0, np.zeros(len(rows), dtype=bool))
 
 
+BACKENDS = ("torchscript", "onnxruntime")
+"""What can run the CS-LSTM (``backend``): its TorchScript module, or ONNX Runtime on a ``torch.onnx`` export of
+it built at load (:mod:`cslstm.runtime`; the optional extra ``onnx``). tests/bench/bench_predict.py times both."""
+
+
 class CSLSTMPredictor(Predictor):
     """CS-LSTM from an exported TorchScript file + sidecar (``cslstm/train.py``). Refuses, at construction,
     a missing/corrupt checkpoint or a sidecar whose grid, frames or units do not match this predictor
@@ -136,7 +141,8 @@ class CSLSTMPredictor(Predictor):
     ``grid``: the perception's social grid in the scene's units and lane-id convention
     (conf/grid/sumo.yaml); ``history``/``horizon``: frames of input (+ now) / output; ``units``: the
     scene's length unit; ``velocity_frames``: of the frozen-time fallback; ``num_threads``: torch's
-    intra-op threads for the call (null: leave torch's setting alone)."""
+    intra-op threads for the call (null: leave torch's setting alone); ``backend``: what runs the model
+    (:data:`BACKENDS`), the TorchScript module itself or a runtime built from it at the first call."""
 
     name = "cslstm"
 
@@ -150,6 +156,7 @@ class CSLSTMPredictor(Predictor):
         units: str,
         velocity_frames: int,
         num_threads: int | None,
+        backend: str = "torchscript",
     ) -> None:
         import torch
 
@@ -208,6 +215,8 @@ class CSLSTMPredictor(Predictor):
         self.hist_idx = self.history + np.array(history_offsets(self.history, self.d_s, self.last_step))
         self.num_threads = num_threads
         self._torch = torch
+        self.backend = self._check_backend(backend)
+        self._backend_model = None
         # Interpolation from the model's points (frames 0, d_s, 2 d_s, ...) to every frame 1..horizon.
         k = np.arange(1, self.horizon + 1) / self.d_s
         self._lo = np.floor(k).astype(np.int64)
@@ -217,6 +226,24 @@ class CSLSTMPredictor(Predictor):
 
         self.rmse = stored_rmse(m, "cslstm", self.horizon)
         self.fallback_rmse = stored_rmse(m, "frozen_time", self.horizon)
+
+    # ----------------------------------------------------------------------------------- backend
+    @staticmethod
+    def _check_backend(backend: str) -> str:
+        if backend not in BACKENDS:
+            raise ValueError(f"predictor backend '{backend}' unknown (known: {', '.join(BACKENDS)})")
+        return backend
+
+    def runtime(self):
+        """What runs the model: the TorchScript module, or (``backend=onnxruntime``) its ONNX Runtime
+        sessions (:mod:`cslstm.runtime`, same entry points), built on first use."""
+        if self.backend == "torchscript":
+            return self.model
+        if self._backend_model is None:
+            from cslstm.runtime import onnx_backend
+
+            self._backend_model = onnx_backend(self.path, self.num_threads)
+        return self._backend_model
 
     # ------------------------------------------------------------------------------------ inputs
     def observed_frames(self, h: np.ndarray) -> np.ndarray:
@@ -329,7 +356,7 @@ class CSLSTMPredictor(Predictor):
     def model_means(self, scene: PerceivedScene, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The most likely maneuver's mean future ``(B, T_f', 2)`` relative to each target, in scene units,
         and its Gaussian spread ``[sigma_lat, sigma_lon]`` likewise."""
-        fut, _, _ = self._run(self.model, self.inputs(scene, rows))
+        fut, _, _ = self._run(self.runtime(), self.inputs(scene, rows))
         mu = self._to_scene(fut[:, :, 0:2]).transpose(1, 0, 2)
         return mu, self._to_scene(fut[:, :, 2:4], spread=True).transpose(1, 0, 2)
 
@@ -337,7 +364,7 @@ class CSLSTMPredictor(Predictor):
         """Every maneuver mode's mean future ``(B, K, T_f', 2)`` relative to each target, in scene units,
         its spread likewise, and the modes' probabilities ``(B, K)`` (the export's ``predict_modes``;
         mode = lon x 3 + lat)."""
-        modes, lat_p, lon_p = self._run(self.model.predict_modes, self.inputs(scene, rows))
+        modes, lat_p, lon_p = self._run(self.runtime().predict_modes, self.inputs(scene, rows))
         mu = self._to_scene(modes[..., 0:2]).transpose(2, 0, 1, 3)  # (K, T', B, 2) -> (B, K, T', 2)
         sig = self._to_scene(modes[..., 2:4], spread=True).transpose(2, 0, 1, 3)
         probs = lon_p.double().numpy()[:, :, None] * lat_p.double().numpy()[:, None, :]  # (B, lon, lat)
