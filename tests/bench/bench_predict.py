@@ -1,23 +1,27 @@
-"""Benchmark: latency of the closed loop's CS-LSTM call on recorded traffic.
+"""Benchmark: the closed loop's CS-LSTM call on recorded traffic, per backend and number of targets.
 
-    python tests/bench/bench_predict.py [--checkpoint checkpoints/cslstm.pt] [--root data/sumo] [--calls 500]
+    python tests/bench/bench_predict.py [--checkpoint checkpoints/cslstm.pt] [--root data/sumo] [--calls 200]
+        [--targets 1,5,10,20,40] [--backends torchscript,onnxruntime] [--threads 1]
 
-Scenes are frames of the recorded test split (``PerceivedScene.from_split``: every vehicle there with its
-last 30 frames), in the densest flow. Each call predicts 5 target vehicles (what the controller asks for:
-three leaders and two followers) with all their grid neighbours, in one batched TorchScript call:
-
-- ``model_call``: the TorchScript forward alone (inputs built beforehand);
-- ``predict``: ``CSLSTMPredictor.predict`` whole (social grid, inputs, call, interpolation to 0.1 s);
-- ``model_call_1``: the forward for a single target, for scale.
+Scenes are frames of the recorded train split (``PerceivedScene.from_split``: every vehicle there with its
+last 30 frames), in the densest flow; each call predicts the scene's first ``n`` observed vehicles with
+all their grid neighbours, with every maneuver mode (``keep_modes``: what the loop's default
+``prediction.use=modes`` asks for). Per backend (``CSLSTMPredictor`` ``backend``, :data:`BACKENDS`) and
+target count, side by side in one run (the backends and counts interleaved call by call, so load hits all
+alike): ``predict`` whole (social grid, inputs, call, interpolation to 0.1 s) median and p99, and the largest
+difference of its positions (every mode's, m) to the TorchScript backend on the same scenes.
 
 Without a dataset it records a short one; without the checkpoint it exports an untrained model of the
-configured shape (same cost). Target: ``model_call`` median <= 3 ms. One JSON object last.
+configured shape (same cost). Target: 20 targets <= 2 ms median and >= 5 x faster than the TorchScript
+backend; differences <= 1e-4 m. One JSON object last: ``predict_20_ms_median`` (the fastest backend),
+``predict_20_ms_median_torchscript``, ``predict_max_abs_diff_m``, ``loop_backend`` and the table.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import tempfile
@@ -25,7 +29,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import torch
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
@@ -81,14 +84,19 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--checkpoint", default=str(ROOT / "checkpoints" / "cslstm.pt"))
     ap.add_argument("--root", default=str(ROOT / "data" / "sumo"))
-    ap.add_argument("--calls", type=int, default=500)
-    ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    ap.add_argument("--calls", type=int, default=200, help="timed calls per backend and target count")
+    ap.add_argument("--targets", default="1,5,10,20,40")
+    ap.add_argument("--backends", default="torchscript,onnxruntime")
+    ap.add_argument("--threads", type=int, default=1, help="intra-op threads of every backend (the loop's)")
     args = ap.parse_args()
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    counts = [int(v) for v in args.targets.split(",") if v]
+    backends = [b for b in args.backends.split(",") if b]
+    if backends[0] != "torchscript":
+        sys.exit("error: --backends must start with torchscript (the reference)")
 
     from hydra.utils import instantiate
 
+    import controller.experiment.config  # noqa: F401 - registers the configs' resolvers
     from controller.loop.scene import PerceivedScene
     from datagen.dataset import load_split
     from tests.bench.bench_train import dataset_root
@@ -97,65 +105,74 @@ def main() -> None:
     cfg = compose_config("train")
     ckpt = checkpoint_path(Path(args.checkpoint), cfg)
     root = dataset_root(Path(args.root))
-    rec = compose_config("record")
-    road = instantiate(rec.road)
-    split = load_split(root, "test")
-    # the closed loop's predictor (conf/predictor/cslstm.yaml) on this checkpoint and the data's grid;
-    # num_threads=None leaves torch's thread setting (--threads) alone
+    road = instantiate(compose_config("record").road)
+    split = load_split(root, "train")  # its frames are dense enough for 40 targets
+    # the closed loop's predictor (conf/predictor/cslstm.yaml) on this checkpoint and the data's grid
     make = instantiate(compose_config("evaluate").predictors.cslstm, _partial_=True)
-    pred = make(checkpoint=ckpt, grid=instantiate(cfg.data.grid), num_threads=None)
+    grid = instantiate(cfg.data.grid)
+    preds = {b: make(checkpoint=ckpt, grid=grid, num_threads=args.threads, backend=b) for b in backends}
+    for p in preds.values():
+        p.keep_modes = True
 
-    # Scenes: frames of the busiest dataset, each with 5 targets that have a full history.
-    ds_ids, counts = np.unique(split.traj[:, 0].astype(np.int64), return_counts=True)
-    busiest = int(ds_ids[np.argmax(counts)])
+    # Scenes: frames of the busiest dataset with at least max(counts) vehicles observed now.
+    ds_ids, n_rows = np.unique(split.traj[:, 0].astype(np.int64), return_counts=True)
+    busiest = int(ds_ids[np.argmax(n_rows)])
     frames = np.unique(split.traj[split.traj[:, 0] == busiest, 2].astype(np.int64))
     rng = np.random.default_rng(0)
     scenes = []
     for f in rng.permutation(frames):
         sc = PerceivedScene.from_split(split, busiest, int(f), road)
-        full = np.flatnonzero(np.all(np.isfinite(sc.history), axis=(1, 2)))
-        if len(full) >= 5:
-            scenes.append((sc, sc.ids[rng.choice(full, 5, replace=False)]))
-        if len(scenes) >= 50:
+        now = np.flatnonzero(np.all(np.isfinite(sc.history[:, -1]), axis=1))
+        if len(now) >= max(counts):
+            scenes.append((sc, sc.ids[now]))
+        if len(scenes) >= 20:
             break
     if not scenes:
-        sys.exit("error: no recorded frame with 5 fully observed vehicles; record a longer dataset")
-    inputs = [pred.inputs(sc, sc.rows(t)) for sc, t in scenes]
-    singles = [pred.inputs(sc, sc.rows(t[:1])) for sc, t in scenes]
-    n_nbrs = [int(x[1].shape[1]) for x in inputs]
-    k = iter(range(10**9))
+        sys.exit(f"error: no recorded frame with {max(counts)} vehicles observed; record more or lower --targets")
 
-    def call(xs):
-        def run():
-            with torch.inference_mode():
-                pred.model(*xs[next(k) % len(xs)])
-
-        return run
-
-    def whole():
-        sc, t = scenes[next(k) % len(scenes)]
-        pred.predict(sc, t)
-
-    for fn in (call(inputs), call(singles), whole):
-        timed(fn, 20)  # warm-up (TorchScript profiles and optimises its first calls)
-    res = {
-        "model_call": stats(timed(call(inputs), args.calls)),
-        "predict": stats(timed(whole, args.calls)),
-        "model_call_1": stats(timed(call(singles), args.calls)),
+    diff = 0.0
+    for sc, ids in scenes:  # untimed: builds each backend, and the differences on every scene
+        for n in counts:
+            ref = preds["torchscript"].predict(sc, ids[:n])
+            for b in backends[1:]:
+                got = preds[b].predict(sc, ids[:n])
+                for key in ("positions", "mode_positions"):
+                    a, c = getattr(ref, key), getattr(got, key)
+                    if not np.array_equal(np.isnan(a), np.isnan(c)):
+                        sys.exit(f"error: backend {b} predicts where torchscript does not ({key})")
+                    diff = max(diff, float(np.nanmax(np.abs(a - c), initial=0.0)))
+    ms = {(b, n): [] for b in backends for n in counts}
+    for i in range(args.calls):
+        sc, ids = scenes[i % len(scenes)]
+        for n in counts:
+            for b in backends:
+                t0 = time.perf_counter()
+                preds[b].predict(sc, ids[:n])
+                ms[(b, n)].append((time.perf_counter() - t0) * 1e3)
+    table = {b: {str(n): stats(ms[(b, n)]) for n in counts} for b in backends}
+    loop = min(backends, key=lambda b: statistics.median(ms[(b, 20)]) if 20 in counts else 0.0)
+    out = {
+        "checkpoint": str(ckpt),
+        "scenes": len(scenes),
+        "threads": args.threads,
+        "load_avg_1min": round(os.getloadavg()[0], 2),
+        "cpus": os.cpu_count(),
+        "backends": table,
+        "loop_backend": loop,
+        "predict_max_abs_diff_m": diff,
+        "target_ms": 2.0,
+        "target_speedup": 5.0,
+        "target_diff_m": 1e-4,
     }
-    print(
-        json.dumps(
-            {
-                "checkpoint": str(ckpt),
-                "targets": 5,
-                "neighbours_median": float(np.median(n_nbrs)),
-                "scenes": len(scenes),
-                "torch_threads": torch.get_num_threads(),
-                **res,
-                "target_median_ms": 3.0,
-            }
+    if 20 in counts:
+        m20 = statistics.median(ms[(loop, 20)])
+        t20 = statistics.median(ms[("torchscript", 20)])
+        out.update(
+            predict_20_ms_median=round(m20, 3),
+            predict_20_ms_median_torchscript=round(t20, 3),
+            predict_20_speedup=round(t20 / m20, 2),
         )
-    )
+    print(json.dumps(out))
 
 
 if __name__ == "__main__":
