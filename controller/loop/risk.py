@@ -182,7 +182,17 @@ def exceeds(
     ``envelope`` (a rear bumper for a leader, a front bumper for a follower; NaN: the envelope had no
     vehicle, so any real one exceeds it): the nearest real rear bumper below it, the farthest real
     front bumper above it. None where no such real vehicle is in the lane (no sample)."""
-    inside = truth.in_lane(road, lane) & np.array([i in candidates for i in truth.ids], dtype=bool)
+    return exceeds_among(envelope, truth, truth.in_lane(road, lane) & known(truth, candidates), leader)
+
+
+def known(truth: Truth, candidates: set[str]) -> np.ndarray:
+    """Boolean per vehicle of ``truth``: its id is among ``candidates``."""
+    return np.fromiter((i in candidates for i in truth.ids), dtype=bool, count=len(truth.ids))
+
+
+def exceeds_among(envelope: float, truth: Truth, inside: np.ndarray, leader: bool) -> bool | None:
+    """:func:`exceeds` with the vehicles of the lane among the candidates given (``inside``, boolean per
+    vehicle of ``truth``)."""
     if not inside.any():
         return None
     if leader:
@@ -208,8 +218,16 @@ class EnvelopeExceedance(EpisodeHook):
 
     def step(self, env: SumoEpisode, view: StepView) -> None:
         truth = TruthLog.of(view)
+        # The due samples share a few lanes and candidate sets (one pair of sets per earlier step): each
+        # lane's and each set's mask is computed once per step.
+        lanes: dict[int, np.ndarray] = {}
+        among: dict[int, np.ndarray] = {}
         for h, lane, leader, value, cands in self.pending.pop(view.k, []):
-            hit = exceeds(value, truth, cands, self.road, lane, leader)
+            if lane not in lanes:
+                lanes[lane] = truth.in_lane(self.road, lane)
+            if id(cands) not in among:
+                among[id(cands)] = known(truth, cands)
+            hit = exceeds_among(value, truth, lanes[lane] & among[id(cands)], leader)
             if hit is not None:
                 self.counts[h][0] += hit
                 self.counts[h][1] += 1

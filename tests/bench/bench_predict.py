@@ -150,6 +150,12 @@ def main() -> None:
                 preds[b].predict(sc, ids[:n])
                 ms[(b, n)].append((time.perf_counter() - t0) * 1e3)
     table = {b: {str(n): stats(ms[(b, n)]) for n in counts} for b in backends}
+    ref = preds["torchscript"]
+    # neighbour histories the encoder runs beside the targets' (the model's arithmetic grows with them)
+    neighbours = {
+        str(n): float(np.median([ref.inputs(sc, sc.rows(ids[:n]))[1].shape[1] for sc, ids in scenes]))
+        for n in counts
+    }
     loop = min(backends, key=lambda b: statistics.median(ms[(b, 20)]) if 20 in counts else 0.0)
     out = {
         "checkpoint": str(ckpt),
@@ -158,6 +164,7 @@ def main() -> None:
         "load_avg_1min": round(os.getloadavg()[0], 2),
         "cpus": os.cpu_count(),
         "backends": table,
+        "neighbours_median": neighbours,
         "loop_backend": loop,
         "predict_max_abs_diff_m": diff,
         "target_ms": 2.0,
