@@ -38,7 +38,8 @@ PROBE_TARGETS = 3
 """Targets of the probe batch."""
 
 
-def _require():
+def require():
+    """The ``onnx`` and ``onnxruntime`` modules; a one-line ``ImportError`` saying how to install them."""
     try:
         import onnx
         import onnxruntime
@@ -93,7 +94,7 @@ def probe_inputs(meta: dict) -> tuple[torch.Tensor, ...]:
 
 def _export(net: torch.nn.Module, entry: str, example: tuple) -> bytes:
     """The ONNX graph of ``net``'s ``entry``, batch and neighbour counts dynamic."""
-    onnx, _ = _require()
+    onnx, _ = require()
     n_out = 3
     names = [f"out{i}" for i in range(n_out)]
     batch_axis = {"forward": 1, "predict_modes": 2}[entry]
@@ -128,13 +129,13 @@ class OnnxCSLSTM:
     def __init__(
         self, model: torch.jit.ScriptModule, meta: dict, num_threads: int | None, where: str = "checkpoint"
     ) -> None:
-        _require()
+        require()
         self.model, self.meta, self.num_threads, self.where = model, meta, num_threads, where
         self._sessions: dict[str, object] = {}
 
     def _session(self, entry: str):
         if entry not in self._sessions:
-            _, ort = _require()
+            _, ort = require()
             net = eager_model(self.model, self.meta)
             probe = probe_inputs(self.meta)
             opts = ort.SessionOptions()

@@ -232,6 +232,10 @@ class CSLSTMPredictor(Predictor):
     def _check_backend(backend: str) -> str:
         if backend not in BACKENDS:
             raise ValueError(f"predictor backend '{backend}' unknown (known: {', '.join(BACKENDS)})")
+        if backend == "onnxruntime":
+            from cslstm.runtime import require
+
+            require()  # a missing optional extra is refused here, in one line, not at the first step
         return backend
 
     def runtime(self):
