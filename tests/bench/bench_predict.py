@@ -13,8 +13,9 @@ difference of its positions (every mode's, m) to the TorchScript backend on the 
 
 Without a dataset it records a short one; without the checkpoint it exports an untrained model of the
 configured shape (same cost). Target: 20 targets <= 2 ms median and >= 5 x faster than the TorchScript
-backend; differences <= 1e-4 m. One JSON object last: ``predict_20_ms_median`` (the fastest backend),
-``predict_20_ms_median_torchscript``, ``predict_max_abs_diff_m``, ``loop_backend`` and the table.
+backend; differences <= 1e-4 m. One JSON object last: ``predict_20_ms_median`` (the fastest backend,
+``loop_backend``), ``predict_20_ms_median_torchscript``, ``predict_max_abs_diff_m``, ``config_backend``
+(conf/predictor/cslstm.yaml's) and the table.
 """
 
 from __future__ import annotations
@@ -108,9 +109,16 @@ def main() -> None:
     road = instantiate(compose_config("record").road)
     split = load_split(root, "train")  # its frames are dense enough for 40 targets
     # the closed loop's predictor (conf/predictor/cslstm.yaml) on this checkpoint and the data's grid
-    make = instantiate(compose_config("evaluate").predictors.cslstm, _partial_=True)
+    conf = compose_config("evaluate").predictors.cslstm
+    make = instantiate(conf, _partial_=True)
     grid = instantiate(cfg.data.grid)
-    preds = {b: make(checkpoint=ckpt, grid=grid, num_threads=args.threads, backend=b) for b in backends}
+    preds = {}
+    for b in backends:
+        try:
+            preds[b] = make(checkpoint=ckpt, grid=grid, num_threads=args.threads, backend=b)
+        except ImportError as exc:  # an optional backend not installed: timed without it
+            print(f"skipping backend {b}: {exc}", file=sys.stderr)
+    backends = list(preds)
     for p in preds.values():
         p.keep_modes = True
 
@@ -166,6 +174,7 @@ def main() -> None:
         "backends": table,
         "neighbours_median": neighbours,
         "loop_backend": loop,
+        "config_backend": str(conf.backend),
         "predict_max_abs_diff_m": diff,
         "target_ms": 2.0,
         "target_speedup": 5.0,
