@@ -22,6 +22,7 @@ import logging
 import os
 import pickle
 import re
+import signal
 import sys
 import warnings
 from pathlib import Path
@@ -30,9 +31,16 @@ import hydra
 import torch
 from hydra.errors import InstantiationException
 from hydra.utils import instantiate
+from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import DictConfig
 
 from cslstm import calibrate, export, metrics
+from cslstm.checkpoint import (
+    AtomicCheckpointIO,
+    foreign_checkpoints_problem,
+    remove_checkpoints,
+    run_checkpoint_names,
+)
 from cslstm.export import CheckpointError
 from datagen.dataset import DatasetError
 from datagen.files import output_dir_problem, output_file_problem
@@ -43,6 +51,15 @@ CANDIDATE_SUFFIX = ".candidate"
 
 class TrainConfigError(ValueError):
     """A training setting refused before any data is read (one line)."""
+
+
+class TrainingInterrupted(RuntimeError):
+    """Ctrl-C during training; the message says what was kept."""
+
+
+def checkpoint_names(cfg: DictConfig) -> list[str]:
+    """The checkpoint files this run writes into ``ckpt_dir`` (best.ckpt, last.ckpt)."""
+    return run_checkpoint_names([cfg.model_checkpoint, cfg.last_checkpoint])
 
 
 def check_config(cfg: DictConfig) -> None:
@@ -62,6 +79,12 @@ def check_config(cfg: DictConfig) -> None:
             problems.append(
                 f"export_path '{cfg.export_path}' must end in .pt (the sidecar copy goes beside it as .json)"
             )
+    resume = cfg.ckpt_path not in (None, "", "null")
+    problems.append(
+        foreign_checkpoints_problem(
+            str(cfg.ckpt_dir), checkpoint_names(cfg), resume, bool(cfg.ckpt_overwrite)
+        )
+    )
     for problem in problems:
         if problem is not None:
             raise TrainConfigError(problem)
@@ -89,6 +112,8 @@ def quiet_lightning() -> None:
         logging.getLogger(name).setLevel(logging.WARNING)
     warnings.filterwarnings("ignore", message=r".*does not have many workers.*")
     warnings.filterwarnings("ignore", message=r".*LeafSpec.*")
+    # ckpt_dir holding checkpoints is refused before training unless resuming or ckpt_overwrite=true
+    warnings.filterwarnings("ignore", message=r"Checkpoint directory .* exists and is not empty")
     # the validation metrics are reduced across ranks by the module itself (sums), before they are logged
     warnings.filterwarnings("ignore", message=r".*when logging on epoch level in distributed setting.*")
 
@@ -121,11 +146,14 @@ def check_resume(path: Path, module) -> None:
 
 
 def load_best(module, trainer) -> dict:
-    """Load the best checkpoint's weights into ``module``; what the run produced, for the sidecar."""
-    cb = trainer.checkpoint_callback
-    if not (cb.best_model_path or cb.last_model_path):
-        raise CheckpointError(f"training saved no checkpoint in '{cb.dirpath}': nothing to export")
-    best = Path(cb.best_model_path or cb.last_model_path)
+    """Load the best checkpoint's weights into ``module`` (the last one where no score was logged); what
+    the run produced, for the sidecar."""
+    saved = [cb.best_model_path for cb in trainer.checkpoint_callbacks if cb.best_model_path]
+    if not saved:
+        raise CheckpointError(
+            f"training saved no checkpoint in '{trainer.checkpoint_callback.dirpath}': nothing to export"
+        )
+    best = Path(saved[0])
     state = load_checkpoint(best)
     module.load_state_dict(state["state_dict"])
     return {
@@ -194,6 +222,29 @@ def export_model(cfg: DictConfig, net, sidecar: dict, val: dict) -> tuple[Path, 
     )
 
 
+def fit(trainer, module, dm, ckpt_path: Path | None) -> None:
+    """``trainer.fit``; Ctrl-C (Lightning's graceful stop, which exits the process) raises
+    :class:`TrainingInterrupted` naming the checkpoints kept, and puts back the SIGINT handler that
+    Lightning replaced."""
+    handler = signal.getsignal(signal.SIGINT)
+    try:
+        trainer.fit(module, datamodule=dm, ckpt_path=str(ckpt_path) if ckpt_path else None, weights_only=True)
+    except SystemExit:
+        if not trainer.interrupted:
+            raise
+        signal.signal(signal.SIGINT, handler)
+        raise TrainingInterrupted(kept_checkpoints(trainer)) from None
+
+
+def kept_checkpoints(trainer) -> str:
+    """What an interrupted run leaves: its last checkpoint (with its epoch) and how to resume."""
+    last = [Path(cb.best_model_path) for cb in trainer.checkpoint_callbacks[1:] if cb.best_model_path]
+    if not last or not last[0].is_file():
+        return f"no checkpoint was saved yet in '{trainer.checkpoint_callback.dirpath}'; nothing to resume"
+    epoch = load_checkpoint(last[0]).get("epoch", -1)
+    return f"kept {last[0]} (epoch {epoch}) and the best so far beside it; resume with ckpt_path=last"
+
+
 def run(cfg: DictConfig, extra_callbacks: tuple = ()) -> dict | None:
     """Train, test and export; returns the sidecar (None on DDP ranks other than 0)."""
     import lightning.pytorch as L  # here, not at the top: a few seconds of start-up
@@ -211,14 +262,18 @@ def run(cfg: DictConfig, extra_callbacks: tuple = ()) -> dict | None:
     module = instantiate(cfg.module, net=net, length_to_m=dm.length_to_m)
     if ckpt_path is not None:
         check_resume(ckpt_path, module)
+    elif bool(cfg.ckpt_overwrite) and rank_zero_only.rank == 0:
+        remove_checkpoints(cfg.ckpt_dir, checkpoint_names(cfg))
     trainer = instantiate(
         cfg.trainer,
-        callbacks=[instantiate(cfg.model_checkpoint), *extra_callbacks],
+        # the best first: it is trainer.checkpoint_callback, what load_best reads
+        callbacks=[instantiate(cfg.model_checkpoint), instantiate(cfg.last_checkpoint), *extra_callbacks],
         logger=instantiate(cfg.logger),
+        plugins=[AtomicCheckpointIO()],
         use_distributed_sampler=False,  # cslstm.data.BatchSampler shards the batches over the ranks itself
         default_root_dir=str(cfg.ckpt_dir),
     )
-    trainer.fit(module, datamodule=dm, ckpt_path=str(ckpt_path) if ckpt_path else None, weights_only=True)
+    fit(trainer, module, dm, ckpt_path)
     if not trainer.is_global_zero:
         return None
     outcome = load_best(module, trainer)
@@ -235,12 +290,24 @@ def run(cfg: DictConfig, extra_callbacks: tuple = ()) -> dict | None:
     return sidecar
 
 
+def after_interrupt(cfg: DictConfig) -> str:
+    """What a Ctrl-C outside ``fit`` leaves: the checkpoints in ``ckpt_dir`` and the export (atomic
+    writes: each file whole or as it was)."""
+    found = [n for n in checkpoint_names(cfg) if (Path(str(cfg.ckpt_dir)) / n).is_file()]
+    kept = f"checkpoints {', '.join(found)} kept in '{cfg.ckpt_dir}'" if found else "no checkpoint written"
+    return f"{kept}; '{cfg.export_path}' is whole (as before, or the new export)"
+
+
 @hydra.main(config_path="../conf", config_name="train", version_base=None)
 def main(cfg: DictConfig) -> None:
     from cslstm.module import NonFiniteLossError  # imports lightning
 
     try:
         run(cfg)
+    except TrainingInterrupted as exc:
+        sys.exit(f"interrupted; {exc}")
+    except KeyboardInterrupt:  # before or after fit: the data loading, the test table, the export
+        sys.exit(f"interrupted; {after_interrupt(cfg)}")
     except (DatasetError, CheckpointError, NonFiniteLossError, TrainConfigError) as exc:
         sys.exit(f"error: {exc}")
     except OSError as exc:  # the disk full, a folder gone: what was written stays whole (atomic writes)

@@ -274,6 +274,101 @@ def test_resume_from_last_reaches_the_same_state(tmp_path, synth):
     assert ca["global_step"] == cb["global_step"] and ca["epoch"] == cb["epoch"] == 2
 
 
+class _NeverImproves(L.Callback):
+    """Makes ``val/score`` rise every epoch, so the best checkpoint stays at epoch 0."""
+
+    def on_validation_end(self, trainer, pl_module) -> None:
+        trainer.callback_metrics["val/score"] = torch.tensor(float(trainer.current_epoch))
+
+
+def test_last_is_the_last_epoch_when_the_score_does_not_improve(tmp_path, synth):
+    common = ["trainer.max_epochs=4", "module.pretrain_epochs=1", "export=false"]
+    with pytest.raises(RuntimeError, match="killed"):
+        run(tiny_cfg(tmp_path, synth, *common), extra_callbacks=(_NeverImproves(), _Kill(3)))
+    ck = tmp_path / "ck"
+    assert torch.load(ck / "best.ckpt", weights_only=True)["epoch"] == 0
+    assert torch.load(ck / "last.ckpt", weights_only=True)["epoch"] == 2
+    run(tiny_cfg(tmp_path, synth, *common, "ckpt_path=last"), extra_callbacks=(_NeverImproves(),))
+    assert torch.load(ck / "last.ckpt", weights_only=True)["epoch"] == 3
+    assert sorted(p.name for p in ck.iterdir()) == ["best.ckpt", "last.ckpt"]  # no temporary file left
+
+
+def test_last_every_n_steps(tmp_path, synth):
+    saved = []
+
+    class Steps(L.Callback):
+        def on_save_checkpoint(self, trainer, pl_module, checkpoint) -> None:
+            saved.append(trainer.global_step)
+
+    cfg = tiny_cfg(
+        tmp_path,
+        synth,
+        "trainer.max_epochs=1",
+        "module.pretrain_epochs=1",
+        "export=false",
+        "trainer.limit_val_batches=0",
+        "last_checkpoint.every_n_epochs=null",
+        "last_checkpoint.every_n_train_steps=2",
+    )
+    run(cfg, extra_callbacks=(Steps(),))
+    assert saved == [2, 4]
+    assert torch.load(tmp_path / "ck" / "last.ckpt", weights_only=True)["global_step"] == 4
+
+
+def test_a_checkpoint_write_killed_midway_leaves_the_older_one_whole(tmp_path, monkeypatch):
+    from cslstm.checkpoint import AtomicCheckpointIO
+
+    io = AtomicCheckpointIO()
+    path = tmp_path / "ck" / "last.ckpt"
+    io.save_checkpoint({"epoch": 1, "w": torch.ones(3)}, path)
+    staging = tmp_path / "tmpdir"
+    staging.mkdir()
+    monkeypatch.setenv("TMPDIR", str(staging))
+
+    def killed(obj, f):
+        Path(f).write_bytes(b"\x80partial")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(torch, "save", killed)
+    with pytest.raises(KeyboardInterrupt):
+        io.save_checkpoint({"epoch": 2, "w": torch.zeros(3)}, path)
+    assert torch.load(path, weights_only=True)["epoch"] == 1
+    assert [p.name for p in path.parent.iterdir()] == ["last.ckpt"] and not any(staging.iterdir())
+
+
+def test_a_fresh_run_into_another_runs_checkpoints_is_refused(tmp_path, synth):
+    from cslstm.train import TrainConfigError
+
+    common = ["trainer.max_epochs=1", "module.pretrain_epochs=1", "export=false"]
+    run(tiny_cfg(tmp_path, synth, *common))
+    before = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "ck").iterdir()}
+    with pytest.raises(TrainConfigError, match=r"holds another run's checkpoints \(best.ckpt, last.ckpt\)"):
+        run(tiny_cfg(tmp_path, synth, *common))
+    assert {p.name: p.stat().st_mtime_ns for p in (tmp_path / "ck").iterdir()} == before
+    run(tiny_cfg(tmp_path, synth, *common, "ckpt_overwrite=true"))
+    assert torch.load(tmp_path / "ck" / "last.ckpt", weights_only=True)["epoch"] == 0
+
+
+class _CtrlC(L.Callback):
+    def on_train_epoch_start(self, trainer, pl_module) -> None:
+        if trainer.current_epoch == 1:
+            raise KeyboardInterrupt
+
+
+def test_ctrl_c_in_training_is_one_line_naming_what_was_kept(tmp_path, synth):
+    import signal
+
+    from cslstm.train import TrainingInterrupted
+
+    handler = signal.getsignal(signal.SIGINT)
+    with pytest.raises(
+        TrainingInterrupted, match=r"kept .*last.ckpt \(epoch 0\).*resume with ckpt_path=last"
+    ):
+        run(tiny_cfg(tmp_path, synth, "trainer.max_epochs=3", "export=false"), extra_callbacks=(_CtrlC(),))
+    assert signal.getsignal(signal.SIGINT) is handler  # Lightning's SIG_IGN undone
+    assert torch.load(tmp_path / "ck" / "last.ckpt", weights_only=True)["epoch"] == 0
+
+
 def test_train_exports_a_sidecar_with_test_metrics(tmp_path, synth):
     side = run(tiny_cfg(tmp_path, synth, "trainer.max_epochs=2", "module.pretrain_epochs=1"))
     pt = tmp_path / "ck" / "cslstm.pt"

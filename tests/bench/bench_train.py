@@ -52,6 +52,12 @@ def dataset_root(root: Path) -> Path:
     return out
 
 
+def reference_batch(b: dict) -> dict:
+    """A gathered batch as the reference's loader gives it: full histories, so the unobserved points
+    (NaN, partial histories) are zeros of the same shape (the same work for the step)."""
+    return {**b, "hist": torch.nan_to_num(b["hist"]), "nbrs": torch.nan_to_num(b["nbrs"])}
+
+
 def reference_step(net, b, opt) -> float:
     """One step computed the way the reference implementation does (same parameters as ``net``)."""
     from cslstm.model import masked_nll
@@ -122,12 +128,13 @@ def main() -> None:
         return net, torch.optim.Adam(net.parameters(), lr=1e-4, fused=True)  # as conf/module/cslstm.yaml
 
     net, opt = make()  # the project's configuration (conf/model/cslstm.yaml, conf/train.yaml)
-    ref_net, ref_opt = make(velocity_input=False)  # the reference's positions-only input
+    # the reference's input: positions only, no observed flag (it has no partial histories)
+    ref_net, ref_opt = make(velocity_input=False, history_mask=False)
     bs = int(cfg.data.batch_size)
     sampler = iter(BatchSampler(len(ds), bs, shuffle=True, seed=0, drop_last=True))
     batches = [next(sampler) for _ in range(args.steps)]
-    pre = [ds[i] for i in batches]  # the reference is timed on already gathered batches
-    for i in range(3):  # warm-up
+    pre = [reference_batch(ds[i]) for i in batches]  # the reference is timed on already gathered batches
+    for i in range(min(3, args.steps)):  # warm-up
         our_step(net, ds, batches[i], opt, str(cfg.module.mean_loss))
         reference_step(ref_net, pre[i], ref_opt)
     ours, ref = [], []
