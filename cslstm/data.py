@@ -41,6 +41,7 @@ from datagen.dataset import (
     DatasetError,
     SplitData,
     Tracks,
+    check_split_digest,
     detect_format,
     load_meta,
     load_split,
@@ -400,10 +401,18 @@ def _loader(ds: TrajectoryBatches, sampler: BatchSampler, workers: int) -> DataL
 
 # ---------------------------------------------------------------------------------------- checks
 def check_meta(root: str, cfg) -> dict | None:
-    """The dataset's meta.json (None for the NGSIM files, which have none) checked against the data
-    config: units, frame rate and grid; one-line ``DatasetError`` naming the file and the mismatch."""
+    """The dataset's meta.json checked against the data config: units, frame rate and grid; one-line
+    ``DatasetError`` naming the file and the mismatch. Without one: refused, unless the data config says
+    ``require_meta: false`` (the reference NGSIM preprocessing's files, which have none; None)."""
     meta = load_meta(root)
     if meta is None:
+        detect_format(root)  # a folder without any dataset file says so first
+        if bool(cfg.get("require_meta", True)):
+            raise DatasetError(
+                f"no meta.json in '{root}': not a dataset the recorder or converter wrote (its units, grid and "
+                "file digests unknown); write it with datagen/record.py or datagen/convert.py, or set "
+                "data.require_meta=false for the reference NGSIM preprocessing's files"
+            )
         return None
     where = f"'{Path(root) / 'meta.json'}'"
     units = (meta.get("units") or {}).get("length")
@@ -420,6 +429,15 @@ def check_meta(root: str, cfg) -> dict | None:
     if any(got[k] is None or abs(float(got[k]) - float(want[k])) > 1e-9 for k in want):
         raise DatasetError(f"{where}: dataset grid {got} does not match the config's grid {want}")
     return meta
+
+
+def check_loader_sizes(cfg) -> None:
+    """``batch_size`` and ``eval_batch_size`` whole numbers >= 1, ``num_workers`` >= 0 (data config);
+    one-line ``DatasetError`` otherwise."""
+    for key, low, example in (("batch_size", 1, 128), ("eval_batch_size", 1, 512), ("num_workers", 0, 0)):
+        v = cfg.get(key)
+        if isinstance(v, bool) or not isinstance(v, int) or v < low:
+            raise DatasetError(f"data.{key} must be a whole number >= {low}, got {v}: e.g. data.{key}={example}")
 
 
 def length_to_m(units: str) -> float:
@@ -478,6 +496,9 @@ def load_union(cfg, split: str) -> tuple[SplitData, str]:
     for root in data_roots(cfg):
         fmt = cfg.get("format") or detect_format(root)
         paths.append(str(split_path(root, split, fmt)))
+        meta = load_meta(root)
+        if meta is not None and split_path(root, split, fmt).exists():
+            check_split_digest(root, split, fmt, meta)
         parts.append(load_split(root, split, fmt))
     return merge_splits(parts), " + ".join(paths)
 
@@ -539,6 +560,7 @@ class CSLSTMDataModule(L.LightningDataModule):
 
     def __init__(self, cfg, seed: int = 0) -> None:
         super().__init__()
+        check_loader_sizes(cfg)
         self.cfg = cfg
         self.seed = int(seed)
         self.length_to_m = length_to_m(str(cfg.units))

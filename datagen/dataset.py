@@ -14,6 +14,7 @@ Both files are written byte-deterministically.
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import os
@@ -30,6 +31,9 @@ FORMATS = ("npz", "mat")
 META_FILE = "meta.json"
 UNIT_TO_M = {"m": 1.0, "ft": 0.3048}
 """Length units the pipeline knows (SUMO recordings: m; the NGSIM preprocessing: ft), metres per unit."""
+MAX_ID = 2**31 - 1
+"""Largest dsId / vehId / frame / neighbour id the index accepts (ids are packed into int64 keys, two
+per key, by :meth:`Tracks.find`)."""
 _ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
 _MAT_HEADER = b"MATLAB 5.0 MAT-file, written by datagen (lanechange-mpc)"
 
@@ -197,7 +201,103 @@ def load_split(root: str | os.PathLike, split: str, fmt: str | None = None) -> S
         raise DatasetError(
             f"corrupt dataset file '{path}': traj has shape {traj.shape}, expected (N, 8 + grid)"
         )
-    return SplitData(np.asarray(traj, dtype=np.float64), tracks)
+    split = SplitData(np.asarray(traj, dtype=np.float64), tracks)
+    validate_split(split, path)
+    return split
+
+
+def _first_bad(bad: np.ndarray) -> int | None:
+    """Index of the first True of a flat boolean array, None if there is none."""
+    i = int(np.argmax(bad)) if bad.size else 0
+    return i if bad.size and bad[i] else None
+
+
+def _whole_ids(values: np.ndarray, what: str, where: str) -> None:
+    """``values (n, k)``: finite whole numbers in ``0 .. MAX_ID``; else a one-line DatasetError naming the
+    row and the column."""
+    v = np.asarray(values, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        bad = ~np.isfinite(v) | (v < 0) | (v > MAX_ID) | (v != np.floor(v))
+    i = _first_bad(bad.reshape(-1))
+    if i is not None:
+        row, col = divmod(i, v.shape[1]) if v.ndim == 2 else (i, 0)
+        raise DatasetError(
+            f"corrupt dataset file '{where}': {what(col) if callable(what) else what} of row {row} is "
+            f"{float(v.reshape(-1)[i]):g}, expected a whole number 0 .. {MAX_ID}"
+        )
+
+
+def validate_split(split: SplitData, where: str | os.PathLike) -> None:
+    """Check a split's index and grid on load (vectorised): the traj ids, frames and grid ids whole
+    numbers in range (a grid cell is 0 or a vehicle id), positions finite, and the tracks' index (keys
+    unique whole ids in sorted order, every track a non-empty range inside ``tracks_data``, its frames
+    finite). A one-line :class:`DatasetError` names the file and the row."""
+    traj, t = split.traj, split.tracks
+    where = str(where)
+    _whole_ids(traj[:, 0:3], lambda c: TRAJ_COLUMNS[c], where)
+    if not np.all(np.isfinite(traj[:, 3:N_TRAJ_META])):
+        row = _first_bad(~np.isfinite(traj[:, 3:N_TRAJ_META]).all(axis=1))
+        raise DatasetError(f"corrupt dataset file '{where}': non-finite position or label in traj row {row}")
+    _whole_ids(traj[:, N_TRAJ_META:], lambda c: f"traj grid column {c}", where)
+    keys, start, length, data = (np.asarray(a) for a in (t.keys, t.start, t.length, t.data))
+    if keys.ndim != 2 or keys.shape[1] != 2 or start.shape != (len(keys),) or length.shape != (len(keys),):
+        raise DatasetError(
+            f"corrupt dataset file '{where}': tracks index of shapes keys {keys.shape}, start {start.shape}, "
+            f"length {length.shape}; expected (M, 2), (M,), (M,)"
+        )
+    if data.ndim != 2 or data.shape[0] != 3:
+        raise DatasetError(f"corrupt dataset file '{where}': tracks_data has shape {data.shape}, expected (3, n)")
+    _whole_ids(keys, lambda c: ("tracks_keys dsId", "tracks_keys vehId")[c], where)
+    _whole_ids(start.reshape(-1, 1), "tracks_start", where)
+    total = data.shape[1]
+    lf = length.astype(np.float64)
+    with np.errstate(invalid="ignore"):
+        bad = ~np.isfinite(lf) | (lf < 1) | (lf != np.floor(lf)) | (start.astype(np.float64) + lf > total)
+    i = _first_bad(bad)
+    if i is not None:
+        raise DatasetError(
+            f"corrupt dataset file '{where}': track row {i} (tracks_keys {keys[i].tolist()}) has "
+            f"tracks_start {start[i].item()!r}, tracks_length {length[i].item()!r}: not a non-empty range inside "
+            f"tracks_data's {total} columns"
+        )
+    code = keys[:, 0].astype(np.int64) * (1 << 32) + keys[:, 1].astype(np.int64)
+    i = _first_bad(np.diff(code) <= 0)
+    if i is not None:
+        what = "twice" if code[i + 1] == code[i] else "out of order (keys must be sorted)"
+        raise DatasetError(
+            f"corrupt dataset file '{where}': tracks_keys {keys[i + 1].tolist()} of track row {i + 1} is "
+            f"{what}"
+        )
+    if not np.all(np.isfinite(data)):
+        col = _first_bad(~np.isfinite(data).all(axis=0))
+        raise DatasetError(f"corrupt dataset file '{where}': non-finite value in tracks_data column {col}")
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """The SHA-256 of a file's bytes (hex), read in 1 MiB chunks."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def check_split_digest(root: str | os.PathLike, split: str, fmt: str, meta: dict) -> None:
+    """The split file's SHA-256 against the one ``meta.json`` records (``sha256``); a one-line
+    DatasetError if it differs or is not recorded."""
+    path = split_path(root, split, fmt)
+    recorded = (meta.get("sha256") or {}).get(split)
+    if recorded is None:
+        raise DatasetError(
+            f"'{Path(root) / META_FILE}' records no sha256 for the {split} split: not a dataset the recorder "
+            "or converter wrote; write it again (datagen/record.py, datagen/convert.py)"
+        )
+    actual = file_sha256(path)
+    if actual != recorded:
+        raise DatasetError(
+            f"dataset file '{path}' has SHA-256 {actual[:16]}..., its meta.json records {str(recorded)[:16]}...: "
+            "the file was changed or damaged after it was written; write the dataset again"
+        )
 
 
 def load_meta(root: str | os.PathLike) -> dict | None:
@@ -205,6 +305,12 @@ def load_meta(root: str | os.PathLike) -> dict | None:
     if not path.exists():
         return None
     try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
+        meta = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise DatasetError(f"corrupt '{path}': {exc}") from None
+    if not isinstance(meta, dict):
+        raise DatasetError(
+            f"corrupt '{path}': holds a JSON {type(meta).__name__}, not an object; write the dataset again "
+            "(datagen/record.py, datagen/convert.py)"
+        )
+    return meta

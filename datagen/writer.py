@@ -8,7 +8,16 @@ from __future__ import annotations
 import hashlib
 from pathlib import Path
 
-from datagen.dataset import FORMATS, META_FILE, SPLITS, SplitData, meta_bytes, split_path, write_split
+from datagen.dataset import (
+    FORMATS,
+    META_FILE,
+    SPLITS,
+    SplitData,
+    file_sha256,
+    meta_bytes,
+    split_path,
+    write_split,
+)
 from datagen.files import replace_dir
 
 DATASET_FILES = frozenset({META_FILE, *(split_path(".", s, f).name for s in SPLITS for f in FORMATS)})
@@ -56,7 +65,7 @@ def write_dataset(out_dir: Path, fmt: str, splits: dict[str, SplitData], meta: d
         for name, data in splits.items():
             path = split_path(stage, name, fmt)
             write_split(path, data, fmt)
-            digests[name] = _sha256(path)
+            digests[name] = file_sha256(path)
         full = {
             **meta,
             "format": fmt,
@@ -71,11 +80,3 @@ def write_dataset(out_dir: Path, fmt: str, splits: dict[str, SplitData], meta: d
         return full
 
     return replace_dir(out_dir, fill)
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()

@@ -143,6 +143,8 @@ def write_dataset(
         g = GridSpec() if kind == "sumo" else GridSpec(13, 15.0, 3, -1)
         m = {
             "format": fmt,
+            "files": {n: split_path(".", n, fmt).name for n in splits},
+            "sha256": digests,
             "digest": hashlib.sha256("".join(digests[s] for s in sorted(digests)).encode()).hexdigest(),
             "units": {"length": "m" if kind == "sumo" else "ft", "time": "s"},
             "frame_rate_hz": 10.0,

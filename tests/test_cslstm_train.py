@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -542,13 +543,32 @@ def test_bad_inputs_are_one_line_errors(tmp_path, synth, synth_ngsim):
         run(tiny_cfg(tmp_path, synth, "data.grid.cells=13"))
     with pytest.raises(DatasetError, match=r"meta.json'.*frame rate 10.0 Hz"):
         run(tiny_cfg(tmp_path, synth, "data.frame_rate_hz=25"))
-    with pytest.raises(DatasetError, match=r"TrainSet.mat'.*39 grid columns.*147"):
+    with pytest.raises(DatasetError, match=r"no meta.json in .*data.require_meta=false"):
         run(tiny_cfg(tmp_path, synth_ngsim, "data=sumo"))
+    with pytest.raises(DatasetError, match=r"TrainSet.mat'.*39 grid columns.*147"):
+        run(tiny_cfg(tmp_path, synth_ngsim, "data=sumo", "data.require_meta=false"))
+    for size in (0, -4):
+        with pytest.raises(DatasetError, match=rf"data.batch_size must be a whole number >= 1, got {size}"):
+            run(tiny_cfg(tmp_path, synth, f"data.batch_size={size}"))
+    listed = tmp_path / "listed"
+    shutil.copytree(synth, listed)
+    (listed / "meta.json").write_text("[1, 2, 3]")
+    with pytest.raises(DatasetError, match=r"meta.json': holds a JSON list, not an object"):
+        run(tiny_cfg(tmp_path, listed))
+    changed = tmp_path / "changed"
+    shutil.copytree(synth, changed)
+    with open(changed / "ValSet.npz", "r+b") as f:
+        f.seek(-5, 2)
+        f.write(b"\x00")
+    with pytest.raises(DatasetError, match=r"ValSet.npz' has SHA-256 .* its meta.json records"):
+        run(tiny_cfg(tmp_path, changed))
     bad = tmp_path / "bad"
     bad.mkdir()
     (bad / "TrainSet.npz").write_bytes(b"garbage")
-    with pytest.raises(DatasetError, match="corrupt dataset file .*TrainSet.npz"):
+    with pytest.raises(DatasetError, match="no meta.json in"):
         run(tiny_cfg(tmp_path, bad))
+    with pytest.raises(DatasetError, match="corrupt dataset file .*TrainSet.npz"):
+        run(tiny_cfg(tmp_path, bad, "data.require_meta=false"))
     with pytest.raises(CheckpointError, match="no checkpoint"):
         run(tiny_cfg(tmp_path / "fresh", synth, "ckpt_path=last"))
     proc = subprocess.run(

@@ -102,3 +102,63 @@ def test_split_keeps_cross_split_neighbours_and_records_its_rule():
     meta = split_meta([ft], SampleSpec())
     assert meta["rule"].startswith("by time") and meta["fractions"] == [0.7, 0.1, 0.2]
     assert meta["entry_frames"]["1"] == {"train": [10, 700], "val": [710, 800], "test": [810, 1000]}
+
+
+def _corrupt(split: SplitData, case: str) -> SplitData:
+    traj, t = split.traj.copy(), split.tracks
+    keys, start, length = t.keys.copy(), t.start.copy(), t.length.copy()
+    if case == "length":
+        length[1] = 10**9
+    elif case == "start":
+        start[2] = -3
+    elif case == "duplicate":
+        keys[2] = keys[1]
+    elif case == "unsorted":
+        keys[[0, 2]] = keys[[2, 0]]
+    elif case.startswith("grid"):
+        traj[1, 8 + 2] = {"grid_nan": np.nan, "grid_huge": 1e300, "grid_negative": -5.0}[case]
+    elif case == "fractional":
+        traj[1, 1] = 2.5
+    return SplitData(traj, Tracks(keys, start, length, t.data))
+
+
+@pytest.mark.parametrize(
+    ("case", "message"),
+    [
+        ("length", r"track row 1 \(tracks_keys \[1, 3\]\) has tracks_start 10, tracks_length 1000000000"),
+        ("start", r"tracks_start of row 2 is -3,"),
+        ("duplicate", r"tracks_keys \[1, 3\] of track row 2 is twice"),
+        ("unsorted", r"tracks_keys \[1, 3\] of track row 1 is out of order"),
+        ("grid_nan", r"traj grid column 2 of row 1 is nan"),
+        ("grid_huge", r"traj grid column 2 of row 1 is 1e\+300"),
+        ("grid_negative", r"traj grid column 2 of row 1 is -5,"),
+        ("fractional", r"vehId of row 1 is 2.5"),
+    ],
+)
+def test_a_corrupt_index_or_grid_is_refused_on_load_naming_the_row(tmp_path, case, message):
+    split = _corrupt(_tiny_split(), case)
+    write_split(split_path(tmp_path, "train", "npz"), split, "npz")
+    with pytest.raises(DatasetError, match=r"TrainSet.npz': .*" + message) as exc:
+        load_split(tmp_path, "train")
+    assert "\n" not in str(exc.value)
+
+
+def test_split_digest_and_meta_shape_are_checked(tmp_path):
+    import json
+
+    from datagen.dataset import check_split_digest, file_sha256, load_meta
+
+    path = split_path(tmp_path, "train", "npz")
+    write_split(path, _tiny_split(), "npz")
+    meta = {"sha256": {"train": file_sha256(path)}}
+    check_split_digest(tmp_path, "train", "npz", meta)
+    with open(path, "r+b") as f:  # one byte changed in the file's end
+        f.seek(-5, 2)
+        f.write(b"\x00")
+    with pytest.raises(DatasetError, match=r"TrainSet.npz' has SHA-256 .* its meta.json records"):
+        check_split_digest(tmp_path, "train", "npz", meta)
+    with pytest.raises(DatasetError, match="records no sha256 for the train split"):
+        check_split_digest(tmp_path, "train", "npz", {})
+    (tmp_path / "meta.json").write_text(json.dumps([1, 2, 3]))
+    with pytest.raises(DatasetError, match=r"meta.json': holds a JSON list, not an object"):
+        load_meta(tmp_path)

@@ -7,6 +7,7 @@ defaults:
   - /grid@grid: sumo
 root: data/highd
 format: null           # null: detect (TrainSet.npz, else TrainSet.mat) | npz | mat
+require_meta: true    # the folder must hold the meta.json the converter writes (units, grid, each split file's SHA-256, checked on load)
 units: m               # must match meta.json units.length
 frame_rate_hz: 10      # must match meta.json
 t_h: 30

@@ -5,6 +5,7 @@ defaults:
   - /grid@grid: ngsim
 root: data/ngsim
 format: mat
+require_meta: false    # the reference NGSIM preprocessing's .mat files have no meta.json (a converted set's is checked when present)
 units: ft
 frame_rate_hz: 10
 t_h: 30

@@ -3,6 +3,7 @@ defaults:
   - /grid@grid: sumo
 root: data/sumo       # a dataset folder, or a list of them used together: root=[data/sumo,data/loop]
 format: null           # null: detect (TrainSet.npz, else TrainSet.mat) | npz | mat
+require_meta: true    # the folder must hold the meta.json the recorder writes (units, grid, each split file's SHA-256, checked on load)
 units: m               # must match meta.json units.length
 frame_rate_hz: 10      # must match meta.json
 t_h: 30                # history frames (+ the current one), paper: "the most recent 30 frames"
