@@ -15,6 +15,7 @@ defaults:
 
 flows: [light, medium, dense, mixed]   # names from conf/flow/; dsId = position in this list + 1
 duration: 1000.0      # s of recorded traffic per flow (paper: 1000 s)
+max_duration: 36000.0 # s, the largest duration and warmup_time accepted (10 h of traffic per flow, 36 x the paper's 1000 s; ~1 GB of tables per dense flow): a typo like duration=1e12 is refused instead of running for ever
 warmup_time: 120.0    # s simulated before recording starts, so that the road has filled (not recorded)
 seed: 42              # SUMO's seed of flow i is seed + i (the split is by time: conf/samples/default.yaml)
 out_dir: data/sumo    # relative to the current directory (the repo root)

@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 import multiprocessing as mp
 import os
+import signal
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
@@ -29,7 +30,7 @@ from datagen.tables import FlowTables, SampleSpec, flow_tables, split_meta, spli
 from datagen.workers import watch_parent
 from datagen.writer import ForeignFilesError, foreign_files_problem, write_dataset
 
-RUNTIME_KEYS = ("out_dir", "gui", "workers", "progress")
+RUNTIME_KEYS = ("out_dir", "gui", "workers", "progress", "max_duration")
 """Config keys that do not change the data (left out of meta.json, so output stays byte-identical)."""
 
 
@@ -78,6 +79,13 @@ def parse_job(cfg: DictConfig) -> RecordJob:
         raise ConfigError(f"warmup_time must be a number of seconds, got '{cfg.warmup_time}'") from None
     if not warmup >= 0 or not math.isfinite(warmup):
         raise ConfigError(f"warmup_time must be >= 0 and finite, got {cfg.warmup_time}")
+    longest = float(cfg.max_duration)
+    for key, value in (("duration", duration), ("warmup_time", warmup)):
+        if value > longest:
+            raise ConfigError(
+                f"{key}={value:g} s is longer than max_duration={longest:g} s (conf/record.yaml): record "
+                f"less, e.g. duration=1000, or raise max_duration= if you mean it"
+            )
     names = list(cfg.flows) if not isinstance(cfg.flows, str) else [cfg.flows]
     known = sorted(cfg.flow_defs)
     if not names:
@@ -210,17 +218,30 @@ def simulate_flows(job: RecordJob) -> tuple[list[FlowTables], list[dict]]:
         else:
             ctx = mp.get_context("spawn")
             queue = ctx.Queue()
-            with ProcessPoolExecutor(
+            pool = ProcessPoolExecutor(
                 max_workers=min(job.workers, n),
                 mp_context=ctx,
                 initializer=_init_worker,
                 initargs=(queue, os.getpid()),
-            ) as pool:
-                futures = [pool.submit(_simulate_in_worker, job, i) for i in range(n)]
+            )
+            try:
+                # the workers start with Ctrl-C ignored (the disposition survives their exec), so that
+                # only the recorder handles it, also while a worker is still importing
+                handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
+                try:
+                    futures = [pool.submit(_simulate_in_worker, job, i) for i in range(n)]
+                finally:
+                    signal.signal(signal.SIGINT, handler)
                 while not all(f.done() for f in futures):
                     _drain(queue, bars, timeout=0.2)
                 _drain(queue, bars, timeout=0)
                 results = [f.result() for f in futures]
+            except BaseException:  # Ctrl-C or a failed flow: the other flows' workers are not waited for
+                for p in list((pool._processes or {}).values()):
+                    p.terminate()
+                pool.shutdown(wait=False, cancel_futures=True)
+                raise
+            pool.shutdown()
     finally:
         for b in bars:
             b.close()

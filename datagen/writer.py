@@ -6,6 +6,7 @@ else in it (a user's notes) makes the write fail with one line, the folder untou
 from __future__ import annotations
 
 import hashlib
+import json
 from pathlib import Path
 
 from datagen.dataset import (
@@ -80,3 +81,25 @@ def write_dataset(out_dir: Path, fmt: str, splits: dict[str, SplitData], meta: d
         return full
 
     return replace_dir(out_dir, fill)
+
+
+def dataset_digest(out_dir: Path) -> str | None:
+    """The ``digest`` the dataset in ``out_dir`` records in its meta.json (None: no readable dataset)."""
+    try:
+        meta = json.loads((Path(out_dir) / META_FILE).read_text())
+    except (OSError, ValueError):
+        return None
+    return meta.get("digest") if isinstance(meta, dict) else None
+
+
+def interrupted_state(out_dir: Path, digest_before: str | None) -> str:
+    """What an interrupted writer left in ``out_dir`` (one clause), from the dataset digest it found there
+    at its start (:func:`dataset_digest`): the folder is replaced whole or not at all."""
+    now = dataset_digest(out_dir)
+    if now is not None and now != digest_before:
+        return f"the new dataset in '{out_dir}' is complete (it was written before the interrupt)"
+    if now is not None:
+        return f"'{out_dir}' keeps its older dataset, untouched; nothing new was written"
+    if Path(out_dir).exists():
+        return f"'{out_dir}' is as it was; nothing was written"
+    return f"nothing was written ('{out_dir}' was not created)"

@@ -559,3 +559,31 @@ def test_highd_from_the_command_line(tmp_path, highd_raw):
     assert meta["units"]["length"] == "m" and meta["frame_rate_hz"] == 10.0 and meta["format"] == "npz"
     assert [r["id"] for r in meta["source"]["recordings"]] == [1]
     assert len(meta["source"]["recordings"][0]["files"]["tracks"]["sha256"]) == 64
+
+
+def test_ctrl_c_during_the_write_is_one_line_and_keeps_the_older_dataset(tmp_path, ngsim_labels, monkeypatch):
+    from datagen import writer
+    from datagen.convert import main
+
+    done, _, _ = ngsim_labels
+    out = tmp_path / "out"
+    shutil.copytree(done, out)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    written = []
+
+    def write_then_interrupt(path, split, fmt):
+        if written:
+            raise KeyboardInterrupt  # Ctrl-C once the first split file is written
+        written.append(path)
+        real_write(path, split, fmt)
+
+    real_write = writer.write_split
+    monkeypatch.setattr(writer, "write_split", write_then_interrupt)
+    cfg = compose_config(
+        "convert", ["source=ngsim", f"raw_dir={done.parent / 'raw'}", f"out_dir={out}", "progress=false"]
+    )
+    with pytest.raises(SystemExit) as exc:
+        main.__wrapped__(cfg)
+    assert str(exc.value) == f"interrupted; '{out}' keeps its older dataset, untouched; nothing new was written"
+    assert written and {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # no stage left beside it

@@ -125,6 +125,8 @@ def test_rerun_replaces_an_old_dataset_whole(tmp_path):
         ("duration=-5", "duration must be a positive number"),
         ("duration=inf", "duration must be a positive number"),
         ("duration=0.05", r"duration=0.05 s is shorter than one sample \(30 frames of history"),
+        ("duration=1e12", r"duration=1e\+12 s is longer than max_duration=36000 s"),
+        ("warmup_time=1e9", r"warmup_time=1e\+09 s is longer than max_duration"),
         ("seed=-1", "seed must be a whole number from 0"),
         ("seed=2147483647", "seed must be a whole number from 0 to 2147483644"),  # 4 flows: seed + 3
         ("warmup_time=nan", "warmup_time must be >= 0 and finite"),

@@ -275,6 +275,33 @@ def test_a_killed_recorder_leaves_no_process(tmp_path):
     assert not (tmp_path / "sumo").exists()
 
 
+def test_ctrl_c_in_the_recorder_is_one_line_and_leaves_no_process(tmp_path):
+    rec = subprocess.Popen(
+        [sys.executable, RECORD, "flows=[light,dense]", "duration=900", "workers=2", "progress=false"]
+        + [f"out_dir={tmp_path / 'sumo'}"],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        workers = wait_for(
+            lambda: len([p for p, cmd in group_members(rec.pid) if "spawn_main" in cmd]) == 2, timeout=60
+        )
+        assert workers
+        time.sleep(1.0)  # inside SUMO now
+        os.killpg(rec.pid, signal.SIGINT)  # what a terminal's Ctrl-C does: the whole foreground group
+        out, err = rec.communicate(timeout=20)
+    finally:
+        if rec.poll() is None:
+            kill_leader_and_wait_for_group(rec, within_s=3.0)
+    assert rec.returncode != 0
+    assert err.strip().splitlines() == [f"interrupted; nothing was written ('{tmp_path / 'sumo'}' was not created)"]
+    assert wait_for(lambda: not group_members(rec.pid), timeout=3.0)
+    assert not (tmp_path / "sumo").exists() and not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
 def test_the_recorder_refuses_a_folder_with_a_foreign_file_and_keeps_it(tmp_path, recorded_dataset):
     out = tmp_path / "sumo"
     out.mkdir()
