@@ -216,6 +216,11 @@ def _whole_ids(values: np.ndarray, what: str, where: str) -> None:
     """``values (n, k)``: finite whole numbers in ``0 .. MAX_ID``; else a one-line DatasetError naming the
     row and the column."""
     v = np.asarray(values, dtype=np.float64)
+    if v.size == 0:
+        return
+    lo, hi = v.min(), v.max()  # NaN makes both NaN, which fails the comparisons
+    if lo >= 0 and hi <= MAX_ID and not np.any(np.modf(v)[0]):
+        return
     with np.errstate(invalid="ignore"):
         bad = ~np.isfinite(v) | (v < 0) | (v > MAX_ID) | (v != np.floor(v))
     i = _first_bad(bad.reshape(-1))

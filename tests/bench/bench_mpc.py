@@ -1,4 +1,5 @@
-"""Benchmark of the decision LP and the control NMPC (not a pytest test: run ``python tests/bench/bench_mpc.py``).
+"""Benchmark of the decision LP and the control NMPC (not a pytest test: run ``python tests/bench/bench_mpc.py
+[--solves 250] [--baseline-solves 8]``).
 
 Recorded-like scenarios: randomised leaders/followers in three lanes for the decision (every lane
 solved, ``evaluate_all_lanes``), as closed-loop-like sequences (the headline ``decision_ms_*``: the
@@ -13,6 +14,7 @@ problem for a few solves. The LAST line printed is one JSON object.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import logging
@@ -342,14 +344,18 @@ def opti_ipopt_baseline(n: int, rng: np.random.Generator) -> dict:
 
 
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--solves", type=int, default=250, help="decision / control / RTI solves timed")
+    ap.add_argument("--baseline-solves", type=int, default=8, help="Opti + IPOPT solves timed")
+    args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     rng = np.random.default_rng(0)
     out = {}
-    out.update(bench_decision(250, rng, closed_loop=True))
-    out.update(bench_decision(250, np.random.default_rng(2), closed_loop=False))
-    out.update(bench_control(250, np.random.default_rng(1)))
-    out.update(bench_rti(250, np.random.default_rng(1)))
-    out.update(opti_ipopt_baseline(8, np.random.default_rng(1)))
+    out.update(bench_decision(args.solves, rng, closed_loop=True))
+    out.update(bench_decision(args.solves, np.random.default_rng(2), closed_loop=False))
+    out.update(bench_control(args.solves, np.random.default_rng(1)))
+    out.update(bench_rti(args.solves, np.random.default_rng(1)))
+    out.update(opti_ipopt_baseline(args.baseline_solves, np.random.default_rng(1)))
     out["baseline_over_control_median"] = out["baseline_opti_ipopt_ms_median"] / out["control_ms_median"]
     print(json.dumps(out))
 
