@@ -89,6 +89,7 @@ def main() -> None:
 
     from hydra.utils import instantiate
 
+    import controller.experiment.config  # noqa: F401  (the resolvers conf/evaluate.yaml interpolates)
     from controller.loop.scene import PerceivedScene
     from datagen.dataset import load_split
     from tests.bench.bench_train import dataset_root

@@ -98,13 +98,24 @@ def bench_record(densities: list[int], duration: float, repeats: int) -> list[di
 
 # -------------------------------------------------------------------------------------- control
 class _ScenePerception:
-    """What :meth:`MPCDriver.step` asks of the perception: the scene."""
+    """What :meth:`MPCDriver.step` asks of the perception: the scene and its members (the ego first)."""
 
     def __init__(self, scene) -> None:
         self._scene = scene
 
     def scene(self):
         return self._scene
+
+    def scene_members(self):
+        """ids, lanes, lat, lon, speed (not given: NaN), length, as ``Perception.scene_members``."""
+        sc = self._scene
+        n = len(sc.ids)
+        length = sc.lengths if sc.lengths is not None else np.full(n, np.nan)
+        now = sc.history[:, -1]
+        return [int(v) for v in sc.ids], sc.lane, now[:, 0], now[:, 1], np.full(n, np.nan), length
+
+    def member_widths(self):
+        return np.full(len(self._scene.ids), np.nan)
 
 
 class _MoreTargets:

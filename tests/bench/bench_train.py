@@ -1,6 +1,6 @@
 """Benchmark: CS-LSTM training throughput at the paper's configuration, against a reference-style step.
 
-    python tests/bench/bench_train.py [--root data/sumo] [--steps 60] [--repeats 3]
+    python tests/bench/bench_train.py [--root data/sumo] [--steps 60] [--repeats 3] [--threads 0]
 
 Both run side by side on the same real recorded batches (3 x 49 grid, 30 history / 50 future frames,
 d_s = 2, batch 128, the model sizes of conf/model/cslstm.yaml), interleaved so machine noise hits both:
@@ -14,7 +14,7 @@ d_s = 2, batch 128, the model sizes of conf/model/cslstm.yaml), interleaved so m
   backward and Adam.
 
 Without ``data/sumo`` (``python datagen/record.py``) it records a short dataset first. Target:
-``ours`` at least 2x the reference's samples/s (the reference code: ~550-620 samples/s here), aim 3x.
+``ours`` at least 5x the reference's samples/s.
 Prints one JSON object as its last line.
 """
 
@@ -100,7 +100,10 @@ def main() -> None:
     ap.add_argument("--root", default=str(ROOT / "data" / "sumo"))
     ap.add_argument("--steps", type=int, default=60, help="steps per timed block")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     args = ap.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
 
     from cslstm.data import BatchSampler, load_batches
     from cslstm.model import CSLSTM
@@ -161,7 +164,7 @@ def main() -> None:
                 "ours_samples_per_s": round(o, 1),
                 "reference_model_step_samples_per_s": round(r, 1),
                 "speedup": round(o / r, 2),
-                "target_speedup": 2.0,
+                "target_speedup": 5.0,
                 "mean_loss": str(cfg.module.mean_loss),
                 "velocity_input": bool(cfg.model.velocity_input),
             }
