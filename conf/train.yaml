@@ -1,7 +1,8 @@
 # python cslstm/train.py [key=value ...]: train CS-LSTM (Deo & Trivedi 2018) on an NGSIM-style dataset
 # (README, 2.), then export the best model as TorchScript (export_path) with its JSON sidecar.
 #   data=ngsim data.root=DIR      the reference NGSIM preprocessing's TrainSet/ValSet/TestSet.mat (feet)
-#   ckpt_path=last                resume a killed run from checkpoints/last.ckpt
+#   ckpt_path=last                resume a killed run from checkpoints/last.ckpt (its last epoch)
+#   ckpt_overwrite=true           start afresh over the best.ckpt / last.ckpt of an earlier run in ckpt_dir
 #   trainer.accelerator=cpu trainer.devices=2 trainer.strategy=ddp    (Lightning's own; gpu: trainer=gpu)
 #   module.mean_loss=nll module.pretrain_epochs=5 module.optimizer.lr=...   the training recipe (conf/module/cslstm.yaml)
 defaults:

@@ -1,11 +1,13 @@
 """python cslstm/train.py [data=sumo|ngsim] [data.root=DIR] [trainer.max_epochs=N] [ckpt_path=last]
 [export_path=...] [module.mean_loss=nll ...]
 
-Train CS-LSTM (Deo & Trivedi 2018) with Lightning, keep ``checkpoints/best.ckpt`` and ``last.ckpt``,
-then export the best model as TorchScript with its sidecar embedded (cslstm/export.py) and its test
-metrics. An existing ``export_path`` is replaced only by a model better than frozen time on the
-validation split at every horizon (``export_only_if_better``); another goes beside it
-(``<name>.candidate.pt``), and the run says so in one line.
+Train CS-LSTM (Deo & Trivedi 2018) with Lightning, keep ``checkpoints/best.ckpt`` and ``last.ckpt``
+(the last epoch's state, cslstm/checkpoint.py; a fresh run into a ``ckpt_dir`` holding them is refused
+unless ``ckpt_path=last`` or ``ckpt_overwrite=true``), then export the best model as TorchScript with
+its sidecar embedded (cslstm/export.py) and its test metrics. An existing ``export_path`` is replaced
+only by a model better than frozen time on the validation split at every horizon
+(``export_only_if_better``); another goes beside it (``<name>.candidate.pt``), and the run says so in
+one line.
 
 Lightning checkpoints are read as data (``torch.load(weights_only=True)``, Lightning's resume too): a
 file that holds anything but tensors and plain values is refused, never executed. The output paths and
