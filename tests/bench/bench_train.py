@@ -122,6 +122,7 @@ def main() -> None:
             hist_len=ds.win.hist_len,
             fut_len=ds.win.fut_len,
             d_s=ds.win.d_s,
+            last_step=ds.win.last_step,
             sigma_min=float(cfg.data.sigma_min),
             input_scale=norm["input_scale"],
             output_scale=norm["output_scale_residual"],
