@@ -721,3 +721,31 @@ def test_bench_convert_runs_at_a_tiny_size():
     assert sum(portal["skipped_locations"].values()) == portal["arterial_rows"]
     for part in ("ngsim_six_periods", "ngsim_portal"):
         assert out[part]["peak_rss_mb"] > 0 and out[part]["cpu_s"] > 0
+
+
+def test_ctrl_c_during_the_write_is_one_line_and_keeps_the_older_dataset(tmp_path, ngsim_labels, monkeypatch):
+    from datagen import writer
+    from datagen.convert import main
+
+    done, _, _ = ngsim_labels
+    out = tmp_path / "out"
+    shutil.copytree(done, out)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    written = []
+
+    def write_then_interrupt(path, split, fmt):
+        if written:
+            raise KeyboardInterrupt  # Ctrl-C once the first split file is written
+        written.append(path)
+        real_write(path, split, fmt)
+
+    real_write = writer.write_split
+    monkeypatch.setattr(writer, "write_split", write_then_interrupt)
+    cfg = compose_config(
+        "convert", ["source=ngsim", f"raw_dir={done.parent / 'raw'}", f"out_dir={out}", "progress=false"]
+    )
+    with pytest.raises(SystemExit) as exc:
+        main.__wrapped__(cfg)
+    assert str(exc.value) == f"interrupted; '{out}' keeps its older dataset, untouched; nothing new was written"
+    assert written and {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # no stage left beside it

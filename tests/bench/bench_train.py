@@ -1,6 +1,6 @@
 """Benchmark: CS-LSTM training throughput at the paper's configuration, against a reference-style step.
 
-    python tests/bench/bench_train.py [--root data/sumo] [--steps 60] [--repeats 3]
+    python tests/bench/bench_train.py [--root data/sumo] [--steps 60] [--repeats 3] [--threads 0]
 
 Both run side by side on the same real recorded batches (3 x 49 grid, 30 history / 50 future frames,
 d_s = 2, batch 128, the model sizes of conf/model/cslstm.yaml), interleaved so machine noise hits both:
@@ -14,7 +14,7 @@ d_s = 2, batch 128, the model sizes of conf/model/cslstm.yaml), interleaved so m
   backward and Adam.
 
 Without ``data/sumo`` (``python datagen/record.py``) it records a short dataset first. Target:
-``ours`` at least 2x the reference's samples/s (the reference code: ~550-620 samples/s here), aim 3x.
+``ours`` at least 5x the reference's samples/s.
 Prints one JSON object as its last line.
 """
 
@@ -50,6 +50,12 @@ def dataset_root(root: Path) -> Path:
         )
     )
     return out
+
+
+def reference_batch(b: dict) -> dict:
+    """A gathered batch as the reference's loader gives it: full histories, so the unobserved points
+    (NaN, partial histories) are zeros of the same shape (the same work for the step)."""
+    return {**b, "hist": torch.nan_to_num(b["hist"]), "nbrs": torch.nan_to_num(b["nbrs"])}
 
 
 def reference_step(net, b, opt) -> float:
@@ -94,7 +100,10 @@ def main() -> None:
     ap.add_argument("--root", default=str(ROOT / "data" / "sumo"))
     ap.add_argument("--steps", type=int, default=60, help="steps per timed block")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     args = ap.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
 
     from cslstm.data import BatchSampler, load_batches
     from cslstm.model import CSLSTM
@@ -113,6 +122,7 @@ def main() -> None:
             hist_len=ds.win.hist_len,
             fut_len=ds.win.fut_len,
             d_s=ds.win.d_s,
+            last_step=ds.win.last_step,
             sigma_min=float(cfg.data.sigma_min),
             input_scale=norm["input_scale"],
             output_scale=norm["output_scale_residual"],
@@ -122,12 +132,13 @@ def main() -> None:
         return net, torch.optim.Adam(net.parameters(), lr=1e-4, fused=True)  # as conf/module/cslstm.yaml
 
     net, opt = make()  # the project's configuration (conf/model/cslstm.yaml, conf/train.yaml)
-    ref_net, ref_opt = make(velocity_input=False)  # the reference's positions-only input
+    # the reference's input: positions only, no observed flag (it has no partial histories)
+    ref_net, ref_opt = make(velocity_input=False, history_mask=False)
     bs = int(cfg.data.batch_size)
     sampler = iter(BatchSampler(len(ds), bs, shuffle=True, seed=0, drop_last=True))
     batches = [next(sampler) for _ in range(args.steps)]
-    pre = [ds[i] for i in batches]  # the reference is timed on already gathered batches
-    for i in range(3):  # warm-up
+    pre = [reference_batch(ds[i]) for i in batches]  # the reference is timed on already gathered batches
+    for i in range(min(3, args.steps)):  # warm-up
         our_step(net, ds, batches[i], opt, str(cfg.module.mean_loss))
         reference_step(ref_net, pre[i], ref_opt)
     ours, ref = [], []
@@ -154,7 +165,7 @@ def main() -> None:
                 "ours_samples_per_s": round(o, 1),
                 "reference_model_step_samples_per_s": round(r, 1),
                 "speedup": round(o / r, 2),
-                "target_speedup": 2.0,
+                "target_speedup": 5.0,
                 "mean_loss": str(cfg.module.mean_loss),
                 "velocity_input": bool(cfg.model.velocity_input),
             }
