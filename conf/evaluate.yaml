@@ -1,6 +1,6 @@
 # python controller/evaluate.py [suite=full|scenarios] [scenario=cut_in] [control=paper] [checkpoint=...] [flows=[...]]
 #                               [seeds=[...]] [duration=...] [policies=[...]] [out_dir=...] [gui=true] [hydra/launcher=ray]
-# The paper's closed-loop experiment (paper, Simulation; README, 3.): on identical traffic (same flow, same seed), the ego is
+# The paper's closed-loop experiment (paper, Simulation; docs/evaluation.md): on identical traffic (same flow, same seed), the ego is
 # driven by SUMO's own driver (sumo), by MPC + frozen-time prediction and by MPC + CS-LSTM prediction.
 # Episodes are (flow, seed) pairs, run in parallel through Hydra's multirun (joblib launcher here; the
 # same config runs on the Ray or submitit launchers); every policy of an episode runs in the same job.
@@ -12,21 +12,21 @@ defaults:
   - flow@flow_defs.mixed: mixed
   - controller/vehicle@vehicle
   - controller/decision@decision
-  - control: time_gap           # conf/control: time_gap (hinge at d0 + t_h u, Table I) or paper (d_safe = 3b); README 3.
+  - control: time_gap           # conf/control: time_gap (hinge at d0 + t_h u, Table I) or paper (d_safe = 3b); docs/control.md
   - predictor@predictors.frozen_time: frozen_time
   - predictor@predictors.cslstm: cslstm
-  - prediction: envelope        # conf/prediction: envelope (predicted lanes, margins; README 3.) or paper (the paper's)
+  - prediction: envelope        # conf/prediction: envelope (predicted lanes, margins; docs/prediction.md) or paper (the paper's)
   - sumo: default
   - perturbations: default
   - gui_view: default
   - grid@dataset.grid: sumo         # dataset_out: the recorder's grid, labels and samples
   - labels@dataset.labels: default
   - samples@dataset.samples: default
-  - scenario: none              # conf/scenario: none (no scripted event), cut_in, leader_brake, slow_truck; README, Scenarios
+  - scenario: none              # conf/scenario: none (no scripted event), cut_in, leader_brake, slow_truck; docs/scenarios.md
   - suite: default               # conf/suite: default, full, scenarios (every scenario, `scenarios` below), large, loop_data
   - _self_
-  - predictor: null             # predictor=constant_acceleration: one more policy from a file outside the package (docs: Your own predictor)
-  - planner: null               # planner=idm: one more policy driven by your own planner (planners.<name>; docs: Your own planner)
+  - predictor: null             # predictor=constant_acceleration: one more policy from a file outside the package (docs/extending.md, Your own predictor)
+  - planner: null               # planner=idm: one more policy driven by your own planner (planners.<name>; docs/extending.md, Your own planner)
   - hydra: default
   - override hydra/launcher: local   # conf/hydra/launcher/local.yaml: joblib, 2 workers
 
@@ -40,7 +40,7 @@ gui_delay_ms: 100     # with gui=true: ms of wall time per step while the ego dr
 progress: true
 resume: false       # true: continue the run in out_dir (same config and checkpoint), skipping the episodes it finished
 # null, or a folder: also write what the perception saw over the episodes as a dataset in the recorder's
-# format (TrainSet/ValSet/TestSet + meta.json; README, Training data from the closed loop), for
+# format (TrainSet/ValSet/TestSet + meta.json; docs/training.md, Training data from the closed loop), for
 # `python cslstm/train.py data.root=[data/sumo,DIR]`. Each episode's tracks are kept in out_dir/perceived/.
 dataset_out: null
 dataset:
@@ -53,7 +53,7 @@ episode:            # set per job by the sweeper below (one job = one scenario, 
 # The scenarios a run sweeps: a suite's `scenarios: [...]` (their definitions in scenario_defs, e.g.
 # conf/suite/scenarios.yaml), else the one `scenario=` chooses.
 
-reaction:           # when the ego starts reacting to a scenario's event (results: reaction_time_s; README, Scenarios)
+reaction:           # when the ego starts reacting to a scenario's event (results: reaction_time_s; docs/scenarios.md, Metrics)
   _target_: controller.loop.params.ReactionParams
   brake_mps2: -1.0  # m/s^2: a commanded acceleration below this is a reaction (braking)
   before_s: 3.0     # s before the event's onset (the cut-in's first lateral motion, the brake onset) a reaction is looked for
@@ -93,7 +93,7 @@ perception:
   perception_range: 110.0   # m: "vehicles within 110 m" (paper, Future State Prediction)
   history_frames: 30        # "the most recent 30 frames" (+ the current one), 3 s (paper, Future State Prediction)
   track_range: 160.0        # m
-  include_ego: true         # the ego is in the predictors' scene (false: the ablation without it, README 3.)
+  include_ego: true         # the ego is in the predictors' scene (false: the ablation without it)
 
 loop:
   _target_: controller.loop.params.LoopParams
@@ -112,7 +112,7 @@ prediction_fallbacks:   # an episode fails when more of its predictions than thi
   max_share: 0.2          # of the targets predicted over the episode (the bundled checkpoint: none in dense traffic)
   min_predictions: 200    # predictions before the share is judged
 
-report:             # paired statistics of the policies on identical traffic (results.json "paired", README 3.)
+report:             # paired statistics of the policies on identical traffic (results.json "paired", docs/evaluation.md, Paired statistics)
   _target_: controller.experiment.paired.PairedParams
   pairs: [[cslstm, frozen_time], [frozen_time, sumo]]   # per-episode differences A - B (same flow and seed)
   metrics: null           # the summary metrics to pair, e.g. [mean_speed_mps,lane_changes]; null: every one
@@ -137,7 +137,7 @@ animation:          # the representative episode's lane changes (controller/expe
   width_in: 8.0
   height_in: 2.4
   dpi: 80
-  figures_lane_changes: 2   # lane changes in the README's copy (figures_dir, always a gif)
+  figures_lane_changes: 2   # lane changes in the copy in figures_dir (always a gif; shown in the README and docs)
 
 hydra:
   mode: MULTIRUN

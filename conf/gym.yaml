@@ -1,4 +1,4 @@
-# The closed loop as a Gymnasium environment (controller/gym_env.py; docs: The Gym environment):
+# The closed loop as a Gymnasium environment (controller/gym_env.py; docs/extending.md, The Gym environment):
 #   import gymnasium, controller.gym_env; env = gymnasium.make("lanechange-mpc/Highway-v0", overrides=["gym.flow=dense"])
 # The evaluation's config (conf/evaluate.yaml: road, traffic, perception, predictors, NMPC) plus `gym`.
 defaults:

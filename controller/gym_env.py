@@ -1,4 +1,4 @@
-"""A thin Gymnasium environment on the stepped closed-loop episode (docs: The Gym environment).
+"""A thin Gymnasium environment on the stepped closed-loop episode (docs/extending.md, The Gym environment).
 
 One Gymnasium episode is one :class:`controller.loop.episode.Episode` (SUMO traffic, the perception, the
 NMPC and the bicycle plant of the evaluation, built by :func:`controller.experiment.setup.episode_setup`);

@@ -1,4 +1,4 @@
-"""A predictor from outside the package: constant acceleration (docs: Your own predictor).
+"""A predictor from outside the package: constant acceleration (docs/extending.md, Your own predictor).
 
 Longitudinally every vehicle keeps its current acceleration (its speed stopping at standstill: a braking
 vehicle does not reverse), laterally its current velocity. The velocity is frozen time's

@@ -1,5 +1,5 @@
 """A planner from outside the package: the Intelligent Driver Model in the ego's lane, steering on its
-center (docs-notes: Your own planner). It never changes lanes.
+center (docs/extending.md, Your own planner). It never changes lanes.
 
 Longitudinal: IDM (Treiber, Hennecke, Helbing 2000) on the perceived leader of the own lane,
 ``a = a_max (1 - (u / v0)^4 - (s* / s)^2)`` with ``s* = s0 + u T + u (u - u_l) / (2 sqrt(a_max b))``.

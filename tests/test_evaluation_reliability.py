@@ -1,4 +1,4 @@
-"""The evaluation's folder, checkpoint and command-line checks (README, Output folders): it removes only
+"""The evaluation's folder, checkpoint and command-line checks (docs/reliability.md, Output folders): it removes only
 what a run of the project wrote, a live run is known without its lock file, ``dataset_out`` keeps every
 episode, a linked dataset folder is written through, every number a checkpoint gives the loop is
 checked, the checkpoint is part of the run's identity, too many prediction fallbacks fail the episode,

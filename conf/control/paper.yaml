@@ -1,7 +1,7 @@
 # control=paper: the lane-change NMPC on the dynamic bicycle model as the paper states it (Lane-change
 # Control: Table III, Constraints), its leader-distance hinge max(0, d_safe - d_l) at the constant
 # d_safe = 3b. The evaluation's default, control=time_gap (conf/control/time_gap.yaml), is this with the
-# hinge at d0 + t_h u instead (README, Closed loop, says why).
+# hinge at d0 + t_h u instead (docs/control.md says why).
 # y_min / y_max come from the road (conf/road: y_min = -9.6 m, y_max = 0 m, paper Constraints).
 _target_: controller.mpc.control.ControlParams
 _convert_: all
@@ -38,7 +38,7 @@ solver_options: {}   # project's choice: extra solver plugin options
 retry_solver: ipopt  # project's choice: cold second try when the first solver fails (null: none)
 retry_max_iter: 300  # project's choice: the cold retry's cap; a cold start from the straight-ahead guess
                      # with the leader inside the desired gap needs ~100-250 iterations (50 failed, then braked)
-# How the NLP is solved each step (README, Closed loop: how the NMPC is solved). converged: to convergence by
+# How the NLP is solved each step (docs/control.md, How the NMPC is solved). converged: to convergence by
 # `solver` from the shifted previous solution; rti: real-time iteration, one Gauss-Newton SQP step from it
 # (controller/mpc/rti.py), the converged solve taking over when the step's QP fails or its constraint
 # residual exceeds rti_max_residual (and on the first step, with no previous solution to shift).

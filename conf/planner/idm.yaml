@@ -1,6 +1,6 @@
 # @package _global_
 # A planner from a file outside the package, one more policy beside sumo, frozen_time and cslstm on the same
-# traffic (docs: Your own planner): python controller/evaluate.py planner=idm
+# traffic (docs/extending.md, Your own planner): python controller/evaluate.py planner=idm
 # The file is imported in every process that builds it (plugins); the policy is named by its key in planners.
 plugins:
   idm_planner: examples/idm_planner.py   # module name: file (relative to the repo root)

@@ -1,6 +1,6 @@
 # prediction=paper: the predictions reach the MPC as in the paper (Future State Prediction, Lane-change
 # Decision): the most likely maneuver's mean, no margin, each vehicle in the lane it is in now, as a
-# point, over the whole horizon; the leaders and followers are those of the current lanes (README 3.).
+# point, over the whole horizon; the leaders and followers are those of the current lanes (docs/prediction.md).
 _target_: controller.loop.lanes.PredictionParams
 use: most_likely    # most_likely | weighted | modes
 p_min: 0.1          # with use=modes: the smallest probability of a mode that enters the envelope

@@ -1,6 +1,6 @@
 # @package _global_
 # A predictor from a file outside the package, one more policy beside sumo, frozen_time and cslstm on the
-# same traffic (docs: Your own predictor): python controller/evaluate.py predictor=constant_acceleration
+# same traffic (docs/extending.md, Your own predictor): python controller/evaluate.py predictor=constant_acceleration
 # The file is imported in every process that builds it (plugins); the policy is named by its key in predictors.
 plugins:
   constant_acceleration: examples/constant_acceleration.py   # module name: file (relative to the repo root)

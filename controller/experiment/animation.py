@@ -1,6 +1,7 @@
-"""An animation of each ego lane change (README, Closed loop): the top-down view around the ego from a few
-seconds before to a few after, with its neighbours, the forecasts the controller used, its NMPC plan, the
-chosen lane and the lanes' costs J, from the clips the episode recorded (:mod:`controller.loop.clips`).
+"""An animation of each ego lane change (docs/evaluation.md, The lane-change animation): the top-down view
+around the ego from a few seconds before to a few after, with its neighbours, the forecasts the controller
+used, its NMPC plan, the chosen lane and the lanes' costs J, from the clips the episode recorded
+(:mod:`controller.loop.clips`).
 
 The view moves with the ego (x relative to the ego's front bumper; y is stretched against x so that the
 lanes show). Written with matplotlib's animation writers: a GIF through Pillow, or an MP4 through
@@ -44,7 +45,7 @@ class AnimationParams:
     width_in: float  # figure size (inches) and resolution
     height_in: float
     dpi: int
-    figures_lane_changes: int  # lane changes in the README's copy (figures_dir)
+    figures_lane_changes: int  # lane changes in the copy in figures_dir (shown in the README and docs)
 
     def __post_init__(self) -> None:
         if not (self.behind_m >= 0 and self.ahead_m > 0 and self.width_in > 0 and self.height_in > 0):

@@ -1,5 +1,5 @@
 """``dataset_out``: what the closed loop's perception saw, written as a dataset in the recorder's format
-(README, Training data from the closed loop).
+(docs/training.md, Training data from the closed loop).
 
 Each episode's job saves its :class:`controller.loop.recording.PerceivedTracks` under
 ``out_dir/perceived/<episode>_<policy>.npz`` (:func:`perceived_path`; the episode's name, with its

@@ -1,4 +1,5 @@
-"""Paired statistics of two policies on identical traffic (README, Closed loop; ``results.json`` "paired").
+"""Paired statistics of two policies on identical traffic (docs/evaluation.md, Paired statistics;
+``results.json`` "paired").
 
 Every policy of an episode runs on the same flow and seed, so the comparison is paired: for each summary
 metric, the per-episode differences ``A - B`` (e.g. ``cslstm - frozen_time``), their mean, a bootstrap

@@ -63,7 +63,7 @@ COUNT_KEYS = (
     "decision_fallbacks_lp_infeasible",
     "phantom_brakes",
 )
-"""Per-episode counts a policy's summary totals over its episodes (README, Closed loop)."""
+"""Per-episode counts a policy's summary totals over its episodes (docs/evaluation.md, Metrics)."""
 
 SAFETY_POOLING = {
     "rear_min_gap_m": min,
@@ -84,7 +84,7 @@ EVENT_POOLING = {
     "reaction_none": sum,
     "event_missed": sum,
 }
-"""How a policy's summary pools a scenario's event keys (README, Scenarios); ``reaction_time_s`` and
+"""How a policy's summary pools a scenario's event keys (docs/scenarios.md, Metrics); ``reaction_time_s`` and
 ``reaction_to_crossing_s`` are the medians over the episodes' counted events."""
 
 
@@ -249,7 +249,7 @@ def episode_name_of(record: dict) -> str:
 
 
 def scenario_table(sections: dict) -> str:
-    """Markdown: per scenario and policy, the figures of README, Scenarios."""
+    """Markdown: per scenario and policy, the figures of docs/scenarios.md, Results."""
     cols = [
         ("collisions", "coll", "{}"),
         ("min_gap_m", "min gap m", "{:.1f}"),
@@ -278,7 +278,7 @@ def scenario_table(sections: dict) -> str:
 
 
 def safety_table(summary: dict) -> str:
-    """Markdown: the two-sided safety figures per policy (README, Closed loop)."""
+    """Markdown: the two-sided safety figures per policy (docs/evaluation.md, Metrics)."""
     cols = [
         ("min_gap_m", "lead gap m", "{:.1f}"),
         ("min_ttc_s", "lead TTC s", "{:.1f}"),
@@ -340,8 +340,9 @@ PREDICTION_HORIZONS_S = (1, 2, 3, 4, 5)
 
 
 def prediction_table(summary: dict) -> str:
-    """In-loop prediction accuracy per horizon (README, Closed loop): each MPC policy's predictor and frozen
-    time on the very same targets and steps, longitudinal and lateral RMSE (m) and their ratio."""
+    """In-loop prediction accuracy per horizon (docs/evaluation.md, In-loop prediction accuracy): each MPC
+    policy's predictor and frozen time on the very same targets and steps, longitudinal and lateral RMSE (m)
+    and their ratio."""
     lines = [
         "| policy | horizon | lon m | FT lon m | lon / FT | lat m | FT lat m | samples |",
         "|---|---|---|---|---|---|---|---|",
@@ -434,7 +435,7 @@ def _plot_report(
     tables: list[str],
 ) -> None:
     """The paper's figures, the top-down view and the animation in ``out_dir``; with ``figures_dir`` the
-    README's copies and ``comparison.md`` (the tables) there."""
+    copies shown in the README and docs/evaluation.md, and ``comparison.md`` (the tables) there."""
     figs = paper_figures(traces, out_dir, road)
     td = top_down(traces, out_dir, road, ego_size)
     episode = representative_episode(traces)
@@ -442,7 +443,7 @@ def _plot_report(
         animate_episode(out_dir, episode, road, ego_size, animation)
     if not figures_dir:
         return
-    fdir = Path(figures_dir)  # the README's copies (suite=full)
+    fdir = Path(figures_dir)  # the copies the README and docs show (suite=full)
     fdir.mkdir(parents=True, exist_ok=True)
     for p in [*figs, td]:
         if p is not None:

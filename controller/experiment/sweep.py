@@ -1,4 +1,4 @@
-"""The prediction settings sweep (README, Predicted lanes; conf/sweep.yaml).
+"""The prediction settings sweep (docs/prediction.md, The sweep that chose the default; conf/sweep.yaml).
 
 ``python -m controller.experiment.sweep [--only NAME,...] [OVERRIDE ...]`` runs ``controller/evaluate.py``
 once per setting of conf/sweep.yaml on the same flows, seeds and duration (``out_dir/<setting>``, resumed

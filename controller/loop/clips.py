@@ -1,5 +1,5 @@
 """The scenes around each ego lane change, kept during an episode for the evaluation's animation
-(:mod:`controller.experiment.animation`; README, Closed loop).
+(:mod:`controller.experiment.animation`; docs/evaluation.md, The lane-change animation).
 
 :class:`ClipRecorder` is an episode hook (:mod:`controller.loop.hooks`). Every step it makes a compact
 frame (the ego, the vehicles around it, the forecasts the controller used, its NMPC plan, the chosen lane

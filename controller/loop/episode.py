@@ -1,5 +1,5 @@
 """One closed-loop episode as a stepped object: perceive -> predict -> decide (MPC, Algorithm 1) ->
-control (NMPC) -> plant -> move the ego in SUMO -> step SUMO, every 0.1 s (README, Closed loop), or the
+control (NMPC) -> plant -> move the ego in SUMO -> step SUMO, every 0.1 s (docs/evaluation.md), or the
 ``sumo`` baseline where SUMO's own IDM + LC2013 drive the ego.
 
 :class:`Episode` does the stepping (:meth:`Episode.reset`, :meth:`Episode.step`); what is kept of it is

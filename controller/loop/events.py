@@ -1,4 +1,4 @@
-"""A scenario's figures of one episode (README, Scenarios): the hardest ego braking and when the ego
+"""A scenario's figures of one episode (docs/scenarios.md, Metrics): the hardest ego braking and when the ego
 started reacting to the scripted event, from the episode's trace (:mod:`controller.loop.trace`)."""
 
 from __future__ import annotations

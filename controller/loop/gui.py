@@ -1,5 +1,5 @@
-"""Watching an episode in sumo-gui (``gui=true``, README, Closed loop): what the controller does and what it
-believed, drawn into SUMO's own view through TraCI.
+"""Watching an episode in sumo-gui (``gui=true``, docs/evaluation.md, Watching an episode): what the
+controller does and what it believed, drawn into SUMO's own view through TraCI.
 
 :class:`SumoGui` is built once per evaluation job and passed to every policy's episode
 (:func:`controller.loop.episode.run_episode` ``gui=``). It opens sumo-gui for the first policy and reloads

@@ -5,7 +5,7 @@ Every piece of an episode's bookkeeping is an :class:`EpisodeHook`: the trace an
 perceived tracks of ``dataset_out`` (:mod:`controller.loop.recording`), the lane-change clips
 (:mod:`controller.loop.clips`) and the sumo-gui drawing (:mod:`controller.loop.gui`). A hook sees the
 episode; it changes nothing the controller sees, and what it does is outside the timed step. A new
-metric is a new hook or a method on one (README, Closed loop).
+metric is a new hook or a method on one (docs/extending.md, Stepping an episode, and observing it).
 """
 
 from __future__ import annotations

@@ -17,7 +17,7 @@ step (``margin``: none, the predictor's validation RMSE, or the CS-LSTM's own Ga
 NaN where no such vehicle is. A vehicle predicted to cut into the ego's lane thus becomes its leader
 from the step its footprint is predicted to reach the lane. Whether a vehicle is ahead or behind is
 fixed by now (the ego's own future is what the MPC decides). ``occupancy=current`` is the paper's
-reading (README, Closed loop): each vehicle stays in the lane it is in now, as a point, over the whole
+reading (docs/prediction.md): each vehicle stays in the lane it is in now, as a point, over the whole
 horizon; the envelope of the ego's lane is then today's leader's prediction exactly.
 
 These sequences feed the decision's per-lane LP (:class:`controller.mpc.decision.LaneScene`, NaN where

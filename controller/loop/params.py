@@ -22,7 +22,8 @@ class LoopParams:
 
 @dataclass(frozen=True)
 class ReactionParams:
-    """conf/evaluate.yaml ``reaction``: when the ego starts reacting to a scripted event (README, Scenarios)."""
+    """conf/evaluate.yaml ``reaction``: when the ego starts reacting to a scripted event (docs/scenarios.md,
+    Metrics)."""
 
     brake_mps2: float  # m/s^2 (< 0): a commanded acceleration below this is a reaction (braking)
     before_s: float  # s before the event's onset (or a cut-in's crossing) from which a reaction is looked for

@@ -1,4 +1,4 @@
-"""Closed-loop perception: what the ego knows of its surroundings each 0.1 s step (README, Closed loop).
+"""Closed-loop perception: what the ego knows of its surroundings each 0.1 s step (docs/evaluation.md).
 
 Every vehicle within ``perception_range`` of the ego, with its last ``history_frames`` + 1 positions in
 the recorder's coordinates (lateral y, longitudinal x of the front bumper), and per lane (left, own,
@@ -146,7 +146,7 @@ class Perception:
 
     def scene(self) -> PerceivedScene:
         """The :class:`PerceivedScene` the predictors take: the ego first, unless ``include_ego`` is off
-        (an ablation: the targets' social grids then lack the ego, README, Closed loop)."""
+        (an ablation: the targets' social grids then lack the ego)."""
         ids, lanes, lat, lon, speed, length = self.scene_members()
         if not self.params.include_ego:
             ids, lanes, length = ids[1:], lanes[1:], length[1:]

@@ -4,7 +4,7 @@
 the planner's inputs each 0.1 s step and the episode places the ego where the plant says.
 
 A planner is selected by ``_target_`` in a policy entry ``planners.<name>`` of the evaluation's config
-(conf/planner/*.yaml; docs: Your own planner).
+(conf/planner/*.yaml; docs/extending.md, Your own planner).
 """
 
 from __future__ import annotations

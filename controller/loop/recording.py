@@ -1,4 +1,4 @@
-"""What the perception saw over an episode, kept as training data for the predictor (README, Training
+"""What the perception saw over an episode, kept as training data for the predictor (docs/training.md, Training
 data from the closed loop).
 
 :class:`PerceivedTracks` collects, every step, the position of every vehicle the perception tracks (the

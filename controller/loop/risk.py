@@ -1,5 +1,5 @@
-"""What the ego's braking and the MPC's envelopes were worth against the real traffic (README, Closed
-loop): phantom brakes and the in-loop exceedance of the lane envelopes.
+"""What the ego's braking and the MPC's envelopes were worth against the real traffic (docs/evaluation.md,
+Metrics): phantom brakes and the in-loop exceedance of the lane envelopes.
 
 Both are judged after the episode against the vehicles' recorded ground truth, SUMO's positions of
 every vehicle around the ego at every step (:class:`TruthLog`), not against any prediction:

@@ -1,4 +1,4 @@
-"""Scripted events near the ego, on the evaluation's highway among SUMO's own traffic (README, Scenarios).
+"""Scripted events near the ego, on the evaluation's highway among SUMO's own traffic (docs/scenarios.md).
 
 A scenario (``conf/scenario/*.yaml``, ``scenario=`` on the command line) is a typed dataclass of its
 parameters; :meth:`Scenario.script` gives a fresh :class:`EventScript` for one episode, which the closed
@@ -74,13 +74,13 @@ class EventScript:
     def __init__(self, scenario: Scenario, road: Road) -> None:
         self.scenario, self.road = scenario, road
         self.log: list[dict] = []
-        self.reference_s = math.nan  # s since the take-over: the event's reference (README, Scenarios)
+        self.reference_s = math.nan  # s since the take-over: the event's reference (docs/scenarios.md)
         self.onset_s = math.nan  # s: the first step at which anything of the event happens
 
     @property
     def reaction_onset_s(self) -> float:
         """s since the take-over: the onset of the motion the ego has to react to, against which its
-        reaction time is measured (README, Scenarios): the event's reference unless a script says
+        reaction time is measured (docs/scenarios.md): the event's reference unless a script says
         otherwise (the cut-in car's first lateral motion)."""
         return self.reference_s
 

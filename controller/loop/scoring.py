@@ -1,4 +1,4 @@
-"""The predictor's accuracy inside the loop (README, Closed loop, in-loop prediction).
+"""The predictor's accuracy inside the loop (docs/evaluation.md, In-loop prediction accuracy).
 
 :class:`PredictionScore` scores every predicted target's position ``h`` frames ahead against where the
 perception sees it ``h`` frames later; :class:`PredictionScoring` is the episode hook that scores the

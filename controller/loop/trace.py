@@ -1,4 +1,4 @@
-"""An episode's per-step trace and the figures computed from it (README, Closed loop).
+"""An episode's per-step trace and the figures computed from it (docs/evaluation.md, Metrics).
 
 :class:`TraceRecorder` is the episode hook that writes one row per step (the ego's state, its leader and
 follower, time to collision, the braking it imposes, collisions, the decision's costs, fallbacks, the
@@ -120,7 +120,7 @@ class TraceRecorder(EpisodeHook):
 
 
 def summarize(trace: pd.DataFrame, dt: float, loop: LoopParams, wall_s: float) -> dict:
-    """The episode's figures (the per-episode keys of results.json, README, Closed loop)."""
+    """The episode's figures (the per-episode keys of results.json, docs/evaluation.md, Metrics)."""
     n = len(trace)
     duration = n * dt
     distance = float(trace["x"].iloc[-1] - trace["x"].iloc[0]) if n else 0.0
@@ -183,7 +183,7 @@ def lane_change_aborts(lane: np.ndarray, target_lane: np.ndarray) -> int:
 
 
 def safety_summary(trace: pd.DataFrame, dt: float, loop: LoopParams) -> dict:
-    """Two-sided safety of one episode (README, Closed loop): the follower in the ego's lane (and the new
+    """Two-sided safety of one episode (docs/evaluation.md, Metrics): the follower in the ego's lane (and the new
     one after each lane change), the braking the ego imposes on the vehicles following it, its time
     headway to the leader and its own hard brakes."""
     n = len(trace)

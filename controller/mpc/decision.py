@@ -12,7 +12,7 @@ Lane cost (paper, eq. "cost function in MLACC"; averaged over the T + 1 steps l 
     m2 = max(0, (ds_df - ds_f) / ds_ref),     ds_df = d0 + t_h v_f,   m2 = 0 in the current lane
 
 with bumper-to-bumper gaps ``ds = leader_pos - leader_length - s`` and ``ds_f = s - b - follower_pos``
-(every position is a front bumper's, as in the recorder's coordinates: README).
+(every position is a front bumper's, as in the recorder's coordinates: docs/data.md).
 
 Exact LP. ``|.|`` and ``max(0, .)`` are replaced by slack variables ``e >= +-(.)``, ``m >= (.)``,
 ``m >= 0`` that the minimisation pushes onto the kinks, so the optimum of the LP *is* the optimum of

@@ -115,7 +115,7 @@ class VehicleParams:
 class VehicleState:
     """Bicycle state ``X = [x, y, phi, u, v, omega]`` in SI units.
 
-    ``x`` is used as the ego's front-bumper longitudinal position (in the recorder's coordinates, README,
+    ``x`` is used as the ego's front-bumper longitudinal position (in the recorder's coordinates, docs/data.md,
     a vehicle's position is its front bumper's); for highway yaw angles the front bumper and the C.m.
     differ by a constant offset that the dynamics do not see, so gaps stay bumper to bumper.
     """
