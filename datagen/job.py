@@ -65,42 +65,8 @@ class RecordJob:
 
 def parse_job(cfg: DictConfig) -> RecordJob:
     """Check every input before anything runs; raise ConfigError with one line on the first problem."""
-    try:
-        duration = float(cfg.duration)
-    except (TypeError, ValueError):
-        raise ConfigError(f"duration must be a number of seconds, got '{cfg.duration}'") from None
-    if not duration > 0 or not math.isfinite(duration):
-        raise ConfigError(
-            f"duration must be a positive number of seconds, got {cfg.duration}: e.g. duration=1000"
-        )
-    try:
-        warmup = float(cfg.warmup_time)
-    except (TypeError, ValueError):
-        raise ConfigError(f"warmup_time must be a number of seconds, got '{cfg.warmup_time}'") from None
-    if not warmup >= 0 or not math.isfinite(warmup):
-        raise ConfigError(f"warmup_time must be >= 0 and finite, got {cfg.warmup_time}")
-    longest = float(cfg.max_duration)
-    for key, value in (("duration", duration), ("warmup_time", warmup)):
-        if value > longest:
-            raise ConfigError(
-                f"{key}={value:g} s is longer than max_duration={longest:g} s (conf/record.yaml): record "
-                f"less, e.g. duration=1000, or raise max_duration= if you mean it"
-            )
-    names = list(cfg.flows) if not isinstance(cfg.flows, str) else [cfg.flows]
-    known = sorted(cfg.flow_defs)
-    if not names:
-        raise ConfigError(f"flows is empty: choose from {known}, e.g. flows=[light,dense]")
-    for n in names:
-        if n not in cfg.flow_defs:
-            raise ConfigError(f"unknown flow '{n}': choose from {known} (conf/flow/*.yaml)")
-    if len(set(names)) != len(names):
-        raise ConfigError(f"flows lists a flow twice: {names}")
-    seed = cfg.seed
-    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED - (len(names) - 1):
-        raise ConfigError(
-            f"seed must be a whole number from 0 to {MAX_SEED - (len(names) - 1)} (flow i gets seed + i), "
-            f"got {seed}: e.g. seed=42"
-        )
+    duration, warmup = _times(cfg)
+    names, seed = _flows_and_seed(cfg)
     if cfg.format not in FORMATS:
         raise ConfigError(f"unknown format '{cfg.format}': use one of {list(FORMATS)}")
     out_dir = Path(str(cfg.out_dir))
@@ -144,6 +110,52 @@ def parse_job(cfg: DictConfig) -> RecordJob:
         workers=max(1, int(cfg.workers)),
         progress=bool(cfg.progress),
     )
+
+
+def _times(cfg: DictConfig) -> tuple[float, float]:
+    """``duration`` (> 0) and ``warmup_time`` (>= 0), finite seconds, each at most ``max_duration``."""
+    try:
+        duration = float(cfg.duration)
+    except (TypeError, ValueError):
+        raise ConfigError(f"duration must be a number of seconds, got '{cfg.duration}'") from None
+    if not duration > 0 or not math.isfinite(duration):
+        raise ConfigError(
+            f"duration must be a positive number of seconds, got {cfg.duration}: e.g. duration=1000"
+        )
+    try:
+        warmup = float(cfg.warmup_time)
+    except (TypeError, ValueError):
+        raise ConfigError(f"warmup_time must be a number of seconds, got '{cfg.warmup_time}'") from None
+    if not warmup >= 0 or not math.isfinite(warmup):
+        raise ConfigError(f"warmup_time must be >= 0 and finite, got {cfg.warmup_time}")
+    longest = float(cfg.max_duration)
+    for key, value in (("duration", duration), ("warmup_time", warmup)):
+        if value > longest:
+            raise ConfigError(
+                f"{key}={value:g} s is longer than max_duration={longest:g} s (conf/record.yaml): record "
+                f"less, e.g. duration=1000, or raise max_duration= if you mean it"
+            )
+    return duration, warmup
+
+
+def _flows_and_seed(cfg: DictConfig) -> tuple[list[str], int]:
+    """The flows (known, each once) and the seed (flow i gets seed + i, all within SUMO's seeds)."""
+    names = list(cfg.flows) if not isinstance(cfg.flows, str) else [cfg.flows]
+    known = sorted(cfg.flow_defs)
+    if not names:
+        raise ConfigError(f"flows is empty: choose from {known}, e.g. flows=[light,dense]")
+    for n in names:
+        if n not in cfg.flow_defs:
+            raise ConfigError(f"unknown flow '{n}': choose from {known} (conf/flow/*.yaml)")
+    if len(set(names)) != len(names):
+        raise ConfigError(f"flows lists a flow twice: {names}")
+    seed = cfg.seed
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED - (len(names) - 1):
+        raise ConfigError(
+            f"seed must be a whole number from 0 to {MAX_SEED - (len(names) - 1)} (flow i gets seed + i), "
+            f"got {seed}: e.g. seed=42"
+        )
+    return names, seed
 
 
 def check_out_dir(out_dir: Path) -> None:

@@ -81,6 +81,43 @@ def stats(ms: list[float]) -> dict:
     return {"median_ms": round(statistics.median(ms), 3), "p99_ms": round(float(np.percentile(ms, 99)), 3)}
 
 
+def busiest_scenes(split, road, n_min: int, scene_type) -> list:
+    """Up to 20 frames of the busiest dataset with at least ``n_min`` vehicles observed now:
+    ``[(scene, their ids)]``; exits with one line where there is none."""
+    ds_ids, n_rows = np.unique(split.traj[:, 0].astype(np.int64), return_counts=True)
+    busiest = int(ds_ids[np.argmax(n_rows)])
+    frames = np.unique(split.traj[split.traj[:, 0] == busiest, 2].astype(np.int64))
+    rng = np.random.default_rng(0)
+    scenes = []
+    for f in rng.permutation(frames):
+        sc = scene_type.from_split(split, busiest, int(f), road)
+        now = np.flatnonzero(np.all(np.isfinite(sc.history[:, -1]), axis=1))
+        if len(now) >= n_min:
+            scenes.append((sc, sc.ids[now]))
+        if len(scenes) >= 20:
+            break
+    if not scenes:
+        sys.exit(f"error: no recorded frame with {n_min} vehicles observed; record more or lower --targets")
+    return scenes
+
+
+def max_difference(preds: dict, backends: list[str], scenes: list, counts: list[int]) -> float:
+    """The largest difference (m) of any backend's positions (every mode's) to TorchScript's on the same
+    scenes, untimed (it also builds each backend); exits where a backend predicts where TorchScript does not."""
+    diff = 0.0
+    for sc, ids in scenes:  # untimed: builds each backend, and the differences on every scene
+        for n in counts:
+            ref = preds["torchscript"].predict(sc, ids[:n])
+            for b in backends[1:]:
+                got = preds[b].predict(sc, ids[:n])
+                for key in ("positions", "mode_positions"):
+                    a, c = getattr(ref, key), getattr(got, key)
+                    if not np.array_equal(np.isnan(a), np.isnan(c)):
+                        sys.exit(f"error: backend {b} predicts where torchscript does not ({key})")
+                    diff = max(diff, float(np.nanmax(np.abs(a - c), initial=0.0)))
+    return diff
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--checkpoint", default=str(ROOT / "checkpoints" / "cslstm.pt"))
@@ -122,33 +159,8 @@ def main() -> None:
     for p in preds.values():
         p.keep_modes = True
 
-    # Scenes: frames of the busiest dataset with at least max(counts) vehicles observed now.
-    ds_ids, n_rows = np.unique(split.traj[:, 0].astype(np.int64), return_counts=True)
-    busiest = int(ds_ids[np.argmax(n_rows)])
-    frames = np.unique(split.traj[split.traj[:, 0] == busiest, 2].astype(np.int64))
-    rng = np.random.default_rng(0)
-    scenes = []
-    for f in rng.permutation(frames):
-        sc = PerceivedScene.from_split(split, busiest, int(f), road)
-        now = np.flatnonzero(np.all(np.isfinite(sc.history[:, -1]), axis=1))
-        if len(now) >= max(counts):
-            scenes.append((sc, sc.ids[now]))
-        if len(scenes) >= 20:
-            break
-    if not scenes:
-        sys.exit(f"error: no recorded frame with {max(counts)} vehicles observed; record more or lower --targets")
-
-    diff = 0.0
-    for sc, ids in scenes:  # untimed: builds each backend, and the differences on every scene
-        for n in counts:
-            ref = preds["torchscript"].predict(sc, ids[:n])
-            for b in backends[1:]:
-                got = preds[b].predict(sc, ids[:n])
-                for key in ("positions", "mode_positions"):
-                    a, c = getattr(ref, key), getattr(got, key)
-                    if not np.array_equal(np.isnan(a), np.isnan(c)):
-                        sys.exit(f"error: backend {b} predicts where torchscript does not ({key})")
-                    diff = max(diff, float(np.nanmax(np.abs(a - c), initial=0.0)))
+    scenes = busiest_scenes(split, road, max(counts), PerceivedScene)
+    diff = max_difference(preds, backends, scenes, counts)
     ms = {(b, n): [] for b in backends for n in counts}
     for i in range(args.calls):
         sc, ids = scenes[i % len(scenes)]

@@ -35,6 +35,24 @@ FCD_PRECISION = 17
 """Decimals of SUMO's FCD output: enough that the text parses back to the very double (m)."""
 
 
+def _read_positions(api, route: str) -> tuple[list, list]:
+    """This step's vehicle ids and positions, read the way ``route`` names (TraCI getters, vehicle
+    subscriptions or the edge's context subscription)."""
+    from libsumo import constants as tc
+
+    from datagen.scenario import EDGE_ID
+
+    if route == "get_position":
+        ids = api.vehicle.getIDList()
+        return ids, list(map(api.vehicle.getPosition, ids))
+    res = (
+        api.vehicle.getAllSubscriptionResults()
+        if route == "subscriptions"
+        else api.edge.getContextSubscriptionResults(EDGE_ID)
+    )
+    return list(res), [v[tc.VAR_POSITION] for v in res.values()]
+
+
 def _route_run(job, flow, route: str, tmp: Path):
     """Simulate ``flow`` as the recorder does (same network, routes, seed, slow-downs) and read the positions
     out by ``route``; returns (seconds, {(frame, sumo id): (x, y)} or None for plain)."""
@@ -71,17 +89,8 @@ def _route_run(job, flow, route: str, tmp: Path):
             if route == "subscriptions":
                 for vid in api.simulation.getSubscriptionResults()[tc.VAR_DEPARTED_VEHICLES_IDS]:
                     api.vehicle.subscribe(vid, [tc.VAR_POSITION])
-            if k >= first:
-                if route == "get_position":
-                    ids = api.vehicle.getIDList()
-                    frames.append((k + 1, ids, list(map(api.vehicle.getPosition, ids))))
-                elif route in ("subscriptions", "edge_context"):
-                    res = (
-                        api.vehicle.getAllSubscriptionResults()
-                        if route == "subscriptions"
-                        else api.edge.getContextSubscriptionResults(EDGE_ID)
-                    )
-                    frames.append((k + 1, list(res), [v[tc.VAR_POSITION] for v in res.values()]))
+            if k >= first and route in ("get_position", "subscriptions", "edge_context"):
+                frames.append((k + 1, *_read_positions(api, route)))
             if (k + 1) % per_second == 0:
                 slowdowns.apply(api, api.vehicle.getIDList())
     finally:
@@ -116,12 +125,16 @@ def compare_routes(job, repeats: int) -> dict:
     for route in ROUTES:
         entry = {
             "s": round(statistics.median(times[route]), 3),
-            "ratio": round(statistics.median(t / p for t, p in zip(times[route], times["plain"], strict=True)), 3),
+            "ratio": round(
+                statistics.median(t / p for t, p in zip(times[route], times["plain"], strict=True)), 3
+            ),
         }
         got = samples[route]
         if got is not None:
             same_keys = got.keys() == ref.keys()
-            diff = max((abs(a - b) for k in ref if k in got for a, b in zip(got[k], ref[k], strict=True)), default=0)
+            diff = max(
+                (abs(a - b) for k in ref if k in got for a, b in zip(got[k], ref[k], strict=True)), default=0
+            )
             entry.update(samples=len(got), same_samples=same_keys, max_abs_diff_m=float(diff))
         out[route] = entry
     return out
