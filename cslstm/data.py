@@ -465,7 +465,9 @@ def merge_splits(parts: list[SplitData]) -> SplitData:
         ds_off += int(max(p.traj[:, 0].max(initial=0), p.tracks.keys[:, 0].max(initial=0)))
         col_off += p.tracks.data.shape[1]
     if len({t.shape[1] for t in trajs}) != 1:
-        raise DatasetError(f"data.root: the datasets have different grids ({[t.shape[1] for t in trajs]} columns)")
+        raise DatasetError(
+            f"data.root: the datasets have different grids ({[t.shape[1] for t in trajs]} columns)"
+        )
     tracks = Tracks(np.concatenate(keys), np.concatenate(starts), np.concatenate(lengths), np.hstack(datas))
     return SplitData(np.vstack(trajs), tracks)
 

@@ -3,8 +3,9 @@
 Test-split RMSE (m) at 1..5 s and NLL of an exported CS-LSTM (the most likely maneuver's mean, as the
 paper feeds the MPC, and the probability-weighted mean of the six modes) against frozen time
 (:func:`cslstm.baselines.frozen_time`, the function the closed loop's frozen-time predictor calls), also
-longitudinal and lateral apart, and the share of the error from slow-downs nothing in the history
-announces (:func:`cslstm.metrics.unannounced_braking`). Writes
+longitudinal and lateral apart, the share of the error from slow-downs nothing in the history
+announces (:func:`cslstm.metrics.unannounced_braking`), and how early each predictor announces the lane
+changes at matched false-alarm rates (:func:`cslstm.metrics.anticipation_report`, ``anticipation.png``). Writes
 ``out_dir/metrics.json``, prints the table and draws the paper's Fig. 3 style plot
 (``out_dir/fig3_longitudinal.png``: longitudinal position over the horizon, truth / frozen time / CS-LSTM),
 each file atomically (:func:`datagen.files.atomic_write`); an ``out_dir`` that cannot be written is
@@ -76,6 +77,22 @@ def run(cfg: DictConfig) -> dict:
         brake_accel=float(u.brake_accel) / to_m,
         **common,
     )
+    a = cfg.anticipation
+    res["anticipation"] = metrics.anticipation_report(
+        model,
+        ds,
+        frame_rate_hz=rate,
+        t_h=win.t_h,
+        t_f=win.t_f,
+        d_s=win.d_s,
+        velocity_frames=vf,
+        footprint_s=float(a.footprint_s),
+        lookback_s=float(a.lookback_s),
+        onset=float(a.onset_m) / to_m,
+        max_keep=int(a.max_keep),
+        seed=int(a.seed),
+        batch_size=int(cfg.data.eval_batch_size),
+    )
     res["checkpoint"] = str(cfg.checkpoint)
     root = cfg.data.root
     res["dataset"] = {
@@ -88,11 +105,40 @@ def run(cfg: DictConfig) -> dict:
     print(metrics.table(res))
     print(metrics.axis_table(res))
     print(metrics.unannounced_table(res["unannounced_braking"]))
+    print(metrics.anticipation_table(res["anticipation"]))
     print(f"wrote {out / 'metrics.json'}")
     if cfg.plot and int(cfg.n_plot) > 0:
         fig = plot_cases(model, ds, win, rate, vf, int(cfg.n_plot), to_m, out / "fig3_longitudinal.png")
         print(f"wrote {fig}")
+        print(f"wrote {plot_anticipation(res['anticipation'], out / 'anticipation.png')}")
     return res
+
+
+def plot_anticipation(antic: dict, path: Path) -> Path:
+    """Median anticipation (s before the crossing) against the false-alarm rate, per trigger."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.0, 4.2))
+    labels = {
+        "cslstm": "CS-LSTM maneuver probability",
+        "cslstm_footprint": "CS-LSTM path footprint",
+        "frozen_time": "frozen time path footprint",
+    }
+    for key, label in labels.items():
+        c = antic[key]["curve"]
+        ax.semilogx(c["false_alarm_rate"], c["median_s"], marker=".", label=label)
+    ax.set_xlabel("false-alarm rate (lane-keeping samples)")
+    ax.set_ylabel("median anticipation before the crossing (s)")
+    ax.set_title(f"Lane-change anticipation ({antic['n_lane_changes']} lane changes)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format=path.suffix.lstrip(".")))
+    plt.close(fig)
+    return path
 
 
 def plot_cases(model, ds, win, rate: float, velocity_frames: int, n: int, to_m: float, path: Path) -> Path:

@@ -15,6 +15,7 @@ import math
 import numpy as np
 import torch
 
+from cslstm.anticipation import class_report
 from cslstm.baselines import frozen_time
 from cslstm.model import bivariate_nll, mixture_nll
 
@@ -65,7 +66,7 @@ def _confusion(true: torch.Tensor, pred: torch.Tensor, n: int) -> torch.Tensor:
 def maneuver_report(total: dict) -> dict:
     """Per maneuver axis: the classes, accuracy, each class's base rate (its share of the samples), the
     accuracy of always answering the most frequent class, and the confusion matrix (rows true, columns
-    predicted)."""
+    predicted), each class's recall and precision."""
     out = {}
     for axis, key, classes in (
         ("lateral", "lat_confusion", LAT_CLASSES),
@@ -80,6 +81,7 @@ def maneuver_report(total: dict) -> dict:
             "base_rate": rates,
             "majority_accuracy": max(rates),
             "confusion": [[int(v) for v in row] for row in c.tolist()],
+            **class_report(c.numpy()),
         }
     return out
 
@@ -237,6 +239,12 @@ def maneuver_table(maneuvers: dict) -> str:
             f"{axis} maneuver: accuracy {m['accuracy']:.3f} (the most frequent class alone: "
             f"{m['majority_accuracy']:.3f}); base rates {rates}"
         )
+        if "recall" in m:
+            pr = ", ".join(
+                f"{c} {r:.2f} / {p:.2f}"
+                for c, r, p in zip(m["classes"], m["recall"], m["precision"], strict=True)
+            )
+            lines.append(f"recall / precision: {pr}")
         lines.append("")
         lines.append("| true \\ predicted | " + " | ".join(m["classes"]) + " |")
         lines.append("|---|" + "---:|" * len(m["classes"]))
@@ -333,4 +341,194 @@ def unannounced_table(u: dict) -> str:
     )
     for i, h in enumerate(u["horizons_s"]):
         lines.append(f"| {h} s | " + " | ".join(f"{u[k][i]:.2f}" for k in keys) + " |")
+    return "\n".join(lines)
+
+
+FA_RATES = (0.01, 0.05)
+"""The false-alarm rates at which the anticipation triggers are compared (README, Evaluation: anticipation)."""
+
+
+@torch.no_grad()
+def anticipation_report(
+    model,
+    ds,
+    *,
+    frame_rate_hz: float = 10.0,
+    t_h: int = 30,
+    t_f: int = 50,
+    d_s: int = 2,
+    velocity_frames: int = 1,
+    footprint_s: float = 3.0,
+    lookback_s: float = 5.0,
+    onset: float = 0.05,
+    max_keep: int = 20000,
+    seed: int = 0,
+    batch_size: int = 512,
+) -> dict:
+    """How early the CS-LSTM (its lateral head's probability, and its most likely path's footprint) and
+    frozen time (its path's footprint) announce the lane changes of ``ds`` (:mod:`cslstm.anticipation`):
+    every change of a sampled vehicle's lane id between two of its consecutive samples is a lane change,
+    its crossing the first frame whose lateral position is past the line halfway between the two lanes'
+    centers (each lane's median lateral position on its lane-keeping samples), its onset the start of the
+    lateral motion more than ``onset`` (dataset unit) off the old lane's center; its samples are the
+    vehicle's within ``lookback_s`` before the crossing (after any previous crossing). Up to ``max_keep``
+    lane-keeping samples (seeded) give the false-alarm rates. Footprint: the path within ``footprint_s``."""
+    from cslstm import anticipation as an
+
+    ix, traj = ds.index, ds.traj
+    rows = ix.rows
+    dsid, veh = traj[rows, 0].astype(np.int64), traj[rows, 1].astype(np.int64)
+    frame, lane = traj[rows, 2].astype(np.int64), traj[rows, 5].astype(np.int64)
+    lat, col = ix.lat, ix.col
+    x = ds.xy[col, 0]
+    keep = lat == 0
+    centers = {}
+    for key in set(zip(dsid[keep].tolist(), lane[keep].tolist(), strict=True)):
+        m = keep & (dsid == key[0]) & (lane == key[1])
+        centers[key] = float(np.median(x[m]))
+    order = np.lexsort((frame, veh, dsid))
+    lookback = int(round(lookback_s * frame_rate_hz))
+    ev_samples, ev_t, ev_id = [], [], []
+    t_c, t_0, cls, lines, sides = [], [], [], [], []
+    prev_cross = {}
+    for a, b in zip(order[:-1], order[1:], strict=True):
+        if dsid[a] != dsid[b] or veh[a] != veh[b] or lane[a] == lane[b]:
+            continue
+        c_from, c_to = centers.get((dsid[a], lane[a])), centers.get((dsid[a], lane[b]))
+        if c_from is None or c_to is None or abs(int(lane[b]) - int(lane[a])) != 1 or lat[a] == 0:
+            continue
+        line, towards = 0.5 * (c_from + c_to), math.copysign(1.0, c_to - c_from)
+        k = an.crossing_index(ds.xy[col[a] : col[b] + 1, 0], line, towards)
+        cross = int(col[a] + (k if k >= 0 else col[b] - col[a]))
+        cross_frame = int(frame[a] + cross - col[a])
+        vkey = (int(dsid[a]), int(veh[a]))
+        earliest = max(cross_frame - lookback, prev_cross.get(vkey, -(10**9)) + 1)
+        prev_cross[vkey] = cross_frame
+        mine = order[(dsid[order] == dsid[a]) & (veh[order] == veh[a])]
+        mine = mine[(frame[mine] < cross_frame) & (frame[mine] >= earliest)]
+        if not len(mine):
+            continue
+        first = mine[0]
+        lo = max(cross - (cross_frame - earliest), int(col[first] - ix.hist_frames[first]))
+        on = an.onset_index(ds.xy[lo : cross + 1, 0], c_from, towards, onset)
+        e = len(t_c)
+        t_c.append(cross_frame / frame_rate_hz)
+        t_0.append((cross_frame - (cross - lo) + on) / frame_rate_hz)
+        cls.append(int(lat[a]))
+        lines.append(line)
+        sides.append(towards)
+        ev_samples.append(mine)
+        ev_t.append(frame[mine] / frame_rate_hz)
+        ev_id.append(np.full(len(mine), e))
+    t_c, t_0, cls = np.array(t_c), np.array(t_0), np.array(cls, dtype=np.int64)
+    lines, sides = np.array(lines), np.array(sides)
+    ev_samples = np.concatenate(ev_samples) if ev_samples else np.zeros(0, np.int64)
+    ev_t = np.concatenate(ev_t) if ev_t else np.zeros(0)
+    ev_id = np.concatenate(ev_id) if ev_id else np.zeros(0, np.int64)
+    keep_ids = np.flatnonzero(keep)
+    if len(keep_ids) > max_keep:
+        keep_ids = np.sort(np.random.default_rng(seed).choice(keep_ids, max_keep, replace=False))
+    # the lane lines beside each lane-keeping sample (NaN: no lane there)
+    kl = np.full((len(keep_ids), 2), np.nan)
+    kt = np.ones((len(keep_ids), 2))
+    for j, s in enumerate(keep_ids):
+        c = centers[(dsid[s], lane[s])]
+        for side, dl in enumerate((-1, 1)):
+            nb = centers.get((dsid[s], lane[s] + dl))
+            if nb is not None:
+                kl[j, side], kt[j, side] = 0.5 * (c + nb), math.copysign(1.0, nb - c)
+    ids = np.concatenate([ev_samples, keep_ids])
+    n_fp = int(round(footprint_s * frame_rate_hz))
+    prob, cs_lat, ft_lat = [], [], []
+    for lo in range(0, len(ids), batch_size):
+        b_ids = ids[lo : lo + batch_size]
+        b = ds[b_ids]
+        pred, lat_p, _ = model(b["hist"], b["nbrs"], b["nbr_batch"], b["nbr_cell"])
+        hist, _, _ = ds.full_rate(b_ids, t_h, t_f)
+        prob.append(lat_p.double().numpy())
+        cs_lat.append(hist[:, -1:, 0] + pred[: n_fp // d_s, :, 0].double().numpy().T)
+        ft_lat.append(frozen_time(hist, t_f, velocity_frames)[:, :n_fp, 0])
+    prob = np.concatenate(prob) if prob else np.zeros((0, 3))
+    paths = {
+        "cslstm": np.concatenate(cs_lat) if cs_lat else np.zeros((0, 1)),
+        "frozen_time": np.concatenate(ft_lat) if ft_lat else np.zeros((0, 1)),
+    }
+    n_ev = len(ev_samples)
+    ev_cls = cls[ev_id]
+    ev_line, ev_tow = lines[ev_id], sides[ev_id]
+    scores = {"cslstm": (prob[np.arange(n_ev), ev_cls], np.maximum(prob[n_ev:, 1], prob[n_ev:, 2]))}
+    for name, path in paths.items():
+        ev_d = an.footprint_depth(path[:n_ev], ev_line, ev_tow)
+        kp = path[n_ev:]
+        k_d = np.maximum(
+            an.footprint_depth(kp, kl[:, 0], kt[:, 0]), an.footprint_depth(kp, kl[:, 1], kt[:, 1])
+        )
+        scores[f"{name}_footprint" if name == "cslstm" else name] = (ev_d, k_d)
+    ttc = t_c[ev_id] - ev_t
+    motion = t_c - t_0
+    out: dict = {}
+    curve_rates = np.geomspace(0.002, 0.5, 24)
+    for name, (ev_s, k_s) in scores.items():
+        r: dict = {}
+        for rate in FA_RATES:
+            th = an.threshold_at_rate(k_s, rate)
+            r[f"fa_{rate:g}"] = {
+                "threshold": th,
+                "false_alarm_rate": an.false_alarm_rate(k_s, th),
+                **an.summarise(an.anticipation_s(ev_id, ev_t, ev_s, t_c, th), motion),
+            }
+        r["auc"] = {
+            f"{lo:g}-{hi:g}s": an.roc_auc(ev_s[(ttc > lo) & (ttc <= hi)], k_s) for lo, hi in an.TTC_BINS_S
+        }
+        r["curve"] = {
+            "false_alarm_rate": [float(v) for v in curve_rates],
+            "median_s": [
+                float(np.median(an.anticipation_s(ev_id, ev_t, ev_s, t_c, an.threshold_at_rate(k_s, q))))
+                if len(t_c)
+                else math.nan
+                for q in curve_rates
+            ],
+        }
+        out[name] = r
+    hat = prob[:n_ev].argmax(1) if n_ev else np.zeros(0, np.int64)
+    out["lateral_recall_by_time_to_crossing"] = {
+        f"{lo:g}-{hi:g}s": float(np.mean(hat[m] == ev_cls[m]))
+        if (m := (ttc > lo) & (ttc <= hi)).any()
+        else math.nan
+        for lo, hi in an.TTC_BINS_S
+    }
+    out["n_lane_changes"] = int(len(t_c))
+    out["n_lane_changes_by_class"] = {c: int(np.sum(cls == i)) for i, c in enumerate(LAT_CLASSES) if i}
+    out["n_keep_samples"] = int(len(keep_ids))
+    out["lateral_motion_before_crossing_s_median"] = float(np.median(motion)) if len(motion) else math.nan
+    out["rule"] = (
+        f"trigger: first sample before the crossing from which the score stays >= the threshold, within "
+        f"{lookback_s:g} s; footprint: the path's center past the lane line within {footprint_s:g} s; "
+        "false alarms: the same scores on lane-keeping samples towards either neighbour lane; not announced "
+        "counts 0 s"
+    )
+    return out
+
+
+def anticipation_table(a: dict) -> str:
+    """:func:`anticipation_report` as markdown."""
+    lines = [
+        f"anticipation of {a['n_lane_changes']} lane changes ({a['n_lane_changes_by_class']}), "
+        f"{a['n_keep_samples']} lane-keeping samples; lateral motion shows "
+        f"{a['lateral_motion_before_crossing_s_median']:.2f} s before the crossing (median)",
+        "| trigger | false alarms | median s before crossing | mean s | announced | median s before onset "
+        "| AUC 0-1 s | AUC 1-2 s | AUC 2-3 s |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for key in ("cslstm", "cslstm_footprint", "frozen_time"):
+        r = a[key]
+        auc = " | ".join(f"{v:.3f}" for v in r["auc"].values())
+        for rate in FA_RATES:
+            f = r[f"fa_{rate:g}"]
+            lines.append(
+                f"| {key} | {f['false_alarm_rate']:.3f} | {f['median_s']:.2f} | {f['mean_s']:.2f} | "
+                f"{f['announced_share']:.2f} | {f['median_before_onset_s']:.2f} | {auc} |"
+            )
+    rec = ", ".join(f"{k} {v:.2f}" for k, v in a["lateral_recall_by_time_to_crossing"].items())
+    lines.append(f"lateral maneuver recall by time to crossing: {rec}")
     return "\n".join(lines)
