@@ -173,7 +173,7 @@ def test_unknown_scenarios_are_one_line_errors_before_sumo():
 
 def test_suite_scenarios_sweeps_every_scenario():
     cfg = compose_config("evaluate", ["suite=scenarios"])
-    assert list(cfg.scenarios) == ["cut_in", "leader_brake", "slow_truck"]
+    assert list(cfg.scenarios) == ["cut_in", "leader_brake", "slow_truck", "cut_in_traffic", "leader_brake_announced"]
     assert {make_scenario(cfg, n).name for n in cfg.scenarios} == set(cfg.scenarios)
     assert make_scenario(compose_config("evaluate"), "none") is None
 
@@ -224,3 +224,25 @@ def test_the_mpc_with_lateral_prediction_brakes_before_the_cut_in_crosses_the_li
     late, _, _ = _episode(paper, "cut_in", "frozen_time", 20.0)
     assert late["reaction_to_crossing_s"] >= 0 > summary["reaction_to_crossing_s"]
     assert late["min_gap_m"] < summary["min_gap_m"]
+
+
+@pytest.mark.parametrize("seed", [1003, 1004])
+def test_cut_in_traffic_lane_change_is_sumos_own(seed, monkeypatch):
+    """The car closing on the slower vehicle changes into the ego's lane ahead of it by SUMO's LC2013 alone:
+    no lane change is requested (SumoEpisode.change_lane is never called)."""
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("cut_in_traffic requested a lane change")
+
+    monkeypatch.setattr(SumoEpisode, "change_lane", refuse)
+    cfg = compose_config("evaluate", ["scenario=cut_in_traffic", "duration=14"])
+    setup = episode_setup(cfg, "sumo", "medium", seed, "cut_in_traffic", duration=14.0)
+    summary, trace = run_episode(setup, ())
+    ev = _events(summary)
+    assert {"inserted", "slower vehicle", "drift", "crossed"} <= set(ev), summary["events"]
+    assert ev["crossed"]["ego_lane"] == ev["inserted"]["ego_lane"] != ev["inserted"]["lane"]
+    assert ev["crossed"]["gap_m"] > 0.0  # ahead of the ego
+    # its lateral motion starts before the crossing (t_0 < t_c), and both are recorded
+    assert summary["event_onset_s"] == pytest.approx(ev["drift"]["t_s"])
+    assert summary["event_reference_s"] == pytest.approx(ev["crossed"]["t_s"]) > summary["event_onset_s"]
+    assert summary["event_missed"] == 0 and summary["collisions"] == 0

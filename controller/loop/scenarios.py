@@ -15,6 +15,10 @@ reaction is measured (:func:`controller.loop.events.reaction_time`):
   into the ego's lane once its rear is ``trigger_gap_m`` ahead of the ego's front bumper, with SUMO's
   normal lateral motion (``sumo.lanechange_duration``); reference: the step its center crosses the lane line;
   reaction onset: its first lateral motion towards the ego's lane;
+- :class:`CutInTraffic`: a car just ahead in a neighbour lane closes on a slower vehicle ahead of it in its
+  own lane while the ego's lane beside it has room; SUMO's own lane-change model (LC2013) decides when it
+  changes into the ego's lane (no lane change is requested); reference: its center's line crossing,
+  reaction onset: its first lateral motion towards the ego's lane;
 - :class:`LeaderBrake`: the ego's leader (SUMO's, or one inserted where there is none) eases off for
   ``ease_s``, then brakes at ``brake_decel_mps2`` to ``brake_to_mps``; reference: the brake onset;
 - :class:`SlowTruck`: a slow truck inserted ahead in the ego's lane, inside the perception range, with
@@ -39,6 +43,9 @@ NO_SCENARIO = "none"
 """The scenario name of today's evaluation: no scripted event (``conf/scenario/none.yaml``)."""
 HOLD_LANE_S = 1.0e4
 """s: a TraCI lane-change request holds the vehicle in the target lane for the rest of the episode."""
+SUMO_LANE_CHANGE_MODE = 1621
+"""SUMO's default lane-change mode: its lane-change model decides every change (strategic, cooperative,
+speed gain, keep right), respecting the gaps."""
 LATERAL_ONSET_M = 0.05
 """m: a cut-in car whose center has moved this far towards the ego's lane since its lane change was
 requested has started its lateral motion (the cut-in's onset, :attr:`EventScript.reaction_onset_s`)."""
@@ -66,6 +73,8 @@ class Actor:
     length: float  # m
     vclass: str = "passenger"  # SUMO vehicle class
     decel: float | None = None  # m/s^2, SUMO's maximum comfortable deceleration (None: SUMO's default)
+    lane_change_mode: int = 0  # SUMO's lane-change mode (0: keeps its lane; SUMO_LANE_CHANGE_MODE: its own)
+    lane_change_params: tuple = ()  # (name, value) pairs of SUMO's lane-change model (LC2013), e.g. lcSpeedGain
 
 
 class EventScript:
@@ -278,6 +287,180 @@ class _CutInScript(EventScript):
 
 
 @dataclass(frozen=True)
+class CutInTraffic(Scenario):
+    """conf/scenario/cut_in_traffic.yaml: a car closing on a slower vehicle in a neighbour lane changes into
+    the ego's lane when SUMO's lane-change model finds it worth it."""
+
+    side: str  # left | right: the neighbour lane (the other one where the ego's lane has none)
+    ahead_m: float  # m, the car's front bumper ahead of the ego's at insertion
+    faster_mps: float  # m/s above the ego's speed at insertion: the car's speed and desired speed
+    slow_ahead_m: float  # m, the slower vehicle's rear ahead of the car's front bumper at insertion
+    slow_slower_mps: float  # m/s: the slower vehicle drives this much below the ego's speed at insertion
+    slow_decel_mps2: float  # m/s^2: inserted at the ego's speed, the slower vehicle slows down at this rate
+    length: float  # m, each vehicle's length
+    lane_change: dict  # the car's LC2013 parameters by SUMO's name (lcSpeedGain, lcOvertakeRight, ...)
+    max_wait_s: float  # s after insertion: no change into the ego's lane by then is a missed event
+    retry_s: float  # s: insertion retried this long while SUMO finds no room
+    retry_step_m: float  # m further ahead at each retry
+    retry_steps: int  # at most this many steps further ahead
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.side not in ("left", "right"):
+            raise ValueError(f"scenario {self.name}: side must be left or right, got {self.side!r}")
+
+    def script(self, road: Road) -> EventScript:
+        return _CutInTrafficScript(self, road)
+
+
+class _CutInTrafficScript(EventScript):
+    scenario: CutInTraffic
+
+    def __init__(self, scenario: CutInTraffic, road: Road) -> None:
+        super().__init__(scenario, road)
+        self.insertion = _Insertion("cut_in_traffic")
+        self.slow_insertion = _Insertion("cut_in_traffic_slow")
+        self.vid: str | None = None
+        self.slow_vid: str | None = None
+        self.slow_speed = self.slow_until = math.nan  # m/s it slows to, s: when it has (then held there)
+        self.lane = self.target = -1
+        self.inserted_t = math.nan
+        self.drift_s = math.nan
+        self.done = False
+
+    @property
+    def reaction_onset_s(self) -> float:
+        """The car's first lateral motion towards the ego's lane (:data:`LATERAL_ONSET_M`)."""
+        return self.drift_s
+
+    @property
+    def crossing_s(self) -> float:
+        return self.reference_s
+
+    def step(self, env: SumoEpisode, ego: EgoPose) -> None:
+        s = self.scenario
+        if ego.t >= self.slow_until - 1e-9 and env.on_road(self.slow_vid):
+            env.hold_speed(self.slow_vid, self.slow_speed)
+            self.slow_until = math.inf
+        if self.done or ego.t < s.start_s - 1e-9:
+            return
+        if self.vid is None or self.slow_vid is None:
+            self._insert(env, ego)
+            if self.done or self.slow_vid is None:
+                return
+        if not env.on_road(self.vid):
+            self.note(ego.t, "left the road", vehicle=self.vid)
+            self.done = True
+            return
+        x, y, speed = env.vehicle_state(self.vid)
+        lane = int(self.road.lane_of(y))
+        towards = math.copysign(1.0, self.target - self.lane)
+        off = (y - float(self.road.lane_center(self.lane))) * towards
+        if math.isnan(self.drift_s) and (off > LATERAL_ONSET_M or lane == self.target):
+            self.drift_s = ego.t
+            self.note(ego.t, "drift", vehicle=self.vid, after_insertion_s=ego.t - self.inserted_t)
+        if lane == self.target:
+            gap = x - s.length - ego.x
+            if x > ego.x:  # a cut-in ahead of the ego; one behind it is no event for it
+                self.reference_s = ego.t
+            event = "crossed" if x > ego.x else "crossed behind the ego"
+            self.note(ego.t, event, vehicle=self.vid, gap_m=gap, speed_mps=speed, ego_lane=ego.lane)
+            self.done = True
+        elif lane != self.lane:
+            self.note(ego.t, "changed away", vehicle=self.vid, to_lane=lane)
+            self.done = True
+        elif ego.t - self.inserted_t > s.max_wait_s:
+            self.note(ego.t, "no lane change", vehicle=self.vid, within_s=s.max_wait_s)
+            self.done = True
+        elif not math.isnan(self.drift_s) and off <= LATERAL_ONSET_M:
+            self.drift_s = math.nan  # it swayed back: the motion that counts is the one that crosses
+
+    def _insert(self, env: SumoEpisode, ego: EgoPose) -> None:
+        """The car with SUMO's lane-change model on, then the slower vehicle ahead of it in the same lane;
+        each retried while SUMO finds no room."""
+        s = self.scenario
+        if self.lane < 0:
+            lane = self._neighbour_lane(ego.lane, s.side)
+            if lane is None:
+                self.note(ego.t, "skipped", reason="no neighbour lane")
+                self.done = True
+                return
+            self.lane = lane
+        if self.vid is None:
+            self._insert_car(env, ego)
+            return
+        if self.slow_vid is None:
+            self._insert_slow(env, ego)
+
+    def _insert_car(self, env: SumoEpisode, ego: EgoPose) -> None:
+        s = self.scenario
+        params = tuple((str(k), float(v)) for k, v in s.lane_change.items())
+
+        def make(vid: str, attempt: int) -> Actor:
+            x = ego.x + s.ahead_m + s.retry_step_m * min(attempt, s.retry_steps)
+            mode = SUMO_LANE_CHANGE_MODE
+            return Actor(
+                vid,
+                x,
+                self.lane,
+                ego.speed + s.faster_mps,
+                s.length,
+                lane_change_mode=mode,
+                lane_change_params=params,
+            )
+
+        vid = self.insertion.step(env, ego.t, make, s.retry_s)
+        if vid is not None:
+            self.vid, self.target, self.inserted_t = vid, ego.lane, ego.t
+            x, _, speed = env.vehicle_state(vid)
+            self.note(
+                ego.t,
+                "inserted",
+                vehicle=vid,
+                lane=self.lane,
+                ahead_m=x - ego.x,
+                speed_mps=speed,
+                ego_lane=ego.lane,
+            )
+        elif self.insertion.given_up(ego.t, s.retry_s):
+            self.note(
+                ego.t, "skipped", reason=f"no room for the car in lane {self.lane} within {s.retry_s:g} s"
+            )
+            self.done = True
+
+    def _insert_slow(self, env: SumoEpisode, ego: EgoPose) -> None:
+        """The slower vehicle ``slow_ahead_m`` ahead of the car (further at each retry), inserted at the car's
+        speed and slowing down to its own."""
+        s = self.scenario
+        cx, _, cspeed = env.vehicle_state(self.vid)
+
+        def make(vid: str, attempt: int) -> Actor:
+            x = cx + s.slow_ahead_m + s.length + s.retry_step_m * min(attempt, s.retry_steps)
+            return Actor(vid, x, self.lane, cspeed, s.length)
+
+        vid = self.slow_insertion.step(env, ego.t, make, s.retry_s)
+        if vid is not None:
+            self.slow_vid = vid
+            self.onset_s = ego.t
+            x, _, speed = env.vehicle_state(vid)
+            to = max(ego.speed - s.slow_slower_mps, 0.0)
+            env.slow_down(vid, to, max(speed - to, 0.0) / s.slow_decel_mps2)
+            self.slow_speed, self.slow_until = to, ego.t + max(speed - to, 0.0) / s.slow_decel_mps2
+            self.note(
+                ego.t,
+                "slower vehicle",
+                vehicle=vid,
+                lane=self.lane,
+                gap_m=x - s.length - cx,
+                speed_mps=speed,
+                to_mps=to,
+            )
+        elif self.slow_insertion.given_up(ego.t, s.retry_s):
+            self.note(ego.t, "skipped", reason=f"no room for the slower vehicle within {s.retry_s:g} s")
+            self.done = True
+
+
+@dataclass(frozen=True)
 class LeaderBrake(Scenario):
     """conf/scenario/leader_brake.yaml: the ego's leader eases off, then brakes hard to a low speed."""
 
@@ -440,7 +623,9 @@ class _SlowTruckScript(EventScript):
             if self.road.has_lane(ego.lane + d):
                 for i, off in enumerate(s.neighbour_offsets_m):
                     vid = f"busy_{ego.lane + d}_{i}"
-                    a = Actor(vid, ego.x + float(off), ego.lane + d, s.neighbour_speed_mps, s.neighbour_length)
+                    a = Actor(
+                        vid, ego.x + float(off), ego.lane + d, s.neighbour_speed_mps, s.neighbour_length
+                    )
                     env.add_scripted([a])
                     self.neighbours.append(vid)
 

@@ -56,7 +56,9 @@ LIBSUMO = SumoLauncher(start=start_sumo)
 class InsertedVehicle(Protocol):
     """A vehicle a scenario inserts beside the ego (:meth:`SumoEpisode.add_scripted`): it drives at its
     desired ``speed`` (m/s) in its ``lane``, never changes lanes on its own and draws no random slow-downs.
-    Optional ``vclass`` (SUMO vehicle class) and ``decel`` (m/s^2, its maximum comfortable deceleration)."""
+    Optional ``vclass`` (SUMO vehicle class), ``decel`` (m/s^2, its maximum comfortable deceleration),
+    ``lane_change_mode`` (SUMO's; non-zero: its own lane-change model decides its changes) and
+    ``lane_change_params`` (``(name, value)`` pairs of that model's parameters, e.g. ``lcSpeedGain``)."""
 
     id: str
     depart_x: float  # m, front bumper
@@ -201,7 +203,10 @@ class SumoEpisode:
                 departLane=str(v.lane),
                 departSpeed=f"{speed:.2f}",
             )
-            api.vehicle.setLaneChangeMode(v.id, 0)
+            # lane-change mode 0: it keeps its lane; a scenario may leave the changes to SUMO's own model
+            api.vehicle.setLaneChangeMode(v.id, int(getattr(v, "lane_change_mode", 0)))
+            for key, value in getattr(v, "lane_change_params", ()):
+                api.vehicle.setParameter(v.id, f"laneChangeModel.{key}", f"{value:g}")
             self.scripted.add(v.id)
 
     # ------------------------------------------------------------------ scripted events (scenarios.py)
