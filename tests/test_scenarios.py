@@ -235,8 +235,8 @@ def test_cut_in_traffic_lane_change_is_sumos_own(seed, monkeypatch):
         raise AssertionError("cut_in_traffic requested a lane change")
 
     monkeypatch.setattr(SumoEpisode, "change_lane", refuse)
-    cfg = compose_config("evaluate", ["scenario=cut_in_traffic", "duration=14"])
-    setup = episode_setup(cfg, "sumo", "medium", seed, "cut_in_traffic", duration=14.0)
+    cfg = compose_config("evaluate", ["scenario=cut_in_traffic", "duration=22"])
+    setup = episode_setup(cfg, "sumo", "medium", seed, "cut_in_traffic", duration=22.0)
     summary, trace = run_episode(setup, ())
     ev = _events(summary)
     assert {"inserted", "slower vehicle", "drift", "crossed"} <= set(ev), summary["events"]
@@ -244,5 +244,6 @@ def test_cut_in_traffic_lane_change_is_sumos_own(seed, monkeypatch):
     assert ev["crossed"]["gap_m"] > 0.0  # ahead of the ego
     # its lateral motion starts before the crossing (t_0 < t_c), and both are recorded
     assert summary["event_onset_s"] == pytest.approx(ev["drift"]["t_s"])
-    assert summary["event_reference_s"] == pytest.approx(ev["crossed"]["t_s"]) > summary["event_onset_s"]
+    assert summary["event_reference_s"] == pytest.approx(ev["crossed"]["t_s"])
+    assert summary["event_reference_s"] > summary["event_onset_s"]
     assert summary["event_missed"] == 0 and summary["collisions"] == 0
