@@ -331,6 +331,12 @@ def test_train_exports_a_sidecar_with_test_metrics(tmp_path, synth):
         )
     )
     assert json.loads((tmp_path / "ev" / "metrics.json").read_text())["rmse_m"] == res["rmse_m"]
+    antic = res["anticipation"]  # every trigger at both matched false-alarm rates, and the figure
+    for p in ("cslstm", "cslstm_footprint", "frozen_time"):
+        for rate in ("fa_0.01", "fa_0.05"):
+            assert antic[p][rate]["false_alarm_rate"] <= float(rate[3:]) + 1e-12
+        assert set(antic[p]["auc"]) == {"0-1s", "1-2s", "2-3s"}
+    assert (tmp_path / "ev" / "anticipation.png").is_file()
     assert res["rmse_m"]["cslstm"] == pytest.approx(t["rmse_m"]["cslstm"], rel=1e-4)
     for axis, m in res["maneuvers"].items():  # base rates and confusion matrix beside each accuracy
         conf = np.array(m["confusion"])
