@@ -115,7 +115,8 @@ def run(cfg: DictConfig) -> dict:
 
 
 def plot_anticipation(antic: dict, path: Path) -> Path:
-    """Median anticipation (s before the crossing) against the false-alarm rate, per trigger."""
+    """Median anticipation (s before the crossing) against the false-alarm rate its threshold achieves, per
+    trigger."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -129,8 +130,10 @@ def plot_anticipation(antic: dict, path: Path) -> Path:
     }
     for key, label in labels.items():
         c = antic[key]["curve"]
-        ax.semilogx(c["false_alarm_rate"], c["median_s"], marker=".", label=label)
-    ax.set_xlabel("false-alarm rate (lane-keeping samples)")
+        # the rate each threshold achieves (a score that never alarms on lane keeping stays at 0)
+        ax.plot(c["achieved_false_alarm_rate"], c["median_s"], marker=".", label=label)
+    ax.set_xscale("symlog", linthresh=1e-3)
+    ax.set_xlabel("false-alarm rate achieved (lane-keeping samples)")
     ax.set_ylabel("median anticipation before the crossing (s)")
     ax.set_title(f"Lane-change anticipation ({antic['n_lane_changes']} lane changes)")
     ax.grid(alpha=0.3, which="both")

@@ -482,6 +482,9 @@ def anticipation_report(
         }
         r["curve"] = {
             "false_alarm_rate": [float(v) for v in curve_rates],
+            "achieved_false_alarm_rate": [
+                an.false_alarm_rate(k_s, an.threshold_at_rate(k_s, q)) for q in curve_rates
+            ],
             "median_s": [
                 float(np.median(an.anticipation_s(ev_id, ev_t, ev_s, t_c, an.threshold_at_rate(k_s, q))))
                 if len(t_c)
