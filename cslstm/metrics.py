@@ -11,6 +11,7 @@ confusion matrices (an accuracy of 0.99 says little where 99 % of the samples ke
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -375,6 +376,74 @@ def anticipation_report(
     lane-keeping samples (seeded) give the false-alarm rates. Footprint: the path within ``footprint_s``."""
     from cslstm import anticipation as an
 
+    ev = _lane_change_events(ds, frame_rate_hz, lookback_s, onset)
+    keep_ids = np.flatnonzero(ev.keep)
+    if len(keep_ids) > max_keep:
+        keep_ids = np.sort(np.random.default_rng(seed).choice(keep_ids, max_keep, replace=False))
+    kl, kt = _keep_lines(keep_ids, ev)
+    n_fp = int(round(footprint_s * frame_rate_hz))
+    ids = np.concatenate([ev.samples, keep_ids])
+    prob, paths = _trigger_inputs(model, ds, ids, n_fp, t_h, t_f, d_s, velocity_frames, batch_size)
+    n_ev = len(ev.samples)
+    ev_cls = ev.cls[ev.event]
+    ev_line, ev_tow = ev.lines[ev.event], ev.sides[ev.event]
+    scores = {"cslstm": (prob[np.arange(n_ev), ev_cls], np.maximum(prob[n_ev:, 1], prob[n_ev:, 2]))}
+    for name, path in paths.items():
+        ev_d = an.footprint_depth(path[:n_ev], ev_line, ev_tow)
+        kp = path[n_ev:]
+        k_d = np.maximum(
+            an.footprint_depth(kp, kl[:, 0], kt[:, 0]), an.footprint_depth(kp, kl[:, 1], kt[:, 1])
+        )
+        scores[f"{name}_footprint" if name == "cslstm" else name] = (ev_d, k_d)
+    ttc = ev.t_c[ev.event] - ev.t
+    out: dict = {name: _trigger_summary(ev, ev_s, k_s, ttc) for name, (ev_s, k_s) in scores.items()}
+    hat = prob[:n_ev].argmax(1) if n_ev else np.zeros(0, np.int64)
+    out["lateral_recall_by_time_to_crossing"] = {
+        f"{lo:g}-{hi:g}s": float(np.mean(hat[m] == ev_cls[m]))
+        if (m := (ttc > lo) & (ttc <= hi)).any()
+        else math.nan
+        for lo, hi in an.TTC_BINS_S
+    }
+    motion = ev.t_c - ev.t_0
+    out["n_lane_changes"] = int(len(ev.t_c))
+    out["n_lane_changes_by_class"] = {c: int(np.sum(ev.cls == i)) for i, c in enumerate(LAT_CLASSES) if i}
+    out["n_keep_samples"] = int(len(keep_ids))
+    out["lateral_motion_before_crossing_s_median"] = float(np.median(motion)) if len(motion) else math.nan
+    out["rule"] = (
+        f"trigger: first sample before the crossing from which the score stays >= the threshold, within "
+        f"{lookback_s:g} s; footprint: the path's center past the lane line within {footprint_s:g} s; "
+        "false alarms: the same scores on lane-keeping samples towards either neighbour lane; not announced "
+        "counts 0 s"
+    )
+    return out
+
+
+@dataclass
+class LaneChangeEvents:
+    """The lane changes of a dataset's samples (:func:`_lane_change_events`): per change its crossing
+    ``t_c`` and onset ``t_0`` (s), class (``lat``), lane line and direction (+1: towards larger lateral
+    positions); per sample before a change its index (``samples``), time (``t``, s) and change
+    (``event``); the lane-keeping samples (``keep``), lane centers and each sample's dataset and lane."""
+
+    t_c: np.ndarray
+    t_0: np.ndarray
+    cls: np.ndarray
+    lines: np.ndarray
+    sides: np.ndarray
+    samples: np.ndarray
+    t: np.ndarray
+    event: np.ndarray
+    keep: np.ndarray
+    centers: dict
+    dsid: np.ndarray
+    lane: np.ndarray
+
+
+def _lane_change_events(ds, frame_rate_hz: float, lookback_s: float, onset: float) -> LaneChangeEvents:
+    """Every change of a sampled vehicle's lane id between two of its consecutive samples, with its
+    crossing, onset and the vehicle's samples before it (see :func:`anticipation_report`)."""
+    from cslstm import anticipation as an
+
     ix, traj = ds.index, ds.traj
     rows = ix.rows
     dsid, veh = traj[rows, 0].astype(np.int64), traj[rows, 1].astype(np.int64)
@@ -420,25 +489,40 @@ def anticipation_report(
         ev_samples.append(mine)
         ev_t.append(frame[mine] / frame_rate_hz)
         ev_id.append(np.full(len(mine), e))
-    t_c, t_0, cls = np.array(t_c), np.array(t_0), np.array(cls, dtype=np.int64)
-    lines, sides = np.array(lines), np.array(sides)
-    ev_samples = np.concatenate(ev_samples) if ev_samples else np.zeros(0, np.int64)
-    ev_t = np.concatenate(ev_t) if ev_t else np.zeros(0)
-    ev_id = np.concatenate(ev_id) if ev_id else np.zeros(0, np.int64)
-    keep_ids = np.flatnonzero(keep)
-    if len(keep_ids) > max_keep:
-        keep_ids = np.sort(np.random.default_rng(seed).choice(keep_ids, max_keep, replace=False))
-    # the lane lines beside each lane-keeping sample (NaN: no lane there)
+    return LaneChangeEvents(
+        t_c=np.array(t_c),
+        t_0=np.array(t_0),
+        cls=np.array(cls, dtype=np.int64),
+        lines=np.array(lines),
+        sides=np.array(sides),
+        samples=np.concatenate(ev_samples) if ev_samples else np.zeros(0, np.int64),
+        t=np.concatenate(ev_t) if ev_t else np.zeros(0),
+        event=np.concatenate(ev_id) if ev_id else np.zeros(0, np.int64),
+        keep=keep,
+        centers=centers,
+        dsid=dsid,
+        lane=lane,
+    )
+
+
+def _keep_lines(keep_ids: np.ndarray, ev: LaneChangeEvents) -> tuple[np.ndarray, np.ndarray]:
+    """The lane lines beside each lane-keeping sample (NaN: no lane there) and their directions."""
     kl = np.full((len(keep_ids), 2), np.nan)
     kt = np.ones((len(keep_ids), 2))
     for j, s in enumerate(keep_ids):
-        c = centers[(dsid[s], lane[s])]
+        c = ev.centers[(ev.dsid[s], ev.lane[s])]
         for side, dl in enumerate((-1, 1)):
-            nb = centers.get((dsid[s], lane[s] + dl))
+            nb = ev.centers.get((ev.dsid[s], ev.lane[s] + dl))
             if nb is not None:
                 kl[j, side], kt[j, side] = 0.5 * (c + nb), math.copysign(1.0, nb - c)
-    ids = np.concatenate([ev_samples, keep_ids])
-    n_fp = int(round(footprint_s * frame_rate_hz))
+    return kl, kt
+
+
+def _trigger_inputs(
+    model, ds, ids: np.ndarray, n_fp: int, t_h: int, t_f: int, d_s: int, velocity_frames: int, batch_size: int
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The lateral head's probabilities of the samples ``ids`` and, per predictor, their predicted lateral
+    path over the first ``n_fp`` frames (the CS-LSTM's most likely mean, frozen time's)."""
     prob, cs_lat, ft_lat = [], [], []
     for lo in range(0, len(ids), batch_size):
         b_ids = ids[lo : lo + batch_size]
@@ -449,68 +533,43 @@ def anticipation_report(
         cs_lat.append(hist[:, -1:, 0] + pred[: n_fp // d_s, :, 0].double().numpy().T)
         ft_lat.append(frozen_time(hist, t_f, velocity_frames)[:, :n_fp, 0])
     prob = np.concatenate(prob) if prob else np.zeros((0, 3))
-    paths = {
+    return prob, {
         "cslstm": np.concatenate(cs_lat) if cs_lat else np.zeros((0, 1)),
         "frozen_time": np.concatenate(ft_lat) if ft_lat else np.zeros((0, 1)),
     }
-    n_ev = len(ev_samples)
-    ev_cls = cls[ev_id]
-    ev_line, ev_tow = lines[ev_id], sides[ev_id]
-    scores = {"cslstm": (prob[np.arange(n_ev), ev_cls], np.maximum(prob[n_ev:, 1], prob[n_ev:, 2]))}
-    for name, path in paths.items():
-        ev_d = an.footprint_depth(path[:n_ev], ev_line, ev_tow)
-        kp = path[n_ev:]
-        k_d = np.maximum(
-            an.footprint_depth(kp, kl[:, 0], kt[:, 0]), an.footprint_depth(kp, kl[:, 1], kt[:, 1])
-        )
-        scores[f"{name}_footprint" if name == "cslstm" else name] = (ev_d, k_d)
-    ttc = t_c[ev_id] - ev_t
-    motion = t_c - t_0
-    out: dict = {}
-    curve_rates = np.geomspace(0.002, 0.5, 24)
-    for name, (ev_s, k_s) in scores.items():
-        r: dict = {}
-        for rate in FA_RATES:
-            th = an.threshold_at_rate(k_s, rate)
-            r[f"fa_{rate:g}"] = {
-                "threshold": th,
-                "false_alarm_rate": an.false_alarm_rate(k_s, th),
-                **an.summarise(an.anticipation_s(ev_id, ev_t, ev_s, t_c, th), motion),
-            }
-        r["auc"] = {
-            f"{lo:g}-{hi:g}s": an.roc_auc(ev_s[(ttc > lo) & (ttc <= hi)], k_s) for lo, hi in an.TTC_BINS_S
+
+
+def _trigger_summary(ev: LaneChangeEvents, ev_s: np.ndarray, k_s: np.ndarray, ttc: np.ndarray) -> dict:
+    """One trigger's anticipation at the matched false-alarm rates, its ROC AUC by time to crossing and
+    its anticipation-vs-false-alarm curve."""
+    from cslstm import anticipation as an
+
+    motion = ev.t_c - ev.t_0
+    r: dict = {}
+    for rate in FA_RATES:
+        th = an.threshold_at_rate(k_s, rate)
+        r[f"fa_{rate:g}"] = {
+            "threshold": th,
+            "false_alarm_rate": an.false_alarm_rate(k_s, th),
+            **an.summarise(an.anticipation_s(ev.event, ev.t, ev_s, ev.t_c, th), motion),
         }
-        r["curve"] = {
-            "false_alarm_rate": [float(v) for v in curve_rates],
-            "achieved_false_alarm_rate": [
-                an.false_alarm_rate(k_s, an.threshold_at_rate(k_s, q)) for q in curve_rates
-            ],
-            "median_s": [
-                float(np.median(an.anticipation_s(ev_id, ev_t, ev_s, t_c, an.threshold_at_rate(k_s, q))))
-                if len(t_c)
-                else math.nan
-                for q in curve_rates
-            ],
-        }
-        out[name] = r
-    hat = prob[:n_ev].argmax(1) if n_ev else np.zeros(0, np.int64)
-    out["lateral_recall_by_time_to_crossing"] = {
-        f"{lo:g}-{hi:g}s": float(np.mean(hat[m] == ev_cls[m]))
-        if (m := (ttc > lo) & (ttc <= hi)).any()
-        else math.nan
-        for lo, hi in an.TTC_BINS_S
+    r["auc"] = {
+        f"{lo:g}-{hi:g}s": an.roc_auc(ev_s[(ttc > lo) & (ttc <= hi)], k_s) for lo, hi in an.TTC_BINS_S
     }
-    out["n_lane_changes"] = int(len(t_c))
-    out["n_lane_changes_by_class"] = {c: int(np.sum(cls == i)) for i, c in enumerate(LAT_CLASSES) if i}
-    out["n_keep_samples"] = int(len(keep_ids))
-    out["lateral_motion_before_crossing_s_median"] = float(np.median(motion)) if len(motion) else math.nan
-    out["rule"] = (
-        f"trigger: first sample before the crossing from which the score stays >= the threshold, within "
-        f"{lookback_s:g} s; footprint: the path's center past the lane line within {footprint_s:g} s; "
-        "false alarms: the same scores on lane-keeping samples towards either neighbour lane; not announced "
-        "counts 0 s"
-    )
-    return out
+    curve_rates = np.geomspace(0.002, 0.5, 24)
+    r["curve"] = {
+        "false_alarm_rate": [float(v) for v in curve_rates],
+        "achieved_false_alarm_rate": [
+            an.false_alarm_rate(k_s, an.threshold_at_rate(k_s, q)) for q in curve_rates
+        ],
+        "median_s": [
+            float(np.median(an.anticipation_s(ev.event, ev.t, ev_s, ev.t_c, an.threshold_at_rate(k_s, q))))
+            if len(ev.t_c)
+            else math.nan
+            for q in curve_rates
+        ],
+    }
+    return r
 
 
 def anticipation_table(a: dict) -> str:
