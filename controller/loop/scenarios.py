@@ -163,8 +163,17 @@ class Scenario:
             raise ValueError(f"scenario {self.name}: {bad[0]} must be a finite number >= 0, got {value}")
 
 
+class _FromNeighbourLane:
+    """A scenario whose car starts in the neighbour lane on ``side`` (left or right) of the ego's."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.side not in ("left", "right"):
+            raise ValueError(f"scenario {self.name}: side must be left or right, got {self.side!r}")
+
+
 @dataclass(frozen=True)
-class CutIn(Scenario):
+class CutIn(_FromNeighbourLane, Scenario):
     """conf/scenario/cut_in.yaml: a slower car just ahead in a neighbour lane changes into the ego's lane."""
 
     side: str  # left | right: the neighbour lane it starts in (the other one where there is none)
@@ -177,16 +186,27 @@ class CutIn(Scenario):
     retry_step_m: float  # m further ahead at each retry (both neighbour lanes tried at each position)
     retry_steps: int  # at most this many steps further ahead
 
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if self.side not in ("left", "right"):
-            raise ValueError(f"scenario {self.name}: side must be left or right, got {self.side!r}")
-
     def script(self, road: Road) -> EventScript:
         return _CutInScript(self, road)
 
 
-class _CutInScript(EventScript):
+class _CarCutsIn(EventScript):
+    """A script in which a car changes into the ego's lane: the reaction counts from its first lateral
+    motion towards that lane (``drift_s``), the line crossing is the reference."""
+
+    drift_s: float
+
+    @property
+    def reaction_onset_s(self) -> float:
+        """The car's first lateral motion towards the ego's lane (:data:`LATERAL_ONSET_M`)."""
+        return self.drift_s
+
+    @property
+    def crossing_s(self) -> float:
+        return self.reference_s
+
+
+class _CutInScript(_CarCutsIn):
     scenario: CutIn
 
     def __init__(self, scenario: CutIn, road: Road) -> None:
@@ -198,15 +218,6 @@ class _CutInScript(EventScript):
         self.change_y = math.nan  # m: its lateral position when its lane change was requested
         self.drift_s = math.nan  # s: the first step it has moved towards the ego's lane
         self.done = False
-
-    @property
-    def reaction_onset_s(self) -> float:
-        """The car's first lateral motion towards the ego's lane (:data:`LATERAL_ONSET_M`)."""
-        return self.drift_s
-
-    @property
-    def crossing_s(self) -> float:
-        return self.reference_s
 
     def step(self, env: SumoEpisode, ego: EgoPose) -> None:
         s = self.scenario
@@ -287,7 +298,7 @@ class _CutInScript(EventScript):
 
 
 @dataclass(frozen=True)
-class CutInTraffic(Scenario):
+class CutInTraffic(_FromNeighbourLane, Scenario):
     """conf/scenario/cut_in_traffic.yaml: a car closing on a slower vehicle in a neighbour lane changes into
     the ego's lane when SUMO's lane-change model finds it worth it."""
 
@@ -304,16 +315,11 @@ class CutInTraffic(Scenario):
     retry_step_m: float  # m further ahead at each retry
     retry_steps: int  # at most this many steps further ahead
 
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if self.side not in ("left", "right"):
-            raise ValueError(f"scenario {self.name}: side must be left or right, got {self.side!r}")
-
     def script(self, road: Road) -> EventScript:
         return _CutInTrafficScript(self, road)
 
 
-class _CutInTrafficScript(EventScript):
+class _CutInTrafficScript(_CarCutsIn):
     scenario: CutInTraffic
 
     def __init__(self, scenario: CutInTraffic, road: Road) -> None:
@@ -327,15 +333,6 @@ class _CutInTrafficScript(EventScript):
         self.inserted_t = math.nan
         self.drift_s = math.nan
         self.done = False
-
-    @property
-    def reaction_onset_s(self) -> float:
-        """The car's first lateral motion towards the ego's lane (:data:`LATERAL_ONSET_M`)."""
-        return self.drift_s
-
-    @property
-    def crossing_s(self) -> float:
-        return self.reference_s
 
     def step(self, env: SumoEpisode, ego: EgoPose) -> None:
         s = self.scenario
