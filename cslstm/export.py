@@ -339,7 +339,7 @@ def calibration_problem(cal) -> str | None:
     if any(b <= a for a, b in zip(frames, frames[1:], strict=False)):
         return f"calibration.frames {frames} do not increase"
     for name, entry in cal.items():
-        if not isinstance(entry, dict):
+        if not isinstance(entry, dict) or name == "risk":  # the equal-risk margins: checked below
             continue
         for axis in ("lat", "lon"):
             v = entry.get(axis)
@@ -351,7 +351,9 @@ def calibration_problem(cal) -> str | None:
             )
             if bad is not None or not all(math.isfinite(x) for x in v):
                 return f"calibration.{name}.{axis} holds {bad!r}, not an RMSE from 0 to {MAX_RMSE_M:g} m"
-    return None
+    from cslstm.margins import risk_problem
+
+    return risk_problem(cal.get("risk"))
 
 
 def file_sha256(path: str | os.PathLike) -> str:
