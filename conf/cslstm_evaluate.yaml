@@ -5,12 +5,14 @@
 defaults:
   - data: sumo
   - predictor@frozen_time: frozen_time   # the baseline: the closed loop's frozen-time predictor, same function
+  - prediction: envelope                 # the closed loop's prediction settings: their risk
   - _self_
   - hydra: default
 
 checkpoint: checkpoints/cslstm.pt
 split: test
 horizons_s: [1, 2, 3, 4, 5]
+risk: ${prediction.risk}   # the equal-risk margins' exceedance is reported at the closed loop's risk (and at every stored one)
 out_dir: results/cslstm
 n_plot: 4            # test cases in the Fig. 3 style plot (at the 50/80/95/99 % quantiles of frozen time's 5 s error)
 plot: true

@@ -5,7 +5,10 @@ paper feeds the MPC, and the probability-weighted mean of the six modes) against
 (:func:`cslstm.baselines.frozen_time`, the function the closed loop's frozen-time predictor calls), also
 longitudinal and lateral apart, the share of the error from slow-downs nothing in the history
 announces (:func:`cslstm.metrics.unannounced_braking`), and how early each predictor announces the lane
-changes at matched false-alarm rates (:func:`cslstm.metrics.anticipation_report`, ``anticipation.png``). Writes
+changes at matched false-alarm rates (:func:`cslstm.metrics.anticipation_report`, ``anticipation.png``), and
+how often the real vehicle passes each predictor's equal-risk margins stored in the sidecar
+(:func:`cslstm.margins.risk_report`: at ``risk``, the closed loop's ``prediction.risk``, per tail and
+horizon, and at every stored risk, ``reliability.png``; null where the sidecar has none). Writes
 ``out_dir/metrics.json``, prints the table and draws the paper's Fig. 3 style plot
 (``out_dir/fig3_longitudinal.png``: longitudinal position over the horizon, truth / frozen time / CS-LSTM),
 each file atomically (:func:`datagen.files.atomic_write`); an ``out_dir`` that cannot be written is
@@ -25,7 +28,7 @@ import torch
 from omegaconf import DictConfig
 
 from cslstm import export as ex
-from cslstm import metrics
+from cslstm import margins, metrics
 from cslstm.baselines import frozen_time
 from cslstm.export import CheckpointError
 from datagen.dataset import DatasetError
@@ -93,6 +96,7 @@ def run(cfg: DictConfig) -> dict:
         seed=int(a.seed),
         batch_size=int(cfg.data.eval_batch_size),
     )
+    res.update(risk_section(cfg, model, side, ds, win, to_m))
     res["checkpoint"] = str(cfg.checkpoint)
     root = cfg.data.root
     res["dataset"] = {
@@ -106,12 +110,82 @@ def run(cfg: DictConfig) -> dict:
     print(metrics.axis_table(res))
     print(metrics.unannounced_table(res["unannounced_braking"]))
     print(metrics.anticipation_table(res["anticipation"]))
+    if res["exceedance"] is not None:
+        print(margins.risk_table(res))
+    else:
+        print(f"no equal-risk margins in the sidecar (store them with {margins.CALIBRATE}): no exceedance")
     print(f"wrote {out / 'metrics.json'}")
     if cfg.plot and int(cfg.n_plot) > 0:
         fig = plot_cases(model, ds, win, rate, vf, int(cfg.n_plot), to_m, out / "fig3_longitudinal.png")
         print(f"wrote {fig}")
         print(f"wrote {plot_anticipation(res['anticipation'], out / 'anticipation.png')}")
+        if res["reliability"] is not None:
+            print(f"wrote {plot_reliability(res['reliability'], out / 'reliability.png')}")
     return res
+
+
+def risk_section(cfg: DictConfig, model, side: dict, ds, win, to_m: float) -> dict:
+    """metrics.json's ``risk``, ``exceedance``, ``coverage``, ``reliability`` (:func:`margins.risk_report`
+    on the split's samples, binned as the sidecar's calibration was); None each without one."""
+    cal = (side.get("calibration") or {}).get("risk")
+    if not cal:
+        return dict.fromkeys(("risk", "exceedance", "coverage", "reliability"))
+    errors = margins.sample_errors(
+        model,
+        ds,
+        frame_rate_hz=float(side["frame_rate_hz"]),
+        t_h=win.t_h,
+        t_f=win.t_f,
+        d_s=win.d_s,
+        length_to_m=to_m,
+        velocity_frames=int(cal["observed"]["velocity_frames"]),
+        accel_frames=int(cal["observed"]["accel_frames"]),
+        batch_size=int(cfg.data.eval_batch_size),
+    )
+    return margins.risk_report(
+        errors, cal, float(cfg.risk), tuple(cfg.horizons_s), float(side["frame_rate_hz"])
+    )
+
+
+def plot_reliability(rel: dict, path: Path) -> Path:
+    """Observed against nominal exceedance per predictor and tail: the mean over the horizons, the bar
+    their range."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    levels = np.asarray(rel["levels"])
+    fig, ax = plt.subplots(figsize=(6.0, 4.6))
+    ax.plot(levels, levels, color="k", lw=0.8, label="nominal")
+    colors = {"cslstm": "tab:blue", "frozen_time": "tab:orange"}
+    markers = {"lat": "o", "lon_leader": "v", "lon_follower": "^"}
+    for p, color in colors.items():
+        for j, (tail, marker) in enumerate(markers.items()):
+            v = np.asarray(rel[p][tail])  # (levels, horizons)
+            x = levels * (1.0 + 0.04 * (j - 1))  # side by side
+            mid = v.mean(1)
+            ax.errorbar(
+                x,
+                mid,
+                yerr=[mid - v.min(1), v.max(1) - mid],
+                fmt=marker,
+                color=color,
+                ms=4,
+                capsize=2,
+                label=f"{p} {tail}",
+            )
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("nominal risk (calibrated on the validation split)")
+    ax.set_ylabel("observed one-sided exceedance (test split)")
+    ax.set_title(f"Equal-risk margins, horizons {rel['horizons_s'][0]:g}-{rel['horizons_s'][-1]:g} s")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format=path.suffix.lstrip(".")))
+    plt.close(fig)
+    return path
 
 
 def plot_anticipation(antic: dict, path: Path) -> Path:

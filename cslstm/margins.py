@@ -289,3 +289,43 @@ def risk_problem(cal) -> str | None:
             if not np.all(np.isfinite(v)) or np.any(v < 0):
                 return f"calibration.risk.{name}.{tail} holds values that are not finite margins >= 0"
     return None
+
+
+def risk_report(errors: SampleErrors, cal: dict, risk: float, horizons_s, frame_rate_hz: float) -> dict:
+    """On the samples of ``errors`` (the test split): per predictor, at ``risk`` (one of the sidecar's
+    ``calibration.risk`` ``cal``) and the horizons, the one-sided exceedance of each tail (``lon_leader``:
+    the real rear behind the leader envelope's; ``lon_follower``: the real front ahead of the follower
+    envelope's; ``lat``: the real footprint beyond the widened one) and the coverage (``lon``: between
+    both; ``lat``), fractions; ``reliability``: the exceedance of every tail at every stored risk."""
+    levels = [float(r) for r in cal["levels"]]
+    i = next((j for j, r in enumerate(levels) if math.isclose(r, float(risk), rel_tol=1e-9)), None)
+    if i is None:
+        raise ValueError(
+            f"risk={risk} is not one the sidecar is calibrated for ({levels}): add it with {CALIBRATE}"
+        )
+    at = [errors.frames.index(int(round(h * frame_rate_hz))) for h in horizons_s]
+    keys = {"lat": "lat", "leader": "lon_leader", "follower": "lon_follower"}
+    exc, cov, rel = {}, {}, {"levels": levels, "horizons_s": list(horizons_s)}
+    for p in UNITS:
+        per = [exceedance(errors, p, cal[p], j) for j in range(len(levels))]
+        exc[p] = {keys[t]: [per[i][t][k] for k in at] for t in TAILS}
+        cov[p] = {
+            "lon": [1.0 - a - b for a, b in zip(exc[p]["lon_leader"], exc[p]["lon_follower"], strict=True)],
+            "lat": [1.0 - a for a in exc[p]["lat"]],
+        }
+        rel[p] = {keys[t]: [[e[t][k] for k in at] for e in per] for t in TAILS}
+    return {"risk": levels[i], "exceedance": exc, "coverage": cov, "reliability": rel}
+
+
+def risk_table(report: dict) -> str:
+    """:func:`risk_report` as markdown: exceedance (%) per predictor, tail and horizon."""
+    hs = report["reliability"]["horizons_s"]
+    lines = [
+        f"one-sided exceedance of the equal-risk margins at risk {100 * report['risk']:g} % (test split, %)",
+        "| predictor | tail | " + " | ".join(f"{h} s" for h in hs) + " |",
+        "|---|---|" + "---:|" * len(hs),
+    ]
+    for p, tails in report["exceedance"].items():
+        for tail, v in tails.items():
+            lines.append(f"| {p} | {tail} | " + " | ".join(f"{100 * x:.1f}" for x in v) + " |")
+    return "\n".join(lines)

@@ -4,7 +4,8 @@ Longitudinally every vehicle keeps its current acceleration (its speed stopping 
 vehicle does not reverse), laterally its current velocity. The velocity is frozen time's
 (:func:`cslstm.baselines.frozen_time`), the acceleration the change of the velocity over the last
 ``accel_frames`` frames (zero for a vehicle observed for fewer). The lane envelopes' margins use frozen
-time's validation RMSE per step (the sidecar's ``calibration``), the calibrated model closest to this one.
+time's (its validation RMSE per step, or its equal-risk margins binned by the motion each target's
+history shows: the sidecar's ``calibration``), the calibrated model closest to this one.
 
 Run it beside the others: ``python controller/evaluate.py predictor=constant_acceleration``
 (conf/predictor/constant_acceleration.yaml).
@@ -28,6 +29,11 @@ class ConstantAccelerationPredictor(Predictor):
     def calibrated(self) -> tuple[np.ndarray, np.ndarray]:
         return self._frozen_time.calibrated()
 
+    def risk_margins(self, risk: float):
+        margins = self._frozen_time.risk_margins(risk)
+        self.motion_frames = self._frozen_time.motion_frames  # predictions carry the motion they are binned by
+        return margins
+
     def predict(self, scene, targets) -> PredictionResult:
         h = scene.history[scene.rows(targets)]  # (k, T, 2) [lateral, longitudinal], the last row now
         n, dt = self.accel_frames, self.dt
@@ -41,4 +47,5 @@ class ConstantAccelerationPredictor(Predictor):
         t_stop = np.where(a < 0, np.maximum(v, 0.0) / np.maximum(-a, 1e-9), np.inf)
         tt = np.minimum(t[None, :], t_stop[:, None])  # (k, horizon)
         lon = h[:, -1, 1, None] + v[:, None] * tt + 0.5 * a[:, None] * tt**2
-        return PredictionResult(np.stack([cv[..., 0], lon], axis=-1), 0, np.zeros(len(h), dtype=bool))
+        pos = np.stack([cv[..., 0], lon], axis=-1)
+        return PredictionResult(pos, 0, np.zeros(len(h), dtype=bool), motion=self.observed(h))

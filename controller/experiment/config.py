@@ -208,12 +208,16 @@ def check_sweep(cfg: DictConfig) -> list[str]:
 
 def check_predictors(cfg: DictConfig) -> None:
     """Every MPC policy's predictor builds (the CS-LSTM's checkpoint loaded and checked) and, with a
-    margin, has its validation RMSE stored."""
+    margin, has its validation RMSE (or, with ``margin=risk``, its equal-risk margins at ``prediction.risk``)
+    stored."""
     for p in mpc_policies(cfg):
         predictor = make_predictor(cfg, p)
         if cfg.prediction.margin != "none":
             try:
-                predictor.calibrated()
+                if cfg.prediction.margin == "risk":
+                    predictor.risk_margins(float(cfg.prediction.risk))
+                else:
+                    predictor.calibrated()
             except ValueError as exc:
                 raise EvaluationError(f"prediction.margin={cfg.prediction.margin}: {exc}") from None
 

@@ -76,13 +76,16 @@ class MPCDriver:
         predictor itself scores it twice without predicting twice. ``settle_tol_y``: decisions are taken
         only within this lateral distance (m) of the target lane's center. ``prediction``: how the
         predictions enter the lane envelopes (conf/prediction). A margin from the validation RMSE that
-        the predictor's sidecar lacks is refused here, in one line."""
+        the predictor's sidecar lacks (or, with ``margin=risk``, the equal-risk margins at ``prediction.risk``)
+        is refused here, in one line."""
         self.predictor, self.decision, self.controller = predictor, decision, controller
         self.prediction = prediction
         if prediction.use != "most_likely":
             predictor.keep_modes = True  # the modes are decoded in the same call
-        self._rmse = self._fallback_rmse = None
-        if prediction.margin != "none":
+        self._rmse = self._fallback_rmse = self._risk = self._fallback_risk = None
+        if prediction.margin == "risk":
+            self._risk, self._fallback_risk = predictor.risk_margins(prediction.risk)
+        elif prediction.margin != "none":
             self._rmse, self._fallback_rmse = predictor.calibrated()
         self.last_envelopes: dict[int, LaneEnvelope] = {}
         """The lanes' predicted leader and follower envelopes of the last step (by lane index)."""
@@ -112,18 +115,46 @@ class MPCDriver:
         self.lane_change_from: int | None = None  # the lane a change in progress left
         self.controller.reset()
 
-    def _margin(self, fallback: bool, spread: np.ndarray | None) -> np.ndarray:
-        """``(M, T, 2)`` or ``(T, 2)`` margin ``[lat, lon]`` at frames 1..T of one vehicle's paths."""
+    def _margin(
+        self, fallback: bool, spread: np.ndarray | None, motion: np.ndarray | None, ahead: bool
+    ) -> np.ndarray:
+        """``(M, T, 2)`` or ``(T, 2)`` margin ``[lat, lon]`` at frames 1..T of one vehicle's paths: with
+        ``margin=risk`` the equal-risk one of the tail the vehicle is in (``ahead`` of the ego now: a
+        leader's, else a follower's), the CS-LSTM's sigma x its scale or frozen time's for the bin of
+        the ``motion`` its history shows (:mod:`cslstm.margins`)."""
         p = self.prediction
         if p.margin == "none":
             return np.zeros((self.T, 2))
+        if p.margin == "risk":
+            return self._risk_margin(fallback, spread, motion, ahead)
         rmse = self._fallback_rmse if fallback else self._rmse
         if p.margin == "sigma" and spread is not None and np.all(np.isfinite(spread)):
             return spread[..., : self.T, :]
         return rmse[: self.T]
 
-    def _forecasts(self, result, now: np.ndarray, ids: list[int], lengths, widths) -> list[Forecast]:
-        """Each predicted vehicle's trajectories (``prediction.use``) and margins over k = 0..T."""
+    def _risk_margin(
+        self, fallback: bool, spread: np.ndarray | None, motion: np.ndarray | None, ahead: bool
+    ) -> np.ndarray:
+        """``margin=risk`` of :meth:`_margin`."""
+        own = self._risk if not fallback and (spread is not None and np.all(np.isfinite(spread))) else None
+        m = own or self._fallback_risk
+        binned = any(len(e) for e in m.edges.values())
+        if binned and motion is None:
+            raise ValueError(
+                f"predictor {self.predictor.name} gives no observed motion (PredictionResult.motion), which "
+                "its equal-risk margins are binned by: fill it with Predictor.observed"
+            )
+        c = m.at(motion[None] if binned else None)[0, : self.T]  # (T, 3) [lat, leader, follower]
+        lon = c[:, 1] if ahead else c[:, 2]
+        if m.unit == "sigma":  # c_k x the path's own sigma at step k
+            return np.stack([spread[..., : self.T, 0] * c[:, 0], spread[..., : self.T, 1] * lon], axis=-1)
+        return np.stack([c[:, 0], lon], axis=-1)
+
+    def _forecasts(
+        self, result, now: np.ndarray, ids: list[int], lengths, widths, ego_lon: float = -np.inf
+    ) -> list[Forecast]:
+        """Each predicted vehicle's trajectories (``prediction.use``) and margins over k = 0..T; ``ego_lon``:
+        the ego's front bumper now (a vehicle ahead of it takes the leader tail's margin)."""
         p, T = self.prediction, self.T
         out = []
         for i, vid in enumerate(ids):
@@ -139,7 +170,8 @@ class MPCDriver:
             else:
                 paths = result.positions[i : i + 1, :T]
                 spread = None if result.sigma is None or fb else result.sigma[i : i + 1, :T]
-            margin = np.broadcast_to(self._margin(fb, spread), paths.shape)
+            motion = None if result.motion is None else result.motion[i]
+            margin = np.broadcast_to(self._margin(fb, spread, motion, bool(now[i, 1] > ego_lon)), paths.shape)
             m = len(paths)
             out.append(
                 Forecast(
@@ -186,7 +218,8 @@ class MPCDriver:
                 base = self.baseline.predict(scene, np.array(ids)).positions
                 self.last_baseline = {v: base[i] for i, v in enumerate(ids)}
             now = np.c_[lat[sel], lon[sel]]
-            forecasts = self._forecasts(result, now, ids, lengths[sel], perception.member_widths()[sel])
+            widths = perception.member_widths()[sel]
+            forecasts = self._forecasts(result, now, ids, lengths[sel], widths, float(lon[0]))
         env = lane_envelopes(
             forecasts,
             float(lon[0]),

@@ -4,7 +4,9 @@ The predictors forecast every perceived vehicle that could be in the ego's, the 
 within the horizon (:func:`candidates`). Each forecast is one or more trajectories (:class:`Forecast`:
 the most likely maneuver, the probability-weighted mean of the modes, or every mode with probability
 ``>= p_min``; ``use`` of :class:`PredictionParams`), each with a longitudinal and lateral margin per
-step (``margin``: none, the predictor's validation RMSE, or the CS-LSTM's own Gaussian spread).
+step (``margin``: none, the predictor's validation RMSE, the CS-LSTM's own Gaussian spread, or the
+equal-risk margins that the real vehicle passes with probability ``risk`` per step and tail,
+:mod:`cslstm.margins`).
 :func:`lane_envelopes` turns them into, per lane and step ``k = 0..T``:
 
 - the **leader envelope**: among the vehicles whose front is ahead of the ego's front now, the nearest
@@ -33,7 +35,7 @@ import numpy as np
 from datagen.road import Road
 
 USES = ("most_likely", "weighted", "modes")
-MARGINS = ("none", "rmse", "sigma")
+MARGINS = ("none", "rmse", "sigma", "risk")
 OCCUPANCIES = ("predicted", "current")
 
 
@@ -43,7 +45,8 @@ class PredictionParams:
 
     use: str  # most_likely (the paper's) | weighted (probability-weighted mean of the modes) | modes
     p_min: float  # with use=modes: a maneuver mode with at least this probability is its own trajectory
-    margin: str  # none | rmse (the predictor's validation RMSE per step) | sigma (the CS-LSTM's spread)
+    margin: str  # none | rmse (validation RMSE per step) | sigma (the CS-LSTM's spread) | risk (equal-risk)
+    risk: float  # with margin=risk: the one-sided probability per step that the real vehicle passes the margin
     kappa: float  # margins in units of the margin: a leader moved back by kappa x margin, a follower forward
     occupancy: str  # predicted (footprints per step) | current (the paper's: the current lane, as a point)
     lane_reach: int  # lanes: a vehicle at most this many lanes from the ego's is predicted
@@ -58,6 +61,8 @@ class PredictionParams:
             raise ValueError(
                 f"prediction.occupancy '{self.occupancy}' unknown: use one of {list(OCCUPANCIES)}"
             )
+        if not 0.0 < self.risk < 0.5:
+            raise ValueError(f"prediction.risk must lie in (0, 0.5), got {self.risk}: e.g. prediction.risk=0.05")
         if not 0.0 <= self.p_min <= 1.0:
             raise ValueError(f"prediction.p_min must lie in [0, 1], got {self.p_min}")
         if self.kappa < 0 or self.lane_reach < 0 or self.default_width <= 0:

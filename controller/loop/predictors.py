@@ -13,8 +13,11 @@ recorder's coordinates), the positions of the ``targets`` over the next ``horizo
   all targets in one batched call, the most likely maneuver's mean (what the paper's MPC uses) and its
   Gaussian spread (with ``keep_modes``: every maneuver mode's, for the lane envelopes' ``use=weighted`` /
   ``modes``), linearly interpolated back to 0.1 s, units and the lateral axis converted per the sidecar.
-  Each predictor carries its validation RMSE per step (``rmse``, the sidecar's ``calibration``) for the
-  lane envelopes' margins (:mod:`controller.loop.lanes`). A vehicle observed for
+  Each predictor carries its validation RMSE per step (``rmse``, the sidecar's ``calibration``) and its
+  equal-risk margins (:meth:`Predictor.risk_margins`, :mod:`cslstm.margins`) for the lane envelopes'
+  margins (:mod:`controller.loop.lanes`); once those are loaded, every prediction also carries what each
+  target's history shows of its motion (``PredictionResult.motion``,
+  :func:`cslstm.baselines.observed_motion`, as the calibration binned it). A vehicle observed for
   fewer than the sidecar's ``min_history`` frames is dropped as a neighbour (as in training) and, as a
   target, gets frozen time instead, as does a target whose prediction is not finite; both are counted in
   ``fallbacks``.
@@ -35,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from controller.loop.scene import PerceivedScene
-from cslstm.baselines import frozen_time
+from cslstm.baselines import frozen_time, observed_motion
 from datagen.dataset import UNIT_TO_M
 from datagen.grid import GridSpec, social_grid
 
@@ -63,6 +66,10 @@ class PredictionResult:
     sigma: np.ndarray | None = None
     mode_positions: np.ndarray | None = None
     mode_sigma: np.ndarray | None = None
+    motion: np.ndarray | None = None
+    """``(k, 2)`` ``[|v_lat| m/s, |a_lon| m/s^2]`` each target's history shows now
+    (:meth:`Predictor.observed`), what frozen time's equal-risk margins are binned by; None until the
+    predictor's :meth:`Predictor.risk_margins` are loaded."""
 
 
 class Predictor(ABC):
@@ -80,6 +87,9 @@ class Predictor(ABC):
     predictor (the sidecar's ``calibration``, :mod:`cslstm.calibrate`), or None where none is stored."""
     fallback_rmse: np.ndarray | None = None
     """The same for the targets that get frozen time instead (the CS-LSTM's fallback), or None."""
+    motion_frames: tuple[int, int] | None = None
+    """``(velocity_frames, accel_frames)`` of the motion its equal-risk margins are binned by (set by
+    :meth:`risk_margins`); None: predictions carry no ``motion``."""
 
     @abstractmethod
     def predict(self, scene: PerceivedScene, targets: Sequence[int] | np.ndarray) -> PredictionResult: ...
@@ -93,6 +103,36 @@ class Predictor(ABC):
                 "store it with python cslstm/calibrate.py checkpoint=..."
             )
         return self.rmse, self.fallback_rmse
+
+    def risk_margins(self, risk: float):
+        """``(margins, fallback_margins)`` (:class:`cslstm.margins.RiskMargins`) at ``risk`` for
+        ``prediction.margin=risk``, of this predictor and of the frozen time its targets fall back to; a
+        one-line ``ValueError`` where none are stored."""
+        raise ValueError(
+            f"predictor {self.name}: no equal-risk margins; use prediction.margin=rmse, sigma or none with it"
+        )
+
+    def _load_risk(self, sidecar: dict, names: tuple[str, str], risk: float, velocity_frames: int):
+        """Both margins of ``names`` at ``risk`` from ``sidecar``; predictions carry ``motion`` from now on."""
+        from cslstm.margins import stored_margins
+
+        own, fallback = (stored_margins(sidecar, n, risk, self.horizon) for n in names)
+        if fallback.velocity_frames != velocity_frames:
+            raise ValueError(
+                f"predictor {self.name}: the margins were binned with velocity_frames="
+                f"{fallback.velocity_frames}, this frozen time has {velocity_frames}: recalibrate with "
+                "python cslstm/calibrate.py"
+            )
+        self.motion_frames = (fallback.velocity_frames, fallback.accel_frames)
+        return own, fallback
+
+    def observed(self, history: np.ndarray) -> np.ndarray | None:
+        """``(k, 2)`` motion the targets' ``history`` shows (:func:`cslstm.baselines.observed_motion`, as
+        the calibration computed it), or None before :meth:`risk_margins`."""
+        if self.motion_frames is None:
+            return None
+        vf, af = self.motion_frames
+        return observed_motion(history, 1.0 / self.dt, velocity_frames=vf, accel_frames=af)
 
 
 class FrozenTimePredictor(Predictor):
@@ -129,10 +169,21 @@ class FrozenTimePredictor(Predictor):
             )
         return super().calibrated()
 
+    def risk_margins(self, risk: float):
+        """Frozen time's equal-risk margins at ``risk``, read from ``calibration``."""
+        if self.calibration is None:
+            return super().risk_margins(risk)
+        from cslstm.export import read_embedded
+
+        side = read_embedded(self.calibration, self.sha256)
+        return self._load_risk(side, (self.name, self.name), risk, self.velocity_frames)
+
     def predict(self, scene: PerceivedScene, targets) -> PredictionResult:
         rows = scene.rows(targets)
         pos = frozen_time(scene.history[rows], self.horizon, self.velocity_frames)
-        return PredictionResult(pos, 0, np.zeros(len(rows), dtype=bool))
+        res = PredictionResult(pos, 0, np.zeros(len(rows), dtype=bool))
+        res.motion = self.observed(scene.history[rows])
+        return res
 
 
 BACKENDS = ("torchscript", "onnxruntime")
@@ -215,6 +266,10 @@ class CSLSTMPredictor(Predictor):
 
         self.rmse = stored_rmse(m, "cslstm", self.horizon)
         self.fallback_rmse = stored_rmse(m, "frozen_time", self.horizon)
+
+    def risk_margins(self, risk: float):
+        """The CS-LSTM's sigma scales and its frozen-time fallback's margins at ``risk``, from its sidecar."""
+        return self._load_risk(self.meta, (self.name, "frozen_time"), risk, self.velocity_frames)
 
     # ----------------------------------------------------------------------------------- backend
     @staticmethod
@@ -317,7 +372,8 @@ class CSLSTMPredictor(Predictor):
             out[use[ok]] = pred[ok]
             sigma[use[ok]] = self._frames(sig)[ok]
             fallback[use[~ok]] = True
-        return PredictionResult(out, int(fallback.sum()), fallback, modes, probs, sigma, mode_pos, mode_sig)
+        motion = self.observed(scene.history[rows])
+        return PredictionResult(out, int(fallback.sum()), fallback, modes, probs, sigma, mode_pos, mode_sig, motion)
 
     def _frames(self, pts: np.ndarray) -> np.ndarray:
         """The model's points ``(B, T_f', 2)`` (frames d_s, 2 d_s, ..., relative) linearly interpolated to
