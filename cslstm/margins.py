@@ -154,7 +154,11 @@ def quantiles(
                 q[:, b, p] = np.maximum(np.quantile(s, levels), 0.0)
                 enough[b, p] = True
     if not enough.any(axis=0).all():
-        raise ValueError(f"fewer than {min_samples} recorded samples at some horizon point in every bin")
+        p = int(np.flatnonzero(~enough.any(axis=0))[0])
+        raise ValueError(
+            f"fewer than {min_samples} recorded samples in every bin at horizon point {p + 1} of "
+            f"{score.shape[1]}: calibrate on a larger split, or lower margins.min_samples"
+        )
     for b, p in zip(*np.nonzero(~enough), strict=True):
         q[:, b, p] = np.nanmax(q[:, enough[:, p], p], axis=1)
     if (~enough).any():

@@ -394,7 +394,13 @@ def test_train_exports_a_sidecar_with_test_metrics(tmp_path, synth):
     from cslstm.calibrate import stored_rmse
 
     weights = {k: v.clone() for k, v in torch.jit.load(str(pt)).state_dict().items()}
-    again = calibrate(compose_config("cslstm_calibrate", [f"checkpoint={pt}", f"data.root={synth}"]))
+    with pytest.raises(ValueError, match="lower margins.min_samples"):  # the tiny split fills no bin
+        calibrate(compose_config("cslstm_calibrate", [f"checkpoint={pt}", f"data.root={synth}"]))
+    again = calibrate(
+        compose_config(
+            "cslstm_calibrate", [f"checkpoint={pt}", f"data.root={synth}", "margins.min_samples=5"]
+        )
+    )
     model, side2 = ex.load(pt)
     assert side2["calibration"] == again and side2 == json.loads(pt.with_suffix(".json").read_text())
     assert {k: v for k, v in side2.items() if k != "calibration"} == {
@@ -404,6 +410,12 @@ def test_train_exports_a_sidecar_with_test_metrics(tmp_path, synth):
         for a in ("lon", "lat"):
             assert again[p][a] == pytest.approx(cal[p][a], rel=1e-5, abs=1e-9)
     assert all(torch.equal(v, weights[k]) for k, v in model.state_dict().items())
+    risk = again["risk"]  # the equal-risk margins, [risk][bin][point] per tail, at every risk of the config
+    assert risk["levels"] == [0.01, 0.02, 0.05, 0.1, 0.2] and risk["frames"] == cal["frames"]
+    assert np.asarray(risk["frozen_time"]["lat"]).shape == (5, 2, 25)
+    assert np.asarray(risk["cslstm"]["leader"]).shape == (5, 1, 25)
+    lead = np.asarray(risk["frozen_time"]["leader"])
+    assert np.all(np.diff(lead, axis=0) <= 1e-12)  # a higher risk: a margin no wider
     rmse = stored_rmse(side2, "frozen_time", 50)  # per frame 1..50: [lat, lon], linear between points
     assert rmse.shape == (50, 2)
     assert rmse[1, 1] == pytest.approx(again["frozen_time"]["lon"][0])
@@ -433,6 +445,16 @@ def test_train_exports_a_sidecar_with_test_metrics(tmp_path, synth):
             assert antic[p][rate]["false_alarm_rate"] <= float(rate[3:]) + 1e-12
         assert set(antic[p]["auc"]) == {"0-1s", "1-2s", "2-3s"}
     assert (tmp_path / "ev" / "anticipation.png").is_file()
+    # the equal-risk margins' exceedance on the test split, per predictor, tail and horizon, and the figure
+    assert res["risk"] == 0.05 and (tmp_path / "ev" / "reliability.png").is_file()
+    for p in ("cslstm", "frozen_time"):
+        ex_p = res["exceedance"][p]
+        assert set(ex_p) == {"lat", "lon_leader", "lon_follower"}
+        assert all(len(v) == 5 and all(0 <= x <= 1 for x in v) for v in ex_p.values())
+        lon = res["coverage"][p]["lon"]
+        assert lon == pytest.approx(
+            [1 - a - b for a, b in zip(ex_p["lon_leader"], ex_p["lon_follower"], strict=True)]
+        )
     assert res["rmse_m"]["cslstm"] == pytest.approx(t["rmse_m"]["cslstm"], rel=1e-4)
     for axis, m in res["maneuvers"].items():  # base rates and confusion matrix beside each accuracy
         conf = np.array(m["confusion"])
