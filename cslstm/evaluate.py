@@ -179,7 +179,8 @@ def plot_reliability(rel: dict, path: Path) -> Path:
     ax.set_yscale("log")
     ax.set_xlabel("nominal risk (calibrated on the validation split)")
     ax.set_ylabel("observed one-sided exceedance (test split)")
-    ax.set_title(f"Equal-risk margins, horizons {rel['horizons_s'][0]:g}-{rel['horizons_s'][-1]:g} s")
+    hs = rel["horizons_s"]
+    ax.set_title(f"Equal-risk margins: mean over {hs[0]:g}-{hs[-1]:g} s (bars: the range)")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
