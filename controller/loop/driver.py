@@ -151,7 +151,7 @@ class MPCDriver:
         return np.stack([c[:, 0], lon], axis=-1)
 
     def _forecasts(
-        self, result, now: np.ndarray, ids: list[int], lengths, widths, ego_lon: float = -np.inf
+        self, result, now: np.ndarray, ids: list[int], lengths, widths, ego_lon: float
     ) -> list[Forecast]:
         """Each predicted vehicle's trajectories (``prediction.use``) and margins over k = 0..T; ``ego_lon``:
         the ego's front bumper now (a vehicle ahead of it takes the leader tail's margin)."""

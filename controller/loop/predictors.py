@@ -109,7 +109,8 @@ class Predictor(ABC):
         ``prediction.margin=risk``, of this predictor and of the frozen time its targets fall back to; a
         one-line ``ValueError`` where none are stored."""
         raise ValueError(
-            f"predictor {self.name}: no equal-risk margins; use prediction.margin=rmse, sigma or none with it"
+            f"predictor {self.name}: no equal-risk margins to read; give it a checkpoint whose sidecar holds "
+            "them (python cslstm/calibrate.py checkpoint=...), or use prediction.margin=none"
         )
 
     def _load_risk(self, sidecar: dict, names: tuple[str, str], risk: float, velocity_frames: int):
