@@ -220,7 +220,8 @@ def export_model(cfg: DictConfig, net, sidecar: dict, val: dict) -> tuple[Path, 
     export.export(net, target, sidecar)
     return (
         target,
-        f"exported {target} and {export.sidecar_path(target)} (validation RMSE at {last} for frozen time)",
+        f"exported {target} and {export.sidecar_path(target)} (validation RMSE at {last} for frozen time); "
+        f"store its equal-risk margins with python cslstm/calibrate.py checkpoint={target}",
     )
 
 
