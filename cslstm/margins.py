@@ -87,9 +87,11 @@ def sample_errors(
         hist, truth, m = ds.full_rate(ids, t_h, t_f)
         ft_err.append((truth - frozen_time(hist, t_f, velocity_frames))[:, at])
         mask.append(m[:, at] > 0)
+        seen = hist.copy()  # as the loop's perception: NaN before the sample's first history frame
+        seen[np.arange(-t_h, 1)[None, :] < -ds.index.hist_frames[ids][:, None]] = np.nan
         motion.append(
             observed_motion(
-                hist,
+                seen,
                 frame_rate_hz,
                 velocity_frames=velocity_frames,
                 accel_frames=accel_frames,
