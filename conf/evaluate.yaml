@@ -30,6 +30,7 @@ defaults:
   - hydra: default
   - override hydra/launcher: local   # conf/hydra/launcher/local.yaml: joblib, 2 workers
 
+policy_settings: {}  # {policy: {prediction|control|decision: {key: value}}}: an MPC policy's own setting over the run's (each at its tuned best: conf/tuned/*.yaml, docs/evaluation.md)
 planners: {}         # policies driven by a controller.loop.planner.Planner instead of the MPC (conf/planner/*.yaml)
 plugins: {}          # {module: file}: Python files outside the package that a _target_ names, imported as `module` in every process (controller/loop/plugins.py)
 checkpoint: checkpoints/cslstm.pt   # TorchScript export of cslstm/train.py (+ its .json sidecar)

@@ -164,8 +164,15 @@ def validate(cfg: DictConfig) -> None:
             if problem is not None:
                 raise EvaluationError(problem)
     check_consistency(cfg)
-    for key in ("clips", "animation", "gui_view", "prediction", "prediction_fallbacks"):  # checked on construction
+    for key in (
+        "clips",
+        "animation",
+        "gui_view",
+        "prediction",
+        "prediction_fallbacks",
+    ):  # checked on construction
         build_checked(cfg[key])
+    check_policy_settings(cfg, known_policies)
     check_report(cfg, known_policies)
     check_dataset_out(cfg)
     if cfg.gui and not os.environ.get("DISPLAY"):
@@ -206,16 +213,31 @@ def check_sweep(cfg: DictConfig) -> list[str]:
     return known_policies
 
 
+def check_policy_settings(cfg: DictConfig, known_policies: list[str]) -> None:
+    """``policy_settings``: each names a predictor policy (``predictors.<policy>``; one the run does not
+    drive is ignored), and its groups build (one line each)."""
+    for policy in cfg.get("policy_settings") or {}:
+        if policy not in cfg.predictors:
+            raise EvaluationError(
+                f"policy_settings.{policy}: not an MPC policy (choose from {sorted(cfg.predictors)}; "
+                f"every policy: {known_policies})"
+            )
+        own = policy_config(cfg, str(policy))
+        for key in POLICY_SETTING_GROUPS:
+            build_checked(own[key])
+
+
 def check_predictors(cfg: DictConfig) -> None:
     """Every MPC policy's predictor builds (the CS-LSTM's checkpoint loaded and checked) and, with a
     margin, has its validation RMSE stored."""
     for p in mpc_policies(cfg):
         predictor = make_predictor(cfg, p)
-        if cfg.prediction.margin != "none":
+        margin = policy_config(cfg, p).prediction.margin
+        if margin != "none":
             try:
                 predictor.calibrated()
             except ValueError as exc:
-                raise EvaluationError(f"prediction.margin={cfg.prediction.margin}: {exc}") from None
+                raise EvaluationError(f"prediction.margin={margin}: {exc}") from None
 
 
 def scenario_names(cfg: DictConfig) -> list[str]:
@@ -255,7 +277,9 @@ def check_scenarios(cfg: DictConfig) -> None:
     for name in names:
         sc = make_scenario(cfg, name)
         if sc is not None and sc.name != name:
-            raise EvaluationError(f"scenario_defs.{name} is named '{sc.name}': the key and its name must agree")
+            raise EvaluationError(
+                f"scenario_defs.{name} is named '{sc.name}': the key and its name must agree"
+            )
     if any(n != NO_SCENARIO for n in names):
         build_checked(cfg.reaction)
 
@@ -279,7 +303,9 @@ def check_report(cfg: DictConfig, known_policies: list[str]) -> None:
                 f"report.pairs: {list(pair)} is not a pair of policies from {known_policies}"
             )
     dt = float(cfg.sumo.step_length)
-    known = known_metrics((*SUMMARY_KEYS, *EVENT_KEYS), [f"{h * dt:g}s" for h in cfg.loop.score_horizons_frames])
+    known = known_metrics(
+        (*SUMMARY_KEYS, *EVENT_KEYS), [f"{h * dt:g}s" for h in cfg.loop.score_horizons_frames]
+    )
     for m in cfg.report.metrics or []:
         if m not in known:
             raise EvaluationError(f"unknown metric '{m}' in report.metrics: choose from {known}")
@@ -366,7 +392,9 @@ def check_planners(cfg: DictConfig) -> None:
     """Every planner policy of the run builds, and is a :class:`controller.loop.planner.Planner` (one line)."""
     for p in cfg.policies:
         if p in planner_policies(cfg) and not isinstance(make_planner(cfg, p), Planner):
-            raise EvaluationError(f"planners.{p}: {cfg.planners[p]._target_} is not a controller.loop.planner.Planner")
+            raise EvaluationError(
+                f"planners.{p}: {cfg.planners[p]._target_} is not a controller.loop.planner.Planner"
+            )
 
 
 def build_checked(node: DictConfig, **kwargs):
@@ -420,6 +448,8 @@ def make_driver_factory(
             delta_max=math.radians(float(cfg.control.delta_max_deg)),
         )
 
+    own = policy_config(cfg, policy)  # the policy's own settings (policy_settings) over the run's
+
     def make():
         vehicle = instantiate(cfg.vehicle)
         predictor = make_predictor(cfg, policy, pins)
@@ -427,17 +457,47 @@ def make_driver_factory(
         baseline = predictor if policy == "frozen_time" else make_predictor(cfg, "frozen_time", pins)
         return driver_class(
             predictor=predictor,
-            decision=LaneChangeDecision(instantiate(cfg.decision), road),
-            controller=LaneChangeController(instantiate(cfg.control), vehicle, road),
+            decision=LaneChangeDecision(instantiate(own.decision), road),
+            controller=LaneChangeController(instantiate(own.control), vehicle, road),
             vehicle=vehicle,
             road=road,
             ego=ego_params(cfg, sumo_drives=False),
             settle_tol_y=float(cfg.loop.settle_tol_y),
             baseline=baseline,  # frozen time, scored beside the policy's predictor on the same scenes
-            prediction=instantiate(cfg.prediction),  # how the predictions enter the lane envelopes
+            prediction=instantiate(own.prediction),  # how the predictions enter the lane envelopes
         )
 
     return make
+
+
+POLICY_SETTING_GROUPS = ("prediction", "control", "decision")
+"""The config groups a policy may set for itself in ``policy_settings`` (each MPC policy at its own tuned
+setting, docs/evaluation.md)."""
+
+
+def policy_config(cfg: DictConfig, policy: str) -> DictConfig:
+    """``cfg`` with ``policy_settings.<policy>`` (``{prediction: {...}, control: {...}, decision: {...}}``)
+    merged over the run's groups: what that policy's driver is built from; ``cfg`` itself where the policy
+    sets nothing. A group other than :data:`POLICY_SETTING_GROUPS`, or a key the group does not have, is a
+    one-line :class:`EvaluationError`."""
+    own = (cfg.get("policy_settings") or {}).get(policy)
+    if not own:
+        return cfg
+    groups = [str(g) for g in own]
+    bad = [g for g in groups if g not in POLICY_SETTING_GROUPS]
+    if bad:
+        raise EvaluationError(
+            f"policy_settings.{policy}.{bad[0]}: a policy sets only {list(POLICY_SETTING_GROUPS)} for itself"
+        )
+    for g in groups:
+        unknown = [str(k) for k in own[g] if k not in cfg[g]]
+        if unknown:
+            raise EvaluationError(
+                f"policy_settings.{policy}.{g}.{unknown[0]}: {g} has no such key (known: {sorted(cfg[g])})"
+            )
+    merged = OmegaConf.merge(cfg, {g: own[g] for g in groups})
+    assert isinstance(merged, DictConfig)
+    return merged
 
 
 def ego_params(cfg: DictConfig, sumo_drives: bool = True) -> EgoParams:
