@@ -3,10 +3,12 @@
 # setting below is one `python controller/evaluate.py` run on the same episodes, on seeds apart from the
 # evaluation's (1001..) and the recording's (42..), so the default is not tuned on the episodes it is
 # reported on; with `scenarios: true` each setting also runs `suite=scenarios` (the scripted events).
-# Rule: the highest cslstm mean speed in traffic among the settings where, in traffic and in the
-# scenarios, no MPC policy collides, the cslstm's time below the hard gap 2b (gap_violation_s) is no more
-# than frozen time's under the same setting (the same plumbing, its own prediction) and its smallest rear
-# gap is at least 2b (ds_min, conf/controller/decision.yaml).
+# Rule (each MPC policy at its own best; controller/experiment/sweep.py::choose): per policy, the highest
+# mean speed in traffic among the settings where that policy, in traffic and in the scenarios, has no
+# collision and keeps its smallest rear gap at least 2b (ds_min, conf/controller/decision.yaml); speeds
+# within 0.05 m/s of the best go to the fewer hard brakes in traffic, then to the setting listed first.
+# Every setting names its keys (no preset), so that its overrides apply to one policy alone
+# (`+policy_settings.<policy>.<key>=<value>`; the sweep prints the evaluation at the chosen settings).
 out_dir: results/sweep
 flows: [light, medium, dense, mixed]
 seeds: [2001, 2002]

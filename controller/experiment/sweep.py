@@ -92,33 +92,34 @@ def _ci(stat: dict | None, ci_key: str) -> str:
     return f"{stat['mean']:+.3f} [{lo:+.2f}, {hi:+.2f}] (p {stat['p_wilcoxon']:.2g}, n {stat['n']})"
 
 
+SPEED_TIE_MPS = 0.05
+"""m/s: settings whose mean speeds differ by less than this count as equally fast (the fewer hard brakes
+then wins): eight traffic episodes do not tell smaller differences apart."""
+
+
 def choose(
-    results: dict[str, dict], events: dict[str, dict] | None = None, min_rear_gap: float = 0.0
+    results: dict[str, dict], events: dict[str, dict] | None, min_rear_gap: float, policy: str
 ) -> str | None:
-    """The rule of conf/sweep.yaml: the best cslstm mean speed in traffic among the settings where, in
-    traffic and (``events``: the settings' ``suite=scenarios`` results) in the scenarios, no MPC policy
-    collides, the cslstm's time below the hard gap 2b (gap_violation_s) is no more than frozen time's
-    under the same setting and its smallest rear gap is at least ``min_rear_gap``; a setting without its
-    scenario run is not chosen (None where none qualifies)."""
+    """The rule of conf/sweep.yaml for one MPC ``policy`` (each policy at its own best): the highest
+    ``policy`` mean speed in traffic among the settings where, in traffic and (``events``: the settings'
+    ``suite=scenarios`` results) in the scenarios, ``policy`` has no collision and keeps its smallest
+    rear gap at least ``min_rear_gap``; speeds within :data:`SPEED_TIE_MPS` of the best go to the fewer
+    hard brakes in traffic, then to the setting listed first. A setting without its scenario run, or
+    without ``policy``, is not chosen (None where none qualifies)."""
     parts = [results] if events is None else [results, events]
-    best, best_speed = None, -math.inf
+    ok = []
     for name, res in results.items():
         runs = [part.get(name) for part in parts]
-        if any(r is None or not {"cslstm", "frozen_time"} <= set(r["summary"]) for r in runs):
+        if any(r is None or r["summary"].get(policy) is None for r in runs):
             continue
-        if any(s["collisions"] > 0 for r in runs for s in r["summary"].values()):
-            continue
-        if not all(
-            r["summary"]["cslstm"]["gap_violation_s"]
-            <= r["summary"]["frozen_time"]["gap_violation_s"] + GAP_TIME_TOL_S  # NaN: not chosen
-            and r["summary"]["cslstm"]["rear_min_gap_m"] >= min_rear_gap
-            for r in runs
-        ):
-            continue
-        speed = res["summary"]["cslstm"]["mean_speed_mps"]
-        if speed > best_speed:
-            best, best_speed = name, speed
-    return best
+        own = [r["summary"][policy] for r in runs]
+        if all(s["collisions"] == 0 and s["rear_min_gap_m"] >= min_rear_gap for s in own):  # NaN: not
+            ok.append((name, res["summary"][policy]))
+    if not ok:
+        return None
+    fastest = max(s["mean_speed_mps"] for _, s in ok)
+    near = [(n, s) for n, s in ok if s["mean_speed_mps"] >= fastest - SPEED_TIE_MPS]
+    return min(near, key=lambda ns: ns[1]["hard_brakes"])[0]  # min keeps the first of equals
 
 
 EVENT_COLUMNS = (
@@ -222,12 +223,33 @@ def sweep_report(
         rows += ["", "scenarios (suite=scenarios):", "", *scenario_rows(events)]
     rows += ["", "what the rule reads (cslstm / frozen_time):", "", *rule_rows(results, events)]
     ds_min = float(OmegaConf.load(ROOT / "conf" / "controller" / "decision.yaml").ds_min)  # 2b
-    chosen = choose(results, events, ds_min)
+    chosen = {p: choose(results, events, ds_min, p) for p in conf.policies}
     out["chosen"] = chosen
-    text = "\n".join(rows) + f"\n\nchosen by the rule (conf/sweep.yaml): {chosen}\n"
+    text = "\n".join(rows) + "\n\nchosen by the rule (conf/sweep.yaml), each policy at its own best:\n"
+    text += "".join(f"- {p}: {c}\n" for p, c in chosen.items())
+    best = best_overrides(conf, chosen)
+    out["best_overrides"] = best
+    if best:
+        text += f"the evaluation at these settings: python controller/evaluate.py {' '.join(best)}\n"
     if missing:
         text += f"missing (not run yet, or their runs failed): {', '.join(missing)}\n"
     return out, text
+
+
+def best_overrides(conf, chosen: dict[str, str | None]) -> list[str]:
+    """The chosen settings as ``controller/evaluate.py`` overrides, each policy's own
+    (``+policy_settings.<policy>.<group>.<key>=<value>``, from its setting's ``group.key=value``
+    overrides); a policy without a chosen setting, or a setting that names a whole preset (``prediction=
+    paper``), gives none."""
+    out = []
+    for policy, name in chosen.items():
+        if name is None:
+            continue
+        for o in conf.settings[name]:
+            key, _, value = str(o).partition("=")
+            if "." in key:
+                out.append(f"+policy_settings.{policy}.{key}={value}")
+    return out
 
 
 def main(argv: list[str] | None = None) -> None:
