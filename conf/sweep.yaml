@@ -14,7 +14,8 @@ flows: [light, medium, dense, mixed]
 seeds: [2001, 2002]
 duration: 150.0
 policies: [frozen_time, cslstm]
-scenarios: true           # also run suite=scenarios per setting (conf/suite/scenarios.yaml)
+scenarios: true           # also run suite=scenarios per setting (conf/suite/scenarios.yaml), on these seeds:
+scenario_seeds: [2001, 2002]   # apart from the evaluation's (suite=scenarios: 1001..), as the traffic's
 reference: paper          # the setting the others are paired with, per policy
 settings:                 # name: evaluate.py overrides (each names use, margin and kappa: independent of the default)
   paper: [prediction=paper]

@@ -45,8 +45,8 @@ GAP_TIME_TOL_S = 1e-9
 
 def run_setting(conf, name: str, part: str, extra: list[str]) -> bool:
     """One setting's evaluation run of ``part`` (``traffic``: the sweep's flows, seeds and duration, in
-    ``out_dir/<name>``; ``scenarios``: ``suite=scenarios``, in ``out_dir/scenarios/<name>``); True when it
-    wrote its results."""
+    ``out_dir/<name>``; ``scenarios``: ``suite=scenarios`` on the sweep's ``scenario_seeds``, in
+    ``out_dir/scenarios/<name>``); True when it wrote its results."""
     out = run_dir(conf, name, part)
     episodes = (
         [
@@ -55,7 +55,7 @@ def run_setting(conf, name: str, part: str, extra: list[str]) -> bool:
             f"duration={conf.duration}",
         ]
         if part == "traffic"
-        else ["suite=scenarios"]
+        else ["suite=scenarios", f"seeds=[{','.join(str(s) for s in conf.scenario_seeds)}]"]
     )
     cmd = [
         sys.executable,
