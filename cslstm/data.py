@@ -595,6 +595,16 @@ class CSLSTMDataModule(L.LightningDataModule):
             "output_scale": list(norm["output_scale_residual" if residual_cv else "output_scale"]),
         }
 
+    def class_counts(self) -> dict[str, list[int]]:
+        """The training split's samples per maneuver class: ``{"lat": [keep, left, right], "lon": [normal,
+        braking]}`` (what ``*_class_weights: balanced`` of the LightningModule weighs by)."""
+        self.prepare("train")
+        ix = self.splits["train"].index
+        return {
+            "lat": np.bincount(ix.lat, minlength=3).tolist(),
+            "lon": np.bincount(ix.lon, minlength=2).tolist(),
+        }
+
     def setup(self, stage: str | None = None) -> None:
         self.prepare(
             *(

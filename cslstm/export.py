@@ -149,6 +149,7 @@ def build_sidecar(
             "pretrain_epochs": int(m.pretrain_epochs),
             "mean_loss": str(m.mean_loss),
             "beta_nll": float(m.beta_nll),
+            **{k: _plain(m.get(k)) for k in ("lat_class_weights", "lon_class_weights")},
             "lr": lr,
             "lr_final": lr if m.lr_final is None else float(m.lr_final),
             "batch_size": int(d.batch_size),
@@ -160,6 +161,13 @@ def build_sidecar(
         "test_metrics": test_metrics,
         "torch_version": torch.__version__,
     }
+
+
+def _plain(value):
+    """A config value as a plain JSON value (a list node as a list of floats)."""
+    if OmegaConf.is_config(value):
+        value = OmegaConf.to_container(value)
+    return [float(v) for v in value] if isinstance(value, list) else value
 
 
 def sidecar_path(path: str | os.PathLike) -> Path:

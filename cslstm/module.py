@@ -5,7 +5,9 @@ from conf/ through ``hydra.utils.instantiate`` in cslstm/train.py.
 
 - epochs ``< pretrain_epochs``: masked MSE of the teacher-forced (true maneuver) mean trajectory;
 - after: masked bivariate-Gaussian NLL of the true maneuver's decoder output (``beta_nll > 0``: beta-NLL,
-  see :func:`cslstm.model.masked_nll`) + lateral and longitudinal maneuver cross-entropy;
+  see :func:`cslstm.model.masked_nll`) + lateral and longitudinal maneuver cross-entropy, each optionally
+  class-weighted (``lat_class_weights`` / ``lon_class_weights``, :func:`class_weights`: lane changes are
+  1-2 % of the samples);
 - the optimizer (``optimizer``: a partial, Adam in conf/module/cslstm.yaml, called with the parameters),
   optionally cosine-decayed per epoch to ``lr_final``;
 - validation (all six modes, :mod:`cslstm.metrics`): RMSE at 1..5 s of the most likely maneuver's mean,
@@ -29,6 +31,10 @@ from torch.nn import functional as F
 from cslstm import metrics
 from cslstm.model import CSLSTM, masked_mse, masked_nll
 
+BALANCED = "balanced"
+"""``*_class_weights`` value: each class weighted by ``n / (k n_c)`` over the training split (scikit-learn's
+``class_weight="balanced"``), so every class carries the same total weight in the cross-entropy."""
+
 PRETRAIN_PENALTY = 1.0e6
 """Added to ``val/score`` (m) during pre-training, so the best checkpoint comes from the NLL phase."""
 
@@ -37,15 +43,50 @@ class NonFiniteLossError(RuntimeError):
     """Training produced a NaN/inf loss or gradient."""
 
 
+def class_weights(spec, counts, head: str) -> torch.Tensor | None:
+    """The cross-entropy class weights of one maneuver head (``head``: its name, for the error): ``spec``
+    None (plain cross-entropy, the reference), :data:`BALANCED` (from ``counts``, the training split's
+    samples per class) or one positive weight per class; ``counts`` has one entry per class."""
+    k = len(counts)
+    if spec is None:
+        return None
+    if isinstance(spec, str):
+        if spec != BALANCED:
+            raise ValueError(
+                f"{head}_class_weights '{spec}' unknown: use null, {BALANCED} or a list of {k} weights"
+            )
+        n = torch.as_tensor(counts, dtype=torch.float64)
+        if (n <= 0).any():
+            raise ValueError(
+                f"{head}_class_weights={BALANCED} needs every class in the training split, counts {list(counts)}: "
+                f"give a list of {k} weights instead"
+            )
+        return (n.sum() / (k * n)).float()
+    w = torch.as_tensor([float(v) for v in spec], dtype=torch.float32)
+    if w.numel() != k or not bool(torch.isfinite(w).all()) or bool((w <= 0).any()):
+        raise ValueError(
+            f"{head}_class_weights {list(spec)}: give {k} finite weights > 0 (or null, {BALANCED})"
+        )
+    return w
+
+
 def training_loss(
-    net: CSLSTM, b: dict, pretraining: bool, mean_loss: str = "nll", beta_nll: float = 0.0
+    net: CSLSTM,
+    b: dict,
+    pretraining: bool,
+    mean_loss: str = "nll",
+    beta_nll: float = 0.0,
+    lat_weight: torch.Tensor | None = None,
+    lon_weight: torch.Tensor | None = None,
 ) -> dict:
     """The training objective of one batch (teacher forcing of the true maneuver): ``{"loss": ..., parts}``.
 
     Pre-training: the masked MSE of the means. After: the fit of the Gaussians plus the lateral and
     longitudinal maneuver cross-entropy, the fit being the masked NLL (``mean_loss="nll"``, the reference;
     ``beta_nll > 0``: beta-NLL) or, with ``mean_loss="mse"``, the MSE of the means plus the NLL of
-    (sigma, rho) around the means held fixed (so the rare large errors keep their weight in the means)."""
+    (sigma, rho) around the means held fixed (so the rare large errors keep their weight in the means).
+    ``lat_weight`` / ``lon_weight``: class weights of the two cross-entropies (:func:`class_weights`; the
+    weighted mean over the batch, torch's ``cross_entropy(weight=...)``), None: unweighted."""
     lat_enc = F.one_hot(b["lat"], net.num_lat_classes).float()
     lon_enc = F.one_hot(b["lon"], net.num_lon_classes).float()
     pred, lat_logit, lon_logit = net.teacher_forced(
@@ -68,7 +109,11 @@ def training_loss(
         fit = masked_nll(pred, fut, mask, beta_nll)
     else:
         fit = nll
-    parts["ce"] = F.cross_entropy(lat_logit, b["lat"]) + F.cross_entropy(lon_logit, b["lon"])
+    lat_w = None if lat_weight is None else lat_weight.to(lat_logit)
+    lon_w = None if lon_weight is None else lon_weight.to(lon_logit)
+    parts["ce"] = F.cross_entropy(lat_logit, b["lat"], weight=lat_w) + F.cross_entropy(
+        lon_logit, b["lon"], weight=lon_w
+    )
     parts["loss"] = fit + parts["ce"]
     return parts
 
@@ -78,7 +123,10 @@ class CSLSTMModule(L.LightningModule):
     ``lr_final``: the learning rate the cosine schedule reaches after ``max_epochs`` (None, or not below the
     optimizer's lr: constant); ``pretrain_epochs``: epochs of MSE before the NLL phase; ``mean_loss`` /
     ``beta_nll``: see :func:`training_loss`; ``horizons_s``, ``frame_rate_hz``: the validation RMSE's
-    horizons; ``length_to_m``: metres per dataset length unit (metrics in m)."""
+    horizons; ``length_to_m``: metres per dataset length unit (metrics in m); ``lat_class_weights`` /
+    ``lon_class_weights``: the maneuver cross-entropies' class weights (:func:`class_weights`), resolved
+    with ``class_counts`` (``{"lat": [keep, left, right], "lon": [normal, braking]}``, the training
+    split's; needed for :data:`BALANCED`)."""
 
     def __init__(
         self,
@@ -92,6 +140,9 @@ class CSLSTMModule(L.LightningModule):
         length_to_m: float = 1.0,
         beta_nll: float = 0.0,
         mean_loss: str = "nll",
+        lat_class_weights: str | list | None = None,
+        lon_class_weights: str | list | None = None,
+        class_counts: dict | None = None,
     ) -> None:
         super().__init__()
         # the net's weights are in the state dict; the optimizer partial is no plain value a checkpoint
@@ -108,6 +159,14 @@ class CSLSTMModule(L.LightningModule):
         if mean_loss not in ("nll", "mse"):
             raise ValueError(f"mean_loss '{mean_loss}' unknown: use nll (the reference) or mse")
         self.mean_loss = mean_loss
+        counts = class_counts or {
+            "lat": [1] * self.net.num_lat_classes,
+            "lon": [1] * self.net.num_lon_classes,
+        }
+        if class_counts is None and BALANCED in (lat_class_weights, lon_class_weights):
+            raise ValueError(f"class weights '{BALANCED}' need the training split's class_counts")
+        self.lat_weight = class_weights(lat_class_weights, counts["lat"], "lat")
+        self.lon_weight = class_weights(lon_class_weights, counts["lon"], "lon")
         self._val = None
         self._bad = None
 
@@ -115,7 +174,15 @@ class CSLSTMModule(L.LightningModule):
         return self.current_epoch < self.pretrain_epochs
 
     def training_step(self, batch, batch_idx):
-        parts = training_loss(self.net, batch, self.in_pretraining(), self.mean_loss, self.beta_nll)
+        parts = training_loss(
+            self.net,
+            batch,
+            self.in_pretraining(),
+            self.mean_loss,
+            self.beta_nll,
+            self.lat_weight,
+            self.lon_weight,
+        )
         n = batch["hist"].shape[1]
         ddp = self.trainer.world_size > 1
         for name, value in parts.items():

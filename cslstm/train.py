@@ -261,7 +261,7 @@ def run(cfg: DictConfig, extra_callbacks: tuple = ()) -> dict | None:
     ckpt_path = resolve_ckpt_path(cfg)
     inputs = dm.model_inputs(residual_cv=bool(cfg.model.get("residual_cv", True)))
     net = instantiate(cfg.model, **inputs, _convert_="all")
-    module = instantiate(cfg.module, net=net, length_to_m=dm.length_to_m)
+    module = instantiate(cfg.module, net=net, length_to_m=dm.length_to_m, class_counts=dm.class_counts())
     if ckpt_path is not None:
         check_resume(ckpt_path, module)
     elif bool(cfg.ckpt_overwrite) and rank_zero_only.rank == 0:

@@ -739,3 +739,62 @@ def ex_model(path: Path):
     from cslstm.export import load
 
     return load(path)[0]
+
+
+def test_maneuver_class_weights_weigh_the_cross_entropy_as_stated(synth):
+    from cslstm.module import class_weights, training_loss
+
+    ds = TrajectoryBatches(load_split(synth, "train"), Windows(30, 50, 2), 49)
+    torch.manual_seed(0)
+    net = CSLSTM(cells=49, hist_len=16, fut_len=25, d_s=2, encoder_size=16, decoder_size=16)
+    b = ds[np.arange(64)]
+    b["lat"][:4] = torch.tensor([1, 1, 2, 2])  # every lateral class present in the batch
+    # balanced: n / (k n_c), each class the same total weight
+    w = class_weights("balanced", [90, 8, 2], "lat")
+    torch.testing.assert_close(w, torch.tensor([100 / 270, 100 / 24, 100 / 6]))
+    assert class_weights(None, [90, 8, 2], "lat") is None
+    torch.testing.assert_close(class_weights([1, 2, 3], [90, 8, 2], "lat"), torch.tensor([1.0, 2.0, 3.0]))
+    # the loss's cross-entropy is the weighted mean sum_i w_yi CE_i / sum_i w_yi of each head
+    lat_w, lon_w = torch.tensor([1.0, 10.0, 20.0]), torch.tensor([1.0, 5.0])
+    torch.manual_seed(1)
+    plain = training_loss(net, b, pretraining=False, mean_loss="mse")
+    torch.manual_seed(1)
+    weighted = training_loss(net, b, False, "mse", lat_weight=lat_w, lon_weight=lon_w)
+    _, lat_logit, lon_logit = net.teacher_forced(
+        b["hist"],
+        b["nbrs"],
+        b["nbr_batch"],
+        b["nbr_cell"],
+        F.one_hot(b["lat"], 3).float(),
+        F.one_hot(b["lon"], 2).float(),
+    )
+
+    def weighted_mean(logit, y, wc):
+        ce = F.cross_entropy(logit, y, reduction="none")
+        return (wc[y] * ce).sum() / wc[y].sum()
+
+    expected = weighted_mean(lat_logit, b["lat"], lat_w) + weighted_mean(lon_logit, b["lon"], lon_w)
+    torch.testing.assert_close(weighted["ce"], expected)
+    assert not torch.isclose(weighted["ce"], plain["ce"])
+    torch.testing.assert_close(weighted["mse"], plain["mse"])  # the trajectory fit is untouched
+    torch.testing.assert_close(weighted["loss"] - weighted["ce"], plain["loss"] - plain["ce"])
+    for bad, match in (("often", "unknown"), ([1, 2], "give 3 finite weights"), ([1, 0, 1], "> 0")):
+        with pytest.raises(ValueError, match=match):
+            class_weights(bad, [90, 8, 2], "lat")
+    with pytest.raises(ValueError, match="every class"):
+        class_weights("balanced", [90, 0, 2], "lat")
+
+
+def test_balanced_class_weights_come_from_the_training_split_and_reach_the_sidecar(tmp_path, synth):
+    side = run(
+        tiny_cfg(
+            tmp_path,
+            synth,
+            "trainer.max_epochs=2",
+            "module.pretrain_epochs=1",
+            "module.lat_class_weights=balanced",
+            "module.lon_class_weights=[1,4]",
+        )
+    )
+    assert side["training"]["lat_class_weights"] == "balanced"
+    assert side["training"]["lon_class_weights"] == [1.0, 4.0]

@@ -11,6 +11,10 @@ lr_final: 0.0001          # cosine decay from optimizer.lr to lr_final over max_
 max_epochs: ${trainer.max_epochs}
 pretrain_epochs: 3        # epochs of MSE before NLL + maneuver cross-entropy (reference: 5 on NGSIM's ~6M rows; our ~110k rows take more epochs per phase, see trainer.max_epochs)
 mean_loss: mse            # after pre-training, the means are fitted by: mse (project default: squared error; sigma and rho by the NLL around the held means) | nll (the reference: the Gaussian NLL, which down-weights the rare hard-braking samples that dominate the RMSE)
+# class weights of the maneuver heads' cross-entropy (project's choice; null: the reference's plain CE).
+# null | balanced (n / (k n_c) over the training split: lane changes are 1-2 % of the samples) | one weight per class
+lat_class_weights: null   # [w_keep, w_left, w_right]
+lon_class_weights: null   # [w_normal, w_braking]
 beta_nll: 0.0             # 0: the reference's NLL | > 0: beta-NLL (Seitzer et al. 2022; cslstm/model.py masked_nll)
 horizons_s: ${horizons_s}             # validation RMSE horizons, s
 frame_rate_hz: ${data.frame_rate_hz}
