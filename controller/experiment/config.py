@@ -229,13 +229,18 @@ def check_policy_settings(cfg: DictConfig, known_policies: list[str]) -> None:
 
 def check_predictors(cfg: DictConfig) -> None:
     """Every MPC policy's predictor builds (the CS-LSTM's checkpoint loaded and checked) and, with a
-    margin, has its validation RMSE stored."""
+    margin, has its validation RMSE (or, with ``margin=risk``, its equal-risk margins at ``prediction.risk``)
+    stored."""
     for p in mpc_policies(cfg):
         predictor = make_predictor(cfg, p)
-        margin = policy_config(cfg, p).prediction.margin
+        prediction = policy_config(cfg, p).prediction
+        margin = prediction.margin
         if margin != "none":
             try:
-                predictor.calibrated()
+                if margin == "risk":
+                    predictor.risk_margins(float(prediction.risk))
+                else:
+                    predictor.calibrated()
             except ValueError as exc:
                 raise EvaluationError(f"prediction.margin={margin}: {exc}") from None
 
