@@ -91,10 +91,28 @@ def test_bench_record(monkeypatch, capsys):
 def test_bench_scaling(tmp_path, monkeypatch, capsys):
     args = ["--densities", "800", "--record-duration", "5", "--record-repeats", "1", "--targets", "1,5"]
     args += ["--steps", "3", "--n-jobs", "1", "--eval-flows", "light", "--eval-seeds", "1001"]
-    args += ["--eval-duration", "2", "--out", str(tmp_path / "scaling.png")]
+    args += ["--eval-duration", "2", "--eval-repeats", "1", "--out", str(tmp_path / "scaling.png")]
     out = run_bench("bench_scaling.py", args, monkeypatch, capsys)
     assert set(out) >= {"config", "record", "control", "evaluation", "figure"}
     assert (tmp_path / "scaling.png").stat().st_size > 0
-    assert [r["n_jobs"] for r in out["evaluation"]] == [1] and positive(
-        out["evaluation"][0]["episodes_per_min"]
-    )
+    (run,) = out["evaluation"]
+    assert run["n_jobs"] == 1 and positive(run["episodes_per_min"], run["cpu_s_per_episode"], run["peak_rss_mb"])
+    assert out["episodes_per_min_n_jobs_1"] == run["episodes_per_min"] and "speedup_n_jobs_2" not in out
+    assert out["worker_peak_rss_mb"] == run["peak_rss_mb"] > 100  # a Python process with torch and SUMO
+
+
+def test_bench_scaling_runs_alternate_and_pool_per_n_jobs():
+    bench = runpy.run_path(str(BENCH / "bench_scaling.py"))
+    assert bench["eval_order"]([1, 2], 3) == [1, 2, 2, 1, 1, 2]
+    rows = [
+        {"n_jobs": 1, "episodes": 4, "wall_s": 60.0, "peak_rss_mb": 500.0},
+        {"n_jobs": 2, "episodes": 4, "wall_s": 40.0, "peak_rss_mb": 520.0},
+        {"n_jobs": 2, "episodes": 4, "wall_s": 20.0, "peak_rss_mb": 510.0},
+        {"n_jobs": 1, "episodes": 4, "wall_s": 60.0, "peak_rss_mb": 505.0},
+    ]
+    assert bench["evaluation_summary"](rows) == {
+        "episodes_per_min_n_jobs_1": 4.0,
+        "episodes_per_min_n_jobs_2": 8.0,
+        "speedup_n_jobs_2": 2.0,
+        "worker_peak_rss_mb": 520.0,
+    }

@@ -321,21 +321,33 @@ def _solver_options(p: ControlParams, equality: list[bool], solver: str, max_ite
     return opts
 
 
-class LaneChangeController:
-    """Lane-change NMPC (paper, Lane-change Control). Build once, then call :meth:`solve` each step."""
+@dataclass(frozen=True)
+class NLPSolvers:
+    """The NMPC's NLP as CasADi solvers: what building a :class:`LaneChangeController` costs (the NLP, its
+    C code generated and hashed for the compile cache, the library loaded: about 1.5 s of CPU)."""
 
-    def __init__(self, params: ControlParams, vehicle: VehicleParams, road: Road) -> None:
-        self.params = params
-        self.vehicle = vehicle
-        self.road = road
-        self.n_fallbacks = 0
-        self.n_solves = 0
-        nlp, self._bounds = _build_nlp(vehicle, params, road.y_min, road.y_max)
-        self._equality = [
-            bool(lo == hi) for lo, hi in zip(self._bounds["lbg"], self._bounds["ubg"], strict=True)
-        ]
-        opts = _solver_options(params, self._equality, params.solver, params.max_iter)
-        name = f"lanechange_nmpc_{params.solver}"
+    nlp: dict  # the NLP's CasADi expressions (x, p, f, g; the real-time iteration builds on them)
+    bounds: dict  # lbx, ubx, lbg, ubg of the NLP (read only; the solve copies what it changes)
+    equality: list[bool]  # which constraint rows are equalities (fatrop's structure)
+    solver: ca.Function  # the converged solve (params.solver, on the compiled library where there is one)
+    compiled: bool  # whether ``solver`` runs the compiled library
+    retry: ca.Function | None  # params.retry_solver on the same NLP, uncompiled (None: no retry)
+
+
+_SOLVERS: dict[str, NLPSolvers] = {}
+"""The solvers this process built, by the problem they solve (:func:`nlp_solvers`): a process that drives
+many episodes (an evaluation worker) builds each NMPC once, not once per episode and policy."""
+
+
+def nlp_solvers(params: ControlParams, vehicle: VehicleParams, y_min: float, y_max: float) -> NLPSolvers:
+    """The solvers of the NLP that ``params``, ``vehicle`` and the road's lateral bounds define, built on
+    the first call in this process and shared by every controller of the same problem afterwards (a
+    CasADi function keeps no state between calls that a later call depends on)."""
+    key = repr((params, vehicle, float(y_min), float(y_max)))
+    if key not in _SOLVERS:
+        nlp, bounds = _build_nlp(vehicle, params, y_min, y_max)
+        equality = [bool(lo == hi) for lo, hi in zip(bounds["lbg"], bounds["ubg"], strict=True)]
+        opts = _solver_options(params, equality, params.solver, params.max_iter)
         so = (
             compiled_nlp(
                 "lanechange_nmpc",
@@ -349,23 +361,41 @@ class LaneChangeController:
             if params.codegen
             else None
         )
-        self.compiled = so is not None
-        self.solver = ca.nlpsol(name, params.solver, so if so else nlp, opts)
-        self.solver_name = params.solver + ("+codegen" if self.compiled else "")
-        self.retry = None
+        retry = None
         if params.retry_solver is not None and params.retry_solver != params.solver:
-            self.retry = ca.nlpsol(
+            retry = ca.nlpsol(
                 f"lanechange_nmpc_retry_{params.retry_solver}",
                 params.retry_solver,
                 nlp,
-                _solver_options(params, self._equality, params.retry_solver, params.retry_max_iter),
+                _solver_options(params, equality, params.retry_solver, params.retry_max_iter),
             )
+        solver = ca.nlpsol(f"lanechange_nmpc_{params.solver}", params.solver, so if so else nlp, opts)
+        _SOLVERS[key] = NLPSolvers(nlp, bounds, equality, solver, so is not None, retry)
+    return _SOLVERS[key]
+
+
+class LaneChangeController:
+    """Lane-change NMPC (paper, Lane-change Control). Build once, then call :meth:`solve` each step; the
+    NLP's solvers are built once per process for each problem (:func:`nlp_solvers`)."""
+
+    def __init__(self, params: ControlParams, vehicle: VehicleParams, road: Road) -> None:
+        self.params = params
+        self.vehicle = vehicle
+        self.road = road
+        self.n_fallbacks = 0
+        self.n_solves = 0
+        built = nlp_solvers(params, vehicle, road.y_min, road.y_max)
+        self._bounds, self._equality = built.bounds, built.equality
+        self.compiled = built.compiled
+        self.solver = built.solver
+        self.solver_name = params.solver + ("+codegen" if self.compiled else "")
+        self.retry = built.retry
         self.n_retries = 0
         self.rti: RealTimeIteration | None = None
         if params.scheme == "rti":
             self.rti = RealTimeIteration(
                 "lanechange_rti",
-                nlp,
+                built.nlp,
                 OCPStructure(N=params.T, nx=NX, nu=NW, ng=NG - NX),
                 params.rti_qp_solver,
                 params.rti_qp_options,

@@ -1,7 +1,7 @@
 """Benchmark: how the cost grows with traffic, with the number of predicted targets and with parallel jobs.
 
     python tests/bench/bench_scaling.py [--densities 800,1600,2400,3200] [--record-duration 200]
-        [--targets 1,5,10,20] [--steps 100] [--n-jobs 1,2] [--eval-duration 20]
+        [--targets 1,5,10,20] [--steps 100] [--n-jobs 1,2] [--eval-duration 20] [--eval-repeats 2]
         [--skip record,control,evaluation] [--out tests/bench/figures/scaling.png]
 
 Three parts, each timed in one run (ratios in one run are what counts on a shared machine):
@@ -19,15 +19,19 @@ Three parts, each timed in one run (ratios in one run are what counts on a share
   more vehicles, e.g. for the predicted lanes, costs). Perception is SUMO's context subscription and
   does not depend on the targets: it is not in the step timed here. Also ``predict`` alone;
 - ``evaluation``: ``controller/evaluate.py`` on short episodes (``--eval-flows`` x ``--eval-seeds``,
-  ``--eval-duration`` seconds of ego driving, every policy) with ``hydra.launcher.n_jobs`` 1 and 2: wall
-  time of the whole run (Hydra, SUMO, report) and episodes per minute.
+  ``--eval-duration`` seconds of ego driving, every policy) with ``hydra.launcher.n_jobs`` 1 and 2, each
+  ``--eval-repeats`` times in the order 1, 2, 2, 1, ...: wall time of the whole run (Hydra, SUMO, report),
+  episodes per minute, the CPU seconds of the run's processes per episode (``/proc``, polled), the largest
+  peak RSS of any of them, and the load average before and after each run.
 
-Prints one JSON object as its last line and writes a PNG of the three (``--out``).
+Prints one JSON object as its last line (with ``episodes_per_min_n_jobs_1``, ``episodes_per_min_n_jobs_2``,
+``speedup_n_jobs_2`` and ``worker_peak_rss_mb`` at its top level) and writes a PNG of the three (``--out``).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import os
@@ -35,6 +39,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -270,11 +275,62 @@ def bench_control(targets: list[int], steps: int, seed: int) -> dict:
 
 
 # ----------------------------------------------------------------------------------- evaluation
-def bench_evaluation(n_jobs: list[int], flows: list[str], seeds: list[int], duration: float) -> list[dict]:
+class ProcessTree:
+    """Polls ``/proc`` for a process and its descendants while it runs: the largest peak RSS (``VmHWM``)
+    of any of them and each one's last CPU time, every ``POLL_S``."""
+
+    POLL_S = 0.2
+    """Seconds between polls (a process that ends between two loses at most this much of its CPU)."""
+
+    def __init__(self, pid: int) -> None:
+        self.pid, self.peak_rss_kb, self.cpu_s = pid, 0, {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._poll, daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join()
+
+    def _descendants(self) -> list[int]:
+        found, todo = [], [self.pid]
+        while todo:
+            pid = todo.pop()
+            found.append(pid)
+            with contextlib.suppress(OSError):
+                for task in os.listdir(f"/proc/{pid}/task"):
+                    todo += [int(c) for c in Path(f"/proc/{pid}/task/{task}/children").read_text().split()]
+        return found
+
+    def _poll(self) -> None:
+        tick = os.sysconf("SC_CLK_TCK")
+        while not self._stop.is_set():
+            for pid in self._descendants():
+                with contextlib.suppress(OSError, ValueError, IndexError):
+                    stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+                    self.cpu_s[pid] = (int(stat[11]) + int(stat[12])) / tick  # utime + stime
+                    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+                        if line.startswith("VmHWM:"):
+                            self.peak_rss_kb = max(self.peak_rss_kb, int(line.split()[1]))
+            self._stop.wait(self.POLL_S)
+
+
+def eval_order(n_jobs: list[int], repeats: int) -> list[int]:
+    """The runs' order: ``n_jobs`` forwards, then backwards, and so on (1, 2, 2, 1, ...), so that a load
+    that rises or falls during the benchmark hits every setting alike."""
+    return [j for r in range(repeats) for j in (n_jobs if r % 2 == 0 else n_jobs[::-1])]
+
+
+def bench_evaluation(
+    n_jobs: list[int], flows: list[str], seeds: list[int], duration: float, repeats: int
+) -> list[dict]:
+    """``controller/evaluate.py`` once per entry of :func:`eval_order`: wall time, episodes per minute,
+    the CPU seconds of its processes (leader, workers, SUMO's tools) per episode, the largest peak RSS of
+    any of them, and the 1-min load average before and after."""
     out = []
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     episodes = len(flows) * len(seeds)
-    for jobs in n_jobs:
+    for jobs in eval_order(n_jobs, repeats):
         with tempfile.TemporaryDirectory(prefix="bench-scaling-eval-") as tmp:
             cmd = [
                 sys.executable,
@@ -283,14 +339,21 @@ def bench_evaluation(n_jobs: list[int], flows: list[str], seeds: list[int], dura
                 f"seeds=[{','.join(map(str, seeds))}]",
                 f"duration={duration}",
                 f"out_dir={tmp}/run",
+                "figures_dir=null",
                 "progress=false",
                 f"hydra.launcher.n_jobs={jobs}",
             ]
+            load = os.getloadavg()[0]
             t0 = time.perf_counter()
-            res = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
+            proc = subprocess.Popen(
+                cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+            )
+            tree = ProcessTree(proc.pid)
+            _, stderr = proc.communicate()
             wall = time.perf_counter() - t0
-            if res.returncode != 0:
-                tail = (res.stderr or res.stdout).strip().splitlines()[-1:]
+            tree.stop()
+            if proc.returncode != 0:
+                tail = stderr.strip().splitlines()[-1:]
                 raise RuntimeError(f"controller/evaluate.py with n_jobs={jobs} failed: {tail}")
         out.append(
             {
@@ -298,9 +361,31 @@ def bench_evaluation(n_jobs: list[int], flows: list[str], seeds: list[int], dura
                 "episodes": episodes,
                 "wall_s": round(wall, 2),
                 "episodes_per_min": round(episodes / wall * 60.0, 2),
+                "cpu_s_per_episode": round(sum(tree.cpu_s.values()) / episodes, 2),
+                "processes": len(tree.cpu_s),
+                "peak_rss_mb": round(tree.peak_rss_kb / 1024, 1),
+                "load_average_1min_before": round(load, 2),
+                "load_average_1min_after": round(os.getloadavg()[0], 2),
             }
         )
         print(f"evaluation n_jobs={jobs}: {out[-1]}", file=sys.stderr)
+    return out
+
+
+def evaluation_summary(rows: list[dict]) -> dict:
+    """Top-level keys of the JSON: ``episodes_per_min_n_jobs_<n>`` (over the runs of each ``n_jobs``: total
+    episodes over total wall time), their ratio to ``n_jobs=1``, and the largest peak RSS of any process."""
+    out: dict = {}
+    for jobs in sorted({r["n_jobs"] for r in rows}):
+        runs = [r for r in rows if r["n_jobs"] == jobs]
+        out[f"episodes_per_min_n_jobs_{jobs}"] = round(
+            sum(r["episodes"] for r in runs) / sum(r["wall_s"] for r in runs) * 60.0, 2
+        )
+    base = out.get("episodes_per_min_n_jobs_1")
+    for jobs in sorted({r["n_jobs"] for r in rows} - {1}):
+        if base:
+            out[f"speedup_n_jobs_{jobs}"] = round(out[f"episodes_per_min_n_jobs_{jobs}"] / base, 3)
+    out["worker_peak_rss_mb"] = max(r["peak_rss_mb"] for r in rows)
     return out
 
 
@@ -329,8 +414,8 @@ def plot(result: dict, path: Path) -> None:
                 ax.plot(x, [r["predict_ms_median"] for r in rows], "x--", color=color, label=f"{policy}: predict")
             ax.set(xlabel="predicted targets per step", ylabel="median (ms)", title="controller step")
         else:
-            rows = result["evaluation"]
-            ax.bar([str(r["n_jobs"]) for r in rows], [r["episodes_per_min"] for r in rows])
+            jobs = sorted({r["n_jobs"] for r in result["evaluation"]})
+            ax.bar([str(j) for j in jobs], [result[f"episodes_per_min_n_jobs_{j}"] for j in jobs])
             ax.set(xlabel="hydra.launcher.n_jobs", ylabel="episodes per minute",
                    title=f"evaluation ({result['config']['eval_duration_s']:.0f} s episodes)")
         if part != "evaluation":
@@ -353,6 +438,7 @@ def main() -> None:
     ap.add_argument("--eval-flows", default="light,dense")
     ap.add_argument("--eval-seeds", type=_ints, default=[1001, 1002])
     ap.add_argument("--eval-duration", type=float, default=20.0, help="s of ego driving per episode")
+    ap.add_argument("--eval-repeats", type=int, default=2, help="runs of each n_jobs, in 1,2,2,1 order")
     ap.add_argument("--skip", default="", help="parts to leave out: record,control,evaluation")
     ap.add_argument("--seed", type=int, default=0, help="of the synthetic scenes")
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help="the PNG")
@@ -368,6 +454,7 @@ def main() -> None:
             "control_steps": args.steps,
             "eval_duration_s": args.eval_duration,
             "eval_episodes": f"{args.eval_flows} x {args.eval_seeds}",
+            "eval_repeats": args.eval_repeats,
             "cpus": os.cpu_count(),
             "load_average_1min_start": round(os.getloadavg()[0], 2),
         }
@@ -378,8 +465,9 @@ def main() -> None:
         result["control"] = bench_control(args.targets, args.steps, args.seed)
     if "evaluation" not in skip:
         result["evaluation"] = bench_evaluation(
-            args.n_jobs, args.eval_flows.split(","), args.eval_seeds, args.eval_duration
+            args.n_jobs, args.eval_flows.split(","), args.eval_seeds, args.eval_duration, args.eval_repeats
         )
+        result.update(evaluation_summary(result["evaluation"]))
     result["config"]["load_average_1min_end"] = round(os.getloadavg()[0], 2)  # the machine's other work
     plot(result, args.out)
     result["figure"] = str(args.out.relative_to(ROOT) if args.out.is_relative_to(ROOT) else args.out)
