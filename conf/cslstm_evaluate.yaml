@@ -5,6 +5,7 @@
 defaults:
   - data: sumo
   - predictor@frozen_time: frozen_time   # the baseline: the closed loop's frozen-time predictor, same function
+  - anticipation: default               # the footprint trigger's horizon and look-back, the closed loop's too
   - _self_
   - hydra: default
 
@@ -21,9 +22,7 @@ unannounced:         # cslstm.metrics.unannounced_braking: braking that nothing 
 frozen_time:         # offline, the baseline predicts the dataset's future at its frame rate
   horizon: ${data.t_f}
   frame_rate_hz: ${data.frame_rate_hz}
-anticipation:        # cslstm.metrics.anticipation_report: how early each trigger announces the lane changes
-  footprint_s: 3.0   # s: a predicted path whose center enters the target lane within this horizon triggers
-  lookback_s: 5.0    # s before the crossing a lane change's samples are taken from
+anticipation:        # cslstm.metrics.anticipation_report: how early each trigger announces the lane changes (and conf/anticipation)
   onset_m: 0.05      # m: the lateral motion starts where the center is this far off the old lane's center
   max_keep: 20000    # lane-keeping samples (seeded draw) that give the false-alarm rates
   seed: 0

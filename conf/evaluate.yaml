@@ -22,6 +22,7 @@ defaults:
   - grid@dataset.grid: sumo         # dataset_out: the recorder's grid, labels and samples
   - labels@dataset.labels: default
   - samples@dataset.samples: default
+  - anticipation: default       # conf/anticipation: how early each policy's prediction announced the perceived lane changes (results: anticipation_*)
   - scenario: none              # conf/scenario: none (no scripted event), cut_in, leader_brake, slow_truck; docs/scenarios.md
   - suite: default               # conf/suite: default, full, scenarios (every scenario, `scenarios` below), large, loop_data
   - _self_

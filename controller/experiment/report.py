@@ -50,6 +50,8 @@ SUMMARY_KEYS = (
     "envelope_exceedance_3s",
     "envelope_exceedance_4s",
     "envelope_exceedance_5s",
+    "anticipation_s_median",
+    "anticipation_false_alarm_rate",
     "prediction_fallbacks",
     "step_ms_median",
     "step_ms_p99",
@@ -173,6 +175,7 @@ def summarize_policy(episodes: list[dict], traces: pd.DataFrame, policy: str) ->
         ok = n > 0
         out[key] = float(np.sqrt(np.sum(r[ok] ** 2 * n[ok]) / np.sum(n[ok]))) if ok.any() else math.nan
         out[n_key] = int(n.sum())
+    out |= _pool_anticipation(done)
     out |= _pool_safety(done, tr)
     out |= _pool_events(done)
     if len(tr):
@@ -185,6 +188,24 @@ def summarize_policy(episodes: list[dict], traces: pd.DataFrame, policy: str) ->
         out["step_ms_median"] = float(np.median([_float(d["step_ms_median"]) for d in done]))
         out["step_ms_p99"] = float(np.max([_float(d["step_ms_p99"]) for d in done]))
     return out
+
+
+def _pool_anticipation(done: list[dict]) -> dict:
+    """The lane-change anticipation over a policy's episodes (:mod:`controller.loop.anticipation`): the
+    median over every lane change of every episode, the false alarms over every lane-keeping sample (NaN
+    where none was predicted: the ``sumo`` policy, or episodes from before the metric)."""
+    antic = [float(a) for d in done for a in d.get("anticipation_s", [])]
+    n_keep = np.array([d.get("anticipation_samples_keep", 0) for d in done], dtype=float)
+    rate = np.array([_float(d.get("anticipation_false_alarm_rate", "nan")) for d in done])
+    ok = n_keep > 0
+    return {
+        "anticipation_s_median": float(np.median(antic)) if antic else math.nan,
+        "anticipation_false_alarm_rate": float(np.sum(rate[ok] * n_keep[ok]) / np.sum(n_keep[ok]))
+        if ok.any()
+        else math.nan,
+        "anticipation_samples_lane_changes": len(antic),
+        "anticipation_samples_keep": int(n_keep.sum()),
+    }
 
 
 def _pool_safety(done: list[dict], tr: pd.DataFrame) -> dict:
@@ -328,6 +349,8 @@ def comparison_table(summary: dict) -> str:
         ("baseline_prediction_rmse_1s_m", "FT 1 s m", "{:.2f}"),
         ("prediction_rmse_5s_m", "pred 5 s m", "{:.2f}"),
         ("baseline_prediction_rmse_5s_m", "FT 5 s m", "{:.2f}"),
+        ("anticipation_s_median", "LC anticipation s", "{:.1f}"),
+        ("anticipation_false_alarm_rate", "LC false alarms", "{:.3f}"),
         ("step_ms_median", "step ms", "{:.1f}"),
         ("step_ms_p99", "p99 ms", "{:.1f}"),
         ("realtime_factor", "RT x", "{:.1f}"),

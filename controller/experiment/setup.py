@@ -1,6 +1,6 @@
 """One episode's setup from the evaluation's config (conf/evaluate.yaml): road, SUMO options, random
-slow-downs, ego, loop settings, perception, the policy's driver and the scenario, as the evaluation's
-jobs and the tests build them alike."""
+slow-downs, ego, loop settings, perception, the lane-change anticipation's trigger, the policy's driver
+and the scenario, as the evaluation's jobs and the tests build them alike."""
 
 from __future__ import annotations
 
@@ -15,6 +15,7 @@ from controller.experiment.config import (
     warmup_time,
 )
 from controller.loop.episode import SUMO_POLICY, EpisodeSetup, EpisodeSpec
+from controller.loop.params import AnticipationParams
 from controller.loop.scenarios import NO_SCENARIO
 from datagen.perturbations import Perturbations
 from datagen.scenario import Flow
@@ -58,6 +59,7 @@ def episode_setup(
         ego=ego_params(cfg),
         loop=instantiate(cfg.loop),
         perception=instantiate(cfg.perception),
+        anticipation=AnticipationParams(**cfg.anticipation),
         make_driver=None if policy == SUMO_POLICY else make_driver_factory(cfg, policy, road, pins),
         reaction=instantiate(cfg.reaction) if spec.scenario is not None else None,
     )

@@ -18,12 +18,13 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from controller.loop.anticipation import LaneChangeAnticipation
 from controller.loop.driver import MPCDriver, StepInfo
 from controller.loop.ego import EgoParams
 from controller.loop.events import event_summary
 from controller.loop.gui import SumoGui
 from controller.loop.hooks import EpisodeHook, StepView
-from controller.loop.params import LoopParams, ReactionParams
+from controller.loop.params import AnticipationParams, LoopParams, ReactionParams
 from controller.loop.perception import Perception, PerceptionParams
 from controller.loop.risk import EnvelopeExceedance, PhantomBrakes
 from controller.loop.scenarios import EgoPose, EventScript, Scenario
@@ -63,6 +64,7 @@ class EpisodeSetup:
     ego: EgoParams
     loop: LoopParams
     perception: PerceptionParams
+    anticipation: AnticipationParams
     make_driver: Callable[[], MPCDriver] | None = None
     reaction: ReactionParams | None = None
 
@@ -206,7 +208,8 @@ def run_episode(
 ) -> tuple[dict, pd.DataFrame]:
     """Run one policy's episode to its end; returns (summary, per-step trace). The summary is the
     trace's figures, the in-loop prediction score, the phantom brakes and the envelopes' exceedance
-    (:mod:`controller.loop.risk`) and, with a scenario, its event figures
+    (:mod:`controller.loop.risk`), the lane-change anticipation of the policy's prediction
+    (:mod:`controller.loop.anticipation`) and, with a scenario, its event figures
     (:func:`controller.loop.events.event_summary`)."""
     dt, loop = setup.sumo.step_length, setup.loop
     trace = TraceRecorder(loop, dt, setup.road, setup.ego.length, setup.ego.width)
@@ -215,12 +218,19 @@ def run_episode(
         setup.road, dt, setup.ego.length, loop.min_gap, loop.phantom_brake_mps2, loop.phantom_horizon_s
     )
     exceedance = EnvelopeExceedance(setup.road, loop.score_horizons_frames, dt)
-    with Episode(setup, (trace, scoring, phantoms, exceedance, *hooks), gui) as episode:
+    anticipation = LaneChangeAnticipation(setup.road, dt, setup.anticipation)
+    with Episode(setup, (trace, scoring, phantoms, exceedance, anticipation, *hooks), gui) as episode:
         episode.reset()
         while not episode.done:
             episode.step()
     frame = trace.frame()
-    out = trace.summary() | scoring.summary() | phantoms.summary() | exceedance.summary()
+    out = (
+        trace.summary()
+        | scoring.summary()
+        | phantoms.summary()
+        | exceedance.summary()
+        | anticipation.summary()
+    )
     if episode.script is not None:
         out |= event_summary(frame, episode.script, setup.reaction)
     return out, frame

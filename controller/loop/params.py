@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 
@@ -34,4 +35,21 @@ class ReactionParams:
             raise ValueError(
                 f"reaction: need brake_mps2 < 0, before_s >= 0 and after_s > 0, got {self.brake_mps2}, "
                 f"{self.before_s}, {self.after_s}"
+            )
+
+
+@dataclass(frozen=True)
+class AnticipationParams:
+    """conf/anticipation/default.yaml: the footprint trigger of the lane-change anticipation
+    (:mod:`controller.loop.anticipation`; offline, :func:`cslstm.metrics.anticipation_report`)."""
+
+    footprint_s: float  # s: the part of a predicted path that may enter the target lane
+    lookback_s: float  # s before a lane line crossing in which its announcement is looked for
+    depth_m: float  # m past the lane line the path's center must get (0: reaches it)
+
+    def __post_init__(self) -> None:
+        if not self.footprint_s > 0 or not self.lookback_s > 0 or not math.isfinite(self.depth_m):
+            raise ValueError(
+                f"anticipation: need footprint_s > 0, lookback_s > 0 and a finite depth_m, got "
+                f"{self.footprint_s}, {self.lookback_s}, {self.depth_m}"
             )
