@@ -51,7 +51,7 @@ def lane_change_anticipation(
     lookback = int(round(params.lookback_s / dt))
     n_fp = int(round(params.footprint_s / dt))
     path = tracks.path[:, :n_fp]
-    ev_id, ev_t, ev_score, t_c, keep_score = [], [], [], [], []
+    events, keep_score = [], []
     order = np.lexsort((tracks.k, tracks.vid))
     vid, k = tracks.vid[order], tracks.k[order]
     new_run = np.r_[True, (vid[1:] != vid[:-1]) | (k[1:] != k[:-1] + 1)]  # one run: consecutive steps
@@ -60,48 +60,54 @@ def lane_change_anticipation(
         rows = order[lo:hi]
         kk, lane = tracks.k[rows], np.asarray(road.lane_of(tracks.lat[rows]), dtype=np.int64)
         cross = np.flatnonzero(np.abs(np.diff(lane)) == 1) + 1  # the first step in the new lane
-        after = 0
-        for c in cross:
-            before = np.arange(max(after, c - lookback), c)
-            after = c
-            if not len(before):
-                continue
-            line = 0.5 * float(road.lane_center(lane[c - 1]) + road.lane_center(lane[c]))
-            towards = float(np.sign(road.lane_center(lane[c]) - road.lane_center(lane[c - 1])))
-            depth = an.footprint_depth(
-                path[rows[before]], np.full(len(before), line), np.full(len(before), towards)
-            )
-            ev_id.append(np.full(len(before), len(t_c)))
-            ev_t.append(kk[before] * dt)
-            ev_score.append(np.where(np.isnan(depth), -np.inf, depth))  # not predicted: no announcement
-            t_c.append(kk[c] * dt)
-        far = np.ones(len(rows), bool)  # no crossing within lookback before or after
-        for c in cross:
-            far &= np.abs(kk - kk[c]) > lookback
-        seen_later = kk[-1] - kk >= n_fp
-        predicted = np.all(np.isfinite(path[rows]), axis=1)
-        keep = np.flatnonzero(far & seen_later & predicted)
-        if len(keep):
-            keep_score.append(_keep_depth(path[rows[keep]], lane[keep], road))
-    antic = (
-        an.anticipation_s(
-            np.concatenate(ev_id),
-            np.concatenate(ev_t),
-            np.concatenate(ev_score),
-            np.array(t_c),
-            params.depth_m,
-        )
-        if t_c
-        else np.zeros(0)
-    )
+        events += _lane_changes(kk, lane, path[rows], cross, road, dt, lookback)
+        keep = _lane_keeping(kk, cross, path[rows], lookback, n_fp)
+        keep_score.append(_keep_depth(path[rows[keep]], lane[keep], road))
+    if events:
+        e = np.concatenate([np.full(len(t), i) for i, (t, _, _) in enumerate(events)])
+        t = np.concatenate([t for t, _, _ in events])
+        score = np.concatenate([sc for _, sc, _ in events])
+        antic = an.anticipation_s(e, t, score, np.array([t_c for _, _, t_c in events]), params.depth_m)
+    else:
+        antic = np.zeros(0)
     keep_all = np.concatenate(keep_score) if keep_score else np.zeros(0)
     return {
         "anticipation_s_median": float(np.median(antic)) if len(antic) else math.nan,
         "anticipation_false_alarm_rate": an.false_alarm_rate(keep_all, params.depth_m),
         "anticipation_samples_lane_changes": len(antic),
         "anticipation_samples_keep": len(keep_all),
-        "anticipation_s": [float(a) for a in antic],
+        "anticipation_s": [round(float(a), 6) for a in antic],  # s, to the microsecond (t = k dt in floats)
     }
+
+
+def _lane_changes(
+    kk: np.ndarray, lane: np.ndarray, path: np.ndarray, cross: np.ndarray, road: Road, dt: float, lookback: int
+) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """One run of a vehicle's consecutive steps ``kk`` (its ``lane`` and predicted ``path`` at each): per
+    crossing ``c`` (the first step in the new lane) the times (s) of its steps within ``lookback`` before it
+    (after the run's previous crossing), their footprint depth past the crossed line (-inf: not predicted)
+    and ``t_c`` (s)."""
+    out, after = [], 0
+    for c in cross:
+        before = np.arange(max(after, c - lookback), c)
+        after = c
+        if not len(before):
+            continue
+        line = 0.5 * float(road.lane_center(lane[c - 1]) + road.lane_center(lane[c]))
+        towards = float(np.sign(road.lane_center(lane[c]) - road.lane_center(lane[c - 1])))
+        n = len(before)
+        depth = an.footprint_depth(path[before], np.full(n, line), np.full(n, towards))
+        out.append((kk[before] * dt, np.where(np.isnan(depth), -np.inf, depth), float(kk[c] * dt)))
+    return out
+
+
+def _lane_keeping(kk: np.ndarray, cross: np.ndarray, path: np.ndarray, lookback: int, n_fp: int) -> np.ndarray:
+    """Indices of a run's lane-keeping steps: no crossing within ``lookback`` steps before or after, still
+    in the run ``n_fp`` steps later, and predicted."""
+    far = np.ones(len(kk), bool)
+    for c in cross:
+        far &= np.abs(kk - kk[c]) > lookback
+    return np.flatnonzero(far & (kk[-1] - kk >= n_fp) & np.all(np.isfinite(path), axis=1))
 
 
 def _keep_depth(path: np.ndarray, lane: np.ndarray, road: Road) -> np.ndarray:
