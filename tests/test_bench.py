@@ -99,6 +99,7 @@ def test_bench_scaling(tmp_path, monkeypatch, capsys):
     assert run["n_jobs"] == 1 and positive(run["episodes_per_min"], run["cpu_s_per_episode"], run["peak_rss_mb"])
     assert out["episodes_per_min_n_jobs_1"] == run["episodes_per_min"] and "speedup_n_jobs_2" not in out
     assert out["worker_peak_rss_mb"] == run["peak_rss_mb"] > 100  # a Python process with torch and SUMO
+    assert run["leader_cpu_s"] > run["busiest_worker_cpu_s"] >= 0  # n_jobs=1: the leader runs the episode
 
 
 def test_bench_scaling_runs_alternate_and_pool_per_n_jobs():
@@ -116,3 +117,9 @@ def test_bench_scaling_runs_alternate_and_pool_per_n_jobs():
         "speedup_n_jobs_2": 2.0,
         "worker_peak_rss_mb": 520.0,
     }
+    cpu = [(50.0, 10.0), (10.0, 20.0), (10.0, 20.0), (50.0, 10.0)]  # (leader, busiest other process) CPU s
+    for r, (leader, busiest) in zip(rows, cpu, strict=True):
+        r |= {"leader_cpu_s": leader, "busiest_worker_cpu_s": busiest, "episodes_per_min_cpu_bound": 0.0}
+    out = bench["evaluation_summary"](rows)
+    assert out["episodes_per_min_cpu_bound_n_jobs_1"] == 4.0 and out["episodes_per_min_cpu_bound_n_jobs_2"] == 8.0
+    assert out["speedup_cpu_bound_n_jobs_2"] == 2.0

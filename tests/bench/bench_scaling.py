@@ -326,7 +326,10 @@ def bench_evaluation(
 ) -> list[dict]:
     """``controller/evaluate.py`` once per entry of :func:`eval_order`: wall time, episodes per minute,
     the CPU seconds of its processes (leader, workers, SUMO's tools) per episode, the largest peak RSS of
-    any of them, and the 1-min load average before and after."""
+    any of them, and the 1-min load average before and after. ``episodes_per_min_cpu_bound``: the episodes
+    over the CPU seconds of the leader plus those of its busiest other process (the leader works before
+    and after the episodes, its workers in parallel meanwhile), what the run would take with every process
+    on a core of its own: an estimate for an otherwise idle machine, not a measurement of one."""
     out = []
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     episodes = len(flows) * len(seeds)
@@ -355,6 +358,8 @@ def bench_evaluation(
             if proc.returncode != 0:
                 tail = stderr.strip().splitlines()[-1:]
                 raise RuntimeError(f"controller/evaluate.py with n_jobs={jobs} failed: {tail}")
+        leader = tree.cpu_s.get(proc.pid, 0.0)
+        busiest = max((c for pid, c in tree.cpu_s.items() if pid != proc.pid), default=0.0)
         out.append(
             {
                 "n_jobs": jobs,
@@ -362,6 +367,9 @@ def bench_evaluation(
                 "wall_s": round(wall, 2),
                 "episodes_per_min": round(episodes / wall * 60.0, 2),
                 "cpu_s_per_episode": round(sum(tree.cpu_s.values()) / episodes, 2),
+                "leader_cpu_s": round(leader, 2),
+                "busiest_worker_cpu_s": round(busiest, 2),
+                "episodes_per_min_cpu_bound": round(episodes / (leader + busiest) * 60.0, 2),
                 "processes": len(tree.cpu_s),
                 "peak_rss_mb": round(tree.peak_rss_kb / 1024, 1),
                 "load_average_1min_before": round(load, 2),
@@ -374,17 +382,26 @@ def bench_evaluation(
 
 def evaluation_summary(rows: list[dict]) -> dict:
     """Top-level keys of the JSON: ``episodes_per_min_n_jobs_<n>`` (over the runs of each ``n_jobs``: total
-    episodes over total wall time), their ratio to ``n_jobs=1``, and the largest peak RSS of any process."""
+    episodes over total wall time) and ``episodes_per_min_cpu_bound_n_jobs_<n>`` (over their CPU-bound
+    estimates' seconds), their ratios to ``n_jobs=1``, and the largest peak RSS of any process."""
     out: dict = {}
     for jobs in sorted({r["n_jobs"] for r in rows}):
         runs = [r for r in rows if r["n_jobs"] == jobs]
         out[f"episodes_per_min_n_jobs_{jobs}"] = round(
             sum(r["episodes"] for r in runs) / sum(r["wall_s"] for r in runs) * 60.0, 2
         )
+    for jobs in sorted({r["n_jobs"] for r in rows}):
+        runs = [r for r in rows if r["n_jobs"] == jobs and "episodes_per_min_cpu_bound" in r]
+        if runs:
+            cpu = sum(r["leader_cpu_s"] + r["busiest_worker_cpu_s"] for r in runs)
+            out[f"episodes_per_min_cpu_bound_n_jobs_{jobs}"] = round(sum(r["episodes"] for r in runs) / cpu * 60.0, 2)
     base = out.get("episodes_per_min_n_jobs_1")
     for jobs in sorted({r["n_jobs"] for r in rows} - {1}):
         if base:
             out[f"speedup_n_jobs_{jobs}"] = round(out[f"episodes_per_min_n_jobs_{jobs}"] / base, 3)
+        bound = out.get("episodes_per_min_cpu_bound_n_jobs_1")
+        if bound and f"episodes_per_min_cpu_bound_n_jobs_{jobs}" in out:
+            out[f"speedup_cpu_bound_n_jobs_{jobs}"] = round(out[f"episodes_per_min_cpu_bound_n_jobs_{jobs}"] / bound, 3)
     out["worker_peak_rss_mb"] = max(r["peak_rss_mb"] for r in rows)
     return out
 
