@@ -54,6 +54,9 @@ episode:            # set per job by the sweeper below (one job = one scenario, 
 # The scenarios a run sweeps: a suite's `scenarios: [...]` (their definitions in scenario_defs, e.g.
 # conf/suite/scenarios.yaml), else the one `scenario=` chooses.
 
+anticipation:       # conf/anticipation/default.yaml's trigger, in the closed loop (results: anticipation_*; docs/evaluation.md, Metrics)
+  _target_: controller.loop.params.AnticipationParams
+
 reaction:           # when the ego starts reacting to a scenario's event (results: reaction_time_s; docs/scenarios.md, Metrics)
   _target_: controller.loop.params.ReactionParams
   brake_mps2: -1.0  # m/s^2: a commanded acceleration below this is a reaction (braking)

@@ -6,13 +6,13 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from conftest import compose_config, evaluate_params
+from conftest import evaluate_params
 
 from controller.loop.anticipation import LaneChangeAnticipation
 from controller.loop.params import AnticipationParams
 
 ROAD = evaluate_params("road")
-PARAMS = AnticipationParams(**compose_config("evaluate").anticipation)  # 3 s footprint, 5 s look-back, 0 m
+PARAMS = evaluate_params("anticipation")  # 3 s footprint, 5 s look-back, 0 m
 DT = 0.1
 STEPS = 151  # k = 0 .. 150
 CROSS_K = 100  # the changing vehicles' first step in the new lane (t_c = 10 s)

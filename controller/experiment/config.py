@@ -164,7 +164,8 @@ def validate(cfg: DictConfig) -> None:
             if problem is not None:
                 raise EvaluationError(problem)
     check_consistency(cfg)
-    for key in ("clips", "animation", "gui_view", "prediction", "prediction_fallbacks"):  # checked on construction
+    checked_on_construction = ("clips", "animation", "gui_view", "prediction", "prediction_fallbacks", "anticipation")
+    for key in checked_on_construction:
         build_checked(cfg[key])
     check_report(cfg, known_policies)
     check_dataset_out(cfg)

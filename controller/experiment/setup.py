@@ -15,7 +15,6 @@ from controller.experiment.config import (
     warmup_time,
 )
 from controller.loop.episode import SUMO_POLICY, EpisodeSetup, EpisodeSpec
-from controller.loop.params import AnticipationParams
 from controller.loop.scenarios import NO_SCENARIO
 from datagen.perturbations import Perturbations
 from datagen.scenario import Flow
@@ -59,7 +58,7 @@ def episode_setup(
         ego=ego_params(cfg),
         loop=instantiate(cfg.loop),
         perception=instantiate(cfg.perception),
-        anticipation=AnticipationParams(**cfg.anticipation),
+        anticipation=instantiate(cfg.anticipation),
         make_driver=None if policy == SUMO_POLICY else make_driver_factory(cfg, policy, road, pins),
         reaction=instantiate(cfg.reaction) if spec.scenario is not None else None,
     )
