@@ -22,6 +22,7 @@ defaults:
   - grid@dataset.grid: sumo         # dataset_out: the recorder's grid, labels and samples
   - labels@dataset.labels: default
   - samples@dataset.samples: default
+  - anticipation: default       # conf/anticipation: how early each policy's prediction announced the perceived lane changes (results: anticipation_*)
   - scenario: none              # conf/scenario: none (no scripted event), cut_in, leader_brake, slow_truck; docs/scenarios.md
   - suite: default               # conf/suite: default, full, scenarios (every scenario, `scenarios` below), large, loop_data
   - _self_
@@ -53,6 +54,9 @@ episode:            # set per job by the sweeper below (one job = one scenario, 
   scenario: ${scenario.name}
 # The scenarios a run sweeps: a suite's `scenarios: [...]` (their definitions in scenario_defs, e.g.
 # conf/suite/scenarios.yaml), else the one `scenario=` chooses.
+
+anticipation:       # conf/anticipation/default.yaml's trigger, in the closed loop (results: anticipation_*; docs/evaluation.md, Metrics)
+  _target_: controller.loop.params.AnticipationParams
 
 reaction:           # when the ego starts reacting to a scenario's event (results: reaction_time_s; docs/scenarios.md, Metrics)
   _target_: controller.loop.params.ReactionParams

@@ -164,13 +164,15 @@ def validate(cfg: DictConfig) -> None:
             if problem is not None:
                 raise EvaluationError(problem)
     check_consistency(cfg)
-    for key in (
+    checked_on_construction = (
         "clips",
         "animation",
         "gui_view",
         "prediction",
         "prediction_fallbacks",
-    ):  # checked on construction
+        "anticipation",
+    )
+    for key in checked_on_construction:
         build_checked(cfg[key])
     check_policy_settings(cfg, known_policies)
     check_report(cfg, known_policies)

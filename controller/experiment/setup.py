@@ -1,6 +1,6 @@
 """One episode's setup from the evaluation's config (conf/evaluate.yaml): road, SUMO options, random
-slow-downs, ego, loop settings, perception, the policy's driver and the scenario, as the evaluation's
-jobs and the tests build them alike."""
+slow-downs, ego, loop settings, perception, the lane-change anticipation's trigger, the policy's driver
+and the scenario, as the evaluation's jobs and the tests build them alike."""
 
 from __future__ import annotations
 
@@ -58,6 +58,7 @@ def episode_setup(
         ego=ego_params(cfg),
         loop=instantiate(cfg.loop),
         perception=instantiate(cfg.perception),
+        anticipation=instantiate(cfg.anticipation),
         make_driver=None if policy == SUMO_POLICY else make_driver_factory(cfg, policy, road, pins),
         reaction=instantiate(cfg.reaction) if spec.scenario is not None else None,
     )
