@@ -36,8 +36,9 @@ def _leader(cp, k, v_l=23.0, gap0=60.0):
 
 def test_rti_iterations_converge_to_the_converged_solution(cp, vp):
     """Repeated RTI steps on one fixed scene (same measurement, same leader, no shift in between: plain
-    Gauss-Newton SQP iterations) reach the converged NLP's solution from the straight-ahead guess."""
-    rti, conv = _controllers(cp, vp)
+    Gauss-Newton SQP iterations) reach the converged NLP's solution from the straight-ahead guess (one
+    branch: the parameters below are the single-branch NLP's)."""
+    rti, conv = _controllers(dataclasses.replace(cp, branches="single"), vp)
     X = np.array([0.0, ROAD.lane_center(1), 0.0, 25.0, 0.0, 0.0])
     y_ref, lead, U = float(ROAD.lane_center(2)), _leader(cp, 0), np.zeros(2)
     ref = conv.solve(X, y_ref, lead, 5.0, U)

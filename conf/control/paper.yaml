@@ -59,3 +59,9 @@ lambda_r: 0.0        # off: the paper's NMPC (control=time_gap turns it on)
 d_safe_rear: ${decision.d_safe}   # m
 t_h_rear: 0.0        # s
 rear_abort_gap: null # m, null: a lane change is never given up (the paper's)
+# Branches (docs/control.md, Branches): single plans one trajectory against the lanes' envelopes (with
+# prediction.use=modes every credible mode as a hard bound, the paper's NMPC); contingency plans a nominal
+# branch (every vehicle at its most likely mode) and a contingency branch (every credible mode), sharing
+# their first n_shared_s of inputs, at the expected cost (1 - p_c) J_nom + p_c J_c; the decision likewise.
+branches: single     # project's choice: single | contingency (control=time_gap: contingency)
+n_shared_s: 0.8      # s, project's choice: the shared inputs, a whole number of T_s in [T_s, (T - 1) T_s]

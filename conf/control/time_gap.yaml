@@ -19,3 +19,6 @@ lambda_r: 10.0      # per m and step; larger weights (20 and more) stall fatrop 
 d_safe_rear: ${decision.d0}
 t_h_rear: ${decision.t_h}
 rear_abort_gap: ${decision.ds_min}
+
+# The low-probability maneuver modes as contingencies, not certainties (docs/control.md, Branches).
+branches: contingency

@@ -24,16 +24,19 @@ import numpy as np
 
 from controller.loop.ego import EgoParams
 from controller.loop.lanes import (
+    BranchEnvelopes,
     Forecast,
     LaneEnvelope,
     PredictionParams,
+    branch_envelopes,
     candidates,
     lane_envelopes,
     mode_paths,
+    mode_weights,
 )
 from controller.loop.perception import LaneNeighbours, Perception
-from controller.mpc.control import ControlResult, LaneChangeController
-from controller.mpc.decision import EgoLongState, LaneChangeDecision, LaneScene
+from controller.mpc.control import Contingency, ControlResult, LaneChangeController
+from controller.mpc.decision import Branch, EgoLongState, LaneChangeDecision, LaneScene
 from controller.mpc.vehicle import N_INPUT, BicyclePlant, Input, State, VehicleParams
 from datagen.road import Road
 
@@ -85,7 +88,10 @@ class MPCDriver:
         if prediction.margin != "none":
             self._rmse, self._fallback_rmse = predictor.calibrated()
         self.last_envelopes: dict[int, LaneEnvelope] = {}
-        """The lanes' predicted leader and follower envelopes of the last step (by lane index)."""
+        """The lanes' predicted leader and follower envelopes of the last step (by lane index); with
+        branches, the contingency's (every credible mode)."""
+        self.last_branches: BranchEnvelopes | None = None
+        """With ``control.branches=contingency``: the last step's nominal and contingency envelopes."""
         self.baseline = baseline
         self.last_predictions: dict[int, np.ndarray] = {}
         self.last_baseline: dict[int, np.ndarray] = {}
@@ -122,10 +128,13 @@ class MPCDriver:
             return spread[..., : self.T, :]
         return rmse[: self.T]
 
-    def _forecasts(self, result, now: np.ndarray, ids: list[int], lengths, widths) -> list[Forecast]:
-        """Each predicted vehicle's trajectories (``prediction.use``) and margins over k = 0..T."""
+    def _forecasts(
+        self, result, now: np.ndarray, ids: list[int], lengths, widths
+    ) -> tuple[list[Forecast], list[np.ndarray]]:
+        """Each predicted vehicle's trajectories (``prediction.use``) and margins over k = 0..T, and the
+        trajectories' probabilities (:func:`mode_weights`)."""
         p, T = self.prediction, self.T
-        out = []
+        out, weights = [], []
         for i, vid in enumerate(ids):
             fb = bool(result.fallback_mask[i]) if len(result.fallback_mask) else False
             if p.use != "most_likely" and result.mode_positions is not None and not fb:
@@ -136,7 +145,9 @@ class MPCDriver:
                     p.use,
                     p.p_min,
                 )
+                weights.append(mode_weights(result.mode_probs[i], p.use, p.p_min))
             else:
+                weights.append(np.ones(1))
                 paths = result.positions[i : i + 1, :T]
                 spread = None if result.sigma is None or fb else result.sigma[i : i + 1, :T]
             margin = np.broadcast_to(self._margin(fb, spread), paths.shape)
@@ -150,7 +161,7 @@ class MPCDriver:
                     float(widths[i]) if np.isfinite(widths[i]) else p.default_width,
                 )
             )
-        return out
+        return out, weights
 
     @staticmethod
     def _series(a: np.ndarray) -> np.ndarray | None:
@@ -171,6 +182,7 @@ class MPCDriver:
         predictions: dict[int, np.ndarray] = {}
         self.last_predictions, self.last_baseline, self.last_modes = predictions, {}, {}
         forecasts: list[Forecast] = []
+        weights: list[np.ndarray] = []
         if ids:
             scene = perception.scene()
             result = self.predictor.predict(scene, np.array(ids))
@@ -186,17 +198,15 @@ class MPCDriver:
                 base = self.baseline.predict(scene, np.array(ids)).positions
                 self.last_baseline = {v: base[i] for i, v in enumerate(ids)}
             now = np.c_[lat[sel], lon[sel]]
-            forecasts = self._forecasts(result, now, ids, lengths[sel], perception.member_widths()[sel])
-        env = lane_envelopes(
-            forecasts,
-            float(lon[0]),
-            list(nbrs.lanes.values()),
-            self.road,
-            p.kappa,
-            self.dt,
-            T + 1,
-            p.occupancy,
-        )
+            forecasts, weights = self._forecasts(
+                result, now, ids, lengths[sel], perception.member_widths()[sel]
+            )
+        args = (float(lon[0]), list(nbrs.lanes.values()), self.road, p.kappa, self.dt, T + 1, p.occupancy)
+        if self.controller.params.n_branches > 1:
+            self.last_branches = branch_envelopes(forecasts, weights, *args)
+            env = self.last_branches.contingency
+        else:
+            env = lane_envelopes(forecasts, *args)
         self.last_envelopes = env
         return env
 
@@ -262,13 +272,23 @@ class MPCDriver:
         scenes = self.lane_scenes(env, lane)
         a_now = self.u_prev[Input.a]
         ego_long = EgoLongState(s=self.X[State.x], v=self.X[State.u], a=a_now, j=(a_now - self.a_prev2) / self.dt)
-        d = self.decision.decide(ego_long, lane, scenes)
+        br = self.last_branches if self.controller.params.n_branches > 1 else None
+        if br is not None and br.contingency is env:  # the nominal scenes, each lane's contingency beside
+            branches = {
+                ln: Branch(sc, br.p_c([ln], [] if ln == lane else [ln])) for ln, sc in scenes.items()
+            }
+            d = self.decision.decide(ego_long, lane, self.lane_scenes(br.nominal, lane), branches)
+        else:
+            d = self.decision.decide(ego_long, lane, scenes)
         info.l_sw, info.costs, info.decision_fallback = d.l_sw, d.costs, d.fallback
         info.decision_fallback_reason = d.fallback_reason
         return d.l_sw
 
-    def _control(self, env: dict[int, LaneEnvelope], lane: int) -> ControlResult:
-        """One NMPC solve towards the target lane with the envelopes' leader and (during a change) follower."""
+    def _hinge_inputs(
+        self, env: dict[int, LaneEnvelope], lane: int
+    ) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
+        """The NMPC's leader (the nearer of the current and target lanes' at each step) and, during a
+        change, the target lane's follower and its speed, from one set of envelopes."""
         rears = [env[ln].leader_rear for ln in {lane, self.target_lane} if ln in env]
         lead = np.fmin.reduce(rears) if rears else np.full(self.T + 1, np.nan)
         foll = speed = None
@@ -276,12 +296,26 @@ class MPCDriver:
             e = env[self.target_lane]
             foll = self._series(e.follower_front)
             speed = e.follower_speed if foll is not None else None
+        return self._series(lead), foll, speed
+
+    def _control(self, env: dict[int, LaneEnvelope], lane: int) -> ControlResult:
+        """One NMPC solve towards the target lane with the envelopes' leader and (during a change) follower;
+        with branches the nominal envelopes' for the nominal branch, ``env`` (the contingency's) for the
+        contingency branch, weighted by its probability."""
+        lead, foll, speed = self._hinge_inputs(env, lane)
+        contingency = None
+        br = self.last_branches if self.controller.params.n_branches > 1 else None
+        if br is not None and br.contingency is env:
+            p_c = br.p_c({lane, self.target_lane}, [self.target_lane] if foll is not None else [])
+            contingency = Contingency(lead, foll, speed, p_c)
+            lead, foll, speed = self._hinge_inputs(br.nominal, lane)
         return self.controller.solve(
             self.X,
             float(self.road.lane_center(self.target_lane)),
-            leader_pos=self._series(lead),
+            leader_pos=lead,
             leader_length=0.0,  # the envelope holds rear bumpers
             u_prev=self.u_prev,
             follower_pos=foll,
             follower_speed=speed,
+            contingency=contingency,
         )

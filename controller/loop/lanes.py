@@ -20,12 +20,23 @@ fixed by now (the ego's own future is what the MPC decides). ``occupancy=current
 reading (docs/prediction.md): each vehicle stays in the lane it is in now, as a point, over the whole
 horizon; the envelope of the ego's lane is then today's leader's prediction exactly.
 
+Branches (``control.branches=contingency``, :func:`branch_envelopes`): from the same forecasts, the
+**nominal** envelopes (every vehicle at its most likely mode) and the **contingency** envelopes (every
+credible mode: :func:`lane_envelopes` on all the paths, the ``modes`` envelope), with the probability
+``p_c`` of the contingency (:meth:`BranchEnvelopes.p_c`): the probability that at least one vehicle whose
+credible non-nominal modes make the contingency envelope differ from the nominal one follows one of them,
+``p_c = 1 - prod_v (1 - q_v)`` over those vehicles ``v``, ``q_v`` the summed probability of its credible
+non-nominal modes (the vehicles taken as independent; the modes below ``p_min`` are in neither branch).
+With one mode per vehicle (frozen time, ``use`` other than ``modes``) both branches coincide and
+``p_c = 0``.
+
 These sequences feed the decision's per-lane LP (:class:`controller.mpc.decision.LaneScene`, NaN where
 no vehicle is) and the NMPC's leader and rear-gap hinges (:mod:`controller.mpc.control`).
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -139,6 +150,76 @@ def mode_paths(
         keep[best] = True
         return modes[keep], None if spread is None else spread[keep]
     raise ValueError(f"unknown use '{use}': use one of {list(USES)}")
+
+
+def mode_weights(probs: np.ndarray, use: str, p_min: float) -> np.ndarray:
+    """The probabilities of the trajectories :func:`mode_paths` returns for the same arguments, in the
+    same order: ``modes``: the kept modes' own; ``most_likely`` and ``weighted``: one trajectory, 1."""
+    probs = np.asarray(probs, dtype=float)
+    if use != "modes" or len(probs) == 1:
+        return np.ones(1)
+    keep = probs >= p_min
+    keep[int(np.argmax(probs))] = True
+    return probs[keep]
+
+
+@dataclass
+class BranchEnvelopes:
+    """The two branches' lane envelopes from the same forecasts (module docstring, Branches).
+
+    ``nominal``: every vehicle at its most likely trajectory; ``contingency``: every credible trajectory
+    (the ``modes`` envelope); ``q``: per vehicle id, the summed probability of its credible trajectories
+    other than the most likely one (0 for a vehicle with one)."""
+
+    nominal: dict[int, LaneEnvelope]
+    contingency: dict[int, LaneEnvelope]
+    q: dict[int, float]
+
+    def differing(self, leader_lanes: Iterable[int], follower_lanes: Iterable[int] = ()) -> set[int]:
+        """The vehicles whose credible non-nominal modes make the contingency's leader envelope of
+        ``leader_lanes`` or follower envelope of ``follower_lanes`` differ from the nominal one: the
+        contingency's leader (follower) at the steps where they differ."""
+        out: set[int] = set()
+        pairs = [(ln, "leader_rear", "leader_id") for ln in leader_lanes]
+        pairs += [(ln, "follower_front", "follower_id") for ln in follower_lanes]
+        for lane, pos, vid in pairs:
+            if lane not in self.contingency:
+                continue
+            a, b = getattr(self.nominal[lane], pos), getattr(self.contingency[lane], pos)
+            differ = ~((a == b) | (np.isnan(a) & np.isnan(b)))
+            out.update(int(v) for v in getattr(self.contingency[lane], vid)[differ] if v >= 0)
+        return out
+
+    def p_c(self, leader_lanes: Iterable[int], follower_lanes: Iterable[int] = ()) -> float:
+        """The contingency's probability for what those envelopes hold: ``1 - prod (1 - q_v)`` over
+        :meth:`differing` (0 where the envelopes coincide)."""
+        vids = self.differing(leader_lanes, follower_lanes)
+        return float(1.0 - np.prod([1.0 - self.q.get(v, 0.0) for v in vids]))
+
+
+def branch_envelopes(
+    forecasts: list[Forecast],
+    weights: list[np.ndarray],
+    ego_lon: float,
+    lanes: list[int],
+    road: Road,
+    kappa: float,
+    dt: float,
+    steps: int,
+    occupancy: str = "predicted",
+) -> BranchEnvelopes:
+    """The nominal and the contingency envelopes of ``lanes`` (:class:`BranchEnvelopes`) from the same
+    forecasts; ``weights[i]``: the probabilities of ``forecasts[i]``'s paths (:func:`mode_weights`); the
+    other arguments as :func:`lane_envelopes`'."""
+    nominal, q = [], {}
+    for f, w in zip(forecasts, weights, strict=True):
+        best = int(np.argmax(w))
+        nominal.append(
+            Forecast(f.vid, f.paths[best : best + 1], f.margin[best : best + 1], f.length, f.width)
+        )
+        q[f.vid] = float(np.sum(w) - w[best])
+    args = (ego_lon, lanes, road, kappa, dt, steps, occupancy)
+    return BranchEnvelopes(lane_envelopes(nominal, *args), lane_envelopes(forecasts, *args), q)
 
 
 def lane_envelopes(

@@ -49,6 +49,7 @@ safe keep-lane command (:meth:`LaneChangeController.safe_command`) with ``fallba
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
@@ -71,9 +72,11 @@ log = logging.getLogger(__name__)
 #   w_k = [a, delta, s_l, sigma, s_r]                   stage controls: the input U_k (Input), then the
 #                                                       slacks of the leader hinge, the speed bounds and
 #                                                       the rear-gap hinge
+# With branches (Stages), x_k and w_k hold one such block per branch, one after the other.
 NX = N_STATE + N_INPUT  # augmented state
 NW = N_INPUT + 3  # stage controls
-NG = NX + 4  # per-stage constraints: dynamics (NX), hinge, speed low, speed high, rear hinge
+N_PATH = 4  # path constraints per stage and branch: hinge, speed low, speed high, rear hinge
+NG = NX + N_PATH  # per-stage constraints: dynamics (NX), then the path constraints
 NSTAGE = NX + NW
 STATE = slice(0, N_STATE)  # X_k in x_k
 PREV_INPUT = slice(N_STATE, NX)  # [a_prev, delta_prev] in x_k
@@ -91,16 +94,79 @@ class Control(IntEnum):
 
 
 SCHEMES = ("converged", "rti")  # control.scheme: the NLP solved to convergence, or real-time iteration
+BRANCHES = ("single", "contingency")  # control.branches: one plan, or a nominal and a contingency branch
+MIN_BRANCH_WEIGHT = 0.01
+"""Smallest probability weight a branch's cost gets (``p_c`` clipped to ``[this, 1 - this]``), so that each
+branch's inputs after the shared prefix stay determined by its own cost."""
 
 
 def _x_at(k: int) -> slice:
-    """Where ``x_k`` lies in the stage-ordered variable vector."""
+    """Where ``x_k`` lies in the stage-ordered variable vector (one branch)."""
     return slice(k * NSTAGE, k * NSTAGE + NX)
 
 
 def _w_at(k: int) -> slice:
-    """Where ``w_k`` lies in the stage-ordered variable vector."""
+    """Where ``w_k`` lies in the stage-ordered variable vector (one branch)."""
     return slice(k * NSTAGE + NX, (k + 1) * NSTAGE)
+
+
+@dataclass(frozen=True)
+class Stages:
+    """Stage layout with ``B`` branches: ``x_k = [x^0_k, .., x^{B-1}_k]``, ``w_k = [w^0_k, .., w^{B-1}_k]``
+    and per stage ``g_k = [dynamics^0..B-1, path^0..B-1, non-anticipativity]``, the last ``N_INPUT (B - 1)``
+    rows ``U^b_k - U^0_k`` (= 0 on the shared stages k < n_shared, free after). ``B = 1`` is the
+    module-level layout."""
+
+    B: int
+
+    @property
+    def nx(self) -> int:
+        return self.B * NX
+
+    @property
+    def nw(self) -> int:
+        return self.B * NW
+
+    @property
+    def ng(self) -> int:
+        return self.nx + self.B * N_PATH + (self.B - 1) * N_INPUT
+
+    @property
+    def nstage(self) -> int:
+        return self.nx + self.nw
+
+    def x_at(self, k: int) -> slice:
+        """Where ``x_k`` (every branch's) lies in the variable vector."""
+        return slice(k * self.nstage, k * self.nstage + self.nx)
+
+    def w_at(self, k: int) -> slice:
+        """Where ``w_k`` (every branch's) lies in the variable vector."""
+        return slice(k * self.nstage + self.nx, (k + 1) * self.nstage)
+
+    @staticmethod
+    def state(b: int) -> slice:
+        """Branch ``b``'s bicycle state ``X^b_k`` in ``x_k``."""
+        return slice(b * NX, b * NX + N_STATE)
+
+    @staticmethod
+    def block(b: int, size: int) -> slice:
+        """Branch ``b``'s block of ``size`` entries (``NX`` in ``x_k``, ``NW`` in ``w_k``)."""
+        return slice(b * size, (b + 1) * size)
+
+    def variables_of(self, b: int, T: int) -> np.ndarray:
+        """Indices of branch ``b``'s variables in the whole vector, in the one-branch layout's order."""
+        k = np.arange(T)[:, None] * self.nstage
+        stage = np.hstack(
+            [k + np.arange(b * NX, (b + 1) * NX), k + self.nx + np.arange(b * NW, (b + 1) * NW)]
+        )
+        return np.concatenate([stage.reshape(-1), T * self.nstage + np.arange(b * NX, (b + 1) * NX)])
+
+    def constraints_of(self, b: int, T: int) -> np.ndarray:
+        """Indices of branch ``b``'s constraints (dynamics, path) in ``g``, in the one-branch order."""
+        k = np.arange(T)[:, None] * self.ng
+        dyn = k + np.arange(b * NX, (b + 1) * NX)
+        path = k + self.nx + np.arange(b * N_PATH, (b + 1) * N_PATH)
+        return np.hstack([dyn, path]).reshape(-1)
 
 
 @dataclass(frozen=True)
@@ -149,6 +215,8 @@ class ControlParams:
     retry_max_iter: int = (
         300  # project's choice: the cold retry's iteration cap (a cold start needs ~100-250)
     )
+    branches: str = "single"  # project's choice: "single" (one plan) or "contingency" (nominal + contingency)
+    n_shared_s: float = 0.8  # s, project's choice: the branches' shared first inputs (non-anticipativity)
 
     def __post_init__(self) -> None:
         if (
@@ -177,6 +245,24 @@ class ControlParams:
             )
         if not self.rti_max_residual > 0:
             raise ValueError(f"control: rti_max_residual must be > 0, got {self.rti_max_residual}")
+        if self.branches not in BRANCHES:
+            raise ValueError(f"control.branches '{self.branches}' unknown: use one of {list(BRANCHES)}")
+        steps = self.n_shared_s / self.T_s
+        if not (1 <= round(steps) <= self.T - 1 and abs(steps - round(steps)) < 1e-6):
+            raise ValueError(
+                f"control.n_shared_s = {self.n_shared_s} s must be a whole number of T_s = {self.T_s} s "
+                f"steps between 1 and T - 1 = {self.T - 1}"
+            )
+
+    @property
+    def n_branches(self) -> int:
+        """Branches the NMPC plans: 1 (``single``) or 2 (nominal, contingency)."""
+        return 1 if self.branches == "single" else 2
+
+    @property
+    def n_shared(self) -> int:
+        """Steps of shared inputs ``U_0..U_{n_shared - 1}`` (so shared states ``X_0..X_{n_shared}``)."""
+        return round(self.n_shared_s / self.T_s)
 
     @property
     def delta_min(self) -> float:
@@ -211,78 +297,125 @@ class ControlResult:
     scheme: str = "converged"  # what produced the input: "rti" (one SQP step) or "converged" (the NLP solve)
     prepare_ms: float = 0.0  # RTI: the part of solve_ms spent preparing the next step (after the input)
     rear_gap: np.ndarray | None = None  # m, predicted d_r to the target lane's follower (inf: none)
+    branch_trajectories: np.ndarray | None = None  # (B, T + 1, 6) every branch's states (branches only)
+    branch_inputs: np.ndarray | None = None  # (B, T, 2) every branch's planned [a, delta] (branches only)
+    p_c: float = 0.0  # the contingency branch's cost weight (0: single)
+
+
+@dataclass(frozen=True)
+class Contingency:
+    """The contingency branch's surroundings (``control.branches=contingency``), as :meth:`solve`'s own
+    arguments: the leader's predicted front bumper per step, during a change the target lane's follower
+    and its speed (NaN at steps without one, or None), and ``p``: the contingency's probability p_c, the
+    weight of its cost (the nominal's is 1 - p_c)."""
+
+    leader_pos: np.ndarray | None
+    follower_pos: np.ndarray | None = None
+    follower_speed: np.ndarray | None = None
+    p: float = 0.0
 
 
 def _build_nlp(vp: VehicleParams, p: ControlParams, y_min: float, y_max: float) -> tuple[dict, dict]:
-    """The multiple-shooting NLP (stage-ordered for fatrop) and its constant bounds."""
-    T = p.T
+    """The multiple-shooting NLP (stage-ordered for fatrop) and its constant bounds, one block per branch
+    (``p.n_branches``; :class:`Stages`)."""
+    T, B = p.T, p.n_branches
+    st = Stages(B)
     F = casadi_rk4(vp, p.T_s)
 
-    # ---- parameters: the target lane's center, the leader's predicted rear bumper, the follower's bound --
+    # ---- parameters: the target lane's center; per branch the leader's predicted rear bumper and the
+    #      follower's bound; with branches, each branch's probability weight -------------------------------
     y_ref = ca.SX.sym("y_ref")
-    active = ca.SX.sym("leader_active", T + 1)  # per step: 1 with a leader, 0 without (the hinge idle)
-    lead = ca.SX.sym("leader_rear", T + 1)  # leader_pos - leader_length at k = 0..T
-    rear_on = ca.SX.sym("follower_active", T + 1)  # per step: 1 with a target-lane follower during a change
-    rear = ca.SX.sym("rear_bound", T + 1)  # f_k + b + d_des,r,k: the smallest ego x keeping the rear gap
-    par = ca.vertcat(y_ref, active, lead, rear_on, rear)
+    active, lead, rear_on, rear = [], [], [], []
+    for b in range(B):
+        tag = "" if B == 1 else f"_{b}"
+        active.append(ca.SX.sym(f"leader_active{tag}", T + 1))  # per step: 1 with a leader, 0 without
+        lead.append(ca.SX.sym(f"leader_rear{tag}", T + 1))  # leader_pos - leader_length at k = 0..T
+        rear_on.append(ca.SX.sym(f"follower_active{tag}", T + 1))  # 1 with a target-lane follower
+        rear.append(ca.SX.sym(f"rear_bound{tag}", T + 1))  # f_k + b + d_des,r,k: the smallest ego x
+    weight = ca.SX.sym("branch_weight", B) if B > 1 else None  # p_nominal, p_c
+    blocks = [y_ref] + [v for b in range(B) for v in (active[b], lead[b], rear_on[b], rear[b])]
+    par = ca.vertcat(*blocks, *([weight] if B > 1 else []))
 
-    # ---- variables: augmented states x_0..x_T and stage controls w_0..w_{T-1} ----------------------------
-    xs = [ca.SX.sym(f"x_{k}", NX) for k in range(T + 1)]
-    ws = [ca.SX.sym(f"w_{k}", NW) for k in range(T)]
+    # ---- variables: augmented states x_0..x_T and stage controls w_0..w_{T-1}, every branch's -----------
+    xs = [ca.SX.sym(f"x_{k}", st.nx) for k in range(T + 1)]
+    ws = [ca.SX.sym(f"w_{k}", st.nw) for k in range(T)]
+    xb = [[x[st.block(b, NX)] for x in xs] for b in range(B)]  # branch b's x^b_k
+    wb = [[w[st.block(b, NW)] for w in ws] for b in range(B)]  # branch b's w^b_k
 
     # ---- dynamics: X_{k+1} = F(X_k, U_k), one RK4 step per T_s; U_k becomes x_{k+1}'s previous input -----
-    X_next = [F(xs[k][STATE], ws[k][INPUT]) for k in range(T)]
-    dynamics = [xs[k + 1] - ca.vertcat(X_next[k], ws[k][INPUT]) for k in range(T)]
+    X_next = [[F(xb[b][k][STATE], wb[b][k][INPUT]) for k in range(T)] for b in range(B)]
+    dynamics = [
+        xs[k + 1] - ca.vertcat(*[ca.vertcat(X_next[b][k], wb[b][k][INPUT]) for b in range(B)])
+        for k in range(T)
+    ]
 
-    # ---- hinge and soft speed bounds, on the state each stage's input reaches ---------------------------
+    # ---- hinge and soft speed bounds, on the state each stage's input reaches (every branch its own);
+    #      non-anticipativity: every branch's input equals the nominal's on the shared stages ------------
     path = []
     for k in range(T):
-        _, _, s_l, sigma, s_r = ca.vertsplit(ws[k])
-        x_next, _, _, u_next, _, _ = ca.vertsplit(X_next[k])
-        d_l = lead[k + 1] - x_next  # bumper-to-bumper gap to the leader
-        d_des = p.d_safe + p.t_h * u_next if p.t_h else p.d_safe  # the hinge's desired gap d_des,k+1
-        path.append(
-            ca.vertcat(
-                s_l - active[k + 1] * (d_des - d_l),  # s_l >= d_des - d_l (with a leader)
+        rows = []
+        for b in range(B):
+            _, _, s_l, sigma, s_r = ca.vertsplit(wb[b][k])
+            x_next, _, _, u_next, _, _ = ca.vertsplit(X_next[b][k])
+            d_l = lead[b][k + 1] - x_next  # bumper-to-bumper gap to the leader
+            d_des = p.d_safe + p.t_h * u_next if p.t_h else p.d_safe  # the hinge's desired gap d_des,k+1
+            rows += [
+                s_l - active[b][k + 1] * (d_des - d_l),  # s_l >= d_des - d_l (with a leader)
                 u_next + sigma,  # v_min <= u + sigma
                 u_next - sigma,  # u - sigma <= v_max
-                s_r - rear_on[k + 1] * (rear[k + 1] - x_next),  # s_r >= d_des,r - d_r (with a follower)
-            )
-        )
+                s_r - rear_on[b][k + 1] * (rear[b][k + 1] - x_next),  # s_r >= d_des,r - d_r (with a follower)
+            ]
+        rows += [wb[b][k][INPUT] - wb[0][k][INPUT] for b in range(1, B)]  # U^b_k - U^0_k
+        path.append(ca.vertcat(*rows))
 
-    # ---- cost (paper, eq. J of Lane-change Control): inputs and their changes per stage, state from k = 1 -
+    # ---- cost (paper, eq. J of Lane-change Control): inputs and their changes per stage, state from k = 1;
+    #      with branches the expected cost sum_b p_b J_b ---------------------------------------------------
     def tracking(x_k: ca.SX) -> ca.SX:
         _, y, _, u, _, _, _, _ = ca.vertsplit(x_k)
         return p.lambda_v * (u - p.v_ref) ** 2 + p.lambda_y * (y - y_ref) ** 2
 
-    J = 0
-    for k in range(T):
-        a, delta, s_l, sigma, s_r = ca.vertsplit(ws[k])
-        a_prev, delta_prev = ca.vertsplit(xs[k][PREV_INPUT])
-        J += (
-            p.lambda_delta * delta**2
-            + p.lambda_a * a**2
-            + p.lambda_ddelta * (delta - delta_prev) ** 2
-            + p.lambda_da * (a - a_prev) ** 2
-            + p.lambda_l * s_l
-            + p.w_v_soft * sigma
-            + p.lambda_r * s_r
-        )
-        if k > 0:
-            J += tracking(xs[k])
-    J += tracking(xs[T])
+    def branch_cost(x: list[ca.SX], w: list[ca.SX]) -> ca.SX:
+        J = 0
+        for k in range(T):
+            a, delta, s_l, sigma, s_r = ca.vertsplit(w[k])
+            a_prev, delta_prev = ca.vertsplit(x[k][PREV_INPUT])
+            J += (
+                p.lambda_delta * delta**2
+                + p.lambda_a * a**2
+                + p.lambda_ddelta * (delta - delta_prev) ** 2
+                + p.lambda_da * (a - a_prev) ** 2
+                + p.lambda_l * s_l
+                + p.w_v_soft * sigma
+                + p.lambda_r * s_r
+            )
+            if k > 0:
+                J += tracking(x[k])
+        return J + tracking(x[T])
+
+    if B == 1:
+        J = branch_cost(xb[0], wb[0])
+    else:
+        J = sum(weight[b] * branch_cost(xb[b], wb[b]) for b in range(B))
 
     # ---- bounds: a and delta (paper, Constraints), slacks >= 0, the road's edges on y ---------------------
     # x_0 is left free here: each call fixes it to the measurement (LaneChangeController.solve).
-    lb_x0, ub_x0 = np.full(NX, -np.inf), np.full(NX, np.inf)
+    lb_x0, ub_x0 = np.full(st.nx, -np.inf), np.full(st.nx, np.inf)
     lb_x, ub_x = np.full(NX, -np.inf), np.full(NX, np.inf)
     lb_x[State.y], ub_x[State.y] = y_min, y_max
     lb_w, ub_w = np.zeros(NW), np.full(NW, np.inf)
     lb_w[Control.a], ub_w[Control.a] = p.a_min, p.a_max
     lb_w[Control.delta], ub_w[Control.delta] = p.delta_min, p.delta_max
-    # per stage: dynamics (= 0), then hinge (>= 0), speed low (>= v_min), speed high (<= v_max), rear (>= 0)
-    lb_g = np.concatenate([np.zeros(NX), [0.0, p.v_min, -np.inf, 0.0]])
-    ub_g = np.concatenate([np.zeros(NX), [np.inf, np.inf, p.v_max, np.inf]])
+    lb_x, ub_x, lb_w, ub_w = (np.tile(v, B) for v in (lb_x, ub_x, lb_w, ub_w))
+    # per stage: dynamics (= 0), then per branch hinge (>= 0), speed low (>= v_min), speed high (<= v_max),
+    # rear (>= 0); then the non-anticipativity rows (= 0 on the shared stages, free after)
+    lb_path = np.tile([0.0, p.v_min, -np.inf, 0.0], B)
+    ub_path = np.tile([np.inf, np.inf, p.v_max, np.inf], B)
+    n_na = (B - 1) * N_INPUT
+    lbg, ubg = [], []
+    for k in range(T):
+        free = np.inf if k >= p.n_shared else 0.0
+        lbg.append(np.concatenate([np.zeros(st.nx), lb_path, np.full(n_na, -free)]))
+        ubg.append(np.concatenate([np.zeros(st.nx), ub_path, np.full(n_na, free)]))
 
     # ---- the NLP, stage by stage: w = [x_0, w_0, x_1, ..., x_T], g = [dynamics_k, path_k for each k] -----
     w = [xs[0]] + [v for k in range(T) for v in (ws[k], xs[k + 1])]
@@ -291,8 +424,8 @@ def _build_nlp(vp: VehicleParams, p: ControlParams, y_min: float, y_max: float) 
     bounds = {
         "lbx": np.concatenate([lb_x0] + [lb_w, lb_x] * T),
         "ubx": np.concatenate([ub_x0] + [ub_w, ub_x] * T),
-        "lbg": np.tile(lb_g, T),
-        "ubg": np.tile(ub_g, T),
+        "lbg": np.concatenate(lbg),
+        "ubg": np.concatenate(ubg),
     }
     return nlp, bounds
 
@@ -330,6 +463,7 @@ class LaneChangeController:
         self.road = road
         self.n_fallbacks = 0
         self.n_solves = 0
+        self.stages = Stages(params.n_branches)
         nlp, self._bounds = _build_nlp(vehicle, params, road.y_min, road.y_max)
         self._equality = [
             bool(lo == hi) for lo, hi in zip(self._bounds["lbg"], self._bounds["ubg"], strict=True)
@@ -366,7 +500,9 @@ class LaneChangeController:
             self.rti = RealTimeIteration(
                 "lanechange_rti",
                 nlp,
-                OCPStructure(N=params.T, nx=NX, nu=NW, ng=NG - NX),
+                OCPStructure(
+                    N=params.T, nx=self.stages.nx, nu=self.stages.nw, ng=self.stages.ng - self.stages.nx
+                ),
                 params.rti_qp_solver,
                 params.rti_qp_options,
                 (params.compiler, params.codegen_flags, params.cache_dir) if params.codegen else None,
@@ -376,6 +512,12 @@ class LaneChangeController:
         self.n_rti_fallbacks = 0  # RTI steps replaced by the converged solve (QP trouble, residual)
         self._w: np.ndarray | None = None
         self._lam_g: np.ndarray | None = None
+        # branches: a step whose branches coincide (no contingency, p_c = 0: frozen time, one mode) is
+        # the single plan, solved by the one-branch NLP; the warm start passes between the two
+        self.single: LaneChangeController | None = None
+        self._branched_last = True
+        if self.stages.B > 1:
+            self.single = LaneChangeController(dataclasses.replace(params, branches="single"), vehicle, road)
 
     # ------------------------------------------------------------------ helpers
     def reset(self) -> None:
@@ -383,18 +525,62 @@ class LaneChangeController:
         self._w = self._lam_g = None
         if self.rti is not None:
             self.rti.reset()
+        if self.single is not None:
+            self.single.reset()
+
+    def _switch(self, branched: bool) -> None:
+        """Pass the warm start between the branched and the one-branch NLP when the step's kind changes:
+        the nominal branch's solution to the one-branch NLP, the one-branch solution to every branch (its
+        multipliers shared equally); the RTI then restarts with a converged solve."""
+        if branched == self._branched_last or self.single is None:
+            return
+        self._branched_last = branched
+        one, st, T = self.single, self.stages, self.params.T
+        for c in (self, one):
+            if c.rti is not None:
+                c.rti.reset()
+        if branched:
+            if one._w is None:
+                self._w = self._lam_g = None
+                return
+            self._w, self._lam_g = np.zeros(st.nx + T * st.nstage), np.zeros(T * st.ng)
+            for b in range(st.B):
+                self._w[st.variables_of(b, T)] = one._w
+                self._lam_g[st.constraints_of(b, T)] = one._lam_g / st.B
+        elif self._w is not None:
+            one._w = self._w[st.variables_of(0, T)]
+            one._lam_g = self._lam_g[st.constraints_of(0, T)] * st.B
+        else:
+            one._w = one._lam_g = None
+
+    def _solve_single(self, *args) -> ControlResult:
+        """A step whose branches coincide, by the one-branch NLP (its counters added to this one's)."""
+        one = self.single
+        assert one is not None
+        self._switch(branched=False)
+        before = (one.n_fallbacks, one.n_retries, one.n_rti_steps, one.n_rti_fallbacks)
+        res = one.solve(*args)
+        self.n_solves += 1
+        self.n_fallbacks += one.n_fallbacks - before[0]
+        self.n_retries += one.n_retries - before[1]
+        self.n_rti_steps += one.n_rti_steps - before[2]
+        self.n_rti_fallbacks += one.n_rti_fallbacks - before[3]
+        return res
 
     def _initial_guess(self, X0: np.ndarray, U_prev: np.ndarray) -> np.ndarray:
-        """Straight ahead in the current lane at the measured speed, the previous input held at stage 0."""
-        p, T = self.params, self.params.T
-        w = np.zeros(NX + T * NSTAGE)
+        """Straight ahead in the current lane at the measured speed, the previous input held at stage 0
+        (every branch alike)."""
+        p, T, st = self.params, self.params.T, self.stages
+        w = np.zeros(st.nx + T * st.nstage)
         for k in range(T + 1):
             xk = np.concatenate([X0, U_prev])
             xk[State.x] = X0[State.x] + X0[State.u] * p.T_s * k
             if k > 0:
                 xk[[State.phi, State.v, State.omega]] = 0.0
-            w[_x_at(k)] = xk
-        w[_w_at(0)][INPUT] = U_prev
+            w[st.x_at(k)] = np.tile(xk, st.B)
+        w0 = np.zeros(NW)
+        w0[INPUT] = U_prev
+        w[st.w_at(0)] = np.tile(w0, st.B)
         return w
 
     @staticmethod
@@ -426,16 +612,16 @@ class LaneChangeController:
         """The NLP solved to convergence (``scheme=converged``, and the RTI's fallback), warm-started from
         the previous solution shifted by one stage; a cold retry with ``retry_solver`` when it fails.
         Returns ``(w, lam_g, status, iterations, cost)``; raises when no solver succeeded."""
-        T = self.params.T
+        T, st = self.params.T, self.stages
         lbx, ubx = self._bounds["lbx"].copy(), self._bounds["ubx"].copy()
-        lbx[_x_at(0)] = ubx[_x_at(0)] = x0_aug
+        lbx[st.x_at(0)] = ubx[st.x_at(0)] = x0_aug
         if self._w is None:
             w0 = self._initial_guess(X0, U_prev)
-            lam_g0 = np.zeros(T * NG)
+            lam_g0 = np.zeros(T * st.ng)
         else:
-            w0 = self._shift(self._w, NSTAGE, NX)
-            w0[_x_at(0)] = x0_aug
-            lam_g0 = self._shift(self._lam_g, NG, 0)
+            w0 = self._shift(self._w, st.nstage, st.nx)
+            w0[st.x_at(0)] = x0_aug
+            lam_g0 = self._shift(self._lam_g, st.ng, 0)
         args = dict(
             x0=w0, lam_g0=lam_g0, p=par, lbx=lbx, ubx=ubx, lbg=self._bounds["lbg"], ubg=self._bounds["ubg"]
         )
@@ -448,8 +634,8 @@ class LaneChangeController:
                 status,
                 self.params.retry_solver,
             )
-            args.update(x0=self._initial_guess(X0, U_prev), lam_g0=np.zeros(T * NG))
-            args["x0"][_x_at(0)] = x0_aug
+            args.update(x0=self._initial_guess(X0, U_prev), lam_g0=np.zeros(T * st.ng))
+            args["x0"][st.x_at(0)] = x0_aug
             sol, stats, status = self._call(self.retry, args)
         w = np.asarray(sol["x"]).reshape(-1)
         if not stats.get("success", False) or not np.all(np.isfinite(w)):
@@ -495,6 +681,7 @@ class LaneChangeController:
         u_prev: tuple[float, float] | np.ndarray = (0.0, 0.0),
         follower_pos: np.ndarray | None = None,
         follower_speed: np.ndarray | None = None,
+        contingency: Contingency | None = None,
     ) -> ControlResult:
         """One NMPC step.
 
@@ -504,33 +691,38 @@ class LaneChangeController:
         ``u_prev``: the input applied at the previous step ``[a, delta]``; ``follower_pos``,
         ``follower_speed``: the target lane's predicted follower during a lane change (front bumper x and
         speed, ``(T + 1,)``, NaN at steps without one, or None), kept behind the rear gap when
-        ``lambda_r > 0``. Returns a :class:`ControlResult`; never raises.
+        ``lambda_r > 0``. With ``branches=contingency`` these are the nominal branch's, and
+        ``contingency`` the contingency branch's; without one (or with ``p <= 0``) the branches coincide
+        and the one-branch NLP solves the step (:attr:`single`). A single-branch controller refuses a
+        ``contingency``. Returns a
+        :class:`ControlResult`; never raises.
         """
+        if self.single is not None and (contingency is None or contingency.p <= 0):
+            return self._solve_single(
+                state, y_ref, leader_pos, leader_length, u_prev, follower_pos, follower_speed
+            )
+        self._switch(branched=True)
         t0 = time.perf_counter()
-        p, T = self.params, self.params.T
+        p, T, st = self.params, self.params.T, self.stages
         X0 = state.to_array() if isinstance(state, VehicleState) else np.asarray(state, float).reshape(-1)
         U_prev = np.asarray(u_prev, dtype=float).reshape(-1)
         self.n_solves += 1
         try:
             if X0.size != N_STATE or not np.all(np.isfinite(X0)) or not np.all(np.isfinite(U_prev)):
                 raise ValueError(f"non-finite or malformed state/input {X0}, {U_prev}")
-            lead, active = self._per_step(leader_pos, "leader")
-            lead = lead - leader_length
-            rear, rear_on = self._per_step(follower_pos, "follower")
-            rear_front = np.where(rear_on > 0, rear, np.nan)
-            if follower_pos is not None:
-                if follower_speed is None:
-                    v_f = np.gradient(np.asarray(follower_pos, float).reshape(-1)[: T + 1], p.T_s)
-                else:
-                    v_f = np.asarray(follower_speed, float).reshape(-1)[: T + 1]
-                v_f = np.where(rear_on > 0, v_f, 0.0)
-                if v_f.size < T + 1 or not np.all(np.isfinite(v_f)):
-                    raise ValueError("follower speed must hold T + 1 samples, finite where the follower is")
-                d_des_r = p.d_safe_rear + p.t_h_rear * v_f  # the rear hinge's desired gap d_des,r,k
-                rear = np.where(rear_on > 0, rear + self.vehicle.b + d_des_r, 0.0)
-            rear_on = rear_on * (p.lambda_r > 0)
-            x0_aug = np.concatenate([X0, U_prev])
-            par = np.concatenate([[y_ref], active, lead, rear_on, rear])
+            if contingency is not None and st.B == 1:
+                raise ValueError("a contingency branch needs control.branches=contingency")
+            hinges = [self._hinges(leader_pos, leader_length, follower_pos, follower_speed)]
+            weights: list[float] = []
+            if st.B > 1:
+                c = contingency
+                assert c is not None
+                hinges.append(self._hinges(c.leader_pos, leader_length, c.follower_pos, c.follower_speed))
+                hinges[0] = self._shared_prefix(hinges[0], hinges[1])
+                p_c = min(max(c.p, MIN_BRANCH_WEIGHT), 1 - MIN_BRANCH_WEIGHT)
+                weights = [1.0 - p_c, p_c]
+            x0_aug = np.tile(np.concatenate([X0, U_prev]), st.B)
+            par = np.concatenate([[y_ref]] + [np.concatenate(h[:4]) for h in hinges] + [weights])
             step, rejected = self._rti_step(x0_aug, par) if self.rti is not None else (None, None)
             scheme = "rti"
             if step is not None:
@@ -544,28 +736,35 @@ class LaneChangeController:
                         raise
                     # the rejected RTI step (its QP solved, the residual too large) beats keep-lane braking
                     w, lam_g, status, iterations, cost = rejected
-            stages = w[:-NX].reshape(T, NSTAGE)  # row k: [x_k, w_k]
-            traj = np.vstack([stages[:, STATE], w[_x_at(T)][STATE][None, :]])
-            inputs = stages[:, NX:][:, INPUT]
-            a = float(np.clip(inputs[0, Input.a], p.a_min, p.a_max))
-            delta = float(np.clip(inputs[0, Input.delta], p.delta_min, p.delta_max))
-            gap = np.where(active > 0, lead - traj[:, State.x], np.inf)
-            rear_gap = np.where(
-                np.isfinite(rear_front), traj[:, State.x] - self.vehicle.b - rear_front, np.inf
+            stages = w[: -st.nx].reshape(T, st.nstage)  # row k: [x_k, w_k]
+            last = w[st.x_at(T)]
+            trajs = np.stack(
+                [np.vstack([stages[:, st.state(b)], last[st.state(b)][None, :]]) for b in range(st.B)]
+            )
+            inputs = np.stack([stages[:, st.nx + b * NW :][:, INPUT] for b in range(st.B)])
+            a = float(np.clip(inputs[0, 0, Input.a], p.a_min, p.a_max))
+            delta = float(np.clip(inputs[0, 0, Input.delta], p.delta_min, p.delta_max))
+            gap = np.where(hinges[0][0] > 0, hinges[0][1] - trajs[0][:, State.x], np.inf)
+            rear_gap = np.min(
+                [
+                    np.where(np.isfinite(h[4]), traj[:, State.x] - self.vehicle.b - h[4], np.inf)
+                    for h, traj in zip(hinges, trajs, strict=True)
+                ],
+                axis=0,
             )
             self._w, self._lam_g = w, lam_g
             prepare_ms = 0.0
             if self.rti is not None:  # preparation of the next step, before its measurement arrives
                 t_prep = time.perf_counter()
-                w_bar = self._shift(w, NSTAGE, NX)
-                w_bar[_x_at(0)] = w[_x_at(1)]  # the state predicted for the next measurement
+                w_bar = self._shift(w, st.nstage, st.nx)
+                w_bar[st.x_at(0)] = w[st.x_at(1)]  # the state predicted for the next measurement
                 self.rti.prepare(w_bar, par)
                 prepare_ms = (time.perf_counter() - t_prep) * 1e3
             return ControlResult(
                 a=a,
                 delta=delta,
-                trajectory=traj,
-                inputs=inputs,
+                trajectory=trajs[0],
+                inputs=inputs[0],
                 leader_gap=gap,
                 status=status,
                 solve_ms=(time.perf_counter() - t0) * 1e3,
@@ -575,6 +774,9 @@ class LaneChangeController:
                 scheme=scheme,
                 prepare_ms=prepare_ms,
                 rear_gap=rear_gap,
+                branch_trajectories=trajs if st.B > 1 else None,
+                branch_inputs=inputs if st.B > 1 else None,
+                p_c=weights[1] if contingency is not None else 0.0,
             )
         except Exception as exc:  # noqa: BLE001 - faults must not reach the closed loop
             self.n_fallbacks += 1
@@ -593,6 +795,49 @@ class LaneChangeController:
                 fallback=True,
                 rear_gap=np.full(T + 1, np.nan),
             )
+
+    def _hinges(
+        self,
+        leader_pos: np.ndarray | None,
+        leader_length: float,
+        follower_pos: np.ndarray | None,
+        follower_speed: np.ndarray | None,
+    ) -> tuple[np.ndarray, ...]:
+        """One branch's hinge parameters ``(active, lead, rear_on, rear, rear_front)``: the leader's
+        presence and rear bumper per step, the follower's presence (0 with ``lambda_r = 0``) and the
+        smallest ego x keeping the rear gap, and the follower's front bumper (NaN where none)."""
+        p, T = self.params, self.params.T
+        lead, active = self._per_step(leader_pos, "leader")
+        lead = lead - leader_length
+        rear, rear_on = self._per_step(follower_pos, "follower")
+        rear_front = np.where(rear_on > 0, rear, np.nan)
+        if follower_pos is not None:
+            if follower_speed is None:
+                v_f = np.gradient(np.asarray(follower_pos, float).reshape(-1)[: T + 1], p.T_s)
+            else:
+                v_f = np.asarray(follower_speed, float).reshape(-1)[: T + 1]
+            v_f = np.where(rear_on > 0, v_f, 0.0)
+            if v_f.size < T + 1 or not np.all(np.isfinite(v_f)):
+                raise ValueError("follower speed must hold T + 1 samples, finite where the follower is")
+            d_des_r = p.d_safe_rear + p.t_h_rear * v_f  # the rear hinge's desired gap d_des,r,k
+            rear = np.where(rear_on > 0, rear + self.vehicle.b + d_des_r, 0.0)
+        rear_on = rear_on * (p.lambda_r > 0)
+        return active, lead, rear_on, rear, rear_front
+
+    def _shared_prefix(self, nominal: tuple[np.ndarray, ...], contingency: tuple[np.ndarray, ...]) -> tuple:
+        """The nominal branch's hinges with the contingency's over the shared states ``X_1..X_{n_shared}``
+        (the nearer leader, the farther rear bound): the branches' states coincide there, so the shared
+        prefix keeps the gap against every credible mode at full weight."""
+        act_n, lead_n, on_n, rear_n, front_n = nominal
+        act_c, lead_c, on_c, rear_c, _ = contingency
+        k = slice(1, self.params.n_shared + 1)
+        act, lead, on, rear = act_n.copy(), lead_n.copy(), on_n.copy(), rear_n.copy()
+        nan = np.nan
+        lead[k] = np.fmin(np.where(act_n[k] > 0, lead_n[k], nan), np.where(act_c[k] > 0, lead_c[k], nan))
+        rear[k] = np.fmax(np.where(on_n[k] > 0, rear_n[k], nan), np.where(on_c[k] > 0, rear_c[k], nan))
+        act[k], on[k] = np.maximum(act_n[k], act_c[k]), np.maximum(on_n[k], on_c[k])
+        lead[k], rear[k] = np.nan_to_num(lead[k], nan=0.0), np.nan_to_num(rear[k], nan=0.0)
+        return act, lead, on, rear, front_n
 
     def _per_step(self, pos: np.ndarray | None, what: str) -> tuple[np.ndarray, np.ndarray]:
         """A per-step prediction ``(T + 1,)`` as the NLP's parameters: the values (0 where NaN) and the

@@ -41,6 +41,14 @@ farther than ``d_safe = 3b`` when they become the lane's leader or follower in t
 (:meth:`LaneChangeDecision.admissible`; now, for a vehicle there now) are evaluated and compared with
 the factor ``(1 + k_p)``. When the chosen lane has no finite plan the decision falls back (keep the
 lane, brake) and says why (:data:`FALLBACK_REASONS`).
+
+Branches (``control.branches=contingency``, :class:`Branch`): each lane is planned twice, on its nominal
+envelope (every vehicle at its most likely mode) and on its contingency envelope (every credible mode),
+two LPs with their own warm-started solver slots, and ranked by the expected cost ``(1 - p_c) J_nom +
+p_c J_c``; a lane whose contingency LP is infeasible gets ``J = +inf``. A change is considered on the
+contingency envelope of the current lane (a credible cut-in is reason to look at the neighbours; the
+expected costs then decide), and a neighbour's ``d_safe`` admission is checked on its nominal envelope
+(the contingency's hard gaps are its LP's constraints).
 """
 
 from __future__ import annotations
@@ -147,6 +155,16 @@ class LaneScene:
     follower_length: float = 5.0
     leader_id: np.ndarray | None = None  # (T + 1,) which vehicle is the leader at each step (-1: none)
     follower_id: np.ndarray | None = None  # (T + 1,) likewise for the follower
+
+
+@dataclass
+class Branch:
+    """A lane's contingency branch for the decision (``control.branches=contingency``): the lane as the
+    contingency envelope has it (every credible mode) and its probability ``p`` (p_c; the nominal
+    scene's is 1 - p_c). ``p = 0``: the envelopes coincide, one LP is solved."""
+
+    scene: LaneScene
+    p: float
 
 
 @dataclass
@@ -369,10 +387,13 @@ class LaneLP:
         self._structures[key] = (A, c)
         return A, c
 
-    def _solver(self, scene: LaneScene, current: bool, leader: bool, follower: bool) -> CasadiLP | HighspyLP:
-        """One solver per lane shape and, for highspy, per lane slot (lane, current): that slot's previous
-        solve is the closest LP to warm-start from (closed loop: the same lane, 0.1 s later)."""
-        slot = (scene.lane, current) if self.backend == HIGHSPY else ()
+    def _solver(
+        self, scene: LaneScene, current: bool, leader: bool, follower: bool, branch: int = 0
+    ) -> CasadiLP | HighspyLP:
+        """One solver per lane shape and, for highspy, per lane slot (lane, current, and the branch:
+        nominal 0, contingency 1): that slot's previous solve is the closest LP to warm-start from (closed
+        loop: the same lane and branch, 0.1 s later)."""
+        slot = (scene.lane, current) + ((branch,) if branch else ()) if self.backend == HIGHSPY else ()
         key = (*slot, leader, follower)
         if key not in self._solvers:
             A, c = self.structure(leader, follower)
@@ -499,12 +520,14 @@ class LaneLP:
             self._crash[key] = (A_a, gap_sum)
         return self._crash[key]
 
-    def solve(self, ego: EgoLongState, scene: LaneScene, current: bool) -> LanePlan:
-        """Minimise the lane cost (relative coordinates, s0 = 0); J includes the fixed l = 0 term."""
+    def solve(self, ego: EgoLongState, scene: LaneScene, current: bool, branch: int = 0) -> LanePlan:
+        """Minimise the lane cost (relative coordinates, s0 = 0); J includes the fixed l = 0 term.
+        ``branch``: which branch's envelope the scene is (0 nominal or single, 1 contingency; the solver
+        slot it warm-starts in)."""
         p, T = self.p, self.p.T
         leader = _present(scene.leader_pos)
         follower = (not current) and _present(scene.follower_pos)
-        solver = self._solver(scene, current, leader, follower)
+        solver = self._solver(scene, current, leader, follower, branch)
         lba, uba, cv, cs = self.row_bounds(ego, scene, leader, follower)
         if isinstance(solver, HighspyLP) and p.lp_crash_start:
             res = solver.solve(lba, uba, lambda: self.crash_basis(ego, leader, follower, lba, uba))
@@ -588,7 +611,9 @@ class LaneChangeDecision:
         n = self.params.T + 1
         s = ego.s + ego.v * self.params.T_s * np.arange(n)
         lead = np.full(n, np.nan) if scene.leader_pos is None else _horizon(scene.leader_pos, self.params.T)
-        foll = np.full(n, np.nan) if scene.follower_pos is None else _horizon(scene.follower_pos, self.params.T)
+        foll = (
+            np.full(n, np.nan) if scene.follower_pos is None else _horizon(scene.follower_pos, self.params.T)
+        )
         return leader_gap(s, lead, scene.leader_length), follower_gap(s, foll, self.params.b)
 
     def admissible(self, ego: EgoLongState, scene: LaneScene | None) -> bool:
@@ -627,22 +652,49 @@ class LaneChangeDecision:
         ds, _ = self.free_gaps(ego, scene)
         return bool(np.any(ds < self.params.ds_ref))
 
-    def _plan(self, ego: EgoLongState, scene: LaneScene, current: bool) -> LanePlan:
+    def _plan(self, ego: EgoLongState, scene: LaneScene, current: bool, branch: int = 0) -> LanePlan:
         try:
-            return self.lp.solve(ego, scene, current)
+            return self.lp.solve(ego, scene, current, branch)
         except Exception as exc:  # never raise out of the decision
             log.warning("decision LP for lane %d failed: %s", scene.lane, exc)
             return LanePlan(scene.lane, math.inf, math.nan, False, f"error: {exc}")
 
-    def decide(self, ego: EgoLongState, current_lane: int, scenes: dict[int, LaneScene]) -> Decision:
+    def _expected_plan(
+        self, ego: EgoLongState, scene: LaneScene, current: bool, branch: Branch | None
+    ) -> LanePlan:
+        """The lane's plan; with a contingency ``branch`` its cost is the expected lane cost
+        ``(1 - p_c) J_nom + p_c J_c`` (inf when either LP is infeasible: a lane whose contingency envelope
+        cannot be kept is not chosen), ``u_d`` and the trajectory the nominal plan's."""
+        nominal = self._plan(ego, scene, current)
+        if branch is None or branch.p <= 0:
+            return nominal
+        worst = self._plan(ego, branch.scene, current, branch=1)
+        if not (nominal.feasible and worst.feasible):
+            return LanePlan(scene.lane, math.inf, nominal.u_d, False, f"{nominal.status} / {worst.status}")
+        cost = (1.0 - branch.p) * nominal.cost + branch.p * worst.cost
+        return LanePlan(scene.lane, cost, nominal.u_d, True, nominal.status, nominal.trajectory)
+
+    def decide(
+        self,
+        ego: EgoLongState,
+        current_lane: int,
+        scenes: dict[int, LaneScene],
+        contingency: dict[int, Branch] | None = None,
+    ) -> Decision:
         """Algorithm 1. ``scenes`` maps lane index -> :class:`LaneScene` (a lane without vehicles may be
-        missing: it is then free). Returns a :class:`Decision`."""
+        missing: it is then free). ``contingency`` (``control.branches=contingency``): per lane the
+        contingency branch (:class:`Branch`; ``scenes`` are then the nominal ones); each lane is then
+        ranked by its expected cost (:meth:`_expected_plan`), a change is considered on the contingency's
+        current leader and a target lane's ``d_safe`` admission is checked on its nominal scene. Returns
+        a :class:`Decision`."""
         t0 = time.perf_counter()
         p = self.params
+        branches = contingency or {}
         plans: dict[int, LanePlan] = {}
         cur = scenes.get(current_lane) or LaneScene(lane=current_lane)
-        plans[KEEP] = self._plan(ego, cur, current=True)
-        considered = self.considered(ego, cur)
+        plans[KEEP] = self._expected_plan(ego, cur, True, branches.get(current_lane))
+        worst_cur = branches[current_lane].scene if current_lane in branches else cur
+        considered = self.considered(ego, worst_cur)
         need_neighbours = considered and plans[KEEP].cost > p.J_th
         if need_neighbours or p.evaluate_all_lanes:
             for l_sw in (RIGHT, LEFT):
@@ -652,7 +704,7 @@ class LaneChangeDecision:
                 scene = scenes.get(lane) or LaneScene(lane=lane)
                 if not self.admissible(ego, scene):
                     continue
-                plans[l_sw] = self._plan(ego, scene, current=False)
+                plans[l_sw] = self._expected_plan(ego, scene, False, branches.get(lane))
         costs = {k: (plans[k].cost if k in plans else math.inf) for k in (RIGHT, KEEP, LEFT)}
         l_sw = select_lane(costs[KEEP], costs[RIGHT], costs[LEFT], p) if need_neighbours else KEEP
         chosen = plans.get(l_sw)
