@@ -74,6 +74,8 @@ def test_bench_mpc(monkeypatch, capsys):
     assert positive(out["decision_ms_median"], out["control_ms_median"], out["control_rti_ms_median"])
     assert positive(out["baseline_opti_ipopt_ms_median"]) and out["control_fallbacks"] == 0
     assert out["rti_max_input_diff"] < 1e-3  # the RTI beside the converged solve of the same problems
+    assert out["branches_n_branched_steps"] == 3 and out["branches_control_fallbacks"] == 0
+    assert positive(out["control_branches_ms_median"], out["decision_branches_ms_median"])
 
 
 def test_bench_record(monkeypatch, capsys):

@@ -397,6 +397,17 @@ def _build_nlp(vp: VehicleParams, p: ControlParams, y_min: float, y_max: float) 
     else:
         J = sum(weight[b] * branch_cost(xb[b], wb[b]) for b in range(B))
 
+    # ---- the NLP, stage by stage: w = [x_0, w_0, x_1, ..., x_T], g = [dynamics_k, path_k for each k] -----
+    w = [xs[0]] + [v for k in range(T) for v in (ws[k], xs[k + 1])]
+    g = [c for k in range(T) for c in (dynamics[k], path[k])]
+    nlp = {"x": ca.vertcat(*w), "f": J, "g": ca.vertcat(*g), "p": par}
+    return nlp, _bounds(p, B, y_min, y_max)
+
+
+def _bounds(p: ControlParams, B: int, y_min: float, y_max: float) -> dict:
+    """The NLP's constant bounds (``lbx``, ``ubx``, ``lbg``, ``ubg``) with ``B`` branches."""
+    T, st = p.T, Stages(B)
+
     # ---- bounds: a and delta (paper, Constraints), slacks >= 0, the road's edges on y ---------------------
     # x_0 is left free here: each call fixes it to the measurement (LaneChangeController.solve).
     lb_x0, ub_x0 = np.full(st.nx, -np.inf), np.full(st.nx, np.inf)
@@ -411,23 +422,34 @@ def _build_nlp(vp: VehicleParams, p: ControlParams, y_min: float, y_max: float) 
     lb_path = np.tile([0.0, p.v_min, -np.inf, 0.0], B)
     ub_path = np.tile([np.inf, np.inf, p.v_max, np.inf], B)
     n_na = (B - 1) * N_INPUT
+    spread = np.array([p.a_max - p.a_min, p.delta_max - p.delta_min])  # the widest U^b - U^0 in the box
     lbg, ubg = [], []
     for k in range(T):
-        free = np.inf if k >= p.n_shared else 0.0
-        lbg.append(np.concatenate([np.zeros(st.nx), lb_path, np.full(n_na, -free)]))
-        ubg.append(np.concatenate([np.zeros(st.nx), ub_path, np.full(n_na, free)]))
-
-    # ---- the NLP, stage by stage: w = [x_0, w_0, x_1, ..., x_T], g = [dynamics_k, path_k for each k] -----
-    w = [xs[0]] + [v for k in range(T) for v in (ws[k], xs[k + 1])]
-    g = [c for k in range(T) for c in (dynamics[k], path[k])]
-    nlp = {"x": ca.vertcat(*w), "f": J, "g": ca.vertcat(*g), "p": par}
-    bounds = {
-        "lbx": np.concatenate([lb_x0] + [lb_w, lb_x] * T),
-        "ubx": np.concatenate([ub_x0] + [ub_w, ub_x] * T),
+        # after the prefix the rows are left idle by bounds twice the widest input difference (finite,
+        # never active)
+        free = 0.0 if k < p.n_shared else 2.0 * np.tile(spread, B - 1)
+        lbg.append(np.concatenate([np.zeros(st.nx), lb_path, -free * np.ones(n_na)]))
+        ubg.append(np.concatenate([np.zeros(st.nx), ub_path, free * np.ones(n_na)]))
+    # on the shared stages the other branches' inputs and the states they reach equal the nominal's, whose
+    # bounds are theirs: bounding them again would make the active bounds linearly dependent (a_min
+    # reached in every branch at once), which interior-point solvers handle poorly
+    lbs, ubs = [lb_x0], [ub_x0]
+    for k in range(T):
+        for lo, hi, size in ((lb_w, ub_w, NW), (lb_x, ub_x, NX)):
+            lo, hi = lo.copy(), hi.copy()
+            if k < p.n_shared:
+                lo[size:], hi[size:] = -np.inf, np.inf
+                if size == NW:  # the slacks stay >= 0 (each branch's own)
+                    for b in range(1, B):
+                        lo[b * NW + N_INPUT : (b + 1) * NW] = 0.0
+            lbs.append(lo)
+            ubs.append(hi)
+    return {
+        "lbx": np.concatenate(lbs),
+        "ubx": np.concatenate(ubs),
         "lbg": np.concatenate(lbg),
         "ubg": np.concatenate(ubg),
     }
-    return nlp, bounds
 
 
 def _solver_options(p: ControlParams, equality: list[bool], solver: str, max_iter: int) -> dict:

@@ -8,8 +8,11 @@ scenes move on 0.1 s per call, so warm starts are realistic) and as independent 
 (``*_casadi_highs_*``); and a closed-loop lane-change sequence on the RK4 plant for the control
 (so its warm starts are realistic); the real-time iteration (``control.scheme=rti``) on such a sequence
 with the converged solve of the same problems beside it (``control_rti_*``, ``control_converged_*``,
-``rti_*``: timings and suboptimality). Also times a plain CasADi Opti + IPOPT transcription of the control
-problem for a few solves. The LAST line printed is one JSON object.
+``rti_*``: timings and suboptimality); the branched NMPC (``control.branches=contingency``) beside the
+single plan on a sequence with cut-in modes (``control_branches_*``, ``control_single_*``, its RTI
+``control_branches_rti_*``) and the decision with a contingency per lane (``decision_branches_*``).
+Also times a plain CasADi Opti + IPOPT transcription of the control problem for a few solves. The LAST
+line printed is one JSON object.
 """
 
 from __future__ import annotations
@@ -29,8 +32,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from controller.mpc.control import ControlParams, LaneChangeController  # noqa: E402
-from controller.mpc.decision import EgoLongState, LaneChangeDecision, LaneScene  # noqa: E402
+from controller.mpc.control import Contingency, ControlParams, LaneChangeController  # noqa: E402
+from controller.mpc.decision import Branch, EgoLongState, LaneChangeDecision, LaneScene  # noqa: E402
 from controller.mpc.vehicle import VehicleParams, casadi_rk4, rk4_step  # noqa: E402
 from tests.conftest import evaluate_params  # noqa: E402
 
@@ -272,6 +275,128 @@ def bench_rti(n: int, rng: np.random.Generator) -> dict:
     }
 
 
+def contingency_of(k: int, lead: np.ndarray, X: np.ndarray, T_s: float, rng: np.random.Generator, cut: dict):
+    """The contingency of step ``k`` of :func:`closed_loop_inputs`: in every other 40-step segment (the
+    first one first) a car of
+    the neighbour lane has a cut-in mode (probability 0.15, 0.3 or 0.6, arriving 1.5-3 s ahead, 20-40 m
+    ahead of the ego when drawn, 20-24 m/s), the other segments have none (``None``: the branches coincide)."""
+    if k % 40 == 0:
+        cut.clear()
+        if (k // 40) % 2 == 0:
+            cut.update(
+                p=float(rng.choice([0.15, 0.3, 0.6])),
+                arrive=rng.uniform(1.5, 3.0) + k * T_s,
+                x=X[0] + rng.uniform(20.0, 40.0) + 5.0,
+                v=rng.uniform(20.0, 24.0),
+                k0=k,
+            )
+    if not cut:
+        return None
+    t = (k + np.arange(len(lead))) * T_s
+    x = cut["x"] + cut["v"] * (t - cut["k0"] * T_s)
+    return Contingency(np.fmin(lead, np.where(t >= cut["arrive"], x, np.nan)), p=cut["p"])
+
+
+def bench_branches(n: int, rng: np.random.Generator) -> dict:
+    """``control.branches=contingency`` against ``single`` on the same closed-loop sequence
+    (:func:`closed_loop_inputs` with :func:`contingency_of`'s cut-in modes): the plant follows the branched
+    converged controller; at every step ``single`` solves the very same problem with the contingency
+    envelope as its only one (the plan taking every credible mode as certain), and the branched RTI the
+    same branched problem. ``*_branched_steps_*``: the steps with a contingency (the doubled NLP); the
+    others are the single plan, solved by the one-branch NLP."""
+    vp: VehicleParams = load("vehicle")
+    base = dataclasses.replace(load("control"), branches="contingency")
+    road = load("road")
+    t0 = time.perf_counter()
+    br = LaneChangeController(base, vp, road)
+    build_s = time.perf_counter() - t0
+    rti = LaneChangeController(dataclasses.replace(base, scheme="rti"), vp, road)
+    single = LaneChangeController(dataclasses.replace(base, branches="single"), vp, road)
+    X, U = np.array([0.0, road.lane_center(1), 0.0, 25.0, 0.0, 0.0]), np.zeros(2)
+    t_br, t_br2, t_rti, t_rti2, t_fb2, t_single, t_single2, da, a_br, a_single = ([] for _ in range(10))
+    cut: dict = {}
+    for k, (y_ref, lead) in enumerate(closed_loop_inputs(n + 1, base.T, base.T_s, rng)):
+        if lead[0] - 5.0 - X[0] < 20.0:  # as bench_control: the leader moves away if overtaken
+            lead = lead + (25.0 - (lead[0] - 5.0 - X[0]))
+        c = contingency_of(k, lead, X, base.T_s, rng, cut)
+        r = br.solve(X, y_ref, lead, 5.0, U, contingency=c)
+        q = rti.solve(X, y_ref, lead, 5.0, U, contingency=c)
+        s = single.solve(X, y_ref, lead if c is None else c.leader_pos, 5.0, U)
+        if k > 0:
+            t_br.append(r.solve_ms)
+            t_rti.append(q.solve_ms)
+            t_single.append(s.solve_ms)
+            if c is not None:
+                t_br2.append(r.solve_ms)
+                t_single2.append(s.solve_ms)
+                a_br.append(r.a)
+                a_single.append(s.a)
+                if q.scheme == "rti":
+                    t_rti2.append(q.solve_ms)
+                    t_fb2.append(q.solve_ms - q.prepare_ms)
+                    da.append(abs(q.a - r.a))
+        U = np.array([r.a, r.delta])
+        X = rk4_step(vp, X, U, base.T_s)
+    return {
+        "control_branches_ms_median": float(np.median(t_br)),
+        "control_branches_ms_p99": float(np.percentile(t_br, 99)),
+        "control_branches_branched_steps_ms_median": float(np.median(t_br2)),
+        "control_branches_branched_steps_ms_p99": float(np.percentile(t_br2, 99)),
+        "control_single_same_steps_ms_median": float(np.median(t_single2)),
+        "control_single_same_steps_ms_p99": float(np.percentile(t_single2, 99)),
+        "control_single_ms_median": float(np.median(t_single)),
+        "branched_over_single_median": float(np.median(t_br2) / np.median(t_single2)),
+        "control_branches_rti_ms_median": float(np.median(t_rti)),
+        "control_branches_rti_branched_steps_ms_median": float(np.median(t_rti2)),
+        "control_branches_rti_branched_steps_ms_p99": float(np.percentile(t_rti2, 99)),
+        "control_branches_rti_feedback_ms_median": float(np.median(t_fb2)),
+        "branches_rti_max_accel_diff_mps2": float(max(da)),
+        "branches_rti_steps": len(t_rti2),
+        "branches_rti_fallbacks_to_converged": rti.n_rti_fallbacks,
+        "branches_first_accel_mean_mps2": float(np.mean(a_br)),
+        "single_first_accel_mean_mps2": float(np.mean(a_single)),
+        "branches_n_branched_steps": len(t_br2),
+        "branches_n_steps": len(t_br),
+        "branches_control_fallbacks": br.n_fallbacks,
+        "single_control_fallbacks": single.n_fallbacks,
+        "control_branches_build_s": build_s,
+    }
+
+
+def bench_decision_branches(n: int, rng: np.random.Generator) -> dict:
+    """The decision with a contingency per lane (two LPs per lane, every lane solved) against the same
+    decision on the nominal scenes alone (one LP per lane), on :class:`DecisionSequence` inputs; each
+    lane's contingency: its leader 8-20 m nearer from 1-3 s on (a cut-in mode), p = 0.2."""
+    params = dataclasses.replace(load("decision"), evaluate_all_lanes=True)
+    one = LaneChangeDecision(params, load("road"))
+    two = LaneChangeDecision(params, load("road"))
+    seq = DecisionSequence(rng, params.T, params.T_s)
+    t = np.arange(params.T + 1) * params.T_s
+    nearer = {lane: (rng.uniform(8.0, 20.0), rng.uniform(1.0, 3.0)) for lane in range(3)}
+    t_one, t_two, u_d = [], [], 0.0
+    for i in range(n + 5):
+        ego, scenes = seq.next(u_d)
+        if i % 40 == 0:
+            nearer = {lane: (rng.uniform(8.0, 20.0), rng.uniform(1.0, 3.0)) for lane in range(3)}
+        branches = {}
+        for lane, sc in scenes.items():
+            d, t_in = nearer[lane]
+            cut = np.where(t >= t_in, sc.leader_pos - d, np.nan)
+            branches[lane] = Branch(dataclasses.replace(sc, leader_pos=np.fmin(sc.leader_pos, cut)), 0.2)
+        a = one.decide(ego, 1, scenes)
+        b = two.decide(ego, 1, scenes, branches)
+        u_d = a.u_d
+        if i >= 5:
+            t_one.append(a.solve_ms)
+            t_two.append(b.solve_ms)
+    return {
+        "decision_branches_ms_median": float(np.median(t_two)),
+        "decision_branches_ms_p99": float(np.percentile(t_two, 99)),
+        "decision_nominal_only_ms_median": float(np.median(t_one)),
+        "decision_branches_over_one_median": float(np.median(t_two) / np.median(t_one)),
+    }
+
+
 def opti_ipopt_baseline(n: int, rng: np.random.Generator) -> dict:
     """A plain Opti + IPOPT transcription of the same control problem (MX, no structure, no codegen)."""
     vp: VehicleParams = load("vehicle")
@@ -355,6 +480,8 @@ def main() -> None:
     out.update(bench_decision(args.solves, np.random.default_rng(2), closed_loop=False))
     out.update(bench_control(args.solves, np.random.default_rng(1)))
     out.update(bench_rti(args.solves, np.random.default_rng(1)))
+    out.update(bench_branches(args.solves, np.random.default_rng(3)))
+    out.update(bench_decision_branches(args.solves, np.random.default_rng(4)))
     out.update(opti_ipopt_baseline(args.baseline_solves, np.random.default_rng(1)))
     out["baseline_over_control_median"] = out["baseline_opti_ipopt_ms_median"] / out["control_ms_median"]
     print(json.dumps(out))
