@@ -12,7 +12,10 @@ nearer of the current and target lanes' leaders at every step and, during a lane
 hinge on the target lane's follower; a change whose predicted gap to that follower falls below
 ``rear_abort_gap`` before the ego has crossed the lane line is given up, back to the lane it left
 (``StepInfo.aborted``; counted by the episode's ``lane_change_aborts``). The decision's ``u_d`` is not
-applied: the inputs are the NMPC's.
+applied: the inputs are the NMPC's. With ``control.branches=contingency`` the same forecasts give each
+lane a nominal and a contingency envelope (:func:`controller.loop.lanes.branch_envelopes`): the NMPC
+plans a branch on each, weighted by the contingency's probability, and the decision ranks lanes by
+their expected cost (docs/control.md).
 """
 
 from __future__ import annotations
@@ -104,6 +107,11 @@ class MPCDriver:
         self.T = decision.params.T
         self.dt = decision.params.T_s
         self.plant = BicyclePlant(vehicle, self.dt)
+
+    @property
+    def branched(self) -> bool:
+        """Whether the NMPC plans a nominal and a contingency branch (``control.branches=contingency``)."""
+        return self.controller is not None and self.controller.params.n_branches > 1
 
     @property
     def X(self) -> np.ndarray:
@@ -202,7 +210,7 @@ class MPCDriver:
                 result, now, ids, lengths[sel], perception.member_widths()[sel]
             )
         args = (float(lon[0]), list(nbrs.lanes.values()), self.road, p.kappa, self.dt, T + 1, p.occupancy)
-        if self.controller.params.n_branches > 1:
+        if self.branched:
             self.last_branches = branch_envelopes(forecasts, weights, *args)
             env = self.last_branches.contingency
         else:
@@ -272,7 +280,7 @@ class MPCDriver:
         scenes = self.lane_scenes(env, lane)
         a_now = self.u_prev[Input.a]
         ego_long = EgoLongState(s=self.X[State.x], v=self.X[State.u], a=a_now, j=(a_now - self.a_prev2) / self.dt)
-        br = self.last_branches if self.controller.params.n_branches > 1 else None
+        br = self.last_branches if self.branched else None
         if br is not None and br.contingency is env:  # the nominal scenes, each lane's contingency beside
             branches = {
                 ln: Branch(sc, br.p_c([ln], [] if ln == lane else [ln])) for ln, sc in scenes.items()
@@ -304,7 +312,7 @@ class MPCDriver:
         contingency branch, weighted by its probability."""
         lead, foll, speed = self._hinge_inputs(env, lane)
         contingency = None
-        br = self.last_branches if self.controller.params.n_branches > 1 else None
+        br = self.last_branches if self.branched else None
         if br is not None and br.contingency is env:
             p_c = br.p_c({lane, self.target_lane}, [self.target_lane] if foll is not None else [])
             contingency = Contingency(lead, foll, speed, p_c)

@@ -37,6 +37,16 @@ portable alternative. Warm-started from the previous solution shifted by one sta
 functions are generated as C, compiled with the system C compiler once and cached on disk (keyed by a
 hash of the generated code); without a compiler the solver runs on CasADi's virtual machine.
 
+Branches (``branches=contingency``; project's choice, not in the paper): the NLP holds one copy of the
+above per branch, the **nominal** branch against the lanes' envelopes with every vehicle at its most
+likely mode and the **contingency** branch against every credible mode (:mod:`controller.loop.lanes`),
+sharing their first ``n_shared`` inputs (non-anticipativity ``U^1_k = U^0_k``, k < n_shared, so their
+states coincide up to ``X_n_shared``), at the expected cost ``(1 - p_c) J_nom + p_c J_c``. Over the shared
+states the nominal branch's hinges take the contingency's too (the nearer leader, the farther rear
+bound): the first inputs keep the gap against every credible mode at full weight, each branch after
+them only against its own envelopes. A step without a contingency (the branches coincide: frozen time,
+one mode per vehicle) is solved by the one-branch NLP, which is then the single plan exactly.
+
 How it is solved (``scheme``): ``converged`` solves this NLP to convergence every call; ``rti`` takes one
 Gauss-Newton SQP step on the very same NLP from the shifted previous solution (real-time iteration,
 :mod:`controller.mpc.rti`, HPIPM on the OCP structure above) and solves to convergence only when that
@@ -281,7 +291,9 @@ class ControlResult:
     ``(T, 2)`` planned ``[a, delta]``, ``leader_gap``: predicted ``d_l`` ``(T + 1,)`` (inf without a
     leader), ``rear_gap``: predicted ``d_r`` to the given follower (inf at steps without one); NaN on a
     fallback. ``status`` is the solver's. ``solve_ms`` is the whole call; with ``scheme=rti`` the input
-    is ready ``prepare_ms`` earlier (the feedback latency).
+    is ready ``prepare_ms`` earlier (the feedback latency). With branches ``trajectory``, ``inputs`` and
+    ``leader_gap`` are the nominal branch's, ``rear_gap`` the smaller of the branches' at each step, and
+    ``branch_trajectories`` / ``branch_inputs`` every branch's (None where the step was the single plan).
     """
 
     a: float
