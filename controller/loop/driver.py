@@ -282,9 +282,7 @@ class MPCDriver:
         ego_long = EgoLongState(s=self.X[State.x], v=self.X[State.u], a=a_now, j=(a_now - self.a_prev2) / self.dt)
         br = self.last_branches if self.branched else None
         if br is not None and br.contingency is env:  # the nominal scenes, each lane's contingency beside
-            branches = {
-                ln: Branch(sc, br.p_c([ln], [] if ln == lane else [ln])) for ln, sc in scenes.items()
-            }
+            branches = {ln: Branch(sc, br.p_c([ln], [] if ln == lane else [ln])) for ln, sc in scenes.items()}
             d = self.decision.decide(ego_long, lane, self.lane_scenes(br.nominal, lane), branches)
         else:
             d = self.decision.decide(ego_long, lane, scenes)
@@ -315,8 +313,10 @@ class MPCDriver:
         br = self.last_branches if self.branched else None
         if br is not None and br.contingency is env:
             p_c = br.p_c({lane, self.target_lane}, [self.target_lane] if foll is not None else [])
-            contingency = Contingency(lead, foll, speed, p_c)
-            lead, foll, speed = self._hinge_inputs(br.nominal, lane)
+            nominal = self._hinge_inputs(br.nominal, lane)
+            if not all(map(_same, nominal, (lead, foll, speed))):  # else the branches coincide: one plan
+                contingency = Contingency(lead, foll, speed, p_c)
+            lead, foll, speed = nominal
         return self.controller.solve(
             self.X,
             float(self.road.lane_center(self.target_lane)),
@@ -327,3 +327,10 @@ class MPCDriver:
             follower_speed=speed,
             contingency=contingency,
         )
+
+
+def _same(a: np.ndarray | None, b: np.ndarray | None) -> bool:
+    """Two per-step envelopes alike (both None, or equal with NaN at the same steps)."""
+    if a is None or b is None:
+        return a is None and b is None
+    return bool(np.array_equal(a, b, equal_nan=True))
