@@ -124,7 +124,7 @@ def _w_at(k: int) -> slice:
 class Stages:
     """Stage layout with ``B`` branches: ``x_k = [x^0_k, .., x^{B-1}_k]``, ``w_k = [w^0_k, .., w^{B-1}_k]``
     and per stage ``g_k = [dynamics^0..B-1, path^0..B-1, non-anticipativity]``, the last ``N_INPUT (B - 1)``
-    rows ``U^b_k - U^0_k`` (= 0 on the shared stages k < n_shared, free after). ``B = 1`` is the
+    rows ``U^b_k - U^0_k`` (= 0 on the shared stages k < n_shared, idle after). ``B = 1`` is the
     module-level layout."""
 
     B: int
@@ -430,7 +430,7 @@ def _bounds(p: ControlParams, B: int, y_min: float, y_max: float) -> dict:
     lb_w[Control.delta], ub_w[Control.delta] = p.delta_min, p.delta_max
     lb_x, ub_x, lb_w, ub_w = (np.tile(v, B) for v in (lb_x, ub_x, lb_w, ub_w))
     # per stage: dynamics (= 0), then per branch hinge (>= 0), speed low (>= v_min), speed high (<= v_max),
-    # rear (>= 0); then the non-anticipativity rows (= 0 on the shared stages, free after)
+    # rear (>= 0); then the non-anticipativity rows (= 0 on the shared stages, idle after)
     lb_path = np.tile([0.0, p.v_min, -np.inf, 0.0], B)
     ub_path = np.tile([np.inf, np.inf, p.v_max, np.inf], B)
     n_na = (B - 1) * N_INPUT
