@@ -104,7 +104,9 @@ class _BadQP:
 
 @pytest.mark.parametrize("mode", ["fail", "wild"])
 def test_bad_rti_step_falls_back_to_the_converged_solve(cp, vp, mode):
-    rti, conv = _controllers(cp, vp)
+    # one branch: the QP replaced below is the one-branch NLP's (without a contingency the branched
+    # controller solves every step with that NLP; its own RTI: tests/test_branches.py)
+    rti, conv = _controllers(dataclasses.replace(cp, branches="single"), vp)
     X = np.array([0.0, ROAD.lane_center(1), 0.0, 25.0, 0.0, 0.0])
     U = np.zeros(2)
     y_ref = float(ROAD.lane_center(1))
@@ -132,8 +134,8 @@ def test_scheme_is_checked(cp):
 def test_leader_appearing_and_leaving_relinearises(cp, vp):
     """The constraints' Jacobian depends on whether there is a leader (not on where it is): when one
     appears or leaves between preparation and feedback, the feedback linearises again, and the step
-    stays close to the converged one."""
-    rti, conv = _controllers(cp, vp)
+    stays close to the converged one (one branch, whose RTI counts the linearisations)."""
+    rti, conv = _controllers(dataclasses.replace(cp, branches="single"), vp)
     X = np.array([0.0, ROAD.lane_center(1), 0.0, 25.0, 0.0, 0.0])
     U = np.zeros(2)
     y_ref = float(ROAD.lane_center(1))
