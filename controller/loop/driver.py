@@ -12,7 +12,10 @@ nearer of the current and target lanes' leaders at every step and, during a lane
 hinge on the target lane's follower; a change whose predicted gap to that follower falls below
 ``rear_abort_gap`` before the ego has crossed the lane line is given up, back to the lane it left
 (``StepInfo.aborted``; counted by the episode's ``lane_change_aborts``). The decision's ``u_d`` is not
-applied: the inputs are the NMPC's.
+applied: the inputs are the NMPC's. With ``control.branches=contingency`` the same forecasts give each
+lane a nominal and a contingency envelope (:func:`controller.loop.lanes.branch_envelopes`): the NMPC
+plans a branch on each, weighted by the contingency's probability, and the decision ranks lanes by
+their expected cost (docs/control.md).
 """
 
 from __future__ import annotations
@@ -24,16 +27,19 @@ import numpy as np
 
 from controller.loop.ego import EgoParams
 from controller.loop.lanes import (
+    BranchEnvelopes,
     Forecast,
     LaneEnvelope,
     PredictionParams,
+    branch_envelopes,
     candidates,
     lane_envelopes,
     mode_paths,
+    mode_weights,
 )
 from controller.loop.perception import LaneNeighbours, Perception
-from controller.mpc.control import ControlResult, LaneChangeController
-from controller.mpc.decision import EgoLongState, LaneChangeDecision, LaneScene
+from controller.mpc.control import Contingency, ControlResult, LaneChangeController
+from controller.mpc.decision import Branch, EgoLongState, LaneChangeDecision, LaneScene
 from controller.mpc.vehicle import N_INPUT, BicyclePlant, Input, State, VehicleParams
 from datagen.road import Road
 
@@ -88,7 +94,10 @@ class MPCDriver:
         elif prediction.margin != "none":
             self._rmse, self._fallback_rmse = predictor.calibrated()
         self.last_envelopes: dict[int, LaneEnvelope] = {}
-        """The lanes' predicted leader and follower envelopes of the last step (by lane index)."""
+        """The lanes' predicted leader and follower envelopes of the last step (by lane index); with
+        branches, the contingency's (every credible mode)."""
+        self.last_branches: BranchEnvelopes | None = None
+        """With ``control.branches=contingency``: the last step's nominal and contingency envelopes."""
         self.baseline = baseline
         self.last_predictions: dict[int, np.ndarray] = {}
         self.last_baseline: dict[int, np.ndarray] = {}
@@ -101,6 +110,11 @@ class MPCDriver:
         self.T = decision.params.T
         self.dt = decision.params.T_s
         self.plant = BicyclePlant(vehicle, self.dt)
+
+    @property
+    def branched(self) -> bool:
+        """Whether the NMPC plans a nominal and a contingency branch (``control.branches=contingency``)."""
+        return self.controller is not None and self.controller.params.n_branches > 1
 
     @property
     def X(self) -> np.ndarray:
@@ -152,11 +166,12 @@ class MPCDriver:
 
     def _forecasts(
         self, result, now: np.ndarray, ids: list[int], lengths, widths, ego_lon: float
-    ) -> list[Forecast]:
-        """Each predicted vehicle's trajectories (``prediction.use``) and margins over k = 0..T; ``ego_lon``:
-        the ego's front bumper now (a vehicle ahead of it takes the leader tail's margin)."""
+    ) -> tuple[list[Forecast], list[np.ndarray]]:
+        """Each predicted vehicle's trajectories (``prediction.use``) and margins over k = 0..T, and the
+        trajectories' probabilities (:func:`mode_weights`); ``ego_lon``: the ego's front bumper now (a
+        vehicle ahead of it takes the leader tail's margin)."""
         p, T = self.prediction, self.T
-        out = []
+        out, weights = [], []
         for i, vid in enumerate(ids):
             fb = bool(result.fallback_mask[i]) if len(result.fallback_mask) else False
             if p.use != "most_likely" and result.mode_positions is not None and not fb:
@@ -167,7 +182,9 @@ class MPCDriver:
                     p.use,
                     p.p_min,
                 )
+                weights.append(mode_weights(result.mode_probs[i], p.use, p.p_min))
             else:
+                weights.append(np.ones(1))
                 paths = result.positions[i : i + 1, :T]
                 spread = None if result.sigma is None or fb else result.sigma[i : i + 1, :T]
             motion = None if result.motion is None else result.motion[i]
@@ -182,7 +199,7 @@ class MPCDriver:
                     float(widths[i]) if np.isfinite(widths[i]) else p.default_width,
                 )
             )
-        return out
+        return out, weights
 
     @staticmethod
     def _series(a: np.ndarray) -> np.ndarray | None:
@@ -203,6 +220,7 @@ class MPCDriver:
         predictions: dict[int, np.ndarray] = {}
         self.last_predictions, self.last_baseline, self.last_modes = predictions, {}, {}
         forecasts: list[Forecast] = []
+        weights: list[np.ndarray] = []
         if ids:
             scene = perception.scene()
             result = self.predictor.predict(scene, np.array(ids))
@@ -219,17 +237,13 @@ class MPCDriver:
                 self.last_baseline = {v: base[i] for i, v in enumerate(ids)}
             now = np.c_[lat[sel], lon[sel]]
             widths = perception.member_widths()[sel]
-            forecasts = self._forecasts(result, now, ids, lengths[sel], widths, float(lon[0]))
-        env = lane_envelopes(
-            forecasts,
-            float(lon[0]),
-            list(nbrs.lanes.values()),
-            self.road,
-            p.kappa,
-            self.dt,
-            T + 1,
-            p.occupancy,
-        )
+            forecasts, weights = self._forecasts(result, now, ids, lengths[sel], widths, float(lon[0]))
+        args = (float(lon[0]), list(nbrs.lanes.values()), self.road, p.kappa, self.dt, T + 1, p.occupancy)
+        if self.branched:
+            self.last_branches = branch_envelopes(forecasts, weights, *args)
+            env = self.last_branches.contingency
+        else:
+            env = lane_envelopes(forecasts, *args)
         self.last_envelopes = env
         return env
 
@@ -295,13 +309,21 @@ class MPCDriver:
         scenes = self.lane_scenes(env, lane)
         a_now = self.u_prev[Input.a]
         ego_long = EgoLongState(s=self.X[State.x], v=self.X[State.u], a=a_now, j=(a_now - self.a_prev2) / self.dt)
-        d = self.decision.decide(ego_long, lane, scenes)
+        br = self.last_branches if self.branched else None
+        if br is not None and br.contingency is env:  # the nominal scenes, each lane's contingency beside
+            branches = {ln: Branch(sc, br.p_c([ln], [] if ln == lane else [ln])) for ln, sc in scenes.items()}
+            d = self.decision.decide(ego_long, lane, self.lane_scenes(br.nominal, lane), branches)
+        else:
+            d = self.decision.decide(ego_long, lane, scenes)
         info.l_sw, info.costs, info.decision_fallback = d.l_sw, d.costs, d.fallback
         info.decision_fallback_reason = d.fallback_reason
         return d.l_sw
 
-    def _control(self, env: dict[int, LaneEnvelope], lane: int) -> ControlResult:
-        """One NMPC solve towards the target lane with the envelopes' leader and (during a change) follower."""
+    def _hinge_inputs(
+        self, env: dict[int, LaneEnvelope], lane: int
+    ) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
+        """The NMPC's leader (the nearer of the current and target lanes' at each step) and, during a
+        change, the target lane's follower and its speed, from one set of envelopes."""
         rears = [env[ln].leader_rear for ln in {lane, self.target_lane} if ln in env]
         lead = np.fmin.reduce(rears) if rears else np.full(self.T + 1, np.nan)
         foll = speed = None
@@ -309,12 +331,35 @@ class MPCDriver:
             e = env[self.target_lane]
             foll = self._series(e.follower_front)
             speed = e.follower_speed if foll is not None else None
+        return self._series(lead), foll, speed
+
+    def _control(self, env: dict[int, LaneEnvelope], lane: int) -> ControlResult:
+        """One NMPC solve towards the target lane with the envelopes' leader and (during a change) follower;
+        with branches the nominal envelopes' for the nominal branch, ``env`` (the contingency's) for the
+        contingency branch, weighted by its probability."""
+        lead, foll, speed = self._hinge_inputs(env, lane)
+        contingency = None
+        br = self.last_branches if self.branched else None
+        if br is not None and br.contingency is env:
+            p_c = br.p_c({lane, self.target_lane}, [self.target_lane] if foll is not None else [])
+            nominal = self._hinge_inputs(br.nominal, lane)
+            if not all(map(_same, nominal, (lead, foll, speed))):  # else the branches coincide: one plan
+                contingency = Contingency(lead, foll, speed, p_c)
+            lead, foll, speed = nominal
         return self.controller.solve(
             self.X,
             float(self.road.lane_center(self.target_lane)),
-            leader_pos=self._series(lead),
+            leader_pos=lead,
             leader_length=0.0,  # the envelope holds rear bumpers
             u_prev=self.u_prev,
             follower_pos=foll,
             follower_speed=speed,
+            contingency=contingency,
         )
+
+
+def _same(a: np.ndarray | None, b: np.ndarray | None) -> bool:
+    """Two per-step envelopes alike (both None, or equal with NaN at the same steps)."""
+    if a is None or b is None:
+        return a is None and b is None
+    return bool(np.array_equal(a, b, equal_nan=True))
