@@ -137,7 +137,7 @@ def test_a_lane_keeping_truck_keeps_its_lane_under_frozen_times_margin_while_a_d
     res = driver.predictor.predict(scene, np.array([2, 3]))
     np.testing.assert_allclose(res.motion[:, 0], [0.0, 0.3], atol=1e-9)
     now = scene.history[1:, -1]
-    fc = driver._forecasts(res, now, [2, 3], np.array([12.0, 5.0]), np.array([2.5, 1.8]), float(X0[0]))
+    fc, _ = driver._forecasts(res, now, [2, 3], np.array([12.0, 5.0]), np.array([2.5, 1.8]), float(X0[0]))
     truck, car = fc[0].margin[0, 1:, 0], fc[1].margin[0, 1:, 0]  # lateral margins at steps 1..T
     half_lane = ROAD.lane_width / 2.0
     assert np.all(2.5 / 2.0 + driver.prediction.kappa * truck < half_lane)  # the widened footprint fits
@@ -154,7 +154,7 @@ def test_the_cslstm_margin_is_its_own_sigma_times_the_calibrated_scale():
     res = driver.predictor.predict(scene, np.array([2, 3]))
     assert not res.fallback_mask.any()
     now = scene.history[1:, -1]
-    fc = driver._forecasts(res, now, [2, 3], np.array([12.0, 5.0]), np.array([2.5, 1.8]), float(X0[0]))
+    fc, _ = driver._forecasts(res, now, [2, 3], np.array([12.0, 5.0]), np.array([2.5, 1.8]), float(X0[0]))
     scale = margins.stored_margins(read_embedded(CKPT), "cslstm", driver.prediction.risk, driver.T).at(None)[
         0
     ]
