@@ -152,8 +152,8 @@ hydra:
   sweeper:
     params:
       episode.scenario: ${scenario_csv:${oc.select:scenarios,null},${scenario.name}}
-      episode.flow: ${csv:${flows}}
-      episode.seed: ${csv:${seeds}}
+      episode.seed: ${csv:${seeds}}   # seed-major: every flow of a seed before the next seed, so that a run
+      episode.flow: ${csv:${flows}}   # stopped part way has whole seeds over every flow
   callbacks:
     report:
       _target_: controller.experiment.callback.ReportCallback
