@@ -24,12 +24,15 @@ defaults:
   - samples@dataset.samples: default
   - scenario: none              # conf/scenario: none (no scripted event), cut_in, leader_brake, slow_truck; docs/scenarios.md
   - suite: default               # conf/suite: default, full, scenarios (every scenario, `scenarios` below), large, loop_data
+  - source: null                # traffic=replay: the recording's source, highd or ngsim (conf/source; docs/replay.md)
   - _self_
+  - traffic: sumo               # conf/traffic: sumo (SUMO's own traffic) or replay (recorded traffic, source= raw_dir=; docs/replay.md)
   - predictor: null             # predictor=constant_acceleration: one more policy from a file outside the package (docs/extending.md, Your own predictor)
   - planner: null               # planner=idm: one more policy driven by your own planner (planners.<name>; docs/extending.md, Your own planner)
   - hydra: default
   - override hydra/launcher: local   # conf/hydra/launcher/local.yaml: joblib, 2 workers
 
+raw_dir: null        # traffic=replay: the folder of the recording's raw files (highD's XX_*.csv, NGSIM's trajectory files)
 planners: {}         # policies driven by a controller.loop.planner.Planner instead of the MPC (conf/planner/*.yaml)
 plugins: {}          # {module: file}: Python files outside the package that a _target_ names, imported as `module` in every process (controller/loop/plugins.py)
 checkpoint: checkpoints/cslstm.pt   # TorchScript export of cslstm/train.py (+ its .json sidecar)

@@ -310,6 +310,10 @@ class MarkedRoad(Road):
         lane = np.asarray(lane)
         return (m[lane] + m[lane + 1]) / 2.0
 
+    @property
+    def lane_widths(self) -> tuple[float, ...]:
+        return tuple(float(w) for w in np.diff(self.markings))
+
     def lane_of(self, y: float | np.ndarray) -> int | np.ndarray:
         lane = np.searchsorted(np.asarray(self.markings), np.asarray(y, dtype=float), side="right") - 1
         lane = np.clip(lane, 0, self.n_lanes - 1)

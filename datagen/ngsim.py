@@ -155,6 +155,8 @@ class NgsimFile:
     local_x: np.ndarray  # (n,) ft, lateral, growing to the right
     local_y: np.ndarray  # (n,) ft, longitudinal position of the front bumper
     lane: np.ndarray  # (n,) int64 Lane_ID, 1 = leftmost
+    length: np.ndarray | None = None  # (n,) ft v_Length (the closed loop's replay places vehicles of it)
+    width: np.ndarray | None = None  # (n,) ft v_Width (None: the data portal's CSV read without it)
 
 
 _NUMBER = re.compile(rb"^[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
@@ -230,6 +232,8 @@ def read_file(period: Period, path: Path) -> NgsimFile:
         local_x=cols["Local_X"],
         local_y=cols["Local_Y"],
         lane=cols["Lane_ID"].astype(np.int64),
+        length=cols["v_Length"],
+        width=cols["v_Width"],
     )
 
 

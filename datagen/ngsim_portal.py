@@ -116,6 +116,7 @@ class PortalFile:
             local_x=self.local_x[rows],
             local_y=self.local_y[rows],
             lane=self.lane[rows].astype(np.int64),
+            length=self.length[rows].astype(np.float64),
         )
 
     def describe(self) -> dict:

@@ -56,5 +56,15 @@ class Road:
         lane = np.clip(lane, 0, self.n_lanes - 1)
         return int(lane) if lane.ndim == 0 else lane
 
+    @property
+    def lane_widths(self) -> tuple[float, ...]:
+        """Each lane's width (m), lane 0 (the rightmost) first."""
+        return (float(self.lane_width),) * self.n_lanes
+
+    def lane_bounds(self, lane: int) -> tuple[float, float]:
+        """A lane's right and left edges (lateral positions, m)."""
+        lo = float(self.lane_center(lane)) - self.lane_widths[lane] / 2.0
+        return lo, lo + self.lane_widths[lane]
+
     def has_lane(self, lane: int) -> bool:
         return 0 <= lane < self.n_lanes

@@ -85,27 +85,37 @@ class Flow:
         )
 
 
-def network_xml(road: Road) -> tuple[str, str]:
-    """Plain node and edge XML of the straight highway (lanes spread to the right of y = 0)."""
+def network_xml(road: Road, start: float = 0.0) -> tuple[str, str]:
+    """Plain node and edge XML of the straight highway from x = ``start`` to ``road.length`` (m), lanes
+    spread to the right of y = 0; lanes of unequal widths (``road.lane_widths``, e.g. a recording's
+    markings) each get their own."""
     nodes = (
         "<nodes>\n"
-        f'  <node id="start" x="0.00" y="0.00"/>\n'
+        f'  <node id="start" x="{start:.2f}" y="0.00"/>\n'
         f'  <node id="end" x="{road.length:.2f}" y="0.00"/>\n'
         "</nodes>\n"
+    )
+    widths = road.lane_widths
+    lanes = (
+        ""
+        if len(set(widths)) == 1
+        else "".join(f'\n    <lane index="{i}" width="{w:.3f}"/>' for i, w in enumerate(widths)) + "\n  "
     )
     edges = (
         "<edges>\n"
         f'  <edge id="{EDGE_ID}" from="start" to="end" numLanes="{road.n_lanes}" '
-        f'speed="{road.speed_limit:.2f}" width="{road.lane_width:.2f}" spreadType="right"/>\n'
-        "</edges>\n"
+        f'speed="{road.speed_limit:.2f}" width="{road.lane_width:.2f}" spreadType="right"'
+        + (f">{lanes}</edge>\n" if lanes else "/>\n")
+        + "</edges>\n"
     )
     return nodes, edges
 
 
-def build_network(road: Road, workdir: Path) -> Path:
-    """Run SUMO's netconvert on the plain XML; returns the ``.net.xml`` path."""
+def build_network(road: Road, workdir: Path, start: float = 0.0) -> Path:
+    """Run SUMO's netconvert on the plain XML (:func:`network_xml`); returns the ``.net.xml`` path. The
+    coordinates are kept as given (netconvert would otherwise shift a road starting at x != 0 to 0)."""
     workdir.mkdir(parents=True, exist_ok=True)
-    nodes, edges = network_xml(road)
+    nodes, edges = network_xml(road, start)
     (workdir / "highway.nod.xml").write_text(nodes)
     (workdir / "highway.edg.xml").write_text(edges)
     net = workdir / "highway.net.xml"
@@ -120,6 +130,8 @@ def build_network(road: Road, workdir: Path) -> Path:
         "--no-turnarounds",
         "true",
         "--no-warnings",
+        "true",
+        "--offset.disable-normalization",
         "true",
     ]
     res = subprocess.run(cmd, capture_output=True, text=True)

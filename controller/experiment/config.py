@@ -31,6 +31,7 @@ from controller.loop.plugins import load_plugins
 from controller.loop.scenarios import NO_SCENARIO, Scenario
 from controller.mpc.control import LaneChangeController
 from controller.mpc.decision import LaneChangeDecision
+from controller.replay.human import HUMAN_POLICY
 from datagen.files import output_dir_problem
 from datagen.road import Road
 from datagen.scenario import MAX_SEED
@@ -52,6 +53,17 @@ if not OmegaConf.has_resolver("scenario_csv"):  # the sweep's scenarios: a suite
     OmegaConf.register_new_resolver(
         "scenario_csv", lambda names, chosen: ",".join(str(x) for x in names or [chosen])
     )
+
+
+def _replay_take_overs(*, _root_: DictConfig) -> list[str]:
+    """``traffic=replay``'s flows: the names of its take-overs (controller/experiment/replay.py)."""
+    from controller.experiment.replay import take_over_names
+
+    return take_over_names(_root_)
+
+
+if not OmegaConf.has_resolver("replay_take_overs"):
+    OmegaConf.register_new_resolver("replay_take_overs", _replay_take_overs)
 
 
 class EvaluationError(ValueError):
@@ -84,7 +96,14 @@ def check_group_overrides(overrides: list[str], config_dir: Path) -> None:
 
 def mpc_policies(cfg: DictConfig) -> list[str]:
     """The policies the MPC drives, each with its predictor (``predictors.<policy>``)."""
-    return [p for p in cfg.policies if p != SUMO_POLICY and p not in planner_policies(cfg)]
+    return [
+        p for p in cfg.policies if p not in (SUMO_POLICY, HUMAN_POLICY) and p not in planner_policies(cfg)
+    ]
+
+
+def is_replay(cfg: DictConfig) -> bool:
+    """``traffic=replay``: the ego in a replayed recording (controller/experiment/replay.py)."""
+    return str(OmegaConf.select(cfg, "traffic.kind", default="sumo")) == "replay"
 
 
 def planner_policies(cfg: DictConfig) -> list[str]:
@@ -154,6 +173,10 @@ def launcher_jobs(cfg: DictConfig, episodes: int) -> tuple[int, str | None]:
 def validate(cfg: DictConfig) -> None:
     """Every check that can fail before SUMO starts: flows, policies, seeds (each listed once), numbers,
     the output folders, the checkpoint."""
+    if is_replay(cfg):  # the recording first: the run's flows are its take-overs
+        from controller.experiment.replay import check_replay
+
+        check_replay(cfg)
     check_kinds(cfg)
     known_policies = check_sweep(cfg)
     check_duration(cfg)
@@ -164,7 +187,13 @@ def validate(cfg: DictConfig) -> None:
             if problem is not None:
                 raise EvaluationError(problem)
     check_consistency(cfg)
-    for key in ("clips", "animation", "gui_view", "prediction", "prediction_fallbacks"):  # checked on construction
+    for key in (
+        "clips",
+        "animation",
+        "gui_view",
+        "prediction",
+        "prediction_fallbacks",
+    ):  # checked on construction
         build_checked(cfg[key])
     check_report(cfg, known_policies)
     check_dataset_out(cfg)
@@ -178,13 +207,10 @@ def validate(cfg: DictConfig) -> None:
 def check_sweep(cfg: DictConfig) -> list[str]:
     """The swept lists: flows and policies known, seeds in range, each listed once and none empty (one
     line each); returns the known policies."""
-    known_flows = sorted(cfg.flow_defs)
-    if not cfg.flows:
-        raise EvaluationError(f"flows is empty: choose from {known_flows}")
-    for f in cfg.flows:
-        if f not in cfg.flow_defs:
-            raise EvaluationError(f"unknown flow '{f}': choose from {known_flows} (conf/flow/*.yaml)")
+    check_flows(cfg)
     known_policies = [SUMO_POLICY, *sorted(cfg.predictors), *planner_policies(cfg)]
+    if is_replay(cfg):
+        known_policies.append(HUMAN_POLICY)
     if not cfg.policies:
         raise EvaluationError(f"policies is empty: choose from {known_policies}")
     for p in cfg.policies:
@@ -204,6 +230,16 @@ def check_sweep(cfg: DictConfig) -> list[str]:
                 f"seeds must be whole numbers from 0 to {MAX_SEED}, got {seed}: e.g. seeds=[1001]"
             )
     return known_policies
+
+
+def check_flows(cfg: DictConfig) -> None:
+    """The flows are defined (a replay's are its take-overs, read from its recording)."""
+    known_flows = sorted(cfg.flow_defs)
+    if not cfg.flows:
+        raise EvaluationError(f"flows is empty: choose from {known_flows}")
+    for f in cfg.flows if not is_replay(cfg) else ():
+        if f not in cfg.flow_defs:
+            raise EvaluationError(f"unknown flow '{f}': choose from {known_flows} (conf/flow/*.yaml)")
 
 
 def check_predictors(cfg: DictConfig) -> None:
@@ -255,7 +291,9 @@ def check_scenarios(cfg: DictConfig) -> None:
     for name in names:
         sc = make_scenario(cfg, name)
         if sc is not None and sc.name != name:
-            raise EvaluationError(f"scenario_defs.{name} is named '{sc.name}': the key and its name must agree")
+            raise EvaluationError(
+                f"scenario_defs.{name} is named '{sc.name}': the key and its name must agree"
+            )
     if any(n != NO_SCENARIO for n in names):
         build_checked(cfg.reaction)
 
@@ -279,7 +317,9 @@ def check_report(cfg: DictConfig, known_policies: list[str]) -> None:
                 f"report.pairs: {list(pair)} is not a pair of policies from {known_policies}"
             )
     dt = float(cfg.sumo.step_length)
-    known = known_metrics((*SUMMARY_KEYS, *EVENT_KEYS), [f"{h * dt:g}s" for h in cfg.loop.score_horizons_frames])
+    known = known_metrics(
+        (*SUMMARY_KEYS, *EVENT_KEYS), [f"{h * dt:g}s" for h in cfg.loop.score_horizons_frames]
+    )
     for m in cfg.report.metrics or []:
         if m not in known:
             raise EvaluationError(f"unknown metric '{m}' in report.metrics: choose from {known}")
@@ -366,7 +406,9 @@ def check_planners(cfg: DictConfig) -> None:
     """Every planner policy of the run builds, and is a :class:`controller.loop.planner.Planner` (one line)."""
     for p in cfg.policies:
         if p in planner_policies(cfg) and not isinstance(make_planner(cfg, p), Planner):
-            raise EvaluationError(f"planners.{p}: {cfg.planners[p]._target_} is not a controller.loop.planner.Planner")
+            raise EvaluationError(
+                f"planners.{p}: {cfg.planners[p]._target_} is not a controller.loop.planner.Planner"
+            )
 
 
 def build_checked(node: DictConfig, **kwargs):

@@ -32,10 +32,12 @@ from controller.experiment.config import (
     ego_params,
     episode_name,
     evaluation_road,
+    is_replay,
     paired_params,
     parallel_jobs,
 )
 from controller.experiment.dataset import perceived_path
+from controller.experiment.replay import take_over_record
 from controller.experiment.report import aggregate
 from controller.experiment.run import episode_files, finished, job_run, read_episode, still_current
 from controller.experiment.setup import episode_setup
@@ -46,6 +48,7 @@ from controller.loop.gui import SumoGui
 from controller.loop.hooks import EpisodeHook
 from controller.loop.recording import PerceivedTracks
 from controller.loop.scenarios import NO_SCENARIO
+from controller.replay.attribution import CollisionAttribution
 from datagen.files import atomic_write_bytes, atomic_write_text
 from datagen.workers import watch_parent
 
@@ -78,6 +81,7 @@ def run_job(cfg: DictConfig) -> dict | None:
         "seed": seed,
         "duration_s": float(cfg.duration),
         **({"scenario": scenario} if scenario != NO_SCENARIO else {}),
+        **(take_over_record(cfg, flow) if is_replay(cfg) else {}),
         "run_id": run.run_id,
         "config_digest": run.config_digest,
         "attempt": run.attempt,
@@ -145,9 +149,20 @@ def run_policies(
         clips = ClipRecorder(instantiate(cfg.clips), setup.sumo.step_length, int(cfg.decision.T))
         fallbacks = FallbackWatch(instantiate(cfg.prediction_fallbacks))
         tracks = PerceivedTracks() if cfg.dataset_out else None  # dataset_out: what perception saw
-        hooks = (clips, fallbacks, ProgressBar(bar, steps_per_s), *([tracks] if tracks is not None else []))
+        # a replay's collisions by whose they were (controller/replay/attribution.py)
+        whose = (
+            CollisionAttribution(
+                setup.ego.length, setup.ego.width, float(cfg.traffic.lane_window_s), setup.sumo.step_length
+            )
+            if is_replay(cfg)
+            else None
+        )
+        extra = [h for h in (tracks, whose) if h is not None]
+        hooks = (clips, fallbacks, ProgressBar(bar, steps_per_s), *extra)
         try:
             summary, trace = run_episode(setup, hooks, gui)
+            if whose is not None:
+                summary |= whose.summary()
             fallbacks.check()  # too many predictions fell back: the episode fails with the reason
             if tracks is not None:  # the dataset is written at the end of the run
                 tracks.save(perceived_path(out_dir, flow, seed, policy, scenario))

@@ -10,6 +10,7 @@ from omegaconf import DictConfig
 from controller.experiment.config import (
     ego_params,
     evaluation_road,
+    is_replay,
     make_driver_factory,
     make_scenario,
     warmup_time,
@@ -37,6 +38,10 @@ def episode_setup(
     traffic before the ego enters; default :func:`warmup_time`) and ``scripted`` vehicles inserted with
     the ego are for the tests' short episodes; ``pins``: the checkpoints' digests a run recorded
     (:func:`controller.experiment.config.make_predictor`)."""
+    if is_replay(cfg):  # a take-over of a recording (controller/experiment/replay.py)
+        from controller.experiment.replay import replay_setup
+
+        return replay_setup(cfg, policy, str(flow), pins)
     road = evaluation_road(cfg)
     if isinstance(flow, str):
         flow = Flow.from_config(flow, cfg.flow_defs[flow])

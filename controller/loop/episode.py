@@ -28,7 +28,7 @@ from controller.loop.perception import Perception, PerceptionParams
 from controller.loop.risk import EnvelopeExceedance, PhantomBrakes
 from controller.loop.scenarios import EgoPose, EventScript, Scenario
 from controller.loop.scoring import PredictionScoring
-from controller.loop.sumo_env import EGO_ID, LIBSUMO, SumoEpisode
+from controller.loop.sumo_env import EGO_ID, LIBSUMO, SumoEpisode, SumoLauncher
 from controller.loop.trace import TraceRecorder
 from controller.mpc.vehicle import Input, State
 from datagen.perturbations import Perturbations
@@ -40,7 +40,7 @@ SUMO_POLICY = "sumo"
 
 @dataclass
 class EpisodeSpec:
-    flow: Flow
+    flow: Flow | None  # None: the traffic is a replayed recording's (EpisodeSetup.make_env)
     seed: int
     duration: float  # s of ego driving
     policy: str
@@ -65,6 +65,9 @@ class EpisodeSetup:
     perception: PerceptionParams
     make_driver: Callable[[], MPCDriver] | None = None
     reaction: ReactionParams | None = None
+    make_env: Callable[[SumoLauncher], SumoEpisode] | None = None
+    """The episode's SUMO side from its launcher (None: :class:`SumoEpisode`, the spec's flow and seed;
+    a replayed recording: :class:`controller.replay.traffic.ReplayEpisode`)."""
 
     def __post_init__(self) -> None:
         if self.spec.scenario is not None and self.reaction is None:
@@ -92,18 +95,23 @@ class Episode:
         self.script: EventScript | None = (
             spec.scenario.script(setup.road) if spec.scenario is not None else None
         )
-        self.env = SumoEpisode(
-            setup.road,
-            spec.flow,
-            spec.seed,
-            setup.sumo,
-            setup.perturbations,
-            setup.ego,
-            warmup_time=spec.warmup_time,
-            end_time=spec.warmup_time + spec.duration + spec.traffic_tail_s,
-            context_range=setup.loop.context_range,
-            launcher=gui.launcher() if gui is not None else LIBSUMO,
-            eager_insert=spec.scenario is not None,
+        launcher = gui.launcher() if gui is not None else LIBSUMO
+        self.env = (
+            setup.make_env(launcher)
+            if setup.make_env is not None
+            else SumoEpisode(
+                setup.road,
+                spec.flow,
+                spec.seed,
+                setup.sumo,
+                setup.perturbations,
+                setup.ego,
+                warmup_time=spec.warmup_time,
+                end_time=spec.warmup_time + spec.duration + spec.traffic_tail_s,
+                context_range=setup.loop.context_range,
+                launcher=launcher,
+                eager_insert=spec.scenario is not None,
+            )
         )
 
     @property
@@ -131,6 +139,8 @@ class Episode:
             env.take_over_ego()
             yaw = math.radians(90.0 - truth.angle_deg)
             self.driver.reset(np.array([truth.lon, truth.lat, yaw, truth.speed, 0.0, 0.0]))
+        else:
+            env.release_ego()
         self._each("start", env, setup.spec.policy)
         self.k = 0
 

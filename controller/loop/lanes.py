@@ -159,8 +159,7 @@ def lane_envelopes(
     lat = [f.paths[..., 0] for f in forecasts]
     lon = [f.paths[..., 1] for f in forecasts]
     for lane in lanes:
-        lo = float(road.lane_center(lane)) - road.lane_width / 2.0
-        hi = lo + road.lane_width
+        lo, hi = road.lane_bounds(lane)
         lead = np.full(n, np.nan)
         lead_id = np.full(n, -1, dtype=np.int64)
         foll = np.full(n, np.nan)

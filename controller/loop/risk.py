@@ -40,9 +40,9 @@ class Truth:
 
     def in_lane(self, road: Road, lane: int) -> np.ndarray:
         """Boolean per vehicle: its footprint (lateral position +- half its width) overlaps ``lane``."""
-        lo = float(road.lane_center(lane)) - road.lane_width / 2.0
+        lo, hi = road.lane_bounds(lane)
         half = np.nan_to_num(self.width, nan=0.0) / 2.0
-        return (self.lat + half > lo) & (self.lat - half < lo + road.lane_width)
+        return (self.lat + half > lo) & (self.lat - half < hi)
 
 
 class TruthLog:

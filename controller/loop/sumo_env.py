@@ -36,6 +36,9 @@ from datagen.scenario import (
 )
 
 EGO_ID = "ego"
+COLLISION_ARGS = ("--collision.action", "warn", "--collision.mingap-factor", "0", "--time-to-teleport", "-1")
+"""SUMO's collision handling in the closed loop: collisions are reported (the vehicles stay), a gap below
+minGap is none, and no vehicle is ever teleported."""
 
 
 @dataclass(frozen=True)
@@ -113,14 +116,8 @@ class SumoEpisode:
         ego_vtype = f'  <vType id="ego" length="{ego.length}" width="{ego.width}" {attrs}/>'
         routes = tmp / "flows.rou.xml"
         routes.write_text(routes_xml([flow], begin=0.0, end=end_time, extra_vtypes=ego_vtype))
-        cmd = sumo_command(net, routes, seed, end_time + 10.0, opts, launcher.gui, launcher.keep_open) + [
-            "--collision.action",
-            "warn",
-            "--collision.mingap-factor",
-            "0",
-            "--time-to-teleport",
-            "-1",
-        ]
+        cmd = sumo_command(net, routes, seed, end_time + 10.0, opts, launcher.gui, launcher.keep_open)
+        cmd += COLLISION_ARGS
         if eager_insert:
             cmd += ["--eager-insert", "true"]
         self.api = launcher.start(cmd)
@@ -159,6 +156,11 @@ class SumoEpisode:
                 break
         else:
             raise RuntimeError("SUMO could not insert the ego within 60 s")
+        self.subscribe_ego()
+
+    def subscribe_ego(self) -> None:
+        """Subscribe to the ego's state and to the vehicles around it."""
+        api = self.api
         api.vehicle.subscribe(EGO_ID, [tc.VAR_POSITION, tc.VAR_SPEED, tc.VAR_ACCELERATION, tc.VAR_ANGLE])
         # Each neighbour's acceleration and SUMO leader (looking as far ahead as the context reaches):
         # the decelerations the ego imposes on the vehicles that follow it (imposed_decelerations).
@@ -269,6 +271,10 @@ class SumoEpisode:
         """Switch SUMO's own driving of the ego off: from now on it is placed by :meth:`place_ego`."""
         self.api.vehicle.setSpeedMode(EGO_ID, 0)
         self.api.vehicle.setLaneChangeMode(EGO_ID, 0)
+
+    def release_ego(self) -> None:
+        """The ``sumo`` policy takes the ego over: SUMO has driven it since its insertion, nothing changes
+        (a replay's ego follows its log until here, :class:`controller.replay.traffic.ReplayEpisode`)."""
 
     def ego_truth(self) -> EgoTruth:
         r = self.api.vehicle.getSubscriptionResults(EGO_ID)
