@@ -125,7 +125,7 @@ def check_kinds(cfg: DictConfig) -> None:
             raise EvaluationError(f"{key} must be true or false, got '{v}': e.g. {key}=true")
     for key in LIST_KEYS:
         v = cfg.get(key)
-        if not OmegaConf.is_list(v):
+        if not (OmegaConf.is_list(v) or isinstance(v, list)):  # a list, or a resolver's (a replay's flows)
             raise EvaluationError(f"{key} must be a list, got {key}={v}: write {key}=[{v}]")
 
 

@@ -62,6 +62,8 @@ COUNT_KEYS = (
     "decision_fallbacks_no_admissible_lane",
     "decision_fallbacks_lp_infeasible",
     "phantom_brakes",
+    "collisions_by_ego",
+    "collisions_by_log",
 )
 """Per-episode counts a policy's summary totals over its episodes (docs/evaluation.md, Metrics)."""
 
@@ -361,7 +363,9 @@ def prediction_table(summary: dict) -> str:
             cells = [f"{v:.3f}" if np.isfinite(v) else "-" for v in (lon, ft_lon)]
             cells += [f"{ratio:.2f}" if np.isfinite(ratio) else "-"]
             cells += [f"{v:.3f}" if np.isfinite(v) else "-" for v in (lat, ft_lat)]
-            lines.append(f"| {pol} | {h} s | " + " | ".join(cells) + f" | {s.get(f'prediction_samples_{h}s', 0)} |")
+            lines.append(
+                f"| {pol} | {h} s | " + " | ".join(cells) + f" | {s.get(f'prediction_samples_{h}s', 0)} |"
+            )
     return "\n".join(lines)
 
 
