@@ -15,6 +15,7 @@ nav:
   - Predicted lanes: prediction.md
   - Control: control.md
   - Scenarios: scenarios.md
+  - Replayed traffic: replay.md
   - Reliability: reliability.md
   - Benchmarks: benchmarks.md
   - Extending: extending.md

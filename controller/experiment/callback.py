@@ -24,13 +24,13 @@ from omegaconf import DictConfig, open_dict, read_write
 from controller.experiment.config import (
     EvaluationError,
     episode_name,
-    evaluation_road,
     launcher_jobs,
     paired_params,
     scenario_names,
     validate,
 )
 from controller.experiment.dataset import write_loop_dataset
+from controller.experiment.replay import check_replay, plot_road
 from controller.experiment.report import aggregate
 from controller.experiment.run import RunError, finish_run, kept_note, start_run
 from controller.experiment.workers import bind_local_workers, stop_local_workers
@@ -65,6 +65,7 @@ class ReportCallback(Callback):
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
         try:
+            check_replay(config)  # a replay's recording first: its take-overs are the run's flows
             validate(config)
             episodes = [
                 episode_name(str(f), int(s), sc)
@@ -120,7 +121,7 @@ class ReportCallback(Callback):
             plots=True,
             quiet=False,
             figures_dir=config.get("figures_dir"),
-            road=evaluation_road(config),
+            road=plot_road(config),
             ego_size=(float(config.ego.length), float(config.ego.width)),
             run=self.run,
             animation=instantiate(config.animation),

@@ -55,17 +55,6 @@ if not OmegaConf.has_resolver("scenario_csv"):  # the sweep's scenarios: a suite
     )
 
 
-def _replay_take_overs(*, _root_: DictConfig) -> list[str]:
-    """``traffic=replay``'s flows: the names of its take-overs (controller/experiment/replay.py)."""
-    from controller.experiment.replay import take_over_names
-
-    return take_over_names(_root_)
-
-
-if not OmegaConf.has_resolver("replay_take_overs"):
-    OmegaConf.register_new_resolver("replay_take_overs", _replay_take_overs)
-
-
 class EvaluationError(ValueError):
     """Bad evaluation input, reported as one line before any SUMO starts."""
 
@@ -172,11 +161,8 @@ def launcher_jobs(cfg: DictConfig, episodes: int) -> tuple[int, str | None]:
 
 def validate(cfg: DictConfig) -> None:
     """Every check that can fail before SUMO starts: flows, policies, seeds (each listed once), numbers,
-    the output folders, the checkpoint."""
-    if is_replay(cfg):  # the recording first: the run's flows are its take-overs
-        from controller.experiment.replay import check_replay
-
-        check_replay(cfg)
+    the output folders, the checkpoint (a replay's recording first:
+    :func:`controller.experiment.replay.check_replay`)."""
     check_kinds(cfg)
     known_policies = check_sweep(cfg)
     check_duration(cfg)

@@ -90,7 +90,7 @@ def top_down(
     t_c = d["t"].iloc[idx[0]]
     w = d[(d["t"] >= t_c - window_s / 2) & (d["t"] <= t_c + window_s / 2)]
     fig, ax = plt.subplots(figsize=(9, 2.4), dpi=100)
-    edges = road.y_min + road.lane_width * np.arange(road.n_lanes + 1)
+    edges = road.y_min + np.r_[0.0, np.cumsum(road.lane_widths)]
     for k, y0 in enumerate(edges):
         outer = k in (0, road.n_lanes)
         ax.axhline(y0, color="k", lw=0.8 if outer else 0.5, ls="-" if outer else "--")

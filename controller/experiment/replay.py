@@ -14,7 +14,13 @@ from pathlib import Path
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from controller.experiment.config import EvaluationError, ego_params, make_driver_factory
+from controller.experiment.config import (
+    EvaluationError,
+    ego_params,
+    evaluation_road,
+    is_replay,
+    make_driver_factory,
+)
 from controller.loop.episode import SUMO_POLICY, EpisodeSetup, EpisodeSpec
 from controller.loop.sumo_env import SumoLauncher
 from controller.replay.human import HUMAN_POLICY, LogDriver
@@ -77,14 +83,23 @@ def replay_take_overs(cfg: DictConfig) -> tuple[list[ReplayLog], list[TakeOver]]
         raise EvaluationError(str(exc)) from None
 
 
-def take_over_names(cfg: DictConfig) -> list[str]:
-    """The names of the run's take-overs (its ``flows``)."""
-    return [o.name for o in replay_take_overs(cfg)[1]]
+def take_over_names(*, _root_: DictConfig) -> list[str]:
+    """The names of the run's take-overs: its ``flows`` (the resolver ``replay_take_overs``)."""
+    return [o.name for o in replay_take_overs(_root_)[1]]
+
+
+if not OmegaConf.has_resolver("replay_take_overs"):
+    OmegaConf.register_new_resolver("replay_take_overs", take_over_names)
 
 
 def check_replay(cfg: DictConfig) -> None:
-    """The replay's settings and inputs (one line each), before SUMO starts: source, raw_dir, its
-    recordings, the ego, the mode."""
+    """The replay's settings and inputs (one line each), before SUMO starts and before
+    :func:`controller.experiment.config.validate` (the run's flows are the take-overs): source,
+    raw_dir, its recordings, the ego, the mode."""
+    if not is_replay(cfg):
+        return
+    if cfg.gui:
+        raise EvaluationError("gui=true is not available with traffic=replay yet: run without gui=true")
     replay_take_overs(cfg)
     replay_params(cfg)
 
@@ -121,6 +136,14 @@ def replay_road(cfg: DictConfig, log: ReplayLog):
         length=log.road.length + float(cfg.traffic.road_margin_m),
         speed_limit=float(cfg.road.speed_limit),
     )
+
+
+def plot_road(cfg: DictConfig):
+    """The road the report's plots draw: the evaluation's, or a replay's first log's lanes."""
+    if not is_replay(cfg):
+        return evaluation_road(cfg)
+    logs, overs = replay_take_overs(cfg)
+    return replay_road(cfg, next(log for log in logs if log.name == overs[0].log))
 
 
 def replay_setup(cfg: DictConfig, policy: str, name: str, pins: dict | None = None) -> EpisodeSetup:

@@ -5,8 +5,10 @@ A take-over is (log, vehicle, frame): the ego replaces the vehicle from ``frame 
 (following its log while the perception fills its history), and the policy drives it from ``frame`` for
 the vehicle's remaining log time (or ``duration`` if shorter). ``ego=auto`` chooses, per log, up to
 ``max_egos`` vehicles (cars where the log tells classes) whose log lasts at least ``take_over_s`` before
-and ``min_drive_s`` after the take-over, spread evenly over the log's candidates in order of entry; an
-id takes that vehicle in every log that holds it. Episodes are named ``<log>_v<id>_f<frame>``.
+and ``min_drive_s`` after the take-over and whose recorded box overlaps no other vehicle's from its first
+frame on (:func:`clear_of_others`), spread evenly over the log's candidates in order of entry (the next
+clear one where the one at an even spacing is not); an id takes that vehicle in every log that holds it.
+Episodes are named ``<log>_v<id>_f<frame>``.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller.replay.log import FRAME_RATE_HZ, ReplayError, ReplayLog
+from controller.replay.log import FRAME_RATE_HZ, ReplayError, ReplayLog, Track
 
 AUTO = "auto"
 TRUCK_CLASSES = ("truck", "bus")
@@ -90,10 +92,19 @@ def take_overs(logs: list[ReplayLog], rules: TakeOverRules) -> list[TakeOver]:
             for t in sorted(log.tracks.values(), key=lambda t: (t.first, t.vid))
             if len(t.lon) > before + after and t.kind.lower() not in TRUCK_CLASSES
         ]
-        if not ok:
-            continue
-        pick = np.unique(np.linspace(0, len(ok) - 1, min(rules.max_egos, len(ok))).round().astype(int))
-        out += [TakeOver(log.name, ok[i].vid, ok[i].first + before) for i in pick]
+        chosen: list[int] = []
+        for target in np.linspace(0, len(ok) - 1, min(rules.max_egos, len(ok))).round().astype(int):
+            i = next(
+                (
+                    j
+                    for j in range(target, len(ok))
+                    if j not in chosen and clear_of_others(log, ok[j], ok[j].first)
+                ),
+                None,
+            )
+            if i is not None:
+                chosen.append(i)
+        out += [TakeOver(log.name, ok[i].vid, ok[i].first + before) for i in sorted(chosen)]
     if not out:
         raise ReplayError(
             f"traffic.ego=auto: no vehicle of {[log.name for log in logs]} has "
@@ -101,3 +112,20 @@ def take_overs(logs: list[ReplayLog], rules: TakeOverRules) -> list[TakeOver]:
             "lower traffic.min_drive_s"
         )
     return out
+
+
+def clear_of_others(log: ReplayLog, track: Track, first: int) -> bool:
+    """Whether ``track``'s box overlaps no other vehicle's at any frame from ``first`` on (a box inside
+    another is a recording artefact, or a collision course the ego would inherit at the take-over)."""
+    for other in log.tracks.values():
+        lo, hi = max(first, other.first), min(track.last, other.last)
+        if other.vid == track.vid or lo > hi:
+            continue
+        a, b = slice(lo - track.first, hi - track.first + 1), slice(lo - other.first, hi - other.first + 1)
+        lon_overlap = (other.lon[b] > track.lon[a] - track.length) & (
+            other.lon[b] - other.length < track.lon[a]
+        )
+        lat_overlap = np.abs(other.lat[b] - track.lat[a]) < (other.width + track.width) / 2.0
+        if np.any(lon_overlap & lat_overlap):
+            return False
+    return True
