@@ -43,9 +43,11 @@ def test_mpc_imports_no_simulation_config_or_plotting_library():
 
 
 def test_controller_layers_import_one_way():
-    """mpc imports neither loop nor experiment; loop does not import experiment."""
-    assert _imports("controller/mpc", r"controller\.(loop|experiment)") == []
-    assert _imports("controller/loop", r"controller\.experiment") == []
+    """mpc imports neither loop, replay nor experiment; loop imports neither replay nor experiment; replay
+    does not import experiment."""
+    assert _imports("controller/mpc", r"controller\.(loop|replay|experiment)") == []
+    assert _imports("controller/loop", r"controller\.(replay|experiment)") == []
+    assert _imports("controller/replay", r"controller\.experiment") == []
 
 
 @pytest.mark.parametrize("package", ["datagen", "cslstm"])
@@ -104,7 +106,7 @@ def test_cycle_finder_finds_a_cycle():
     assert _cycle({"a": {"b"}, "b": {"c"}, "c": set()}) == []
 
 
-@pytest.mark.parametrize("package", ["controller.loop", "controller.experiment", "controller.mpc"])
+@pytest.mark.parametrize("package", ["controller.loop", "controller.replay", "controller.experiment", "controller.mpc"])
 def test_no_import_cycle_inside_a_controller_package(package):
     """The SUMO side does not know its viewer, the driver not the SUMO side: one-way imports inside each
     package, ``TYPE_CHECKING`` imports included."""

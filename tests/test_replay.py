@@ -9,7 +9,15 @@ import sys
 import numpy as np
 import pytest
 from conftest import ROOT, compose_config
-from raw_formats import HighdRecording, HighdVehicle, synthetic_highd_recording, write_highd
+from raw_formats import (
+    HighdRecording,
+    HighdVehicle,
+    NgsimVehicle,
+    ngsim_rows,
+    synthetic_highd_recording,
+    write_highd,
+    write_ngsim,
+)
 
 from controller.experiment.replay import replay_take_overs, take_over_of
 from controller.experiment.setup import episode_setup
@@ -56,6 +64,31 @@ def test_human_policy_reproduces_the_log(tmp_path):
     assert np.abs(trace[["x", "y"]].to_numpy() - logged).max() <= 0.01  # the trace is the log
     assert max(placement.ego_err) <= 0.01  # and SUMO has the ego there, every frame
     assert placement.others > 100 and max(placement.others_err) <= 0.01  # the other vehicles too
+
+
+def test_ngsim_period_replays_on_lanes_of_its_widths(tmp_path):
+    """An NGSIM text file (feet): five lanes of 12 ft from the rows' Local_X, the human on its log."""
+    vehicles = []
+    for i in range(10):
+        lane, n = 1 + i % 5, 160
+        y = 20.0 + (40.0 + i) * np.arange(n) / 10.0 + 15.0 * (i % 2)
+        x = (lane - 0.5) * 12.0 + 0.2 * np.sin(np.arange(n) / 7.0)
+        vehicles.append(NgsimVehicle(i + 1, 1 + 12 * i + np.arange(n), x, y, np.full(n, lane)))
+    write_ngsim(tmp_path / "trajectories-0750am-0805am.txt", ngsim_rows(vehicles))
+    cfg = compose_config(
+        "evaluate", ["traffic=replay", "source=ngsim", f"raw_dir={tmp_path}", "traffic.ego=3"]
+    )
+    (over,) = replay_take_overs(cfg)[1]
+    log, _ = take_over_of(cfg, over.name)
+    assert log.name == "ngsim1-us101-0750-0805" and log.road.n_lanes == 5
+    assert np.allclose(log.road.lane_widths, 12 * 0.3048, atol=0.05)
+    placement = Placement()
+    summary, trace = run_episode(episode_setup(cfg, "human", over.name, 0), (placement,))
+    assert len(trace) == log.tracks["3"].last - over.frame
+    assert max(placement.ego_err) <= 0.01 and placement.others > 0 and max(placement.others_err) <= 0.01
+    assert trace["lane"].eq(2).all()  # NGSIM's lane 3 of 5 (1 the leftmost) is the middle, index 2
+    summary, _ = run_episode(episode_setup(cfg, "sumo", over.name, 0))
+    assert summary["collisions"] == 0 and summary["mean_speed_mps"] > 10
 
 
 def _rear_end_recording() -> HighdRecording:
