@@ -135,38 +135,54 @@ def test_recorded_vehicle_driving_into_the_ego(tmp_path, mode):
         assert trace["follower_gap"].min() > 0
 
 
-def _evaluate(tmp_path, *args):
-    out = tmp_path / "never"
+def test_unknown_ego_refused_in_one_line_nothing_written(tmp_path):
+    raw, out = tmp_path / "raw", tmp_path / "never"
+    write_highd(raw, _rear_end_recording())
     env = {k: v for k, v in os.environ.items() if k != "DISPLAY"}
     res = subprocess.run(
-        [sys.executable, str(ROOT / "controller" / "evaluate.py"), "traffic=replay", *args, f"out_dir={out}"],
+        [
+            sys.executable,
+            str(ROOT / "controller" / "evaluate.py"),
+            "traffic=replay",
+            "source=highd",
+            f"raw_dir={raw}",
+            "traffic.ego=999",
+            f"out_dir={out}",
+        ],
         capture_output=True,
         text=True,
         cwd=ROOT,
         env=env,
     )
-    return res, out
+    err = res.stderr.strip()
+    assert res.returncode != 0 and err.count("\n") == 0, err
+    assert "traffic.ego=999: no vehicle 999 in the recording(s) ['highd01-lower']" in err
+    assert not out.exists()
 
 
 @pytest.mark.parametrize(
-    "args, message",
+    "overrides, message",
     [
-        (["source=highd", "traffic.ego=999"], "traffic.ego=999: no vehicle 999 in the recording(s)"),
-        (["source=highd", "EMPTY"], "holds no highD recording"),
-        (["source=ngsim", "EMPTY"], "holds no NGSIM trajectory file"),
-        (["traffic.mode=replayed"], "traffic.mode=replayed: choose from ['non_reactive', 'reactive']"),
+        (["source=highd", "raw_dir=EMPTY"], "holds no highD recording"),
+        (["source=ngsim", "raw_dir=EMPTY"], "holds no NGSIM trajectory file"),
+        (["source=highd"], "traffic=replay source=highd needs raw_dir=DIR"),
+        (["raw_dir=RAW"], "traffic=replay needs source=highd or source=ngsim"),
+        (["source=highd", "raw_dir=RAW", "traffic.mode=replayed"], "traffic.mode=replayed: choose from"),
+        (
+            ["source=highd", "raw_dir=RAW", "traffic.take_over_s=1"],
+            "traffic.take_over_s=1 s: the perception needs",
+        ),
     ],
 )
-def test_bad_input_refused_in_one_line(tmp_path, args, message):
+def test_bad_replay_input_refused_in_one_line(tmp_path, overrides, message):
+    from controller.experiment.config import EvaluationError
+    from controller.experiment.replay import check_replay
+
     raw, empty = tmp_path / "raw", tmp_path / "empty"
     empty.mkdir()
     write_highd(raw, _rear_end_recording())
-    args = [f"raw_dir={empty}" if a == "EMPTY" else a for a in args]
-    if not any(a.startswith("raw_dir=") for a in args):
-        args = [*args, f"raw_dir={raw}"]
-    if not any(a.startswith("source=") for a in args):
-        args = ["source=highd", *args]
-    res, out = _evaluate(tmp_path, *args)
-    err = res.stderr.strip()
-    assert res.returncode != 0 and err.count("\n") == 0 and message in err, err
-    assert not out.exists()
+    overrides = [o.replace("EMPTY", str(empty)).replace("RAW", str(raw)) for o in overrides]
+    cfg = compose_config("evaluate", ["traffic=replay", *overrides])
+    with pytest.raises(EvaluationError) as exc:
+        check_replay(cfg)
+    assert message in str(exc.value) and "\n" not in str(exc.value), exc.value

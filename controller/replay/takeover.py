@@ -38,7 +38,7 @@ class TakeOverRules:
         lead = (self.history_frames + 2) / FRAME_RATE_HZ
         if not self.take_over_s >= lead:
             raise ReplayError(
-                f"traffic.take_over_s={self.take_over_s} s: the perception needs {lead:g} s of the ego's log "
+                f"traffic.take_over_s={self.take_over_s:g} s: the perception needs {lead:g} s of the ego's log "
                 f"before the take-over (its history): choose traffic.take_over_s >= {lead:g}"
             )
         if not self.min_drive_s > 0 or self.max_egos < 1:
