@@ -20,8 +20,10 @@ from controller.experiment.config import (
     evaluation_road,
     is_replay,
     make_driver_factory,
+    scenario_names,
 )
 from controller.loop.episode import SUMO_POLICY, EpisodeSetup, EpisodeSpec
+from controller.loop.scenarios import NO_SCENARIO
 from controller.loop.sumo_env import SumoLauncher
 from controller.replay.human import HUMAN_POLICY, LogDriver
 from controller.replay.log import FRAME_RATE_HZ, ReplayError, ReplayLog, highd_logs, ngsim_logs
@@ -100,6 +102,15 @@ def check_replay(cfg: DictConfig) -> None:
         return
     if cfg.gui:
         raise EvaluationError("gui=true is not available with traffic=replay yet: run without gui=true")
+    if cfg.get("dataset_out"):
+        raise EvaluationError(
+            "dataset_out is not available with traffic=replay yet: run without dataset_out="
+        )
+    if scenario_names(cfg) != [NO_SCENARIO]:
+        raise EvaluationError(
+            f"traffic=replay plays the recording as it is: no scripted scenario ({scenario_names(cfg)}); "
+            "run without scenario= / suite=scenarios"
+        )
     replay_take_overs(cfg)
     replay_params(cfg)
 
