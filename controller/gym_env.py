@@ -180,9 +180,7 @@ class LaneChangeEnv(gym.Env):
             for v in () if p.baseline else p.target_speeds_mps:
                 self._controller(float(v))
         self.road = setup.road
-        self.trace = TraceRecorder(
-            setup.loop, setup.sumo.step_length, setup.road, setup.ego.length, setup.ego.width
-        )
+        self.trace = TraceRecorder(setup.loop, setup.sumo.step_length, setup.road, setup.ego.length, setup.ego.width)
         self.episode = Episode(replace(setup, make_driver=lambda: self._driver), (self.trace,))
         self.episode.reset()
         v_ref = float(self.cfg.control.v_ref)
@@ -214,13 +212,7 @@ class LaneChangeEnv(gym.Env):
             "v_ref": driver.controller.params.v_ref,
             "collision": collision,
         }
-        return (
-            self._observation(),
-            self._reward(view.speed, view.lane, collision),
-            collision,
-            self.episode.done,
-            info,
-        )
+        return self._observation(), self._reward(view.speed, view.lane, collision), collision, self.episode.done, info
 
     def close(self) -> None:
         if self.episode is not None:

@@ -85,9 +85,7 @@ def check_group_overrides(overrides: list[str], config_dir: Path) -> None:
 
 def mpc_policies(cfg: DictConfig) -> list[str]:
     """The policies the MPC drives, each with its predictor (``predictors.<policy>``)."""
-    return [
-        p for p in cfg.policies if p not in (SUMO_POLICY, HUMAN_POLICY) and p not in planner_policies(cfg)
-    ]
+    return [p for p in cfg.policies if p not in (SUMO_POLICY, HUMAN_POLICY) and p not in planner_policies(cfg)]
 
 
 def is_replay(cfg: DictConfig) -> bool:
@@ -173,13 +171,7 @@ def validate(cfg: DictConfig) -> None:
             if problem is not None:
                 raise EvaluationError(problem)
     check_consistency(cfg)
-    for key in (
-        "clips",
-        "animation",
-        "gui_view",
-        "prediction",
-        "prediction_fallbacks",
-    ):  # checked on construction
+    for key in ("clips", "animation", "gui_view", "prediction", "prediction_fallbacks"):  # checked on construction
         build_checked(cfg[key])
     check_report(cfg, known_policies)
     check_dataset_out(cfg)
@@ -277,9 +269,7 @@ def check_scenarios(cfg: DictConfig) -> None:
     for name in names:
         sc = make_scenario(cfg, name)
         if sc is not None and sc.name != name:
-            raise EvaluationError(
-                f"scenario_defs.{name} is named '{sc.name}': the key and its name must agree"
-            )
+            raise EvaluationError(f"scenario_defs.{name} is named '{sc.name}': the key and its name must agree")
     if any(n != NO_SCENARIO for n in names):
         build_checked(cfg.reaction)
 
@@ -303,9 +293,7 @@ def check_report(cfg: DictConfig, known_policies: list[str]) -> None:
                 f"report.pairs: {list(pair)} is not a pair of policies from {known_policies}"
             )
     dt = float(cfg.sumo.step_length)
-    known = known_metrics(
-        (*SUMMARY_KEYS, *EVENT_KEYS), [f"{h * dt:g}s" for h in cfg.loop.score_horizons_frames]
-    )
+    known = known_metrics((*SUMMARY_KEYS, *EVENT_KEYS), [f"{h * dt:g}s" for h in cfg.loop.score_horizons_frames])
     for m in cfg.report.metrics or []:
         if m not in known:
             raise EvaluationError(f"unknown metric '{m}' in report.metrics: choose from {known}")
@@ -392,9 +380,7 @@ def check_planners(cfg: DictConfig) -> None:
     """Every planner policy of the run builds, and is a :class:`controller.loop.planner.Planner` (one line)."""
     for p in cfg.policies:
         if p in planner_policies(cfg) and not isinstance(make_planner(cfg, p), Planner):
-            raise EvaluationError(
-                f"planners.{p}: {cfg.planners[p]._target_} is not a controller.loop.planner.Planner"
-            )
+            raise EvaluationError(f"planners.{p}: {cfg.planners[p]._target_} is not a controller.loop.planner.Planner")
 
 
 def build_checked(node: DictConfig, **kwargs):

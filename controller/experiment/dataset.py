@@ -31,10 +31,7 @@ from datagen.writer import write_dataset
 
 log = logging.getLogger(__name__)
 
-
-def perceived_path(
-    out_dir: str | Path, flow: str, seed: int, policy: str, scenario: str = NO_SCENARIO
-) -> Path:
+def perceived_path(out_dir: str | Path, flow: str, seed: int, policy: str, scenario: str = NO_SCENARIO) -> Path:
     """``out_dir/perceived/<episode>_<policy>.npz``: the episode named as its record
     (:func:`controller.experiment.config.episode_name`, with its scenario)."""
     return Path(out_dir) / PERCEIVED_DIR / f"{episode_name(flow, seed, scenario)}_{policy}.npz"
@@ -73,7 +70,9 @@ def write_loop_dataset(cfg: DictConfig) -> dict | None:
     meta = {
         "source": "closed loop: controller/evaluate.py dataset_out (README, Training data from the closed loop)",
         "sumo_version": sumo_version(),
-        **describe_dataset(road, instantiate(d.grid), instantiate(d.labels), samples, rate, tables, splits),
+        **describe_dataset(
+            road, instantiate(d.grid), instantiate(d.labels), samples, rate, tables, splits
+        ),
         "perturbations": OmegaConf.to_container(cfg.perturbations, resolve=True),
         "perception": OmegaConf.to_container(cfg.perception, resolve=True),
         "checkpoint": str(cfg.checkpoint),
@@ -89,3 +88,4 @@ def write_loop_dataset(cfg: DictConfig) -> dict | None:
         + f" (digest {meta['digest'][:16]})"
     )
     return meta
+

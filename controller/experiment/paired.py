@@ -243,17 +243,13 @@ def main(argv: list[str] | None = None) -> None:
         try:
             runs.append(json.loads(p.read_text()))
         except (OSError, ValueError) as exc:
-            sys.exit(
-                f"error: cannot read results '{p}' ({exc}): give an evaluation's out_dir or results.json"
-            )
+            sys.exit(f"error: cannot read results '{p}' ({exc}): give an evaluation's out_dir or results.json")
     params = report_params(tuple(args.metrics) if args.metrics else None)
     out = compare_runs(runs[0], runs[1], params, args.policies)
     if not out:
         sys.exit("error: the two runs share no policy and episode: compare runs of the same flows and seeds")
-    print(
-        f"paired differences A - B per episode, A = {args.run_a}, B = {args.run_b}: mean [{params.ci_key} "
-        "bootstrap] (Wilcoxon signed-rank p, episodes)\n"
-    )
+    print(f"paired differences A - B per episode, A = {args.run_a}, B = {args.run_b}: mean [{params.ci_key} "
+          "bootstrap] (Wilcoxon signed-rank p, episodes)\n")
     print(paired_table(out, params.ci_key))
     if args.json:
         from datagen.files import atomic_write_text

@@ -363,9 +363,7 @@ def prediction_table(summary: dict) -> str:
             cells = [f"{v:.3f}" if np.isfinite(v) else "-" for v in (lon, ft_lon)]
             cells += [f"{ratio:.2f}" if np.isfinite(ratio) else "-"]
             cells += [f"{v:.3f}" if np.isfinite(v) else "-" for v in (lat, ft_lat)]
-            lines.append(
-                f"| {pol} | {h} s | " + " | ".join(cells) + f" | {s.get(f'prediction_samples_{h}s', 0)} |"
-            )
+            lines.append(f"| {pol} | {h} s | " + " | ".join(cells) + f" | {s.get(f'prediction_samples_{h}s', 0)} |")
     return "\n".join(lines)
 
 

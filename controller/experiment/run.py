@@ -216,13 +216,9 @@ class RunLock:
 
 def _in_use(out_dir: Path, holder: RunIdentity | None) -> str:
     who = (
-        f" (run {holder.run_id[:8]}, pid {holder.pid} on {holder.host}, since {holder.started})"
-        if holder
-        else ""
+        f" (run {holder.run_id[:8]}, pid {holder.pid} on {holder.host}, since {holder.started})" if holder else ""
     )
-    return (
-        f"out_dir '{out_dir}' is in use by another run{who}: wait for it to end, or choose another out_dir="
-    )
+    return f"out_dir '{out_dir}' is in use by another run{who}: wait for it to end, or choose another out_dir="
 
 
 def process_start(pid: int) -> int | None:
@@ -351,9 +347,7 @@ def foreign_entries(out_dir: Path, run: RunIdentity | None) -> list[str]:
         if (rel := p.relative_to(out_dir).as_posix()) not in own and not (folder == out_dir and p.name in top)
     ]
     foreign += [
-        f"{d} (a link)"
-        for d in (EPISODES_DIR, TRACES_DIR, CLIPS_DIR, PERCEIVED_DIR)
-        if (out_dir / d).is_symlink()
+        f"{d} (a link)" for d in (EPISODES_DIR, TRACES_DIR, CLIPS_DIR, PERCEIVED_DIR) if (out_dir / d).is_symlink()
     ]
     for name, digest in run.outputs.items():
         p = out_dir / name
@@ -426,9 +420,7 @@ def finish_run(out_dir: Path, run: RunIdentity, lock: RunLock) -> None:
 def kept_note(out_dir: Path, run: RunIdentity) -> str:
     """What a launch of ``run`` left in ``out_dir``, in one phrase (for the line of an interrupted run)."""
     done = sum(
-        1
-        for e in run.episodes
-        if (r := read_episode(episode_files(out_dir, e)[0])) and run.owns(r) and finished(r)
+        1 for e in run.episodes if (r := read_episode(episode_files(out_dir, e)[0])) and run.owns(r) and finished(r)
     )
     return (
         f"{done} of {len(run.episodes)} episode(s) finished and kept in {out_dir} "

@@ -261,9 +261,7 @@ class MPCDriver:
         environment's actions, :mod:`controller.gym_env`) takes the decision's place."""
         scenes = self.lane_scenes(env, lane)
         a_now = self.u_prev[Input.a]
-        ego_long = EgoLongState(
-            s=self.X[State.x], v=self.X[State.u], a=a_now, j=(a_now - self.a_prev2) / self.dt
-        )
+        ego_long = EgoLongState(s=self.X[State.x], v=self.X[State.u], a=a_now, j=(a_now - self.a_prev2) / self.dt)
         d = self.decision.decide(ego_long, lane, scenes)
         info.l_sw, info.costs, info.decision_fallback = d.l_sw, d.costs, d.fallback
         info.decision_fallback_reason = d.fallback_reason

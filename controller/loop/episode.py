@@ -96,10 +96,10 @@ class Episode:
             spec.scenario.script(setup.road) if spec.scenario is not None else None
         )
         launcher = gui.launcher() if gui is not None else LIBSUMO
-        self.env = (
-            setup.make_env(launcher)
-            if setup.make_env is not None
-            else SumoEpisode(
+        if setup.make_env is not None:
+            self.env = setup.make_env(launcher)
+        else:
+            self.env = SumoEpisode(
                 setup.road,
                 spec.flow,
                 spec.seed,
@@ -112,7 +112,6 @@ class Episode:
                 launcher=launcher,
                 eager_insert=spec.scenario is not None,
             )
-        )
 
     @property
     def done(self) -> bool:

@@ -16,9 +16,7 @@ class LoopParams:
     score_horizons_frames: tuple  # frames ahead at which the predictor's in-loop error is scored
     hard_brake_mps2: float  # m/s^2: a deceleration beyond this is a hard brake (ego's and imposed)
     lane_change_rear_window_s: float  # s after each ego lane change in which the new follower is watched
-    phantom_brake_mps2: (
-        float  # m/s^2 (> 0): a commanded deceleration of at least this is judged (phantom_brakes)
-    )
+    phantom_brake_mps2: float  # m/s^2 (> 0): a commanded deceleration of at least this is judged (phantom_brakes)
     phantom_horizon_s: float  # s: a braking is a phantom when no real vehicle comes within 2b this far ahead
 
 

@@ -29,9 +29,7 @@ class PlannerScene:
     X: np.ndarray  # the ego's bicycle state [x (m), y (m), phi (rad), u (m/s), v (m/s), omega (rad/s)]
     u_prev: np.ndarray  # [a (m/s^2), delta (rad)] applied over the last step
     lane: int  # the ego's lane index (0 = rightmost; Road.lane_of)
-    scene: (
-        PerceivedScene  # every perceived vehicle's 3 s history (the ego included), as the predictors get it
-    )
+    scene: PerceivedScene  # every perceived vehicle's 3 s history (the ego included), as the predictors get it
     nbrs: LaneNeighbours  # leader and follower of the own (0), left (+1) and right (-1) lane
     road: Road
     dt: float  # s, the step

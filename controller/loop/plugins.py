@@ -21,15 +21,11 @@ def load_plugins(plugins: Mapping[str, str] | None) -> None:
     for name, p in (plugins or {}).items():
         path = Path(str(p)).resolve()
         if not path.is_file() or path.suffix != ".py":
-            raise ValueError(
-                f"plugins.{name}: {p} is not a Python file (paths are relative to the repo root)"
-            )
+            raise ValueError(f"plugins.{name}: {p} is not a Python file (paths are relative to the repo root)")
         loaded = sys.modules.get(name)
         if loaded is not None:
             if Path(getattr(loaded, "__file__", None) or "").resolve() != path:
-                raise ValueError(
-                    f"plugins.{name}: the module name '{name}' is taken by {loaded!r}: choose another"
-                )
+                raise ValueError(f"plugins.{name}: the module name '{name}' is taken by {loaded!r}: choose another")
             continue
         spec = importlib.util.spec_from_file_location(name, path)
         module = importlib.util.module_from_spec(spec)

@@ -353,9 +353,7 @@ class CSLSTMPredictor(Predictor):
         mu = self._to_scene(fut[:, :, 0:2]).transpose(1, 0, 2)
         return mu, self._to_scene(fut[:, :, 2:4], spread=True).transpose(1, 0, 2)
 
-    def model_modes(
-        self, scene: PerceivedScene, rows: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def model_modes(self, scene: PerceivedScene, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Every maneuver mode's mean future ``(B, K, T_f', 2)`` relative to each target, in scene units,
         its spread likewise, and the modes' probabilities ``(B, K)`` (the export's ``predict_modes``;
         mode = lon x 3 + lat)."""

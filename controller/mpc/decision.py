@@ -588,9 +588,7 @@ class LaneChangeDecision:
         n = self.params.T + 1
         s = ego.s + ego.v * self.params.T_s * np.arange(n)
         lead = np.full(n, np.nan) if scene.leader_pos is None else _horizon(scene.leader_pos, self.params.T)
-        foll = (
-            np.full(n, np.nan) if scene.follower_pos is None else _horizon(scene.follower_pos, self.params.T)
-        )
+        foll = np.full(n, np.nan) if scene.follower_pos is None else _horizon(scene.follower_pos, self.params.T)
         return leader_gap(s, lead, scene.leader_length), follower_gap(s, foll, self.params.b)
 
     def admissible(self, ego: EgoLongState, scene: LaneScene | None) -> bool:
