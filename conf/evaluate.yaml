@@ -33,6 +33,7 @@ defaults:
   - override hydra/launcher: local   # conf/hydra/launcher/local.yaml: joblib, 2 workers
 
 raw_dir: null        # traffic=replay: the folder of the recording's raw files (highD's XX_*.csv, NGSIM's trajectory files)
+policy_settings: {}  # {policy: {prediction|control|decision: {key: value}}}: an MPC policy's own setting over the run's (each at its tuned best: conf/tuned/*.yaml, docs/evaluation.md)
 planners: {}         # policies driven by a controller.loop.planner.Planner instead of the MPC (conf/planner/*.yaml)
 plugins: {}          # {module: file}: Python files outside the package that a _target_ names, imported as `module` in every process (controller/loop/plugins.py)
 checkpoint: checkpoints/cslstm.pt   # TorchScript export of cslstm/train.py (+ its .json sidecar)
