@@ -23,6 +23,7 @@ traffic:
     minGap: 2.5
 flows: ${replay_take_overs:}   # the take-overs (read from raw_dir; controller/experiment/replay.py)
 seeds: [0]
+out_dir: results/replay_${oc.select:source.name,none}   # results/replay_highd, results/replay_ngsim
 policies: [human, sumo, frozen_time, cslstm]
 report:
   pairs: [[cslstm, human], [frozen_time, human], [sumo, human], [cslstm, frozen_time]]
