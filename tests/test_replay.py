@@ -172,6 +172,8 @@ def test_unknown_ego_refused_in_one_line_nothing_written(tmp_path):
             ["source=highd", "raw_dir=RAW", "traffic.take_over_s=1"],
             "traffic.take_over_s=1 s: the perception needs",
         ),
+        (["source=highd", "raw_dir=RAW", "scenario=cut_in"], "traffic=replay plays the recording as it is"),
+        (["source=highd", "raw_dir=RAW", "dataset_out=/tmp/x"], "dataset_out is not available with traffic=replay"),
     ],
 )
 def test_bad_replay_input_refused_in_one_line(tmp_path, overrides, message):
