@@ -31,6 +31,7 @@ from controller.loop.plugins import load_plugins
 from controller.loop.scenarios import NO_SCENARIO, Scenario
 from controller.mpc.control import LaneChangeController
 from controller.mpc.decision import LaneChangeDecision
+from controller.replay.human import HUMAN_POLICY
 from datagen.files import output_dir_problem
 from datagen.road import Road
 from datagen.scenario import MAX_SEED
@@ -84,7 +85,12 @@ def check_group_overrides(overrides: list[str], config_dir: Path) -> None:
 
 def mpc_policies(cfg: DictConfig) -> list[str]:
     """The policies the MPC drives, each with its predictor (``predictors.<policy>``)."""
-    return [p for p in cfg.policies if p != SUMO_POLICY and p not in planner_policies(cfg)]
+    return [p for p in cfg.policies if p not in (SUMO_POLICY, HUMAN_POLICY) and p not in planner_policies(cfg)]
+
+
+def is_replay(cfg: DictConfig) -> bool:
+    """``traffic=replay``: the ego in a replayed recording (controller/experiment/replay.py)."""
+    return str(OmegaConf.select(cfg, "traffic.kind", default="sumo")) == "replay"
 
 
 def planner_policies(cfg: DictConfig) -> list[str]:
@@ -106,7 +112,7 @@ def check_kinds(cfg: DictConfig) -> None:
             raise EvaluationError(f"{key} must be true or false, got '{v}': e.g. {key}=true")
     for key in LIST_KEYS:
         v = cfg.get(key)
-        if not OmegaConf.is_list(v):
+        if not (OmegaConf.is_list(v) or isinstance(v, list)):  # a list, or a resolver's (a replay's flows)
             raise EvaluationError(f"{key} must be a list, got {key}={v}: write {key}=[{v}]")
 
 
@@ -153,7 +159,8 @@ def launcher_jobs(cfg: DictConfig, episodes: int) -> tuple[int, str | None]:
 
 def validate(cfg: DictConfig) -> None:
     """Every check that can fail before SUMO starts: flows, policies, seeds (each listed once), numbers,
-    the output folders, the checkpoint."""
+    the output folders, the checkpoint (a replay's recording first:
+    :func:`controller.experiment.replay.check_replay`)."""
     check_kinds(cfg)
     known_policies = check_sweep(cfg)
     check_duration(cfg)
@@ -187,13 +194,10 @@ def validate(cfg: DictConfig) -> None:
 def check_sweep(cfg: DictConfig) -> list[str]:
     """The swept lists: flows and policies known, seeds in range, each listed once and none empty (one
     line each); returns the known policies."""
-    known_flows = sorted(cfg.flow_defs)
-    if not cfg.flows:
-        raise EvaluationError(f"flows is empty: choose from {known_flows}")
-    for f in cfg.flows:
-        if f not in cfg.flow_defs:
-            raise EvaluationError(f"unknown flow '{f}': choose from {known_flows} (conf/flow/*.yaml)")
+    check_flows(cfg)
     known_policies = [SUMO_POLICY, *sorted(cfg.predictors), *planner_policies(cfg)]
+    if is_replay(cfg):
+        known_policies.append(HUMAN_POLICY)
     if not cfg.policies:
         raise EvaluationError(f"policies is empty: choose from {known_policies}")
     for p in cfg.policies:
@@ -213,6 +217,16 @@ def check_sweep(cfg: DictConfig) -> list[str]:
                 f"seeds must be whole numbers from 0 to {MAX_SEED}, got {seed}: e.g. seeds=[1001]"
             )
     return known_policies
+
+
+def check_flows(cfg: DictConfig) -> None:
+    """The flows are defined (a replay's are its take-overs, read from its recording)."""
+    known_flows = sorted(cfg.flow_defs)
+    if not cfg.flows:
+        raise EvaluationError(f"flows is empty: choose from {known_flows}")
+    for f in cfg.flows if not is_replay(cfg) else ():
+        if f not in cfg.flow_defs:
+            raise EvaluationError(f"unknown flow '{f}': choose from {known_flows} (conf/flow/*.yaml)")
 
 
 def check_policy_settings(cfg: DictConfig, known_policies: list[str]) -> None:

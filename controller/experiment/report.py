@@ -64,6 +64,8 @@ COUNT_KEYS = (
     "decision_fallbacks_no_admissible_lane",
     "decision_fallbacks_lp_infeasible",
     "phantom_brakes",
+    "collisions_by_ego",
+    "collisions_by_log",
 )
 """Per-episode counts a policy's summary totals over its episodes (docs/evaluation.md, Metrics)."""
 
