@@ -196,6 +196,7 @@ def replay_setup(cfg: DictConfig, policy: str, name: str, pins: dict | None = No
         ego=ego,
         loop=instantiate(cfg.loop),
         perception=instantiate(cfg.perception),
+        anticipation=instantiate(cfg.anticipation),
         make_driver=make_driver,
         make_env=make_env,
     )
