@@ -257,7 +257,7 @@ def test_an_unwritable_out_dir_is_refused_before_sumo_starts(tmp_path, readonly_
 def test_a_killed_recorder_leaves_no_process(tmp_path):
     log = open(tmp_path / "rec.log", "w")
     rec = subprocess.Popen(
-        [sys.executable, RECORD, "flows=[light,dense]", "duration=30000", "workers=2", "progress=false"]
+        [sys.executable, RECORD, "flows=[light,dense]", "duration=3000", "workers=2", "progress=false"]
         + [f"out_dir={tmp_path / 'sumo'}"],
         cwd=tmp_path,
         stdout=log,
@@ -277,7 +277,7 @@ def test_a_killed_recorder_leaves_no_process(tmp_path):
 
 def test_ctrl_c_in_the_recorder_is_one_line_and_leaves_no_process(tmp_path):
     rec = subprocess.Popen(
-        [sys.executable, RECORD, "flows=[light,dense]", "duration=30000", "workers=2", "progress=false"]
+        [sys.executable, RECORD, "flows=[light,dense]", "duration=3000", "workers=2", "progress=false"]
         + [f"out_dir={tmp_path / 'sumo'}"],
         cwd=tmp_path,
         stdout=subprocess.PIPE,
