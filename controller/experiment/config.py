@@ -33,6 +33,7 @@ from controller.mpc.control import LaneChangeController
 from controller.mpc.decision import LaneChangeDecision
 from controller.replay.human import HUMAN_POLICY
 from datagen.files import output_dir_problem
+from datagen.perturbations import Perturbations
 from datagen.road import Road
 from datagen.scenario import MAX_SEED
 
@@ -519,6 +520,18 @@ def policy_config(cfg: DictConfig, policy: str) -> DictConfig:
     merged = OmegaConf.merge(cfg, {g: own[g] for g in groups})
     assert isinstance(merged, DictConfig)
     return merged
+
+
+def loop_settings(cfg: DictConfig) -> dict:
+    """The :class:`~controller.loop.episode.EpisodeSetup` fields every episode takes from the run's config
+    alike, in SUMO's traffic or in a replayed log: the slow-downs, the loop's settings, the perception and
+    the lane-change anticipation's trigger."""
+    return {
+        "perturbations": Perturbations.from_config(cfg.perturbations),
+        "loop": instantiate(cfg.loop),
+        "perception": instantiate(cfg.perception),
+        "anticipation": instantiate(cfg.anticipation),
+    }
 
 
 def ego_params(cfg: DictConfig, sumo_drives: bool = True) -> EgoParams:

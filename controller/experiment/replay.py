@@ -19,6 +19,7 @@ from controller.experiment.config import (
     ego_params,
     evaluation_road,
     is_replay,
+    loop_settings,
     make_driver_factory,
     scenario_names,
 )
@@ -31,7 +32,6 @@ from controller.replay.takeover import TakeOver, TakeOverRules, take_overs
 from controller.replay.traffic import ReplayEpisode, ReplayParams
 from datagen.highd import HighdError
 from datagen.ngsim import NgsimError
-from datagen.perturbations import Perturbations
 
 SOURCES = ("highd", "ngsim")
 
@@ -192,11 +192,8 @@ def replay_setup(cfg: DictConfig, policy: str, name: str, pins: dict | None = No
         spec=spec,
         road=road,
         sumo=sumo,
-        perturbations=Perturbations.from_config(cfg.perturbations),
         ego=ego,
-        loop=instantiate(cfg.loop),
-        perception=instantiate(cfg.perception),
-        anticipation=instantiate(cfg.anticipation),
+        **loop_settings(cfg),
         make_driver=make_driver,
         make_env=make_env,
     )

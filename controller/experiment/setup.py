@@ -11,13 +11,13 @@ from controller.experiment.config import (
     ego_params,
     evaluation_road,
     is_replay,
+    loop_settings,
     make_driver_factory,
     make_scenario,
     warmup_time,
 )
 from controller.loop.episode import SUMO_POLICY, EpisodeSetup, EpisodeSpec
 from controller.loop.scenarios import NO_SCENARIO
-from datagen.perturbations import Perturbations
 from datagen.scenario import Flow
 
 
@@ -59,11 +59,8 @@ def episode_setup(
         spec=spec,
         road=road,
         sumo=instantiate(cfg.sumo, extra_args=tuple(cfg.sumo.extra_args)),
-        perturbations=Perturbations.from_config(cfg.perturbations),
         ego=ego_params(cfg),
-        loop=instantiate(cfg.loop),
-        perception=instantiate(cfg.perception),
-        anticipation=instantiate(cfg.anticipation),
+        **loop_settings(cfg),
         make_driver=None if policy == SUMO_POLICY else make_driver_factory(cfg, policy, road, pins),
         reaction=instantiate(cfg.reaction) if spec.scenario is not None else None,
     )
